@@ -1,0 +1,184 @@
+"""Benchmark (and calibration runs) of the SUMO lattice plant.
+
+Wall time of a lattice run with the plant's I/O every cycle (re-timing all 12
+lights, reading every road) beside plain SUMO (just ``simulationStep``) on the
+same scenario, network, trips and seed, in the same process::
+
+    python benchmarks/bench_sumo.py            # uncongested and congested
+    python benchmarks/bench_sumo.py --quick    # uncongested only
+
+Targets: plant I/O adds <= 20 %; the uncongested hour takes <= 5 s.
+
+Calibration (no control, metrics over several seeds)::
+
+    python benchmarks/bench_sumo.py --calibrate uncongested --seeds 1 2 3 --cycle 75
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from models.sumo import SumoPlant
+
+logger = logging.getLogger("bench_sumo")
+
+
+def plain_run(plant: SumoPlant, seed: int, until: float) -> float:
+    """Wall time (s) of plain SUMO on the plant's scenario: only ``simulationStep``.
+
+    Parameters
+    ----------
+    plant : SumoPlant
+        Plant whose network, trips and SUMO options are used.
+    seed : int
+        Seed.
+    until : float
+        Simulated seconds.
+
+    Returns
+    -------
+    float
+        Wall seconds from start to close.
+    """
+    import libsumo
+
+    with tempfile.TemporaryDirectory(prefix="bench-plain-") as tmp:
+        tmp = Path(tmp)
+        routes = tmp / "trips.rou.xml"
+        attrs = {"vClass": "passenger", "emissionClass": plant.emission_class}
+        plant.demand.write_trips(plant.network, routes, seed=seed, vtype_attrs=attrs)
+        cmd = ["sumo", "-n", str(plant.network.net_file), "-r", str(routes),
+               "--mesosim", "true", "--meso-junction-control", "true", "--seed", str(seed),
+               "--time-to-teleport", f"{plant.time_to_teleport:g}",
+               "--tripinfo-output", str(tmp / "tripinfo.xml"),
+               "--tripinfo-output.write-unfinished", "true",
+               "--tripinfo-output.write-undeparted", "true",
+               "--device.emissions.probability", "1",
+               "--no-step-log", "true", "--no-warnings", "true"]
+        t0 = time.perf_counter()
+        libsumo.start(cmd)
+        try:
+            for _ in range(int(until)):
+                libsumo.simulationStep()
+        finally:
+            libsumo.close()
+        return time.perf_counter() - t0
+
+
+def plant_run(plant: SumoPlant, seed: int, until: float) -> float:
+    """Wall time (s) of a plant run with new ratios every cycle.
+
+    Parameters
+    ----------
+    plant : SumoPlant
+        The plant.
+    seed : int
+        Seed.
+    until : float
+        Simulated seconds.
+
+    Returns
+    -------
+    float
+        Wall seconds from reset to the end of SUMO.
+    """
+    t0 = time.perf_counter()
+    plant.reset(seed)
+    rng = np.random.default_rng(seed)
+    k = 0
+    while plant.time < until:
+        u = rng.uniform(plant.u_min, plant.u_max) if k % plant.hold == 0 else u
+        plant.step(u)
+        k += 1
+    plant.finish(until_empty=False)
+    wall = time.perf_counter() - t0
+    plant.close()
+    return wall
+
+
+def bench(scenario: str, seed: int, until: float, cycle: float) -> None:
+    """Print plant vs plain wall times for one scenario.
+
+    Parameters
+    ----------
+    scenario : str
+        ``"uncongested"`` or ``"congested"``.
+    seed : int
+        Seed.
+    until : float
+        Simulated seconds.
+    cycle : float
+        Light cycle (s).
+    """
+    plant = SumoPlant.lattice(scenario, seed=seed, cycle=cycle)
+    plain_run(plant, seed, 60)  # warm-up (file cache, libsumo load)
+    plain = plain_run(plant, seed, until)
+    wrapped = plant_run(plant, seed, until)
+    print(f"{scenario:12s} {until:6.0f} s simulated: plain {plain:6.2f} s, plant {wrapped:6.2f} s, "
+          f"ratio {wrapped / plain:5.2f} (I/O overhead {100 * (wrapped / plain - 1):+.0f} %)")
+
+
+def calibrate(scenario: str, seeds, cycle: float, cap: float) -> None:
+    """Print no-control metrics per seed and their mean.
+
+    Parameters
+    ----------
+    scenario : str
+        Demand preset.
+    seeds : sequence of int
+        Seeds.
+    cycle : float
+        Light cycle (s).
+    cap : float
+        Latest end of each run (s).
+    """
+    keys = ["travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min",
+            "co2_kg", "vehicles", "running", "never_inserted", "teleports", "end_time_s", "wall_s"]
+    rows = []
+    plant = SumoPlant.lattice(scenario, cycle=cycle, cap=cap)
+    for seed in seeds:
+        plant.reset(seed)
+        while plant.time < plant.demand.duration:
+            plant.step(plant.u_nominal)
+        m = plant.metrics()
+        plant.close()
+        rows.append([m[k] for k in keys])
+        print(f"{scenario} cycle={cycle:g} seed={seed}: " +
+              ", ".join(f"{k}={m[k]:.3f}" if isinstance(m[k], float) else f"{k}={m[k]}" for k in keys),
+              flush=True)
+    mean = np.mean(np.array(rows, dtype=float), axis=0)
+    print(f"{scenario} cycle={cycle:g} MEAN: " + ", ".join(f"{k}={v:.3f}" for k, v in zip(keys, mean)))
+
+
+def main(argv=None) -> None:
+    """Command-line entry point.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+    """
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="skip the congested benchmark")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cycle", type=float, default=75.0)
+    ap.add_argument("--calibrate", choices=["uncongested", "congested"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--cap", type=float, default=7200.0)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    if args.calibrate:
+        calibrate(args.calibrate, args.seeds, args.cycle, args.cap)
+        return
+    bench("uncongested", args.seed, 3600, args.cycle)
+    if not args.quick:
+        bench("congested", args.seed, 3600, args.cycle)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,445 @@
+"""Fitting a region's Macroscopic Fundamental Diagram (MFD) flow = f(density).
+
+Per-sensor densities ``(T, s)`` [veh/km] and flows ``(T, s)`` [veh/h] are
+aggregated into the region's average density/flow per time step (NaN entries,
+i.e. missing sensors, are ignored), then fitted by
+
+* ``"polynomial"`` -- ``f(rho) = sum_k c_k rho^k`` (default cubic through the
+  origin, ``f(0) = 0``), linear least squares;
+* ``"trapezoidal"`` (alias ``"piecewise"``) -- ``f = min(v rho, q_cap,
+  w (rho_max - rho))`` clipped at 0: free-flow slope, capacity, congested branch;
+* ``"triangular"`` -- the same without a capacity plateau;
+
+the piecewise-affine fits by bounded nonlinear least squares
+(:func:`scipy.optimize.least_squares`, several starts).
+
+The result (:class:`MFDFit`) gives the critical density ``rho_cr`` (argmax of
+the fit; for a trapezoid, the lowest density reaching capacity), the capacity,
+and the gridlock (jam) density ``rho_max`` where the fitted flow returns to zero
+(flagged ``extrapolated`` if beyond the observed densities). :meth:`MFDFit.plot`
+and :func:`save_mfd_plot` draw the paper's Fig. 4.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.polynomial import Polynomial
+from scipy.optimize import least_squares
+
+__all__ = ["MFDFit", "aggregate_region", "fit_mfd", "fit_regions", "save_mfd_plot"]
+
+logger = logging.getLogger(__name__)
+
+_METHODS = ("polynomial", "trapezoidal", "triangular", "piecewise")
+
+
+def _pairs(density, flow):
+    d = np.asarray(density, dtype=float)
+    f = np.asarray(flow, dtype=float)
+    if d.shape != f.shape:
+        raise ValueError(f"density and flow must have the same shape, got {d.shape} and {f.shape}")
+    if d.ndim not in (1, 2) or d.size == 0:
+        raise ValueError(f"density/flow must be non-empty time-major arrays (T,) or (T, s), got shape {d.shape}")
+    if np.isinf(d).any() or np.isinf(f).any():
+        raise ValueError("density/flow contain inf")
+    return (d[:, None], f[:, None]) if d.ndim == 1 else (d, f)
+
+
+def aggregate_region(density, flow, weights=None, min_sensors: int = 1):
+    """Average the valid sensors of a region at each time step.
+
+    Parameters
+    ----------
+    density : array_like
+        Per-sensor densities ``(T, s)`` [veh/km]; NaN marks a missing value.
+    flow : array_like
+        Per-sensor flows ``(T, s)`` [veh/h]; NaN marks a missing value.
+    weights : array_like, optional
+        Non-negative sensor weights ``(s,)`` (e.g. lane-kilometres); equal by default.
+    min_sensors : int
+        Time steps with fewer valid sensors (finite density *and* flow) are dropped.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        Region density and flow, each ``(N,)`` with ``N <= T``.
+    """
+    d, f = _pairs(density, flow)
+    s = d.shape[1]
+    w = np.ones(s) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+    if w.shape != (s,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"weights must be {s} finite non-negative numbers, got {weights!r}")
+    valid = np.isfinite(d) & np.isfinite(f)
+    W = np.where(valid, w, 0.0)
+    tot = W.sum(axis=1)
+    keep = (valid.sum(axis=1) >= min_sensors) & (tot > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = (np.where(valid, d, 0.0) * W).sum(axis=1) / tot
+        phi = (np.where(valid, f, 0.0) * W).sum(axis=1) / tot
+    return rho[keep], phi[keep]
+
+
+def _trapezoid(params, rho):
+    v, a, b, c = params
+    q = v * a
+    w = q / max(c, 1e-12)
+    return np.maximum(np.minimum(np.minimum(v * rho, q), w * (a + b + c - rho)), 0.0)
+
+
+@dataclass
+class MFDFit:
+    """A fitted MFD of one region.
+
+    Attributes
+    ----------
+    method : str
+        ``"polynomial"``, ``"trapezoidal"`` or ``"triangular"``.
+    critical_density : float
+        Density maximising the fitted flow on ``[0, jam_density]`` (or the data
+        range if the fit never returns to zero) [veh/km].
+    capacity : float
+        Fitted flow at the critical density [veh/h].
+    jam_density : float
+        Gridlock density where the fitted flow returns to zero; NaN if the fit
+        never does.
+    extrapolated : bool
+        True if ``jam_density`` lies beyond the largest fitted density (or is NaN).
+    rmse : float
+        Root-mean-square residual of the fit [veh/h].
+    params : dict
+        Fit parameters: ``coefficients`` (ascending powers) for polynomials;
+        ``free_flow_speed``, ``capacity``, ``congested_speed``, ``jam_density``,
+        ``critical_density_high`` (end of the plateau) for piecewise fits.
+    density, flow : numpy.ndarray
+        The fitted (aggregated) points.
+    scatter_density, scatter_flow : numpy.ndarray
+        Per-sensor points for plotting (the fitted points if none were given).
+    name : str
+        Region label used in plots.
+    density_unit, flow_unit : str
+        Units used in axis labels.
+    """
+
+    method: str
+    critical_density: float
+    capacity: float
+    jam_density: float
+    extrapolated: bool
+    rmse: float
+    params: dict
+    density: np.ndarray = field(repr=False)
+    flow: np.ndarray = field(repr=False)
+    scatter_density: np.ndarray = field(repr=False)
+    scatter_flow: np.ndarray = field(repr=False)
+    name: str = ""
+    density_unit: str = "veh/km"
+    flow_unit: str = "veh/h"
+
+    def __call__(self, density, clip: bool = True):
+        """Evaluate the fitted flow.
+
+        Parameters
+        ----------
+        density : float or array_like
+            Densities at which to evaluate.
+        clip : bool
+            Clip negative flows (outside ``[0, jam_density]`` for polynomials) to 0.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            Flow, same shape as ``density``.
+        """
+        rho = np.asarray(density, dtype=float)
+        if self.method == "polynomial":
+            out = Polynomial(self.params["coefficients"])(rho)
+        else:
+            p = self.params
+            out = _trapezoid((p["free_flow_speed"], p["critical_density"],
+                              p["critical_density_high"] - p["critical_density"],
+                              p["jam_density"] - p["critical_density_high"]), rho)
+        out = np.maximum(out, 0.0) if clip else out
+        return float(out) if out.ndim == 0 else out
+
+    def plot(self, ax=None, color: str = "tab:green", show_data: bool = True, label: str | None = None):
+        """Draw the MFD like the paper's Fig. 4.
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Axes to draw on; a new Agg figure is created if omitted.
+        color : str
+            Colour of the fitted curve.
+        show_data : bool
+            Draw the sensors' scatter (light grey dots).
+        label : str, optional
+            Legend label of the curve; default names the method.
+
+        Returns
+        -------
+        matplotlib.axes.Axes
+        """
+        if ax is None:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+
+            fig = Figure(figsize=(5, 3.6))
+            FigureCanvasAgg(fig)
+            ax = fig.add_subplot(1, 1, 1)
+        if show_data:
+            ax.scatter(self.scatter_density, self.scatter_flow, s=6, color="0.78", alpha=0.6,
+                       linewidths=0, label="sensor data", zorder=1)
+        top = np.nanmax([np.max(self.scatter_density), np.max(self.density),
+                         self.jam_density if np.isfinite(self.jam_density) else 0.0])
+        grid = np.linspace(0.0, top, 400)
+        ax.plot(grid, self(grid), color=color, lw=2, label=label or f"MFD fit ({self.method})", zorder=3)
+        ymax = max(np.max(self.scatter_flow), self.capacity) * 1.05
+        ax.axvline(self.critical_density, color="0.25", ls="--", lw=1, zorder=2)
+        ax.text(self.critical_density, ymax, r"$\rho_{\mathrm{cr}}$" + f" = {self.critical_density:.1f} ",
+                va="top", ha="right", rotation=90, fontsize=8,
+                bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 1})
+        if np.isfinite(self.jam_density):
+            ax.axvline(self.jam_density, color="0.25", ls="--", lw=1, zorder=2)
+            ax.text(self.jam_density, ymax, r"$\rho_{\max}$" + f" = {self.jam_density:.1f}"
+                    + (" (extrap.)" if self.extrapolated else "") + " ",
+                    va="top", ha="right", rotation=90, fontsize=8,
+                    bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 1})
+        ax.set_xlim(0.0, top * 1.02)
+        ax.set_ylim(0.0, ymax * 1.08)
+        ax.set_xlabel(f"density [{self.density_unit}]")
+        ax.set_ylabel(f"flow [{self.flow_unit}]")
+        if self.name:
+            ax.set_title(self.name)
+        ax.legend(loc="lower center", fontsize=7, frameon=False)
+        return ax
+
+
+def _fit_polynomial(rho, phi, degree, through_origin):
+    scale = float(np.max(np.abs(rho))) or 1.0
+    x = rho / scale
+    powers = np.arange(1 if through_origin else 0, degree + 1)
+    V = x[:, None] ** powers[None, :]
+    if np.linalg.matrix_rank(V) < len(powers):
+        raise ValueError(f"the densities take too few distinct values for a degree-{degree} polynomial")
+    c = np.linalg.lstsq(V, phi, rcond=None)[0]
+    coef = np.zeros(degree + 1)
+    coef[powers] = c / scale ** powers
+    poly = Polynomial(coef)
+    rmax = float(np.max(rho))
+    roots = poly.roots()
+    real = np.sort(roots[np.abs(roots.imag) <= 1e-9 * max(1.0, rmax)].real)
+    # critical density: argmax over [0, R], R = first zero after the flow has become positive
+    pos = real[real > 1e-9 * rmax]
+    jam = np.nan
+    d_roots = poly.deriv().roots()
+    d_real = d_roots[np.abs(d_roots.imag) <= 1e-9 * max(1.0, rmax)].real
+    cands = np.concatenate([[0.0, rmax], d_real[(d_real > 0) & (d_real < rmax)]])
+    rc = float(cands[np.argmax(poly(cands))])
+    after = pos[pos > rc]
+    if after.size:
+        upper = float(after[0])  # search the whole feasible range [0, first zero]
+        cands = np.concatenate([[0.0, upper], d_real[(d_real > 0) & (d_real < upper)]])
+        rc = float(cands[np.argmax(poly(cands))])
+        after = pos[pos > rc]
+        jam = float(after[0]) if after.size else np.nan
+    params = {"coefficients": coef.tolist(), "degree": int(degree), "through_origin": bool(through_origin)}
+    return params, rc, float(poly(rc)), jam, poly(rho)
+
+
+def _fit_piecewise(rho, phi, triangular):
+    rmax = float(np.max(rho))
+    low = rho <= np.quantile(rho, 0.3)
+    v0 = float(np.sum(rho[low] * phi[low]) / max(np.sum(rho[low] ** 2), 1e-300))
+    v0 = v0 if v0 > 0 else float(np.max(phi) / rmax)
+    best = None
+    for frac in (0.2, 0.35, 0.5, 0.65, 0.8):
+        a0 = frac * rmax
+        c0 = max(rmax - a0, 0.1 * rmax)
+        x0 = np.array([v0, a0, 0.0 if triangular else 0.05 * rmax, c0])
+        if triangular:
+            def res(z):
+                return _trapezoid((z[0], z[1], 0.0, z[2]), rho) - phi
+            z0 = x0[[0, 1, 3]]
+        else:
+            def res(z):
+                return _trapezoid(z, rho) - phi
+            z0 = x0
+        lb = np.full(z0.size, 0.0)
+        lb[-1] = 1e-6 * rmax
+        sol = least_squares(res, z0, bounds=(lb, np.inf), x_scale=np.abs(z0) + 1e-3 * rmax)
+        if best is None or sol.cost < best[0]:
+            best = (sol.cost, sol.x)
+    z = best[1]
+    v, a, b, c = (z[0], z[1], 0.0, z[2]) if triangular else tuple(z)
+    q = v * a
+    params = {"free_flow_speed": float(v), "capacity": float(q), "congested_speed": float(q / c),
+              "critical_density": float(a), "critical_density_high": float(a + b),
+              "jam_density": float(a + b + c)}
+    return params, float(a), float(q), float(a + b + c), _trapezoid((v, a, b, c), rho)
+
+
+def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_origin: bool = True,
+            aggregate: bool = True, weights=None, min_points: int | None = None, name: str = "",
+            density_unit: str = "veh/km", flow_unit: str = "veh/h") -> MFDFit:
+    """Fit one region's MFD.
+
+    Parameters
+    ----------
+    density : array_like
+        Per-sensor densities ``(T, s)`` or region densities ``(T,)`` [veh/km];
+        NaN entries are ignored.
+    flow : array_like
+        Flows of the same shape [veh/h].
+    method : {"polynomial", "trapezoidal", "triangular", "piecewise"}
+        Model family (``"piecewise"`` = ``"trapezoidal"``).
+    degree : int
+        Polynomial degree (``>= 2``).
+    through_origin : bool
+        Constrain the polynomial to ``f(0) = 0`` (no constant term).
+    aggregate : bool
+        For ``(T, s)`` input, fit the region averages per time step
+        (:func:`aggregate_region`); if False, fit all sensor points pooled.
+    weights : array_like, optional
+        Sensor weights for the aggregation.
+    min_points : int, optional
+        Required number of valid points; default ``degree + 2`` for
+        polynomials, 6 for piecewise fits.
+    name : str
+        Region label (plot title).
+    density_unit, flow_unit : str
+        Units for the plot labels.
+
+    Returns
+    -------
+    MFDFit
+
+    Raises
+    ------
+    ValueError
+        For an unknown method, mismatched shapes, or too few valid points.
+    """
+    if method not in _METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {_METHODS}")
+    method = "trapezoidal" if method == "piecewise" else method
+    if isinstance(degree, bool) or int(degree) != degree or degree < 2:
+        raise ValueError(f"degree must be an integer >= 2, got {degree!r}")
+    d, f = _pairs(density, flow)
+    valid = np.isfinite(d) & np.isfinite(f)
+    sd, sf = d[valid], f[valid]
+    if d.shape[1] > 1 and aggregate:
+        rho, phi = aggregate_region(d, f, weights)
+    else:
+        rho, phi = sd, sf
+    need = (degree + 2 if method == "polynomial" else 6) if min_points is None else int(min_points)
+    if rho.size < need:
+        raise ValueError(f"too few valid density/flow points to fit the MFD ({method}): {rho.size} < {need}")
+    if np.max(rho) <= 0:
+        raise ValueError("all valid densities are <= 0; cannot fit an MFD")
+    if method == "polynomial":
+        params, rc, cap, jam, fitted = _fit_polynomial(rho, phi, int(degree), through_origin)
+    else:
+        params, rc, cap, jam, fitted = _fit_piecewise(rho, phi, method == "triangular")
+    extrap = bool(not np.isfinite(jam) or jam > np.max(rho))
+    if not np.isfinite(jam):
+        logger.warning("MFD fit %s: the fitted flow never returns to zero; jam density unknown", name or method)
+    elif extrap:
+        logger.info("MFD fit %s: jam density %.3g extrapolated beyond the data (max %.3g)", name or method,
+                    jam, np.max(rho))
+    rmse = float(np.sqrt(np.mean((fitted - phi) ** 2)))
+    return MFDFit(method=method, critical_density=float(rc), capacity=float(cap), jam_density=float(jam),
+                  extrapolated=extrap, rmse=rmse, params=params, density=rho, flow=phi,
+                  scatter_density=sd, scatter_flow=sf, name=name, density_unit=density_unit,
+                  flow_unit=flow_unit)
+
+
+def fit_regions(density, flow, regions: dict, **kwargs) -> dict:
+    """Fit the MFD of each region from the columns of per-sensor arrays.
+
+    Parameters
+    ----------
+    density, flow : array_like
+        Per-sensor arrays ``(T, s)``.
+    regions : dict
+        Region name -> sequence of sensor column indices.
+    **kwargs
+        Passed to :func:`fit_mfd` (``name`` is set to the region name).
+
+    Returns
+    -------
+    dict
+        Region name -> :class:`MFDFit`.
+    """
+    d, f = _pairs(density, flow)
+    out = {}
+    for rname, cols in regions.items():
+        cols = np.asarray(cols, dtype=int).reshape(-1)
+        if cols.size == 0 or cols.min() < 0 or cols.max() >= d.shape[1]:
+            raise ValueError(f"region {rname!r}: sensor indices {cols.tolist()} out of range 0..{d.shape[1] - 1}")
+        out[rname] = fit_mfd(d[:, cols], f[:, cols], name=str(rname), **kwargs)
+    return out
+
+
+def save_mfd_plot(fits, path, ncols: int | None = None, dpi: int = 120) -> Path:
+    """Write a PNG with one MFD panel per region, atomically.
+
+    Parameters
+    ----------
+    fits : MFDFit or list of MFDFit or dict of str to MFDFit
+        Fits to draw (dict keys become titles where a fit has no name).
+    path : str or os.PathLike
+        Target ``.png``; its directory must exist.
+    ncols : int, optional
+        Panels per row; default ``min(3, n)``.
+    dpi : int
+        Resolution.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if isinstance(fits, MFDFit):
+        items = [("", fits)]
+    elif isinstance(fits, dict):
+        items = list(fits.items())
+    else:
+        items = [("", f) for f in fits]
+    if not items or not all(isinstance(f, MFDFit) for _, f in items):
+        raise ValueError("fits must be a non-empty MFDFit, list of MFDFit or dict of MFDFit")
+    n = len(items)
+    ncols = min(3, n) if ncols is None else max(1, int(ncols))
+    nrows = -(-n // ncols)
+    fig = Figure(figsize=(4.8 * ncols, 3.6 * nrows))
+    FigureCanvasAgg(fig)
+    for k, (key, fit) in enumerate(items):
+        ax = fig.add_subplot(nrows, ncols, k + 1)
+        fit.plot(ax=ax)
+        if not fit.name and key:
+            ax.set_title(str(key))
+    fig.tight_layout()
+    path = Path(path)
+    directory = path.parent if str(path.parent) else Path(".")
+    if not directory.is_dir():
+        raise FileNotFoundError(f"cannot write {path}: directory {directory} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=dpi)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    logger.info("wrote MFD plot of %d region(s) to %s", n, path)
+    return path

@@ -1,0 +1,1313 @@
+"""A synthetic multi-region accumulation plant built on macroscopic fundamental diagrams.
+
+The model follows the p-region form of Geroliminis, Haddad & Ramezani (2013),
+"Optimal perimeter control for two urban regions with macroscopic fundamental
+diagrams: a model predictive approach" (IEEE T-ITS 14(1)), with a receiving
+capacity, origin queues and traffic-light inputs added so that it can stand in
+for the SUMO plant behind the :class:`models.base.Plant` interface.
+
+State
+-----
+``n[i, j]``
+    Vehicles currently in region ``i`` whose destination is region ``j``
+    (``n_i = sum_j n[i, j]`` is the accumulation of region ``i``).
+``w[i, j]``
+    Vehicles waiting at their origin in region ``i`` (bound for ``j``) because
+    region ``i`` could not accept them yet (the origin queue; SUMO's
+    "depart delay").
+
+Flows (veh/h, evaluated every internal sub-step of length ``h``)
+----------------------------------------------------------------
+* Production ``P_i = f_i * MFD_i(n_i)`` (veh km/h), with ``f_i`` the effect of
+  the region's *internal* lights (``f_i = 1`` at the fixed-time plan).
+* Exit flow of stock ``(i, j)``: ``M_ij = n_ij / n_i * P_i / L_i`` with ``L_i``
+  the average trip length in region ``i`` (km). For ``j == i`` it is the trip
+  completion flow; for ``j != i`` the vehicles reach the boundary towards the
+  next region ``k`` on a shortest path from ``i`` to ``j`` and the transfer
+  flow is ``u_ik * M_ij``, where ``u_ik = mean(lambda_l / lambda_nom_l)`` over
+  the lights ``l`` on boundary ``i -> k`` (1 if it has none). The MFD thus
+  describes the region under its fixed-time plan, and more green on a
+  boundary lets more of the vehicles arriving at it through.
+* Entries from the origin queue of region ``i`` are ``w_ij / h`` (everything
+  queued tries to enter).
+* Receiving capacity of region ``k``:
+  ``S_k = Q_k * clip((n_jam,k - n_k) / (n_jam,k - n_cr,k), 0, 1)``, further
+  limited to the free space ``n_jam,k - n_k`` per sub-step. When the
+  transfers and entries into ``k`` exceed ``S_k`` they are all scaled down by
+  the same factor; vehicles that cannot transfer stay in ``n_ij`` (so a jam
+  propagates upstream) and vehicles that cannot enter stay in ``w``.
+
+Every flow is moved from one stock to another in the same sub-step, so the
+number of vehicles is conserved to float precision:
+``generated = completed + n.sum() + w.sum()``. Amounts are clipped to the stock
+they leave, so accumulations never go negative.
+
+Metrics
+-------
+Trip times are obtained from cumulative curves under a first-in-first-out
+assumption (network-wide): with ``G(t)`` the vehicles generated, ``A(t)`` the
+vehicles that entered the network and ``D(t)`` those that completed their
+trip, and ``D_f = D(end)``, the ``D_f`` completed vehicles spent
+``int (min(A, D_f) - D) dt`` in the network and
+``int (min(G, D_f) - min(A, D_f)) dt`` in origin queues. ``travel_time_min``
+and ``depart_delay_min`` are these totals divided by ``D_f`` (SUMO's tripinfo
+``duration`` and ``departDelay``). Time loss is SUMO's definition in aggregate
+form, ``int (n_i - P_i / v_free,i) dt`` (time spent below the free-flow
+speed); waiting time is the stopped part of it after the two-fluid model of
+Herman & Prigogine (1979): the stopped fraction of the vehicles in a region is
+``1 - (v / v_free) ** (1 / (1 + two_fluid_n))``. Both are network totals that
+are attributed to completed vehicles in proportion to their share of the
+vehicle-hours (exact once the network has emptied, e.g. after
+:meth:`MFDRegionPlant.finish`). Emissions are a crude average-speed proxy in
+the COPERT form ``e(v) = e_km + e_h / v`` (g/km), i.e.
+``E = e_km * vehicle-km + e_h * vehicle-hours`` in the network; the default
+factors are a petrol-car guess tuned so that the pollutant ratios match the
+paper's tables (CO2 about 0.11 kg/km at speed plus 1.9 kg per hour).
+Compare gains between controllers, not absolute values.
+
+Example
+-------
+>>> plant = MFDRegionPlant.lattice("congested")
+>>> y = plant.reset(seed=0)
+>>> for _ in range(120):
+...     y = plant.step(plant.u_nominal)
+>>> m = plant.finish(cap=7200)
+"""
+from __future__ import annotations
+
+import abc
+import dataclasses
+import logging
+import math
+from collections import deque
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .base import Plant, as_vector
+
+__all__ = [
+    "MFD",
+    "CubicMFD",
+    "CallableMFD",
+    "Region",
+    "Light",
+    "EmissionFactors",
+    "MFDSettings",
+    "MFDRegionPlant",
+    "triangular_profile",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Pollutants reported by the metrics, in order (same names as SUMO's tripinfo).
+POLLUTANTS = ("co", "co2", "hc", "pmx", "nox")
+
+
+# ---------------------------------------------------------------------------
+# Macroscopic fundamental diagrams
+# ---------------------------------------------------------------------------
+class MFD(abc.ABC):
+    """A production function ``P(n)`` of a region (veh km/h of accumulation ``n`` veh).
+
+    Subclasses implement :meth:`production` and set :attr:`n_jam`; the
+    critical accumulation, maximum production and free-flow speed are derived
+    numerically unless the subclass knows them in closed form.
+    """
+
+    #: Jam accumulation (veh): the largest accumulation the region holds.
+    n_jam: float
+
+    @abc.abstractmethod
+    def production(self, n):
+        """Production (veh km/h) at accumulation ``n`` (veh); vectorised.
+
+        Parameters
+        ----------
+        n : array_like
+            Accumulations in ``[0, n_jam]``.
+
+        Returns
+        -------
+        numpy.ndarray or float
+            Production, non-negative, same shape as ``n``.
+        """
+
+    def __call__(self, n):
+        """Alias of :meth:`production`."""
+        return self.production(n)
+
+    def _grid(self, num: int = 4001) -> tuple:
+        n = np.linspace(0.0, self.n_jam, num)
+        return n, np.asarray(self.production(n), dtype=float)
+
+    @property
+    def n_critical(self) -> float:
+        """Critical accumulation (veh): where the production is largest."""
+        n, p = self._grid()
+        return float(n[int(np.argmax(p))])
+
+    @property
+    def p_max(self) -> float:
+        """Maximum production (veh km/h), at :attr:`n_critical`."""
+        return float(self.production(self.n_critical))
+
+    @property
+    def v_free(self) -> float:
+        """Free-flow (space-mean) speed ``P'(0)`` (km/h)."""
+        eps = 1e-6 * self.n_jam
+        return float(self.production(eps)) / eps
+
+    def speed(self, n):
+        """Space-mean speed ``P(n) / n`` (km/h); ``v_free`` at ``n = 0``.
+
+        Parameters
+        ----------
+        n : array_like
+            Accumulations (veh).
+
+        Returns
+        -------
+        numpy.ndarray
+            Speeds (km/h).
+        """
+        n = np.asarray(n, dtype=float)
+        p = np.asarray(self.production(n), dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.where(n > 0, p / np.where(n > 0, n, 1.0), self.v_free)
+        return v
+
+    def _raw(self, n):
+        """Production before clipping at zero (for validation)."""
+        return self.production(n)
+
+    def _validate(self) -> None:
+        if not (np.isfinite(self.n_jam) and self.n_jam > 0):
+            raise ValueError(f"n_jam must be finite and > 0, got {self.n_jam}")
+        n = np.linspace(0.0, self.n_jam, 401)
+        p = np.asarray(self._raw(n), dtype=float)
+        if not np.all(np.isfinite(p)):
+            raise ValueError("the production function is not finite on [0, n_jam]")
+        if np.any(p < -1e-9 * max(1.0, float(np.max(np.abs(p))))):
+            raise ValueError("the production function is negative somewhere on [0, n_jam]")
+        if not float(np.max(p)) > 0:
+            raise ValueError("the production function is not positive anywhere on [0, n_jam]")
+
+
+class CubicMFD(MFD):
+    """Cubic production ``P(n) = a n^3 + b n^2 + c n`` on ``[0, n_jam]``.
+
+    The form of the Yokohama MFD (Geroliminis & Daganzo 2008) used by
+    Geroliminis, Haddad & Ramezani (2013). ``n_jam`` may be a true root of the
+    polynomial (production vanishes at gridlock) or, as in the Yokohama fit, a
+    domain limit where some production remains.
+
+    Parameters
+    ----------
+    a, b, c : float
+        Coefficients (veh km/h per veh^3, veh^2, veh); ``c`` is the free-flow
+        speed in km/h and must be positive.
+    n_jam : float, optional
+        Jam accumulation (veh). Default: the smallest positive root of the
+        polynomial (an error if it has none).
+
+    Raises
+    ------
+    ValueError
+        If a coefficient is not finite, ``c <= 0``, there is no jam
+        accumulation, or the production is negative on ``[0, n_jam]``.
+    """
+
+    def __init__(self, a: float, b: float, c: float, n_jam: float | None = None):
+        coeffs = np.array([a, b, c], dtype=float)
+        if not np.all(np.isfinite(coeffs)):
+            raise ValueError(f"cubic MFD coefficients must be finite, got {(a, b, c)}")
+        if not c > 0:
+            raise ValueError(f"the linear coefficient c (free-flow speed) must be > 0, got {c}")
+        self.a, self.b, self.c = (float(x) for x in coeffs)
+        if n_jam is None:
+            roots = np.roots([self.a, self.b, self.c]) if (self.a or self.b) else np.array([])
+            real = roots[np.abs(roots.imag) < 1e-9 * np.maximum(1.0, np.abs(roots))].real
+            real = real[real > 0]
+            if real.size == 0:
+                raise ValueError("the cubic has no positive root: give n_jam explicitly")
+            n_jam = float(real.min())
+        self.n_jam = float(n_jam)
+        self._validate()
+        self._n_cr = self._critical()
+
+    @classmethod
+    def from_shape(cls, v_free: float, n_critical: float, n_jam: float) -> "CubicMFD":
+        """Cubic through the origin with slope ``v_free``, its peak at ``n_critical``
+        and a root at ``n_jam``.
+
+        Parameters
+        ----------
+        v_free : float
+            Free-flow speed (km/h), ``P'(0)``.
+        n_critical : float
+            Critical accumulation (veh), where ``P' = 0``.
+        n_jam : float
+            Jam accumulation (veh), ``P(n_jam) = 0``.
+
+        Returns
+        -------
+        CubicMFD
+
+        Raises
+        ------
+        ValueError
+            Unless ``v_free > 0`` and ``n_jam / 3 <= n_critical < 2 n_jam / 3``
+            (outside that range a cubic of this form turns negative before
+            ``n_jam`` or has no root there).
+        """
+        v_free, n_critical, n_jam = float(v_free), float(n_critical), float(n_jam)
+        if not (np.isfinite([v_free, n_critical, n_jam]).all() and v_free > 0 and n_jam > 0):
+            raise ValueError(f"need finite v_free > 0 and n_jam > 0, got {v_free}, {n_jam}")
+        x = n_critical / n_jam
+        if not (1.0 / 3.0 - 1e-12 <= x < 2.0 / 3.0):
+            raise ValueError(
+                f"n_critical / n_jam = {x:.3f} must lie in [1/3, 2/3) for a non-negative cubic")
+        a = v_free * (2 * x - 1) / (n_jam ** 2 * x * (3 * x - 2))
+        b = -(v_free + a * n_jam ** 2) / n_jam
+        return cls(a, b, v_free, n_jam=n_jam)
+
+    @classmethod
+    def yokohama(cls, scale: float = 1.0) -> "CubicMFD":
+        """The Yokohama-type MFD of Geroliminis, Haddad & Ramezani (2013), region 1.
+
+        ``P(n) = 1.4877e-7 n^3 - 2.9815e-3 n^2 + 15.0912 n`` with ``n_jam = 10000``
+        veh, read as veh m/s (``c`` is a free-flow speed of 15.1 m/s) and
+        converted here to veh km/h (times 3.6). ``scale`` stretches the region
+        (``n -> n / scale``, ``P -> scale * P``), e.g. for a smaller network.
+
+        Parameters
+        ----------
+        scale : float
+            Size factor (> 0) of the region relative to the original.
+
+        Returns
+        -------
+        CubicMFD
+        """
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be > 0, got {scale}")
+        a, b, c = 1.4877e-7 * 3.6, -2.9815e-3 * 3.6, 15.0912 * 3.6
+        return cls(a / scale ** 2, b / scale, c, n_jam=10000.0 * scale)
+
+    def production(self, n):
+        """Production (veh km/h), clipped to ``[0, n_jam]`` in ``n`` and to ``>= 0``.
+
+        Parameters
+        ----------
+        n : array_like
+            Accumulations (veh).
+
+        Returns
+        -------
+        numpy.ndarray or float
+        """
+        n = np.clip(n, 0.0, self.n_jam)
+        return np.maximum(((self.a * n + self.b) * n + self.c) * n, 0.0)
+
+    def _raw(self, n):
+        n = np.asarray(n, dtype=float)
+        return ((self.a * n + self.b) * n + self.c) * n
+
+    def _critical(self) -> float:
+        # roots of P'(n) = 3 a n^2 + 2 b n + c inside (0, n_jam); else the end point
+        cands = [self.n_jam]
+        if self.a != 0:
+            disc = self.b ** 2 - 3 * self.a * self.c
+            if disc >= 0:
+                s = math.sqrt(disc)
+                cands += [(-self.b - s) / (3 * self.a), (-self.b + s) / (3 * self.a)]
+        elif self.b != 0:
+            cands.append(-self.c / (2 * self.b))
+        cands = [x for x in cands if 0 < x <= self.n_jam]
+        return float(max(cands, key=lambda x: float(self.production(x))))
+
+    @property
+    def n_critical(self) -> float:
+        """Critical accumulation (veh), in closed form."""
+        return self._n_cr
+
+    @property
+    def v_free(self) -> float:
+        """Free-flow speed ``c`` (km/h)."""
+        return self.c
+
+    def __repr__(self) -> str:
+        return f"CubicMFD(a={self.a:.6g}, b={self.b:.6g}, c={self.c:.6g}, n_jam={self.n_jam:.6g})"
+
+
+class CallableMFD(MFD):
+    """MFD from a per-lane density -> flow function (e.g. one fitted to SUMO data).
+
+    ``P(n) = lane_km * flow(n / lane_km)``.
+
+    Parameters
+    ----------
+    flow : callable
+        ``flow(rho) -> q``: mean flow (veh/h per lane) at mean density ``rho``
+        (veh/km per lane); must accept numpy arrays.
+    lane_km : float
+        Lane-kilometres of the region.
+    rho_jam : float
+        Jam density (veh/km per lane); ``n_jam = lane_km * rho_jam``.
+    rho_critical : float, optional
+        Critical density; found on a grid if not given.
+
+    Raises
+    ------
+    ValueError
+        On non-positive sizes or a flow that is not finite/non-negative on
+        ``[0, rho_jam]``.
+    """
+
+    def __init__(self, flow: Callable, lane_km: float, rho_jam: float,
+                 rho_critical: float | None = None):
+        if not callable(flow):
+            raise ValueError("flow must be callable")
+        if not (np.isfinite(lane_km) and lane_km > 0):
+            raise ValueError(f"lane_km must be > 0, got {lane_km}")
+        self.flow = flow
+        self.lane_km = float(lane_km)
+        self.n_jam = float(lane_km) * float(rho_jam)
+        self._validate()
+        if rho_critical is not None:
+            if not 0 < rho_critical <= rho_jam:
+                raise ValueError(f"rho_critical must lie in (0, rho_jam], got {rho_critical}")
+            self._n_cr = float(rho_critical) * self.lane_km
+        else:
+            self._n_cr = MFD.n_critical.fget(self)
+
+    @property
+    def n_critical(self) -> float:
+        """Critical accumulation (veh)."""
+        return self._n_cr
+
+    def production(self, n):
+        """Production (veh km/h) at accumulation ``n`` (clipped to ``[0, n_jam]``).
+
+        Parameters
+        ----------
+        n : array_like
+            Accumulations (veh).
+
+        Returns
+        -------
+        numpy.ndarray or float
+        """
+        n = np.clip(n, 0.0, self.n_jam)
+        return np.maximum(self._raw(n), 0.0)
+
+    def _raw(self, n):
+        return self.lane_km * np.asarray(self.flow(np.asarray(n, dtype=float) / self.lane_km),
+                                         dtype=float)
+
+
+# ---------------------------------------------------------------------------
+# Network description
+# ---------------------------------------------------------------------------
+@dataclasses.dataclass
+class Region:
+    """One MFD region.
+
+    Attributes
+    ----------
+    name : str
+        Region name (used in the signal names).
+    lane_km : float
+        Lane-kilometres; the output density is ``n_i / lane_km``.
+    mfd : MFD
+        Production function of the region under its fixed-time plan.
+    trip_length_km : float
+        Average distance (km) a vehicle drives in this region (``L_i``).
+    receiving_capacity : float, optional
+        Largest inflow (veh/h) the region accepts below its critical
+        accumulation (transfers plus origin entries); falls linearly to 0 at
+        ``n_jam``. Default: ``settings.receiving_factor * p_max / L_i``.
+    """
+
+    name: str
+    lane_km: float
+    mfd: MFD
+    trip_length_km: float
+    receiving_capacity: float | None = None
+
+
+@dataclasses.dataclass
+class Light:
+    """A controlled traffic light.
+
+    Attributes
+    ----------
+    name : str
+        Light id (the input name).
+    region : str
+        Region the light belongs to; if ``to_region`` is None the light is
+        internal and scales the region's production.
+    to_region : str, optional
+        If given, the light sits on the boundary ``region -> to_region`` and
+        scales the transfer flow across it.
+    """
+
+    name: str
+    region: str
+    to_region: str | None = None
+
+
+@dataclasses.dataclass
+class EmissionFactors:
+    """Average-speed emission factors ``e(v) = per_km + per_hour / v`` (g/km).
+
+    Each field is ``(per_km, per_hour)`` in g/veh-km and g/veh-h. The defaults
+    are a crude petrol-car proxy whose pollutant ratios follow the paper's
+    Tables I-II; they are not COPERT/HBEFA values.
+
+    Attributes
+    ----------
+    co, co2, hc, pmx, nox : tuple of float
+        ``(g per vehicle-km, g per vehicle-hour)`` of each pollutant.
+    """
+
+    co: tuple = (4.0, 120.0)
+    co2: tuple = (110.0, 1900.0)
+    hc: tuple = (0.02, 0.65)
+    pmx: tuple = (0.003, 0.05)
+    nox: tuple = (0.05, 0.85)
+
+    def matrix(self) -> np.ndarray:
+        """Factors as a ``(5, 2)`` array in the order of ``POLLUTANTS``."""
+        m = np.array([getattr(self, k) for k in POLLUTANTS], dtype=float)
+        if m.shape != (len(POLLUTANTS), 2) or not np.all(np.isfinite(m)) or np.any(m < 0):
+            raise ValueError("emission factors must be finite non-negative pairs")
+        return m
+
+
+@dataclasses.dataclass
+class MFDSettings:
+    """Settings of :class:`MFDRegionPlant`.
+
+    Attributes
+    ----------
+    dt : float
+        Sampling time (s).
+    cycle : float
+        Traffic-light cycle (s); ``hold = max(1, round(cycle / dt))``.
+    max_substep : float
+        Longest internal integration step (s); each sample is split into
+        ``ceil(dt / max_substep)`` equal sub-steps.
+    u_min, u_max, u_nominal : float or sequence of float
+        Bounds and fixed-time value of the green ratios (scalar = all lights).
+    internal_sensitivity : float
+        Internal lights scale a region's production by
+        ``max(0, 1 - internal_sensitivity * ((mean_lambda - mean_nominal) / 0.5)^2)``:
+        1 at the fixed-time plan, lower when the plan is unbalanced.
+    receiving_factor : float
+        Default receiving capacity of a region as a multiple of its largest
+        trip-exit flow ``p_max / L`` (must exceed 1 for the region to be able
+        to congest).
+    two_fluid_n : float
+        Exponent of the two-fluid model used to split time loss into waiting
+        (stopped) time.
+    demand_noise : float
+        Relative standard deviation of a per-sample multiplicative demand
+        fluctuation (``rate * max(0, 1 + demand_noise * N(0, 1))``); 0 = none.
+    measurement_noise : float
+        Relative standard deviation of multiplicative output noise; 0 = none.
+    measurement_noise_abs : float
+        Standard deviation (veh/km) of additive output noise; 0 = none.
+        Noisy outputs are clipped at 0.
+    forecast_bias : float or array_like
+        Multiplicative bias of :meth:`MFDRegionPlant.forecast` (scalar or
+        ``(p, p)``); 1 = the nominal demand exactly.
+    empty_tol : float
+        The network counts as empty (for :meth:`MFDRegionPlant.finish`) when
+        fewer than this many vehicles remain in it and in the origin queues.
+    emissions : EmissionFactors
+        Emission factors.
+    """
+
+    dt: float = 30.0
+    cycle: float = 90.0
+    max_substep: float = 6.0
+    u_min: float | Sequence[float] = 0.1
+    u_max: float | Sequence[float] = 0.9
+    u_nominal: float | Sequence[float] = 0.5
+    internal_sensitivity: float = 0.3
+    receiving_factor: float = 1.6
+    two_fluid_n: float = 1.0
+    demand_noise: float = 0.0
+    measurement_noise: float = 0.0
+    measurement_noise_abs: float = 0.0
+    forecast_bias: float | np.ndarray = 1.0
+    empty_tol: float = 0.5
+    emissions: EmissionFactors = dataclasses.field(default_factory=EmissionFactors)
+
+
+def triangular_profile(peak: float, peak_time: float = 1800.0, base: float = 800.0):
+    """Scalar triangular profile ``t -> rate`` (veh/h), zero outside the base.
+
+    Parameters
+    ----------
+    peak : float
+        Rate at ``peak_time`` (veh/h).
+    peak_time : float
+        Time of the peak (s).
+    base : float
+        Width of the base (s).
+
+    Returns
+    -------
+    callable
+        ``f(t) -> float``.
+    """
+    half = 0.5 * float(base)
+
+    def f(t):
+        return float(peak) * max(0.0, 1.0 - abs(float(t) - peak_time) / half)
+
+    return f
+
+
+class _ODProfile:
+    """``rate(t)`` of a single origin-destination pair with a scalar profile."""
+
+    def __init__(self, p: int, origin: int, destination: int, profile: Callable):
+        self.p, self.o, self.d, self.profile = p, origin, destination, profile
+
+    def rate(self, t: float) -> np.ndarray:
+        r = np.zeros((self.p, self.p))
+        r[self.o, self.d] = self.profile(t)
+        return r
+
+
+# ---------------------------------------------------------------------------
+# The plant
+# ---------------------------------------------------------------------------
+class MFDRegionPlant(Plant):
+    """p-region accumulation plant with MFD dynamics, perimeter lights and origin queues.
+
+    See the module docstring for the equations and metric definitions.
+
+    Parameters
+    ----------
+    regions : sequence of Region
+        The ``p`` regions, in output order.
+    lights : sequence of Light
+        The controlled lights, in input order.
+    demand : object with ``rate(t)`` or callable
+        Demand ``d_ij(t)`` (veh/h) as a ``(p, p)`` array (origin row,
+        destination column), given as an object with ``rate(t)`` (e.g.
+        ``models.demand.TriangularDemand``) or a callable ``t -> (p, p)``.
+    neighbours : sequence of (str, str), optional
+        Pairs of adjacent regions (undirected). Default: every pair of regions
+        linked by a boundary light, or all pairs if there are none. Trips to
+        non-adjacent regions travel along a shortest path of adjacent regions.
+    settings : MFDSettings, optional
+        Settings; default :class:`MFDSettings()`.
+    seed : int, optional
+        Default seed of :meth:`reset` (demand and measurement noise).
+    name : str
+        Label used in logs.
+
+    Raises
+    ------
+    ValueError
+        On bad sizes, duplicate or unknown names, bad bounds, a disconnected
+        region graph or a demand of the wrong shape.
+    """
+
+    def __init__(self, regions: Sequence[Region], lights: Sequence[Light], demand,
+                 neighbours: Sequence[tuple] | None = None,
+                 settings: MFDSettings | None = None, seed: int | None = None,
+                 name: str = "mfd"):
+        s = settings if settings is not None else MFDSettings()
+        self.settings = s
+        self.name = name
+        self.default_seed = seed
+        regions = list(regions)
+        lights = list(lights)
+        if not regions:
+            raise ValueError("need at least one region")
+        self.regions = tuple(regions)
+        self.lights = tuple(lights)
+        p = len(regions)
+        self.p = p
+        names = [r.name for r in regions]
+        if len(set(names)) != p:
+            raise ValueError(f"duplicate region names {names}")
+        idx = {nm: i for i, nm in enumerate(names)}
+        self.region_names = tuple(names)
+        for r in regions:
+            if not isinstance(r.mfd, MFD):
+                raise ValueError(f"region {r.name}: mfd must be an MFD instance")
+            if not (np.isfinite(r.lane_km) and r.lane_km > 0):
+                raise ValueError(f"region {r.name}: lane_km must be > 0")
+            if not (np.isfinite(r.trip_length_km) and r.trip_length_km > 0):
+                raise ValueError(f"region {r.name}: trip_length_km must be > 0")
+            if r.receiving_capacity is not None and not (
+                    np.isfinite(r.receiving_capacity) and r.receiving_capacity > 0):
+                raise ValueError(f"region {r.name}: receiving_capacity must be > 0")
+        for k in ("dt", "cycle", "max_substep"):
+            v = getattr(s, k)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"settings.{k} must be > 0, got {v}")
+        for k in ("internal_sensitivity", "two_fluid_n", "demand_noise", "measurement_noise",
+                  "measurement_noise_abs", "empty_tol"):
+            v = getattr(s, k)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"settings.{k} must be >= 0, got {v}")
+        if not (np.isfinite(s.receiving_factor) and s.receiving_factor > 0):
+            raise ValueError("settings.receiving_factor must be > 0")
+        self._ef = s.emissions.matrix()
+
+        # --- signals ---------------------------------------------------
+        self.dt = float(s.dt)
+        self.hold = max(1, int(round(s.cycle / s.dt)))
+        lnames = [lt.name for lt in lights]
+        if len(set(lnames)) != len(lnames):
+            raise ValueError("duplicate light names")
+        self.input_names = tuple(lnames)
+        self.input_units = ("-",) * len(lnames)
+        self.exogenous_names = tuple(f"d_{a}_{b}" for a in names for b in names)
+        self.exogenous_units = ("veh/h",) * (p * p)
+        self.output_names = tuple(f"rho_{a}" for a in names)
+        self.output_units = ("veh/km",) * p
+        m = len(lnames)
+        self.u_min = as_vector(s.u_min, m, "u_min")
+        self.u_max = as_vector(s.u_max, m, "u_max")
+        self.u_nominal = as_vector(s.u_nominal, m, "u_nominal")
+        if m and (np.any(self.u_min < 0) or np.any(self.u_max > 1) or np.any(self.u_min > self.u_max)):
+            raise ValueError("need 0 <= u_min <= u_max <= 1")
+        if m and (np.any(self.u_nominal < self.u_min) or np.any(self.u_nominal > self.u_max)
+                  or np.any(self.u_nominal <= 0)):
+            raise ValueError("u_nominal must be > 0 and within [u_min, u_max]")
+
+        # --- topology ----------------------------------------------------
+        adj = np.zeros((p, p), dtype=bool)
+        for lt in lights:
+            if lt.region not in idx or (lt.to_region is not None and lt.to_region not in idx):
+                raise ValueError(f"light {lt.name}: unknown region")
+            if lt.to_region is not None:
+                a, b = idx[lt.region], idx[lt.to_region]
+                if a == b:
+                    raise ValueError(f"light {lt.name}: boundary from a region to itself")
+                adj[a, b] = adj[b, a] = True
+        if neighbours is not None:
+            adj[:] = False
+            for a, b in neighbours:
+                if a not in idx or b not in idx or a == b:
+                    raise ValueError(f"bad neighbour pair {(a, b)}")
+                adj[idx[a], idx[b]] = adj[idx[b], idx[a]] = True
+            for lt in lights:
+                if lt.to_region is not None and not adj[idx[lt.region], idx[lt.to_region]]:
+                    raise ValueError(f"light {lt.name} on a boundary of non-neighbours")
+        elif not adj.any():
+            adj[:] = True
+        np.fill_diagonal(adj, False)
+        self.adjacency = adj
+        self._next_hop = self._shortest_next_hop(adj)
+
+        # flat stock index s = i * p + j ; the target region of stock s
+        i_of = np.repeat(np.arange(p), p)
+        j_of = np.tile(np.arange(p), p)
+        target = self._next_hop.reshape(-1)
+        self._i_of, self._j_of = i_of, j_of
+        self._is_transfer = i_of != j_of
+        self._target_stock = target * p + j_of  # where a transfer of stock s lands
+        # A: (p, p*p), region k receives transfers of stocks with target k (i != j)
+        A = np.zeros((p, p * p))
+        A[target[self._is_transfer], np.nonzero(self._is_transfer)[0]] = 1.0
+        self._A = A
+        # T: (p*p, p*p) moves transfer amounts from stock s to its target stock
+        T = np.zeros((p * p, p * p))
+        tr = np.nonzero(self._is_transfer)[0]
+        T[self._target_stock[tr], tr] = 1.0
+        self._T = T
+        self._R = np.kron(np.eye(p), np.ones((1, p)))  # (p, p*p): sum over destinations
+        self._RT = np.ascontiguousarray(self._R.T)     # region value -> its stocks
+        self._trm = self._is_transfer.astype(float)
+        self._dgm = 1.0 - self._trm
+        self._nh_flat = self._next_hop.reshape(-1).copy()
+        # light -> boundary / internal incidence (averaging matrices)
+        self._bnd_pairs = sorted({(idx[lt.region], idx[lt.to_region]) for lt in lights
+                                  if lt.to_region is not None})
+        Bm = np.zeros((len(self._bnd_pairs), m))
+        for l, lt in enumerate(lights):
+            if lt.to_region is not None:
+                Bm[self._bnd_pairs.index((idx[lt.region], idx[lt.to_region])), l] = 1.0
+        Bm /= np.maximum(Bm.sum(1, keepdims=True), 1.0)
+        self._Bm = Bm
+        Im = np.zeros((p, m))
+        for l, lt in enumerate(lights):
+            if lt.to_region is None:
+                Im[idx[lt.region], l] = 1.0
+        self._has_internal = Im.sum(1) > 0
+        Im /= np.maximum(Im.sum(1, keepdims=True), 1.0)
+        self._Im = Im
+        # stock s uses the boundary factor of pair (i, next_hop)
+        self._stock_bnd = np.full(p * p, -1)
+        for b, (a, c) in enumerate(self._bnd_pairs):
+            self._stock_bnd[(i_of == a) & (target == c) & self._is_transfer] = b
+
+        # --- region parameters -------------------------------------------
+        self.lane_km = np.array([r.lane_km for r in regions], dtype=float)
+        self.trip_length = np.array([r.trip_length_km for r in regions], dtype=float)
+        self.n_jam = np.array([r.mfd.n_jam for r in regions], dtype=float)
+        self.n_critical = np.array([r.mfd.n_critical for r in regions], dtype=float)
+        self.p_max = np.array([r.mfd.p_max for r in regions], dtype=float)
+        self.v_free = np.array([r.mfd.v_free for r in regions], dtype=float)
+        if np.any(self.n_critical >= self.n_jam):
+            raise ValueError("every MFD needs n_critical < n_jam")
+        self.receiving_capacity = np.array([
+            r.receiving_capacity if r.receiving_capacity is not None
+            else s.receiving_factor * r.mfd.p_max / r.trip_length_km for r in regions])
+        self._inv_span = 1.0 / (self.n_jam - self.n_critical)
+        self._tf_exp = 1.0 / (1.0 + s.two_fluid_n)
+        self.rho_critical = self.n_critical / self.lane_km
+        self.rho_jam = self.n_jam / self.lane_km
+        cubic = all(isinstance(r.mfd, CubicMFD) for r in regions)
+        self._cubic = np.array([[r.mfd.a, r.mfd.b, r.mfd.c] for r in regions]).T if cubic else None
+        # free-flow trip time (h) of an OD pair along its path of regions
+        tff = np.zeros((p, p))
+        for i in range(p):
+            for j in range(p):
+                k, t = i, self.trip_length[i] / self.v_free[i]
+                while k != j:
+                    k = self._next_hop[k, j]
+                    t += self.trip_length[k] / self.v_free[k]
+                tff[i, j] = t
+        self._tff = tff
+
+        # --- demand ----------------------------------------------------------
+        if hasattr(demand, "rate"):
+            self._rate = demand.rate
+        elif callable(demand):
+            self._rate = demand
+        else:
+            raise ValueError("demand must have a rate(t) method or be callable")
+        self.demand = demand
+        r0 = np.asarray(self._rate(0.0), dtype=float)
+        if r0.shape != (p, p):
+            raise ValueError(f"demand rate must have shape ({p}, {p}), got {r0.shape}")
+        self._set_bias(s.forecast_bias)
+
+        self._nsub = max(1, int(math.ceil(self.dt / s.max_substep - 1e-9)))
+        self._h = self.dt / self._nsub
+        self._started = False
+        self.reset(seed)
+
+    # ------------------------------------------------------------------
+    @staticmethod
+    def _shortest_next_hop(adj: np.ndarray) -> np.ndarray:
+        p = adj.shape[0]
+        nh = np.tile(np.arange(p), (p, 1))  # nh[i, i] = i
+        for j in range(p):  # BFS from destination j over the undirected graph
+            dist = np.full(p, -1)
+            dist[j] = 0
+            q = deque([j])
+            while q:
+                k = q.popleft()
+                for m in np.nonzero(adj[k])[0]:
+                    if dist[m] < 0:
+                        dist[m] = dist[k] + 1
+                        nh[m, j] = k
+                        q.append(m)
+            if np.any(dist < 0):
+                raise ValueError("the region graph is not connected")
+        return nh
+
+    def _set_bias(self, bias) -> None:
+        b = np.asarray(bias, dtype=float)
+        if b.ndim == 0:
+            b = np.full((self.p, self.p), float(b))
+        if b.shape != (self.p, self.p) or not np.all(np.isfinite(b)) or np.any(b < 0):
+            raise ValueError(f"forecast_bias must be a scalar or ({self.p}, {self.p}) array >= 0")
+        self._bias = b.reshape(-1)
+
+    @property
+    def forecast_bias(self) -> np.ndarray:
+        """Multiplicative forecast bias, ``(p*p,)`` (settable with a scalar or ``(p, p)``)."""
+        return self._bias.copy()
+
+    @forecast_bias.setter
+    def forecast_bias(self, value) -> None:
+        self._set_bias(value)
+
+    # ------------------------------------------------------------------
+    # presets
+    @classmethod
+    def lattice(cls, scenario: str = "uncongested", seed: int | None = None,
+                **overrides) -> "MFDRegionPlant":
+        """Two-region stand-in for the paper's lattice (``/work/shared/lattice.md``).
+
+        Regions (in the order of ``models.networks``): ``"inner"`` (48 core
+        edges of 100 m, 4.8 lane-km) and ``"outer"`` (160 edges, 16 lane-km).
+        Lights ``n3_3, n4_3, n3_4, n4_4`` are internal to the inner region; the
+        eight core-boundary lights ``n2_3 ... n4_5`` sit on the outer -> inner
+        boundary. All trips go outer -> inner, triangular in time (peak at
+        1800 s, base 800 s). Per-lane MFDs are cubics (:meth:`CubicMFD.from_shape`)
+        with jam density 133.3 veh/km (7.5 m per car), critical density 0.4 of
+        it (53.3 veh/km) and an effective free-flow speed of 18 km/h (signals
+        and junctions included), about 430 veh/h per lane at capacity; trip
+        lengths 0.6 km (outer) and 0.3 km (inner), so the free-flow trip takes
+        3.0 min; receiving capacity 1.6 times the largest trip-exit flow.
+        Sampling 30 s, 90 s cycle (``hold = 3``), green ratios in [0.1, 0.9],
+        fixed-time plan 0.5.
+
+        The demand peaks are network-wide rates chosen for this model (not
+        the paper's per-origin figures; it is a stand-in, not a calibration).
+        Measured with the fixed-time plan, after :meth:`finish` (cap 7200 s):
+
+        * ``"uncongested"`` (peak 6000 veh/h, 667 vehicles): inner density
+          at most 18.9 veh/km (critical 53.3), travel time 3.39 min, waiting
+          0.20 min, time loss 0.39 min, CO2 0.21 kg per vehicle, empty at
+          3600 s.
+        * ``"congested"`` (peak 22000 veh/h, 2444 vehicles): the inner region
+          nearly gridlocks (128.1 of 133.3 veh/km) and recovers only once the
+          backlog has gone, at 5100 s; travel time 18.1 min, waiting 10.1 min,
+          time loss 13.1 min, CO2 0.74 kg per vehicle. A proportional
+          perimeter controller on the boundary lights (inner density held near
+          0.9 critical) gives 7.1 min and 0.34 kg.
+
+        The congested preset sits close to the edge of the gridlock basin
+        (the model is bistable): with ``demand_noise=0.15`` 3 of 8 seeds
+        gridlock for good (about 650-730 vehicles unfinished at 7200 s).
+
+        Parameters
+        ----------
+        scenario : {"uncongested", "congested"}
+            Sets the default peak demand (network-wide, veh/h): 6000 and 22000.
+        seed : int, optional
+            Default seed of :meth:`reset`.
+        **overrides
+            Any :class:`MFDSettings` field, or preset parameters:
+            ``peak`` (veh/h), ``peak_time`` (s), ``base`` (s), ``demand``
+            (replaces the triangular demand), ``v_free`` (km/h),
+            ``rho_jam``, ``rho_critical`` (veh/km per lane),
+            ``trip_length_inner``, ``trip_length_outer`` (km),
+            ``receiving_inner``, ``receiving_outer`` (veh/h).
+
+        Returns
+        -------
+        MFDRegionPlant
+
+        Raises
+        ------
+        ValueError
+            On an unknown scenario; ``TypeError`` on an unknown override.
+        """
+        peaks = {"uncongested": 6000.0, "congested": 22000.0}
+        if scenario not in peaks:
+            raise ValueError(f"scenario must be one of {sorted(peaks)}, got {scenario!r}")
+        preset = dict(peak=peaks[scenario], peak_time=1800.0, base=800.0, demand=None,
+                      v_free=18.0, rho_jam=1000.0 / 7.5, rho_critical=0.4 * 1000.0 / 7.5,
+                      trip_length_inner=0.3, trip_length_outer=0.6,
+                      receiving_inner=None, receiving_outer=None)
+        fields = {f.name for f in dataclasses.fields(MFDSettings)}
+        settings_kw = {}
+        for k, v in overrides.items():
+            if k in preset:
+                preset[k] = v
+            elif k in fields:
+                settings_kw[k] = v
+            else:
+                raise TypeError(f"unknown override {k!r}")
+        lane_in, lane_out = 4.8, 16.0
+
+        def mfd(lane_km):
+            return CubicMFD.from_shape(preset["v_free"], preset["rho_critical"] * lane_km,
+                                       preset["rho_jam"] * lane_km)
+
+        regions = [
+            Region("inner", lane_in, mfd(lane_in), preset["trip_length_inner"],
+                   preset["receiving_inner"]),
+            Region("outer", lane_out, mfd(lane_out), preset["trip_length_outer"],
+                   preset["receiving_outer"]),
+        ]
+        internal = ("n3_3", "n4_3", "n3_4", "n4_4")
+        boundary = ("n2_3", "n2_4", "n5_3", "n5_4", "n3_2", "n4_2", "n3_5", "n4_5")
+        lights = [Light(nm, "inner") for nm in internal] + \
+                 [Light(nm, "outer", "inner") for nm in boundary]
+        demand = preset["demand"]
+        if demand is None:
+            demand = _ODProfile(2, 1, 0, triangular_profile(preset["peak"], preset["peak_time"],
+                                                            preset["base"]))
+        return cls(regions, lights, demand, settings=MFDSettings(**settings_kw), seed=seed,
+                   name=f"mfd-lattice-{scenario}")
+
+    # ------------------------------------------------------------------
+    # life cycle
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Empty the network, rewind the clock and reseed the noise.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Seed of the demand fluctuation and measurement noise; default the
+            ``seed`` given to the constructor.
+
+        Returns
+        -------
+        numpy.ndarray
+            Initial output (region densities, veh/km), shape ``(p,)``.
+        """
+        p = self.p
+        seed = self.default_seed if seed is None else seed
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
+        self._meas_rng = np.random.default_rng(None if seed is None else [seed, 1])
+        self._demand_eps = np.empty(0)
+        self.t = 0.0
+        self.k = 0
+        self.n = np.zeros((p, p))
+        self.w = np.zeros((p, p))
+        self._n = self.n.reshape(-1)  # flat views used by the integrator
+        self._w = self.w.reshape(-1)
+        self._G_run = self._A_run = self._D_run = 0.0
+        self.generated = np.zeros((p, p))
+        self.completed = np.zeros(p)
+        self.entered = 0.0
+        self._u_last = self.u_nominal.copy()
+        self._cache = None  # (k, per-substep rates (nsub, p*p))
+        # time series per sub-step (left values) and accumulators
+        self._cG, self._cA, self._cD = [], [], []
+        self._vht = np.zeros(p)
+        self._vkt = np.zeros(p)
+        self._loss = 0.0
+        self._stop = 0.0
+        self._hist_y, self._hist_rho, self._hist_phi, self._hist_u, self._hist_d = [], [], [], [], []
+        self._started = True
+        return self._measure(self.n.sum(1) / self.lane_km)
+
+    def _measure(self, rho: np.ndarray) -> np.ndarray:
+        s = self.settings
+        y = rho.copy()
+        if s.measurement_noise > 0 or s.measurement_noise_abs > 0:
+            e = self._meas_rng.standard_normal((2, self.p))
+            y = np.maximum(y * (1.0 + s.measurement_noise * e[0]) + s.measurement_noise_abs * e[1], 0.0)
+        return y
+
+    def _eps(self, k0: int, k1: int) -> np.ndarray:
+        """Demand fluctuation factors of samples ``k0 .. k1-1``, drawn in order."""
+        if self.settings.demand_noise <= 0:
+            return np.ones(k1 - k0)
+        if self._demand_eps.size < k1:
+            extra = max(k1 - self._demand_eps.size, 256)
+            self._demand_eps = np.concatenate([self._demand_eps, self._rng.standard_normal(extra)])
+        return np.maximum(1.0 + self.settings.demand_noise * self._demand_eps[k0:k1], 0.0)
+
+    def _sub_rates(self) -> np.ndarray:
+        """Actual demand (veh/h) at the mid-points of the sub-steps of sample ``k``, ``(nsub, p*p)``."""
+        if self._cache is not None and self._cache[0] == self.k:
+            return self._cache[1]
+        h = self._h
+        rates = np.empty((self._nsub, self.p * self.p))
+        for q in range(self._nsub):
+            rates[q] = np.asarray(self._rate(self.t + (q + 0.5) * h), dtype=float).reshape(-1)
+        if not np.all(np.isfinite(rates)) or np.any(rates < 0):
+            raise ValueError(f"demand rate at t={self.t} is negative or not finite")
+        rates *= self._eps(self.k, self.k + 1)[0]
+        self._cache = (self.k, rates)
+        return rates
+
+    def exogenous(self) -> np.ndarray:
+        """Actual mean demand over the coming sample (veh/h), row-major ``(p*p,)``."""
+        return self._sub_rates().mean(0)
+
+    def forecast(self, horizon: int) -> np.ndarray:
+        """Forecast of the demand from the coming sample on, ``(horizon, p*p)`` (veh/h).
+
+        The nominal demand (no fluctuation) averaged over each sample, times
+        the forecast bias.
+
+        Parameters
+        ----------
+        horizon : int
+            Number of samples.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        horizon = int(horizon)
+        if horizon < 0:
+            raise ValueError("horizon must be >= 0")
+        nsub, h = self._nsub, self._h
+        out = np.empty((horizon, self.p * self.p))
+        for r in range(horizon):
+            t0 = self.t + r * self.dt
+            acc = 0.0
+            for q in range(nsub):
+                acc = acc + np.asarray(self._rate(t0 + (q + 0.5) * h), dtype=float).reshape(-1)
+            out[r] = acc / nsub
+        return out * self._bias
+
+    def step(self, u: Sequence[float]) -> np.ndarray:
+        """Apply green ratios ``u`` for one sample (``dt`` seconds).
+
+        The hold (``self.hold``) is not enforced here; the controller keeps
+        the inputs constant over a cycle.
+
+        Parameters
+        ----------
+        u : array_like
+            Green ratios, shape ``(n_inputs,)``, within ``[u_min, u_max]``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Region densities (veh/km) at the end of the sample, ``(p,)``.
+
+        Raises
+        ------
+        ValueError
+            If ``u`` has the wrong shape, NaN/inf or is out of bounds.
+        """
+        u = self.check_input(u)
+        d = self.exogenous()
+        rates = self._sub_rates()
+        self._hist_u.append(u.copy())
+        self._hist_d.append(d)
+        rho_sum, phi_sum = self._advance(u, rates)
+        self._u_last = u
+        self.k += 1
+        self._cache = None
+        rho = self.n.sum(1) / self.lane_km
+        y = self._measure(rho)
+        self._hist_y.append(y)
+        self._hist_rho.append(rho_sum / self._nsub)
+        self._hist_phi.append(phi_sum / self._nsub)
+        return y
+
+    # ------------------------------------------------------------------
+    def _factors(self, u: np.ndarray) -> tuple:
+        """Boundary factor per stock ``(p*p,)`` and internal production factor ``(p,)``."""
+        p = self.p
+        ratio = u / self.u_nominal
+        stock_u = np.ones(p * p)
+        if self._bnd_pairs:
+            bf = self._Bm @ ratio
+            sel = self._stock_bnd >= 0
+            stock_u[sel] = bf[self._stock_bnd[sel]]
+        f = np.ones(p)
+        if self._has_internal.any():
+            dev = (self._Im @ u - self._Im @ self.u_nominal) / 0.5
+            f = np.where(self._has_internal,
+                         np.maximum(0.0, 1.0 - self.settings.internal_sensitivity * dev ** 2), 1.0)
+        return stock_u, f
+
+    def _production(self, ni: np.ndarray) -> np.ndarray:
+        if self._cubic is not None:
+            x = np.minimum(np.maximum(ni, 0.0), self.n_jam)
+            a, b, c = self._cubic
+            return np.maximum(((a * x + b) * x + c) * x, 0.0)
+        return np.array([r.mfd.production(v) for r, v in zip(self.regions, ni)], dtype=float)
+
+    def _advance(self, u: np.ndarray, rates: np.ndarray) -> tuple:
+        """Integrate one sample; returns sums over sub-steps of density and flow."""
+        p, nsub = self.p, self._nsub
+        hh = self._h / 3600.0  # sub-step in hours
+        stock_u, f_int = self._factors(u)
+        uh = stock_u * hh
+        R, RT, A, T = self._R, self._RT, self._A, self._T
+        trm, dgm, nh = self._trm, self._dgm, self._nh_flat
+        invL = f_int / self.trip_length
+        njam, inv_span = self.n_jam, self._inv_span
+        cap_h = self.receiving_capacity * hh
+        cub = self._cubic
+        tiny = 1e-300
+        n, w = self._n, self._w
+        ni_s = np.empty((nsub, p))
+        P_s = np.empty((nsub, p))
+        en_a = np.empty((nsub, p * p))
+        cp_a = np.empty((nsub, p * p))
+        g_all = rates * hh
+        for q in range(nsub):
+            w += g_all[q]
+            ni = R @ n
+            if cub is not None:
+                x = np.minimum(np.maximum(ni, 0.0), njam)
+                P = np.maximum(((cub[0] * x + cub[1]) * x + cub[2]) * x, 0.0)
+            else:
+                P = self._production(ni)
+            # amounts (veh) leaving each stock this sub-step, clipped to the stock
+            out = np.minimum(n * (RT @ (P * invL / np.maximum(ni, tiny))) * uh, n)
+            # receiving capacity (veh in this sub-step), limited to the free space
+            space = njam - ni
+            S = np.minimum(cap_h * np.minimum(np.maximum(space * inv_span, 0.0), 1.0),
+                           np.maximum(space, 0.0))
+            trout = out * trm
+            want = A @ trout + R @ w
+            scale = np.minimum(S / np.maximum(want, tiny), 1.0)
+            tr = trout * scale[nh]
+            comp = out * dgm
+            en = w * (RT @ scale)
+            n -= tr + comp
+            n += T @ tr + en
+            w -= en
+            ni_s[q] = ni
+            P_s[q] = P
+            en_a[q] = en
+            cp_a[q] = comp
+        P_s *= f_int
+        en_s = en_a.sum(1)
+        cp_s = cp_a.sum(1)
+        comp_tot = cp_a.sum(0)
+        self.generated += g_all.sum(0).reshape(p, p)
+        self.completed += comp_tot.reshape(p, p).diagonal()
+        # cumulative curves (left values of each sub-step)
+        G0 = self._G_run
+        g_sub = g_all.sum(1)
+        self._cG.append(G0 + np.concatenate([[0.0], np.cumsum(g_sub[:-1])]))
+        self._cA.append(self._A_run + np.concatenate([[0.0], np.cumsum(en_s[:-1])]))
+        self._cD.append(self._D_run + np.concatenate([[0.0], np.cumsum(cp_s[:-1])]))
+        self._G_run = G0 + g_sub.sum()
+        self._A_run += en_s.sum()
+        self._D_run += cp_s.sum()
+        self.entered = self._A_run
+        # accumulators (left values)
+        self._vht += ni_s.sum(0) * hh
+        self._vkt += P_s.sum(0) * hh
+        vrel = np.minimum(P_s / (np.maximum(ni_s, tiny) * self.v_free), 1.0)
+        self._loss += float(np.sum(ni_s * (1.0 - vrel))) * hh
+        self._stop += float(np.sum(ni_s * (1.0 - vrel ** self._tf_exp))) * hh
+        self.t = (self.k + 1) * self.dt
+        return ni_s.sum(0) / self.lane_km, P_s.sum(0) / self.lane_km
+
+    # ------------------------------------------------------------------
+    def finish(self, cap: float = 7200.0, u: Sequence[float] | None = None) -> dict:
+        """Simulate on (with the last inputs) until the network is empty or ``t >= cap``.
+
+        The demand keeps being evaluated (it is normally zero by then), so
+        every controller is judged on the same vehicles.
+
+        Parameters
+        ----------
+        cap : float
+            Simulation time (s) at which to stop at the latest.
+        u : array_like, optional
+            Inputs to hold; default the last applied inputs (the nominal plan
+            if none were applied).
+
+        Returns
+        -------
+        dict
+            :meth:`metrics` at the end.
+        """
+        u = self._u_last if u is None else self.check_input(u)
+        tol = self.settings.empty_tol
+        while self.t < cap - 1e-9:
+            if self.t >= 0 and self.n.sum() + self.w.sum() < tol and \
+                    float(np.sum(self._rate(self.t))) == 0.0:
+                break
+            self.step(u)
+        return self.metrics()
+
+    def region_flow(self) -> np.ndarray:
+        """Current region flows (production / lane-km, veh/h per lane), ``(p,)``."""
+        _, f_int = self._factors(self._u_last)
+        return self._production(self.n.sum(1)) * f_int / self.lane_km
+
+    def region_density(self) -> np.ndarray:
+        """Current noise-free region densities (veh/km per lane), ``(p,)``."""
+        return self.n.sum(1) / self.lane_km
+
+    def road_data(self) -> dict:
+        """Per-sample region density and flow for MFD fitting (time-major).
+
+        Returns
+        -------
+        dict
+            ``"time"`` (T,) end time of each sample (s); ``"density"`` (T, p)
+            mean density over the sample (veh/km per lane, noise-free);
+            ``"flow"`` (T, p) mean flow over the sample (production / lane-km,
+            veh/h per lane); ``"regions"`` the region names.
+        """
+        T = len(self._hist_rho)
+        return {
+            "time": self.dt * np.arange(1, T + 1),
+            "density": np.array(self._hist_rho).reshape(T, self.p),
+            "flow": np.array(self._hist_phi).reshape(T, self.p),
+            "regions": self.region_names,
+        }
+
+    def history(self) -> dict:
+        """Applied inputs, demand and outputs of the run, time-major.
+
+        Returns
+        -------
+        dict
+            ``"u"`` (T, n_inputs), ``"d"`` (T, n_exogenous), ``"y"`` (T, p).
+        """
+        T = len(self._hist_y)
+        return {"u": np.array(self._hist_u).reshape(T, self.n_inputs),
+                "d": np.array(self._hist_d).reshape(T, self.n_exogenous),
+                "y": np.array(self._hist_y).reshape(T, self.p)}
+
+    def conservation_error(self) -> float:
+        """``generated - completed - in network - in queues`` (vehicles)."""
+        return float(self.generated.sum() - self.completed.sum() - self.n.sum() - self.w.sum())
+
+    def metrics(self) -> dict:
+        """Run metrics (see the module docstring for the definitions).
+
+        Returns
+        -------
+        dict
+            ``travel_time_min``, ``depart_delay_min``, ``waiting_time_min``,
+            ``time_loss_min`` (per completed vehicle); ``co_kg``, ``co2_kg``,
+            ``hc_kg``, ``pmx_kg``, ``nox_kg`` (per completed vehicle) and
+            ``*_total_kg`` (whole run); ``vehicles`` (completed), ``running``
+            (in the network), ``never_inserted`` (in origin queues),
+            ``unfinished`` (= running + never_inserted), ``teleports`` (0),
+            ``generated``, ``vehicle_hours``, ``vehicle_km``,
+            ``queue_vehicle_hours``, ``mean_speed_kmh``, ``free_flow_time_min``,
+            ``time_s``, ``conservation_error``. Vehicle counts are fluid
+            (fractional).
+        """
+        G = np.concatenate(self._cG + [[self._G_run]])
+        A = np.concatenate(self._cA + [[self._A_run]])
+        D = np.concatenate(self._cD + [[self._D_run]])
+        H = np.full(G.size - 1, self._h)
+        Df = float(D[-1])
+        vht = float(self._vht.sum())
+        vkt = float(self._vkt.sum())
+        running = float(self.n.sum())
+        queued = float(self.w.sum())
+        if H.size:
+            tt_tot = float(np.sum((np.minimum(A[:-1], Df) - D[:-1]) * H)) / 3600.0  # veh h
+            dd_tot = float(np.sum((np.minimum(G[:-1], Df) - np.minimum(A[:-1], Df)) * H)) / 3600.0
+            q_tot = float(np.sum((G[:-1] - A[:-1]) * H)) / 3600.0
+        else:
+            tt_tot = dd_tot = q_tot = 0.0
+        share = tt_tot / vht if vht > 0 else 0.0
+        em = self._ef[:, 0] * vkt + self._ef[:, 1] * vht  # g
+        out = {}
+        per = (lambda x: x / Df) if Df > 1e-9 else (lambda x: float("nan"))
+        out["travel_time_min"] = per(tt_tot * 60.0)
+        out["depart_delay_min"] = per(dd_tot * 60.0)
+        out["waiting_time_min"] = per(self._stop * share * 60.0)
+        out["time_loss_min"] = per(self._loss * share * 60.0)
+        for k, e in zip(POLLUTANTS, em):
+            out[f"{k}_kg"] = per(e * share / 1000.0)
+        for k, e in zip(POLLUTANTS, em):
+            out[f"{k}_total_kg"] = float(e) / 1000.0
+        gen_od = self.generated.reshape(-1)
+        tff = float(np.sum(gen_od * self._tff.reshape(-1)) / gen_od.sum()) if gen_od.sum() > 0 else 0.0
+        out.update(
+            vehicles=Df, running=running, never_inserted=queued, unfinished=running + queued,
+            teleports=0, generated=float(self.generated.sum()), vehicle_hours=vht,
+            vehicle_km=vkt, queue_vehicle_hours=q_tot,
+            mean_speed_kmh=vkt / vht if vht > 0 else float(np.mean(self.v_free)),
+            free_flow_time_min=tff * 60.0, time_s=self.t,
+            conservation_error=self.conservation_error(),
+        )
+        return out
+
+    def __repr__(self) -> str:
+        return (f"MFDRegionPlant({self.name!r}, regions={self.region_names}, "
+                f"lights={self.n_inputs}, dt={self.dt:g})")

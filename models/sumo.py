@@ -1,0 +1,804 @@
+"""SUMO (mesoscopic) traffic plant: green ratios in, region densities out.
+
+:class:`SumoPlant` wraps a SUMO run of a :class:`~models.networks.Network`
+under a :class:`~models.demand.TriangularDemand` behind the
+:class:`~models.base.Plant` interface. SUMO runs in process through libsumo
+(default) or over TraCI, with ``--mesosim --meso-junction-control`` (without
+junction control, meso ignores the lights).
+
+Inputs
+------
+One green ratio ``lambda`` per controlled light (``input_names`` = light
+ids). Each light's program (``getAllProgramLogics(id)[0]``) has green stages
+separated by fixed phases (phases with a yellow signal, or without any green);
+the cycle length stays fixed and so do the fixed phases, so the green total is
+``G = cycle - sum(fixed)``. ``lambda`` is the share of ``G`` given to the
+light's **primary stage**; the other stages share ``(1 - lambda) G``; within
+a group, phases keep their original proportions. The primary stage is
+
+* ``lambda_stage="inflow"`` (default): for a light with approaches from two
+  regions (for the lattice: the 8 core-boundary lights), the stage that gives
+  green to the approach from the *other* region, i.e. the connection entering
+  the core; for a light inside one region (the 4 interior core lights), the
+  first stage of the program. For the lattice netconvert's first stage serves
+  the north-south approaches, so ``lambda`` is the inflow green share at the
+  8 boundary lights and the north-south green share at the 4 interior ones.
+  Raising every ``lambda`` lets more traffic into the inner region.
+* ``lambda_stage="first"``: always the first green stage of the program.
+
+Lights change only at cycle boundaries (``t = k * cycle``): ``hold = cycle /
+dt`` samples; the ``u`` given to the :meth:`SumoPlant.step` that starts a cycle
+is used for the whole cycle. A different ``u`` given mid-cycle is not applied
+then; it is kept as pending and applied at the next cycle boundary, unless the
+step starting that cycle brings a newer value (the newest value wins).
+
+Outputs
+-------
+Mean density (veh/km per lane) of each region. Every road (edge) has one
+"sensor" reading ``edge.getLastStepVehicleNumber(e) / (length_km * lanes)``,
+sampled every ``sample_interval`` s within the sample and averaged; the
+region value aggregates the roads with ``aggregate``. Roads whose sensor
+failed (``sensor_failures``) return nothing and are left out, never counted
+as zero; :attr:`SumoPlant.failed_sensors` lists them. Note: the meso edge
+getter ``getLastStepMeanSpeed`` changes the simulation's outcome in SUMO 1.28,
+so it is never called; road flows come from an ``edgeData`` output instead.
+
+Exogenous inputs
+----------------
+The demand matrix ``d_ij`` (veh/h) from region ``i`` to region ``j``,
+flattened row-major (names ``d_<i>_<j>``).
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+import time
+import weakref
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from models.base import Plant, PlantError, as_vector  # noqa: F401 (as_vector re-exported)
+from models.demand import TriangularDemand
+from models.networks import Network, lattice, sumo_home
+from models.sumo_metrics import parse_statistics, parse_tripinfo
+
+__all__ = ["SumoPlant", "AGGREGATES"]
+
+logger = logging.getLogger(__name__)
+
+_LIBSUMO_OWNER = None  # weakref to the plant holding the libsumo singleton
+
+
+def _agg_mean(density: np.ndarray, lane_km: np.ndarray) -> float:
+    return float(np.mean(density))
+
+
+def _agg_length_weighted(density: np.ndarray, lane_km: np.ndarray) -> float:
+    return float(np.sum(density * lane_km) / np.sum(lane_km))
+
+
+#: Built-in aggregates: ``f(density (n,), lane_km (n,)) -> float`` over the valid roads.
+AGGREGATES = {"mean": _agg_mean, "length_weighted": _agg_length_weighted}
+
+
+class SumoPlant(Plant):
+    """Mesoscopic SUMO plant with green-ratio inputs and region-density outputs.
+
+    Parameters
+    ----------
+    network : models.networks.Network
+        Network, regions and controlled lights.
+    demand : models.demand.TriangularDemand
+        Demand; trips are drawn from it for every run with the run's seed.
+    dt : float, optional
+        Sampling time (s); must divide ``cycle``. Default: ``cycle`` (hold 1).
+    cycle : float, optional
+        Cycle length (s) kept by the re-timing. Default: the network's
+        program cycle (``network.meta["cycle"]`` or the first light's program).
+    lambda_min, lambda_max : float
+        Bounds of the green ratios.
+    seed : int
+        Default seed of :meth:`reset` (trips and SUMO's ``--seed``).
+    cap : float
+        Time (s) at which :meth:`finish` stops at the latest.
+    mode : {"libsumo", "traci"}
+        In-process libsumo (fast, one run per process at a time) or TraCI
+        (a ``sumo`` subprocess from the eclipse-sumo wheel).
+    gui : bool
+        Use ``sumo-gui`` (forces ``mode="traci"``).
+    aggregate : {"mean", "length_weighted"} or callable
+        Region aggregate of the road densities: plain mean, lane-length
+        weighted mean (= vehicles per lane-km of the region), or
+        ``f(density, lane_km) -> float`` over the valid roads.
+    emission_class : str
+        SUMO emission class of the single car type.
+    out_dir : str or pathlib.Path, optional
+        Keep each run's files (trips, tripinfo, edgeData, statistics, log) in
+        ``out_dir/run-<seed>-<n>``; default: a temp folder deleted at close.
+    sample_interval : float
+        Seconds between density samples inside a sample (divides ``dt``).
+    sensor_failures : set of str or float, optional
+        Failed sensors: edge ids, or a fraction in ``[0, 1)`` of the roads
+        drawn with ``sensor_seed``. Failed roads are left out of the aggregate.
+    sensor_seed : int
+        Seed for a random fraction of failed sensors.
+    lambda_stage : {"inflow", "first"}
+        Which stage ``lambda`` refers to (see the module docstring).
+    lambda_nominal : float, optional
+        Nominal (no-control) ratio; default the programs' own split (0.5 for
+        the lattice's 42/42 s programs).
+    time_to_teleport : float
+        SUMO ``--time-to-teleport`` (s); ``-1`` disables teleports.
+    forecast_bias : float
+        Default factor applied by :meth:`forecast`.
+    vtype_attrs : dict, optional
+        Extra attributes of the car ``vType`` (e.g. ``{"length": "5"}``).
+    sumo_args : sequence of str
+        Extra SUMO command-line options.
+    step_length : float
+        SUMO step length (s).
+    """
+
+    def __init__(self, network: Network, demand: TriangularDemand, dt: float | None = None,
+                 cycle: float | None = None, lambda_min: float = 0.1, lambda_max: float = 0.9,
+                 seed: int = 0, cap: float = 7200.0, mode: str = "libsumo", gui: bool = False,
+                 aggregate: str | Callable = "mean", emission_class: str = "HBEFA3/PC_G_EU4",
+                 out_dir=None, sample_interval: float = 5.0, sensor_failures=None,
+                 sensor_seed: int = 0, lambda_stage: str = "inflow",
+                 lambda_nominal: float | None = None, time_to_teleport: float = 300.0,
+                 forecast_bias: float = 1.0, vtype_attrs: dict | None = None,
+                 sumo_args: Sequence[str] = (), step_length: float = 1.0):
+        if not isinstance(network, Network):
+            raise TypeError(f"network must be a models.networks.Network, got {type(network).__name__}")
+        if mode not in ("libsumo", "traci"):
+            raise ValueError(f"mode must be 'libsumo' or 'traci', got {mode!r}")
+        if gui and mode == "libsumo":
+            logger.info("gui=True: using mode='traci'")
+            mode = "traci"
+        if lambda_stage not in ("inflow", "first"):
+            raise ValueError(f"lambda_stage must be 'inflow' or 'first', got {lambda_stage!r}")
+        if not 0.0 < lambda_min < lambda_max < 1.0:
+            raise ValueError(f"need 0 < lambda_min < lambda_max < 1, got {lambda_min}, {lambda_max}")
+        if isinstance(aggregate, str):
+            if aggregate not in AGGREGATES:
+                raise ValueError(f"unknown aggregate {aggregate!r}; use {sorted(AGGREGATES)} or a callable")
+            self._aggregate = AGGREGATES[aggregate]
+        elif callable(aggregate):
+            self._aggregate = aggregate
+        else:
+            raise TypeError("aggregate must be a name or a callable")
+        self.network = network
+        self.demand = demand
+        self.mode = mode
+        self.gui = bool(gui)
+        self.seed = seed
+        self.cap = float(cap)
+        self.emission_class = emission_class
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.lambda_stage = lambda_stage
+        self.time_to_teleport = float(time_to_teleport)
+        self.forecast_bias = float(forecast_bias)
+        self.vtype_attrs = dict(vtype_attrs or {})
+        self.sumo_args = list(sumo_args)
+        self.step_length = float(step_length)
+
+        self.cycle = float(cycle if cycle is not None else self._net_cycle())
+        self.dt = float(dt if dt is not None else self.cycle)
+        hold = self.cycle / self.dt
+        if self.dt <= 0 or abs(hold - round(hold)) > 1e-9 or round(hold) < 1:
+            raise ValueError(f"dt={self.dt} must divide cycle={self.cycle}")
+        self.hold = int(round(hold))
+        n_sub = self.dt / self.step_length
+        if abs(n_sub - round(n_sub)) > 1e-9:
+            raise ValueError(f"dt={self.dt} must be a multiple of step_length={self.step_length}")
+        self._n_sub = int(round(n_sub))
+        every = sample_interval / self.step_length
+        if sample_interval <= 0 or abs(every - round(every)) > 1e-9 or self._n_sub % int(round(every)):
+            raise ValueError(f"sample_interval={sample_interval} must be a multiple of step_length "
+                             f"dividing dt={self.dt}")
+        self._sample_every = int(round(every))
+        self.sample_interval = float(sample_interval)
+
+        # signals
+        lights = list(network.controlled_lights)
+        self.input_names = tuple(lights)
+        self.input_units = ("-",) * len(lights)
+        self.u_min = np.full(len(lights), float(lambda_min))
+        self.u_max = np.full(len(lights), float(lambda_max))
+        regions = network.region_names
+        self.output_names = tuple(f"density_{r}" for r in regions)
+        self.output_units = ("veh/km",) * len(regions)
+        self.exogenous_names = tuple(f"d_{a}_{b}" for a in regions for b in regions)
+        self.exogenous_units = ("veh/h",) * len(self.exogenous_names)
+        if demand.n_regions != len(regions):
+            raise ValueError(f"demand has {demand.n_regions} regions, network {len(regions)}")
+
+        # roads and sensors
+        geom = network.edge_geometry()
+        self.edges = network.edges
+        self._lane_km = np.array([geom[e][0] / 1000.0 * geom[e][1] for e in self.edges])
+        region_of = network.region_of()
+        self._region_idx = np.array([regions.index(region_of[e]) for e in self.edges])
+        self.failed_sensors = self._draw_failures(sensor_failures, sensor_seed)
+        self._ok = np.array([e not in self.failed_sensors for e in self.edges])
+        self._read_idx = np.flatnonzero(self._ok)
+        self._read_edges = [self.edges[i] for i in self._read_idx]
+        for r, name in enumerate(regions):
+            if not np.any(self._ok & (self._region_idx == r)):
+                logger.warning("every sensor of region %r failed: its density will be NaN", name)
+        if self.failed_sensors:
+            logger.info("%d failed sensor(s) left out of the aggregates", len(self.failed_sensors))
+
+        self._nominal_arg = lambda_nominal
+        self.u_nominal = np.full(len(lights), 0.5 if lambda_nominal is None else float(lambda_nominal))
+        self._plans = None
+        self._sim = None
+        self._running = False
+        self._run_dir = None
+        self._run_count = 0
+        self._t = 0.0
+        self._k = 0
+        self._metrics = {}
+        self._clear_records()
+
+    # -- presets -------------------------------------------------------------
+    @classmethod
+    def lattice(cls, scenario: str = "uncongested", seed: int = 0, cycle: float = 75.0,
+                demand_scale: float = 1.0, net_dir=None, **kw) -> "SumoPlant":
+        """Plant of the paper's case study 1 (lattice, triangular demand).
+
+        Parameters
+        ----------
+        scenario : {"uncongested", "congested"}
+            Demand preset (180 or 1080 veh/h peak per origin edge).
+        seed : int
+            Default run seed.
+        cycle : float
+            Cycle length of the lights (s); the network is built with it.
+            75 s is the calibrated value (``docs/calibration.md``).
+        demand_scale : float
+            Multiplier of the demand.
+        net_dir : str or pathlib.Path, optional
+            Where to build/cache the network (see :func:`models.networks.lattice`).
+        **kw
+            Other :class:`SumoPlant` arguments.
+
+        Returns
+        -------
+        SumoPlant
+        """
+        net = lattice(out_dir=net_dir, cycle=cycle)
+        demand = TriangularDemand.scenario(scenario, n_origins=len(net.regions["outer"]),
+                                           scale=demand_scale)
+        return cls(net, demand, cycle=cycle, seed=seed, **kw)
+
+    # -- helpers -------------------------------------------------------------
+    def _net_cycle(self) -> float:
+        if "cycle" in self.network.meta:
+            return float(self.network.meta["cycle"])
+        tls = {t.getID(): t for t in self.network.net.getTrafficLights()}
+        progs = list(tls[self.network.controlled_lights[0]].getPrograms().values())
+        return float(sum(float(p.duration) for p in progs[0].getPhases()))
+
+    def _draw_failures(self, failures, seed) -> frozenset:
+        if failures is None:
+            return frozenset()
+        if isinstance(failures, (float, int)) and not isinstance(failures, bool):
+            frac = float(failures)
+            if not 0.0 <= frac < 1.0:
+                raise ValueError(f"sensor failure fraction must be in [0, 1), got {frac}")
+            rng = np.random.default_rng(seed)
+            n = int(round(frac * len(self.edges)))
+            return frozenset(self.edges[i] for i in rng.choice(len(self.edges), n, replace=False))
+        failures = frozenset(str(e) for e in failures)
+        unknown = sorted(failures - set(self.edges))
+        if unknown:
+            raise ValueError(f"sensor_failures names roads not in any region: {', '.join(unknown)}")
+        return failures
+
+    def _clear_records(self):
+        self._times, self._y, self._u, self._d, self._dens = [], [], [], [], []
+
+    @property
+    def time(self) -> float:
+        """Current simulation time (s)."""
+        return self._t
+
+    @property
+    def running(self) -> bool:
+        """Whether a simulation is open."""
+        return self._running
+
+    # -- SUMO process --------------------------------------------------------
+    def _command(self, run_dir: Path, routes: Path) -> list:
+        binary = "sumo-gui" if self.gui else "sumo"
+        if self.mode == "traci":
+            path = sumo_home() / "bin" / binary
+            if not path.is_file():
+                raise FileNotFoundError(f"SUMO binary not found: {path} (reinstall eclipse-sumo)")
+            binary = str(path)
+        add = run_dir / "edgedata.add.xml"
+        add.write_text(f'<additional>\n    <edgeData id="roads" period="{self.dt:g}" '
+                       f'file="{run_dir / "edgedata.xml"}" excludeEmpty="false"/>\n</additional>\n',
+                       encoding="utf-8")
+        self._edgedata_file = run_dir / "edgedata.xml"
+        cmd = [binary, "-n", str(self.network.net_file), "-r", str(routes), "-a", str(add),
+               "--mesosim", "true", "--meso-junction-control", "true",
+               "--step-length", f"{self.step_length:g}", "--seed", str(int(self._seed)),
+               "--time-to-teleport", f"{self.time_to_teleport:g}",
+               "--tripinfo-output", str(run_dir / "tripinfo.xml"),
+               "--tripinfo-output.write-unfinished", "true",
+               "--tripinfo-output.write-undeparted", "true",
+               "--device.emissions.probability", "1",
+               "--statistic-output", str(run_dir / "statistics.xml"),
+               "--log", str(run_dir / "sumo.log"),
+               "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"]
+        if self.gui:
+            cmd += ["--start", "true"]
+        return cmd + self.sumo_args
+
+    def _start(self, cmd):
+        global _LIBSUMO_OWNER
+        if self.mode == "libsumo":
+            try:
+                import libsumo
+            except ImportError as exc:  # pragma: no cover - install issue
+                raise PlantError("libsumo is not installed (pip install libsumo)") from exc
+            owner = _LIBSUMO_OWNER() if _LIBSUMO_OWNER is not None else None
+            if owner is not None and owner is not self and owner._running:
+                logger.warning("libsumo is a singleton: closing the run of another SumoPlant")
+                owner._abort()
+            if libsumo.simulation.isLoaded():
+                logger.warning("libsumo had an open simulation; closing it")
+                libsumo.close()
+            libsumo.start(cmd)
+            _LIBSUMO_OWNER = weakref.ref(self)
+            self._sim = libsumo
+        else:
+            import traci
+            label = f"sumoplant-{id(self)}-{self._run_count}"
+            traci.start(cmd, label=label)
+            self._sim = traci.getConnection(label)
+        self._running = True
+
+    def _abort(self):
+        """Close the simulation without parsing (after an error)."""
+        sim, self._sim = self._sim, None
+        self._running = False
+        if sim is not None:
+            try:
+                sim.close()
+            except Exception:  # noqa: BLE001 - closing after a failure
+                logger.debug("closing SUMO after an error raised", exc_info=True)
+
+    def _fail(self, exc, what):
+        t = self._t
+        self._abort()
+        log = ""
+        if self._run_dir is not None and (self._run_dir / "sumo.log").is_file():
+            tail = (self._run_dir / "sumo.log").read_text(errors="replace").strip().splitlines()[-5:]
+            log = ("; SUMO log: " + " | ".join(tail)) if tail else ""
+        raise PlantError(f"SUMO failed while {what} at t={t:g} s: {exc}{log}") from exc
+
+    # -- light programs --------------------------------------------------------
+    def _build_plans(self):
+        """Read every controlled program and classify its phases (once per net)."""
+        tl = self._sim.trafficlight
+        region_of = self.network.region_of()
+        plans = {}
+        for lid in self.input_names:
+            logic = tl.getAllProgramLogics(lid)[0]
+            states = [p.state for p in logic.phases]
+            durs = np.array([float(p.duration) for p in logic.phases])
+            fixed = np.array([("y" in s.lower()) or not any(c in "Gg" for c in s) for s in states])
+            if fixed.all():
+                raise PlantError(f"traffic light {lid} has no green phase")
+            stage = np.zeros(len(states), dtype=int)
+            k, seen_green = 0, False
+            for i, f in enumerate(fixed):
+                if f and seen_green:
+                    k += 1
+                    seen_green = False
+                elif not f:
+                    seen_green = True
+                stage[i] = k if not f else -1
+            # primary stage
+            first = int(stage[np.flatnonzero(~fixed)[0]])
+            primary = first
+            if self.lambda_stage == "inflow":
+                links = tl.getControlledLinks(lid)
+                in_edge = {}
+                for idx, link in enumerate(links):
+                    if link:
+                        in_edge[idx] = link[0][0].rsplit("_", 1)[0]
+                regs = [region_of.get(e) for e in set(in_edge.values())]
+                regs = [r for r in regs if r is not None]
+                if regs and len(set(regs)) > 1:
+                    major = max(set(regs), key=regs.count)
+                    minor_links = {i for i, e in in_edge.items() if region_of.get(e) not in (None, major)}
+                    score = {}
+                    for i, s in enumerate(states):
+                        if not fixed[i]:
+                            score[stage[i]] = score.get(stage[i], 0) + sum(
+                                1 for j in minor_links if j < len(s) and s[j] in "Gg")
+                    primary = max(score, key=lambda st: (score[st], -st))
+            cyc = float(durs.sum())
+            green = self.cycle - float(durs[fixed].sum())
+            if green <= 0:
+                raise ValueError(f"cycle={self.cycle} s leaves no green time at light {lid}")
+            is_p = (~fixed) & (stage == primary)
+            is_o = (~fixed) & (stage != primary)
+            if not is_o.any():
+                raise PlantError(f"traffic light {lid} has a single green stage; cannot split it")
+            lam0 = float(durs[is_p].sum() / durs[~fixed].sum())
+            plans[lid] = {"logic": logic, "states": states, "durs": durs, "fixed": fixed,
+                          "is_p": is_p, "is_o": is_o,
+                          "share_p": durs * is_p / durs[is_p].sum(),
+                          "share_o": durs * is_o / durs[is_o].sum(),
+                          "green": green, "lambda0": lam0, "cycle0": cyc}
+        self._plans = plans
+
+    def phase_durations(self, light: str, lam: float) -> np.ndarray:
+        """Phase durations (s) the re-timing gives ``light`` for ratio ``lam``.
+
+        Parameters
+        ----------
+        light : str
+            Controlled light id.
+        lam : float
+            Green ratio of the primary stage.
+
+        Returns
+        -------
+        numpy.ndarray
+            One duration per phase of the light's program; sums to ``cycle``.
+        """
+        if self._plans is None:
+            raise PlantError("phase plans are read at reset(); call reset() first")
+        p = self._plans[light]
+        return np.where(p["fixed"], p["durs"],
+                        lam * p["green"] * p["share_p"] + (1 - lam) * p["green"] * p["share_o"])
+
+    def _retime(self, u: np.ndarray):
+        tl = self._sim.trafficlight
+        for i, lid in enumerate(self.input_names):
+            lam = float(u[i])
+            if abs(lam - self._applied[i]) < 1e-12:
+                continue
+            p = self._plans[lid]
+            durs = self.phase_durations(lid, lam)
+            phases = [tl.Phase(float(d), s, float(d), float(d)) for d, s in zip(durs, p["states"])]
+            logic = p["logic"]
+            tl.setProgramLogic(lid, tl.Logic(logic.programID, logic.type, 0, phases))
+            tl.setPhase(lid, 0)
+            tl.setPhaseDuration(lid, float(durs[0]))
+            self._applied[i] = lam
+
+    # -- life cycle ------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start a new run (closing any open one) and return the initial output.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Seed of the trips and of SUMO; default the constructor's ``seed``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Region densities at ``t = 0`` (zeros: the network starts empty).
+
+        Raises
+        ------
+        PlantError
+            If SUMO cannot start (its message is included).
+        """
+        self.close()
+        self._seed = self.seed if seed is None else int(seed)
+        self._run_count += 1
+        self._t = 0.0
+        self._k = 0
+        self._metrics = {}
+        self._clear_records()
+        self._edge_flow = None
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._run_dir = Path(tempfile.mkdtemp(prefix=f"run-{self._seed}-", dir=str(self.out_dir)))
+            self._own_dir = False
+        else:
+            self._run_dir = Path(tempfile.mkdtemp(prefix="sumoplant-"))
+            self._own_dir = True
+        routes = self._run_dir / "trips.rou.xml"
+        self._trips = self.demand.sample_trips(self.network, self._seed)
+        attrs = {"vClass": "passenger", "emissionClass": self.emission_class, **self.vtype_attrs}
+        self.demand.write_trips(self.network, routes, trips=self._trips, vtype_attrs=attrs)
+        self._departs = np.array([t for t, _, _ in self._trips])
+        cmd = self._command(self._run_dir, routes)
+        logger.debug("starting SUMO: %s", " ".join(cmd))
+        self._wall = time.perf_counter()
+        try:
+            self._start(cmd)
+        except FileNotFoundError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - libsumo/traci raise their own types
+            self._fail(exc, "starting")
+        try:
+            if self._plans is None:
+                self._build_plans()
+            self._applied = np.array([self._plans[lid]["lambda0"] for lid in self.input_names])
+            if self._nominal_arg is None:
+                self.u_nominal = self._applied.copy()
+            if abs(self.cycle - self._plans[self.input_names[0]]["cycle0"]) > 1e-9:
+                self._applied[:] = np.nan
+                self._retime(self.u_nominal)
+        except PlantError:
+            self._abort()
+            raise
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc, "reading the light programs")
+        self._pending = self._applied.copy()
+        self._last_u = self.u_nominal.copy()
+        return np.zeros(self.n_outputs)
+
+    def _require_running(self):
+        if not self._running:
+            raise PlantError("no simulation running: call reset() first")
+
+    def step(self, u) -> np.ndarray:
+        """Apply the green ratios for one sample and return the region densities.
+
+        Parameters
+        ----------
+        u : array_like
+            Green ratio per controlled light, shape ``(n_inputs,)`` (a scalar
+            is broadcast), within ``[u_min, u_max]``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Mean density (veh/km per lane) of each region over the sample;
+            NaN for a region without a working sensor.
+
+        Raises
+        ------
+        ValueError
+            If ``u`` is out of bounds or malformed.
+        PlantError
+            If no run is open or SUMO fails (the run is then closed).
+        """
+        u = self.check_input(u)
+        self._require_running()
+        self._pending = u.copy()
+        if self._k % self.hold == 0:
+            try:
+                self._retime(self._pending)
+            except Exception as exc:  # noqa: BLE001
+                self._fail(exc, "re-timing the lights")
+        elif np.any(np.abs(u - self._applied) > 1e-12):
+            logger.debug("input changed mid-cycle at t=%g s: applied at the next cycle boundary", self._t)
+        d = self.exogenous()
+        sim = self._sim
+        edge_num = sim.edge.getLastStepVehicleNumber
+        read = self._read_edges
+        acc = np.zeros(len(read))
+        n_samples = 0
+        try:
+            for s in range(1, self._n_sub + 1):
+                sim.simulationStep()
+                if s % self._sample_every == 0:
+                    acc += [edge_num(e) for e in read]
+                    n_samples += 1
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc, "simulating")
+        self._k += 1
+        self._t = self._k * self.dt
+        dens = np.full(len(self.edges), np.nan)
+        dens[self._read_idx] = acc / n_samples / self._lane_km[self._read_idx]
+        y = self._aggregate_regions(dens)
+        self._times.append(self._t)
+        self._y.append(y)
+        self._u.append(self._applied.copy())
+        self._d.append(d)
+        self._dens.append(dens)
+        self._last_u = u
+        return y
+
+    def _aggregate_regions(self, dens: np.ndarray) -> np.ndarray:
+        y = np.full(self.n_outputs, np.nan)
+        for r in range(self.n_outputs):
+            m = (self._region_idx == r) & self._ok
+            if m.any():
+                y[r] = float(self._aggregate(dens[m], self._lane_km[m]))
+        return y
+
+    def exogenous(self) -> np.ndarray:
+        """Actual demand (veh/h) over the coming sample, flattened row-major ``(p*p,)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Mean of the demand profile over ``[t, t + dt]``.
+        """
+        t = getattr(self, "_t", 0.0)
+        return self.demand.mean_rate(t, t + self.dt).reshape(-1)
+
+    def forecast(self, horizon: int, bias: float | None = None) -> np.ndarray:
+        """Forecast of the demand over the next ``horizon`` samples.
+
+        Parameters
+        ----------
+        horizon : int
+            Number of samples.
+        bias : float, optional
+            Multiplicative forecast error (1.1 = 10 % too high); default
+            ``forecast_bias``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(horizon, p*p)``, veh/h, row-major ``d_ij`` per sample.
+        """
+        bias = self.forecast_bias if bias is None else float(bias)
+        t = getattr(self, "_t", 0.0)
+        rows = [self.demand.mean_rate(t + k * self.dt, t + (k + 1) * self.dt).reshape(-1)
+                for k in range(int(horizon))]
+        return bias * np.array(rows).reshape(int(horizon), self.n_exogenous)
+
+    def finish(self, until_empty: bool = True) -> dict:
+        """End the run: simulate on with the last inputs, close SUMO, parse metrics.
+
+        Parameters
+        ----------
+        until_empty : bool
+            If True, keep stepping (holding the last inputs) until every
+            vehicle of the demand has arrived or ``cap`` is reached; if False,
+            stop now.
+
+        Returns
+        -------
+        dict
+            :meth:`metrics`.
+
+        Raises
+        ------
+        PlantError
+            If SUMO fails or its output cannot be parsed.
+        """
+        if not self._running:
+            return dict(self._metrics)
+        u = np.clip(self._last_u, self.u_min, self.u_max)
+        if until_empty:
+            while self._t + self.dt <= self.cap + 1e-9:
+                try:
+                    left = self._sim.simulation.getMinExpectedNumber()
+                except Exception as exc:  # noqa: BLE001
+                    self._fail(exc, "querying the vehicle count")
+                if left == 0 and self._t >= self.demand.duration:
+                    break
+                self.step(u)
+        end = self._t
+        sim, self._sim = self._sim, None
+        self._running = False
+        try:
+            sim.close()
+        except Exception as exc:  # noqa: BLE001
+            raise PlantError(f"SUMO failed while closing at t={end:g} s: {exc}") from exc
+        wall = time.perf_counter() - self._wall
+        try:
+            m = parse_tripinfo(self._run_dir / "tripinfo.xml")
+        except (OSError, ValueError) as exc:
+            raise PlantError(f"cannot read SUMO's trip output: {exc}") from exc
+        stats = parse_statistics(self._run_dir / "statistics.xml")
+        m["teleports"] = int(stats.get("teleports", 0))
+        due = int(np.sum(self._departs <= end))
+        m.update(demand=len(self._trips), demand_due=due, end_time_s=end, wall_s=wall,
+                 seed=self._seed, failed_sensors=len(self.failed_sensors))
+        self._metrics = m
+        self._edge_flow = self._read_edgedata()
+        return dict(m)
+
+    def metrics(self) -> dict:
+        """Run metrics; finishes the run first if it is still open.
+
+        Returns
+        -------
+        dict
+            Keys documented in :mod:`models.sumo_metrics` (``travel_time_min``,
+            ``waiting_time_min``, ``time_loss_min``, ``depart_delay_min``,
+            ``co_kg`` ... ``nox_kg``, ``co_total_kg`` ... ``nox_total_kg``,
+            ``vehicles``, ``running``, ``never_inserted``, ``unfinished``,
+            ``teleports``) plus ``demand``, ``demand_due``, ``end_time_s``,
+            ``wall_s``, ``seed``.
+        """
+        if self._running:
+            return self.finish()
+        return dict(self._metrics)
+
+    def _read_edgedata(self):
+        path = getattr(self, "_edgedata_file", None)
+        if path is None or not Path(path).is_file():
+            return None
+        index = {e: i for i, e in enumerate(self.edges)}
+        rows = []
+        try:
+            for _, el in ET.iterparse(str(path), events=("end",)):
+                if el.tag != "interval":
+                    continue
+                T = float(el.get("end")) - float(el.get("begin"))
+                q = np.full(len(self.edges), np.nan)
+                out = np.full(len(self.edges), np.nan)
+                for ed in el.iter("edge"):
+                    i = index.get(ed.get("id"))
+                    if i is None:
+                        continue
+                    dist = float(ed.get("distance", 0.0))
+                    q[i] = dist / 1000.0 / self._lane_km[i] / T * 3600.0  # Edie, veh/h per lane
+                    out[i] = float(ed.get("left", 0.0)) / T * 3600.0
+                rows.append((float(el.get("end")), q, out))
+                el.clear()
+        except ET.ParseError:
+            logger.warning("edgeData output %s is incomplete", path)
+        return rows
+
+    def road_data(self) -> dict:
+        """Per-road density and flow of the run, time-major.
+
+        Returns
+        -------
+        dict
+            ``time`` (T,) end of each sample (s); ``edges`` (n,) road ids;
+            ``region`` (n,) region name of each road; ``density`` (T, n)
+            sensor density (veh/km per lane, NaN for failed sensors);
+            ``flow`` (T, n) Edie flow (distance travelled / (lane length x
+            sample time), veh/h per lane) and ``outflow`` (T, n) vehicles
+            leaving the road (veh/h), both from SUMO's edgeData output, so
+            available after :meth:`finish` (NaN before, and NaN for failed
+            sensors); ``lane_km`` (n,).
+        """
+        T, n = len(self._times), len(self.edges)
+        flow = np.full((T, n), np.nan)
+        outflow = np.full((T, n), np.nan)
+        if self._edge_flow:
+            ends = {round(t, 6): (q, o) for t, q, o in self._edge_flow}
+            for k, t in enumerate(self._times):
+                if round(t, 6) in ends:
+                    flow[k], outflow[k] = ends[round(t, 6)]
+        flow[:, ~self._ok] = np.nan
+        outflow[:, ~self._ok] = np.nan
+        names = self.network.region_names
+        return {"time": np.array(self._times), "edges": list(self.edges),
+                "region": [names[r] for r in self._region_idx],
+                "density": np.array(self._dens).reshape(T, n), "flow": flow,
+                "outflow": outflow, "lane_km": self._lane_km.copy()}
+
+    def history(self) -> dict:
+        """Sampled signals of the run, time-major.
+
+        Returns
+        -------
+        dict
+            ``time`` (T,), ``u`` (T, n_inputs) ratios in force,
+            ``d`` (T, n_exogenous) demand, ``y`` (T, n_outputs) densities.
+        """
+        T = len(self._times)
+        return {"time": np.array(self._times),
+                "u": np.array(self._u).reshape(T, self.n_inputs),
+                "d": np.array(self._d).reshape(T, self.n_exogenous),
+                "y": np.array(self._y).reshape(T, self.n_outputs)}
+
+    def close(self) -> None:
+        """Close any open simulation (without finishing it) and delete temp files."""
+        self._abort()
+        if getattr(self, "_run_dir", None) is not None and getattr(self, "_own_dir", False):
+            shutil.rmtree(self._run_dir, ignore_errors=True)
+            self._run_dir = None
+
+    def __del__(self):  # best effort: never leave libsumo open
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001
+            pass

@@ -1,0 +1,233 @@
+"""DeePC against true-model MPC on noise-free LTI data, regularisers, and bad input."""
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from conftest import random_system, simulate
+from toolbox import DeePC, LinearMPC, SOLVERS
+
+T_INI, N = 4, 10
+
+
+def window(sys, u_data, seed=7):
+    """A fresh initial window (u_ini, y_ini) of the system, from a random past."""
+    rng = np.random.default_rng(seed)
+    up = rng.uniform(-0.1, 0.1, (30, sys[1].shape[1]))
+    y, _ = simulate(sys, up)
+    return up[-T_INI:], y[-T_INI:]
+
+
+def rel(a, b):
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-12)
+
+
+def tol_for(solver):
+    return 1e-6 if SOLVERS[solver].exact else 1e-4
+
+
+@pytest.mark.parametrize("constrained", [False, True])
+def test_deepc_equals_true_mpc(lti_data, solver, constrained):
+    sys, u, y = lti_data
+    kw = dict(u_min=-0.4, u_max=0.4, y_min=-2.0, y_max=0.8) if constrained else {}
+    ui, yi = window(sys, u)
+    yref = np.array([1.0, -1.0])
+    d = DeePC(u, y, T_INI, N, Q=[1.0, 2.0], R=0.1, solver=solver, **kw).solve(ui, yi, yref)
+    m = LinearMPC(sys, N, Q=[1.0, 2.0], R=0.1, solver=solver, **kw).solve(ui, yi, yref)
+    assert d.success and m.success
+    assert rel(d.u, m.u) < tol_for(solver)
+    assert rel(d.y, m.y) < tol_for(solver)
+    assert_allclose(d.cost, m.cost, rtol=tol_for(solver))
+    if constrained:
+        assert np.isclose(np.abs(d.u).max(), 0.4, atol=1e-6)  # the bound is active
+        assert d.u.min() >= -0.4 - 1e-8 and d.u.max() <= 0.4 + 1e-8
+        assert d.y.max() <= 0.8 + 1e-6
+
+
+def test_deepc_trajectory_is_consistent_with_g(lti_data):
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+    ctrl = DeePC(u, y, T_INI, N, Q=1, R=0.1)
+    res = ctrl.solve(ui, yi, [0.5, 0.5])
+    w = np.concatenate([ui.ravel(), yi.ravel(), res.u.ravel(), res.y.ravel()])
+    assert_allclose(ctrl.H @ res.g, w, atol=1e-8)
+    # the predicted outputs are what the plant does with these inputs
+    A, B, C, D = sys
+    up = np.vstack([ui, res.u])
+    # recover the state from the window, then simulate
+    from toolbox.mpc import LinearMPC as _M
+    Ku, Ky = _M(sys, N, 1, 1).state_estimator(T_INI)
+    x = Ku @ ui.ravel() + Ky @ yi.ravel()
+    ysim, _ = simulate(sys, res.u, x0=x)
+    assert_allclose(res.y, ysim, atol=1e-8)
+
+
+def test_hold_and_exogenous_honoured_and_equal_to_mpc(solver):
+    sys = random_system(3, 3, 2, seed=11)  # input 2 is exogenous (a measured disturbance)
+    rng = np.random.default_rng(2)
+    u = rng.uniform(-1, 1, (500, 3))
+    y, _ = simulate(sys, u)
+    ui, yi = u[-T_INI:], y[-T_INI:]
+    dfc = np.sin(np.arange(N))[:, None] * 0.5
+    kw = dict(hold=3, exogenous=[2], u_min=-0.6, u_max=0.6, solver=solver)
+    d = DeePC(u, y, T_INI, N, Q=1, R=[0.1, 0.2], **kw).solve(ui, yi, [1.0, 0.0], d=dfc)
+    m = LinearMPC(sys, N, Q=1, R=[0.1, 0.2], **kw).solve(ui, yi, [1.0, 0.0], d=dfc)
+    assert d.success and m.success
+    assert_allclose(d.u[:, 2], dfc[:, 0], rtol=0, atol=0)  # exogenous columns are exactly d
+    for blk in range(0, N, 3):
+        seg = d.u[blk:blk + 3, :2]
+        assert_allclose(seg, np.tile(seg[0], (len(seg), 1)), rtol=0, atol=0)  # held exactly
+    assert rel(d.u, m.u) < tol_for(solver)
+
+
+@pytest.mark.parametrize("g_norm", ["l2", "projection"])
+def test_rank_deficient_reduced_equals_full(lti_data, g_norm):
+    # noise-free data: H is rank deficient, the reduced form keeps the im(H) constraints
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+    kw = dict(Q=1, R=0.1, u_min=-0.5, u_max=0.5, lambda_g=1e-3, g_norm=g_norm)
+    red = DeePC(u, y, T_INI, N, **kw).solve(ui, yi, [1, 1])
+    full = DeePC(u, y, T_INI, N, formulation="full", solver="highs", **kw).solve(ui, yi, [1, 1])
+    assert red.success and full.success
+    assert rel(red.u, full.u) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def noisy():
+    sys = random_system(4, 2, 2, seed=3)
+    rng = np.random.default_rng(4)
+    u = rng.uniform(-1, 1, (300, 2))
+    y, _ = simulate(sys, u, noise=0.02, seed=5)
+    return sys, u, y
+
+
+@pytest.mark.parametrize("g_norm", ["l2", "projection"])
+@pytest.mark.parametrize("slack", [None, "l2", "l1"])
+def test_reduced_equals_full_with_regularisers(noisy, g_norm, slack):
+    sys, u, y = noisy
+    ui, yi = u[-T_INI:], y[-T_INI:]
+    kw = dict(lambda_g=0.5, g_norm=g_norm, u_min=-1, u_max=1, y_max=1.5)
+    if slack:
+        kw.update(lambda_y=100.0, slack_norm=slack)
+    a = DeePC(u, y, T_INI, N, Q=1, R=0.1, **kw)
+    b = DeePC(u, y, T_INI, N, Q=1, R=0.1, formulation="full", solver="highs", **kw)
+    ra, rb = a.solve(ui, yi, [1, -1]), b.solve(ui, yi, [1, -1])
+    assert ra.success and rb.success
+    assert a.formulation == "reduced" and b.formulation == "full"
+    # daqp (default) solves the semi-definite l1-slack QP by proximal iterations: ~1e-6 accurate
+    tol = 1e-5 if slack == "l1" else 1e-6
+    assert rel(ra.u, rb.u) < 10 * tol
+    assert_allclose(ra.cost, rb.cost, rtol=tol)
+    if slack:
+        assert ra.sigma_y.shape == (T_INI, 2)
+        assert_allclose(ra.sigma_y, rb.sigma_y, atol=1e-5)
+    # the least-norm g reproduces the trajectory
+    w = np.concatenate([ui.ravel(), (yi + (ra.sigma_y if slack else 0)).ravel(), ra.u.ravel(), ra.y.ravel()])
+    assert_allclose(a.H @ ra.g, w, atol=1e-6)
+
+
+def test_l1_regulariser_uses_full_formulation(noisy):
+    sys, u, y = noisy
+    ctrl = DeePC(u, y, T_INI, N, Q=1, R=0.1, lambda_g=0.1, g_norm="l1", lambda_y=100.0, u_min=-1, u_max=1)
+    assert ctrl.formulation == "full" and ctrl.solver == "osqp"
+    res = ctrl.solve(u[-T_INI:], y[-T_INI:], [1, -1])
+    assert res.success
+    # l1 promotes sparsity: many g entries are (numerically) zero
+    assert np.mean(np.abs(res.g) < 1e-8) > 0.5
+    with pytest.raises(ValueError, match="l1"):
+        DeePC(u, y, T_INI, N, Q=1, R=0.1, lambda_g=0.1, g_norm="l1", formulation="reduced")
+
+
+def test_regularised_size_independent_of_data_length(noisy):
+    sys, u, y = noisy
+    uu = np.vstack([u] * 4)
+    yy = np.vstack([y] * 4) + 0.02 * np.random.default_rng(0).standard_normal((len(u) * 4, 2))
+    a = DeePC(u, y, T_INI, N, 1, 0.1, lambda_g=1.0).setup()
+    b = DeePC(uu, yy, T_INI, N, 1, 0.1, lambda_g=1.0).setup()
+    assert a._qp.nx == b._qp.nx
+
+
+# -- bad input ---------------------------------------------------------------------
+
+def test_unknown_keyword_rejected(lti_data):
+    sys, u, y = lti_data
+    with pytest.raises(TypeError, match="lambda_q"):
+        DeePC(u, y, T_INI, N, 1, 1, lambda_q=1.0)
+    with pytest.raises(TypeError, match="lambda_g"):
+        LinearMPC(sys, N, 1, 1, lambda_g=1.0)
+
+
+@pytest.mark.parametrize("what, msg", [
+    ("nan", "NaN"), ("inf", "inf"), ("shape", "samples"), ("long", "longer than"),
+    ("short", "too little data"), ("pe", "persistently exciting"), ("bounds", "inconsistent bounds"),
+    ("Q", "Q"), ("norm", "g_norm"), ("exo", "exogenous")])
+def test_bad_construction(lti_data, what, msg):
+    sys, u, y = lti_data
+    u, y = u.copy(), y.copy()
+    kw = {}
+    if what == "nan":
+        u[3, 0] = np.nan
+    elif what == "inf":
+        y[3, 0] = np.inf
+    elif what == "shape":
+        y = y[:-1]
+    elif what == "long":
+        u, y = u[:10], y[:10]
+    elif what == "short":
+        u, y = u[:40], y[:40]
+    elif what == "pe":
+        u[:, 1] = u[:, 0]
+        y, _ = simulate(sys, u)
+    elif what == "bounds":
+        kw = dict(u_min=[0, 1], u_max=[1, 0])
+    elif what == "norm":
+        kw = dict(g_norm="l3", lambda_g=1)
+    elif what == "exo":
+        kw = dict(exogenous=[5])
+    Q = np.array([[1, 2], [2, 1]]) if what == "Q" else 1.0
+    with pytest.raises(ValueError, match=msg):
+        DeePC(u, y, T_INI, N, Q, 1.0, **kw)
+
+
+def test_not_pe_can_be_downgraded_to_warning(lti_data):
+    sys, u, y = lti_data
+    u = u.copy()
+    u[:, 1] = 0.0
+    y, _ = simulate(sys, u)
+    with pytest.warns(RuntimeWarning, match="persistently"):
+        DeePC(u, y, T_INI, N, 1, 1, pe_check="warn")
+
+
+@pytest.mark.parametrize("arg, msg", [("u_ini", "u_ini"), ("y_ini", "y_ini"), ("y_ref", "y_ref"),
+                                      ("d", "exogenous"), ("nan", "NaN")])
+def test_bad_solve_arguments(lti_data, arg, msg):
+    sys, u, y = lti_data
+    ctrl = DeePC(u, y, T_INI, N, 1, 1)
+    ui, yi, yref, d = u[-T_INI:], y[-T_INI:], np.zeros(2), None
+    if arg == "u_ini":
+        ui = ui[:-1]
+    elif arg == "y_ini":
+        yi = yi[:, :1]
+    elif arg == "y_ref":
+        yref = np.zeros((N + 1, 2))
+    elif arg == "d":
+        d = np.zeros((N, 1))
+    elif arg == "nan":
+        yi = yi.copy()
+        yi[0, 0] = np.nan
+    with pytest.raises(ValueError, match=msg):
+        ctrl.solve(ui, yi, yref, d=d)
+
+
+def test_infeasible_problem_reports_failure(lti_data, solver):
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+    if not SOLVERS[solver].detects_infeasibility:
+        pytest.skip(f"{solver} does not report infeasibility")  # none in the table today
+    # outputs forced to stay in a tiny band the inputs cannot reach: infeasible
+    ctrl = DeePC(u, y, T_INI, N, 1, 1, u_min=-1e-3, u_max=1e-3, y_min=5.0, y_max=6.0, solver=solver)
+    res = ctrl.solve(ui, yi, [5.5, 5.5])
+    assert not res.success
+    assert res.status
+    # the controller recovers on the next, feasible, problem
+    ok = DeePC(u, y, T_INI, N, 1, 1, solver=solver)
+    assert ok.solve(ui, yi, [0.1, 0.1]).success

@@ -1,0 +1,240 @@
+"""Tests of the SUMO plant (models.sumo) and its metrics parser (models.sumo_metrics)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from models.base import PlantError
+from models.demand import TriangularDemand
+from models.networks import lattice
+from models.sumo import SumoPlant
+from models.sumo_metrics import parse_tripinfo
+
+METRIC_KEYS = ["travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min",
+               "co_kg", "co2_kg", "hc_kg", "pmx_kg", "nox_kg", "co_total_kg", "co2_total_kg",
+               "hc_total_kg", "pmx_total_kg", "nox_total_kg", "vehicles", "running",
+               "never_inserted", "unfinished", "teleports"]
+
+
+@pytest.fixture(scope="module")
+def net(tmp_path_factory):
+    return lattice(out_dir=tmp_path_factory.mktemp("net"), cycle=60.0)
+
+
+def short_demand(peak=300.0):
+    """A 6-minute triangle peaking at t = 150 s (about 12 trips per origin at 300 veh/h)."""
+    return TriangularDemand(peak, base=300.0, peak_time=150.0, duration=360.0)
+
+
+def make(net, peak=300.0, **kw):
+    kw.setdefault("dt", 30.0)
+    kw.setdefault("cap", 900.0)
+    return SumoPlant(net, short_demand(peak), **kw)
+
+
+def run(plant, u, until, seed=0):
+    plant.reset(seed)
+    ys = [plant.step(u) for _ in range(int(until / plant.dt))]
+    return np.array(ys)
+
+
+def test_signals(net):
+    p = make(net)
+    assert p.input_names == tuple(net.controlled_lights) and p.n_inputs == 12
+    assert p.output_names == ("density_inner", "density_outer")
+    assert p.exogenous_names == ("d_inner_inner", "d_inner_outer", "d_outer_inner", "d_outer_outer")
+    assert p.hold == 2 and p.cycle == 60.0
+    assert np.all(p.u_min == 0.1) and np.all(p.u_max == 0.9)
+    assert p.exogenous()[2] == pytest.approx(p.demand.mean_rate(0, 30)[1, 0])
+    f = p.forecast(4, bias=1.2)
+    assert f.shape == (4, 4) and f[1, 2] == pytest.approx(1.2 * p.demand.mean_rate(30, 60)[1, 0])
+    with pytest.raises(ValueError, match="divide"):
+        make(net, dt=25.0)
+
+
+def test_retiming_and_lambda_effect(net):
+    with make(net) as p:
+        y_lo = run(p, p.u_min, 360)
+        # program of a boundary light: inflow stage (phase 2 at n2_3) gets lambda of the green
+        d = p.phase_durations("n2_3", 0.1)
+        assert d.sum() == pytest.approx(60.0)
+        assert d[2] == pytest.approx(0.1 * (60.0 - 6.0)) and d[1] == d[3] == 3.0
+        assert p._plans["n3_2"]["is_p"][0] and p._plans["n2_3"]["is_p"][2]
+        logic = p._sim.trafficlight.getAllProgramLogics("n2_3")[0]
+        assert sum(ph.duration for ph in logic.phases) == pytest.approx(60.0)
+        assert min(ph.duration for ph in logic.phases if "y" not in ph.state) == pytest.approx(5.4)
+        y_hi = run(p, p.u_max, 360)
+    inner_lo, inner_hi = y_lo[:, 0].mean(), y_hi[:, 0].mean()
+    # more green for the inflow lets more vehicles into the inner region
+    assert inner_hi > 1.2 * inner_lo, (inner_lo, inner_hi)
+    assert np.all(np.isfinite(y_lo)) and np.all(y_lo >= 0)
+
+
+def test_bounds_and_hold(net):
+    with make(net) as p:
+        p.reset(0)
+        with pytest.raises(ValueError, match="below its bound"):
+            p.step(np.full(12, 0.05))
+        with pytest.raises(ValueError, match="above its bound"):
+            p.step(np.full(12, 0.95))
+        with pytest.raises(ValueError):
+            p.step(np.full(11, 0.5))
+        p.step(0.3)            # cycle boundary: applied
+        p.step(0.7)            # mid-cycle: not applied yet
+        p.step(0.7)            # next boundary: applied
+        u = p.history()["u"]
+        assert np.allclose(u[:, 0], [0.3, 0.3, 0.7])
+    with pytest.raises(PlantError, match="reset"):
+        make(net).step(0.5)
+
+
+def test_metrics_and_determinism(net):
+    p = make(net, peak=150.0)
+    out = []
+    for _ in range(2):
+        p.reset(5)
+        while p.time < 360:
+            p.step(p.u_nominal)
+        out.append((p.history()["y"], p.metrics()))
+    p.close()
+    (y1, m1), (y2, m2) = out
+    for k in METRIC_KEYS:
+        assert k in m1
+    assert np.array_equal(y1, y2)
+    for k in METRIC_KEYS:
+        assert m1[k] == m2[k] or (math.isnan(m1[k]) and math.isnan(m2[k])), k
+    assert m1["demand"] == pytest.approx(short_demand(150.0).total(), abs=160)
+    assert m1["vehicles"] + m1["unfinished"] == m1["demand_due"]
+    assert m1["travel_time_min"] > 0.2 and m1["co2_kg"] > 0
+    assert m1["co2_total_kg"] >= m1["co2_kg"] * m1["vehicles"] * 0.999
+    assert m1["unfinished"] == m1["running"] + m1["never_inserted"]
+    rd = p.road_data()
+    T = len(rd["time"])
+    assert rd["density"].shape == (T, 208) and rd["flow"].shape == (T, 208)
+    assert np.isfinite(rd["flow"]).all() and rd["flow"].max() > 0
+    # a different seed gives a different run
+    p.reset(6)
+    while p.time < 360:
+        p.step(p.u_nominal)
+    assert not np.array_equal(p.history()["y"], y1)
+    p.close()
+
+
+def test_sumo_error_midrun_then_next_run(net, monkeypatch):
+    import libsumo
+
+    p = make(net)
+    p.reset(0)
+    p.step(0.5)
+
+    def boom():
+        raise libsumo.TraCIException("simulated failure")
+
+    with monkeypatch.context() as mp:
+        mp.setattr(libsumo, "simulationStep", boom)
+        with pytest.raises(PlantError, match="simulated failure"):
+            p.step(0.5)
+    assert not p.running
+    assert not libsumo.simulation.isLoaded()
+    y = run(p, 0.5, 120)
+    assert y.shape == (4, 2) and np.isfinite(y).all()
+    p.close()
+
+
+def test_bad_start_raises_planterror(net):
+    p = make(net, sumo_args=["--no-such-option", "1"])
+    with pytest.raises(PlantError, match="starting"):
+        p.reset(0)
+    with make(net) as q:  # and libsumo still works
+        assert run(q, 0.5, 60).shape == (2, 2)
+
+
+def test_failed_sensors(net):
+    failed = {"n2_3-n3_3", "n3_3-n4_3", "n0_0-n1_0"}
+    with make(net, sensor_failures=failed) as p:
+        assert p.failed_sensors == frozenset(failed)
+        y = run(p, 0.5, 240)
+        rd = p.road_data()
+        idx = [rd["edges"].index(e) for e in failed]
+        assert np.isnan(rd["density"][:, idx]).all()
+        ok = [i for i in range(208) if i not in idx]
+        assert np.isfinite(rd["density"][:, ok]).all()
+        inner = [i for i, r in enumerate(rd["region"]) if r == "inner" and i not in idx]
+        assert np.allclose(y[:, 0], rd["density"][:, inner].mean(axis=1))
+    with pytest.raises(ValueError, match="ghost"):
+        make(net, sensor_failures={"ghost"})
+    q = make(net, sensor_failures=0.25, sensor_seed=1)
+    assert len(q.failed_sensors) == 52
+    assert make(net, sensor_failures=0.25, sensor_seed=1).failed_sensors == q.failed_sensors
+
+
+def test_aggregates(net):
+    lw = make(net, aggregate="length_weighted")
+    cb = make(net, aggregate=lambda dens, km: float(np.max(dens)))
+    y1 = run(lw, 0.5, 180)
+    lw.close()
+    y2 = run(cb, 0.5, 180)
+    cb.close()
+    assert np.all(y2 >= y1 - 1e-9)
+    with pytest.raises(ValueError, match="aggregate"):
+        make(net, aggregate="median")
+
+
+def test_traci_mode(net):
+    with make(net, mode="traci") as p:
+        y = run(p, 0.7, 120)
+        m = p.finish(until_empty=False)
+    with make(net) as q:
+        z = run(q, 0.7, 120)
+    assert np.allclose(y, z)
+    assert m["vehicles"] >= 0 and "teleports" in m
+
+
+TRIPINFO = """<?xml version="1.0" encoding="UTF-8"?>
+<tripinfos>
+    <tripinfo id="a" depart="10.00" departDelay="2.00" arrival="130.00" duration="120.00"
+              waitingTime="30.00" timeLoss="40.00" vaporized="">
+        <emissions CO_abs="1000" CO2_abs="200000" HC_abs="10" PMx_abs="1" NOx_abs="50"/>
+    </tripinfo>
+    <tripinfo id="b" depart="20.00" departDelay="4.00" arrival="260.00" duration="240.00"
+              waitingTime="90.00" timeLoss="100.00" vaporized="">
+        <emissions CO_abs="3000" CO2_abs="400000" HC_abs="30" PMx_abs="3" NOx_abs="150"/>
+    </tripinfo>
+    <tripinfo id="c" depart="30.00" departDelay="6.00" arrival="-1.00" duration="300.00"
+              waitingTime="200.00" timeLoss="250.00" vaporized="end">
+        <emissions CO_abs="500" CO2_abs="100000" HC_abs="5" PMx_abs="0.5" NOx_abs="25"/>
+    </tripinfo>
+    <tripinfo id="d" depart="-1" departDelay="168.00" arrival="-1.00" duration="0.00"
+              waitingTime="0.00" timeLoss="0.00" vaporized="end">
+        <emissions CO_abs="0" CO2_abs="0" HC_abs="0" PMx_abs="0" NOx_abs="0"/>
+    </tripinfo>
+    <tripinfo id="e" depart="-1" departDelay="-20.00" arrival="-1.00" duration="0.00"
+              waitingTime="0.00" timeLoss="0.00" vaporized="end"/>
+</tripinfos>
+"""
+
+
+def test_parse_tripinfo(tmp_path):
+    f = tmp_path / "tripinfo.xml"
+    f.write_text(TRIPINFO)
+    m = parse_tripinfo(f)
+    assert m["vehicles"] == 2 and m["running"] == 1 and m["never_inserted"] == 1
+    assert m["unfinished"] == 2
+    assert m["travel_time_min"] == pytest.approx(3.0)
+    assert m["waiting_time_min"] == pytest.approx(1.0)
+    assert m["time_loss_min"] == pytest.approx(70.0 / 60.0)
+    assert m["depart_delay_min"] == pytest.approx((2 + 4 + 6 + 168) / 4 / 60.0)
+    assert m["travel_time_with_delay_min"] == pytest.approx(183.0 / 60.0)
+    assert m["co2_kg"] == pytest.approx(0.3)
+    assert m["co_kg"] == pytest.approx(0.002)
+    assert m["nox_kg"] == pytest.approx(100e-6)
+    assert m["co2_total_kg"] == pytest.approx(0.7)
+    assert m["pmx_total_kg"] == pytest.approx(4.5e-6)
+    with pytest.raises(FileNotFoundError):
+        parse_tripinfo(tmp_path / "missing.xml")
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<tripinfos><tripinfo")
+    with pytest.raises(ValueError, match="bad.xml"):
+        parse_tripinfo(bad)

@@ -1,0 +1,335 @@
+"""Data-enabled predictive control (DeePC), plain and regularised.
+
+The problem (eq. (4) of the paper, with the regularisers of Coulson et al. 2019)::
+
+    min_{u, y, g, sigma}  sum_k ||y_k - yref_k||_Q^2 + ||u_k - uref_k||_R^2
+                          + lambda_g * psi(g) + lambda_y * ||sigma||
+    s.t.  [Up; Yp; Uf; Yf] g = [u_ini; y_ini + sigma; u; y],
+          u in U (bounds, hold, exogenous = d),  y in Y (bounds)
+
+Two formulations give the same optimum:
+
+``"reduced"`` (default for ``g_norm`` ``"l2"`` and ``"projection"``, and without
+regularisation). Let ``H = [Up; Yp; Uf; Yf] = U_r S_r V_r^T`` be a thin SVD of
+numerical rank ``r``. Every feasible ``w = (u_ini, y_ini + sigma, u, y)`` lies in
+``im H`` (``U_perp^T w = 0``), and the ``g`` of least norm is
+``g = V_r S_r^{-1} U_r^T w``. Because ``||g||^2`` and ``||(I - Pi) g||^2`` are
+both minimised by that ``g`` for a given ``w``, they become quadratic forms in
+``w``. The QP is then posed in ``(u, y, sigma)`` only: its size depends on
+``(m + p) * (T_ini + horizon)``, never on the number of data columns, and the
+data enter through matrices computed once.
+
+``"full"`` keeps ``g`` as a variable (one per data column); it is required for
+the l1 regulariser and serves as a reference to cross-check the reduced one.
+
+When the data matrix is rank deficient (noise-free data), constraints that
+involve only ``(u_ini, y_ini)`` are dropped after projecting onto the ones that
+involve the future: with consistent data this is exact, and with an
+inconsistent ``(u_ini, y_ini)`` it takes its least-squares projection instead of
+declaring the problem infeasible.
+"""
+from __future__ import annotations
+
+import logging
+import time
+import warnings
+
+import casadi as ca
+import numpy as np
+
+from dataclasses import dataclass
+
+from identification.excitation import numerical_rank, persistency_of_excitation
+from identification.hankel import as_trajectories, mosaic_hankel, n_columns
+
+from .predictive import PredictiveController, PredictiveOptions, PredictiveResult, _array, _check_int
+
+__all__ = ["DeePC", "DeePCOptions"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DeePCOptions(PredictiveOptions):
+    """Options of :class:`DeePC` (in addition to :class:`~toolbox.predictive.PredictiveOptions`)."""
+
+    lambda_g: float = 0.0
+    """Weight of the regulariser on ``g``; 0 gives the hard constraints of eq. (4)."""
+    g_norm: str = "l2"
+    """Regulariser on ``g``: ``"l1"`` (``||g||_1``), ``"l2"`` (``||g||_2^2``) or
+    ``"projection"`` (``||(I - Pi) g||_2^2`` with ``Pi`` the projector onto the row
+    space of ``[Up; Yp; Uf]``)."""
+    lambda_y: float = 0.0
+    """Weight of the slack on ``y_ini``; 0 means no slack (``y_ini`` matched exactly)."""
+    slack_norm: str = "l2"
+    """Norm of the slack: ``"l1"`` or ``"l2"`` (squared)."""
+    formulation: str = "auto"
+    """``"reduced"``, ``"full"`` or ``"auto"`` (reduced unless ``g_norm="l1"``)."""
+    rank_tol: float = 1e-9
+    """Relative singular-value threshold for the numerical rank of the data matrix."""
+    pe_check: str = "error"
+    """What to do when the inputs are not persistently exciting (``rank H_L(u) < m L``)
+    or an ``order`` bound is given and ``rank H_L(w) < m L + order``: ``"error"``
+    (ValueError), ``"warn"`` or ``"off"``."""
+    order: int | None = None
+    """Upper bound on the system order, for the generalised PE check."""
+
+
+class DeePC(PredictiveController):
+    """DeePC controller built from recorded trajectories.
+
+    Parameters
+    ----------
+    u_data : array_like or list of array_like
+        Recorded inputs, ``(T, m)``, or a list of trajectories (mosaic Hankel
+        matrix: no column crosses a trajectory boundary).
+    y_data : array_like or list of array_like
+        Recorded outputs, ``(T, p)``, matching ``u_data``.
+    T_ini : int
+        Length of the initial window (at least the lag of the system).
+    horizon : int
+        Prediction horizon ``T_f``.
+    Q : float, array_like
+        Output weight: scalar, vector (diagonal) or ``(p, p)`` matrix.
+    R : float, array_like
+        Input weight on the chosen inputs: scalar, vector or matrix, of the
+        chosen inputs' size or of size ``m`` (exogenous entries ignored).
+    **options
+        See :class:`DeePCOptions`: ``u_min``, ``u_max``, ``y_min``, ``y_max``,
+        ``hold``, ``exogenous``, ``lambda_g``, ``g_norm``, ``lambda_y``,
+        ``slack_norm``, ``formulation``, ``rank_tol``, ``pe_check``, ``order``,
+        ``solver``, ``solver_options``. Unknown keywords raise TypeError.
+
+    Raises
+    ------
+    ValueError
+        Bad shapes, NaN/inf, ``T_ini + horizon`` longer than the data, too few
+        data columns, data not persistently exciting, inconsistent bounds.
+
+    Examples
+    --------
+    >>> ctrl = DeePC(u_d, y_d, T_ini=4, horizon=10, Q=1.0, R=0.1,
+    ...              u_min=-1, u_max=1, lambda_g=1e-2)          # doctest: +SKIP
+    >>> res = ctrl.solve(u_ini, y_ini, y_ref=np.ones(p))       # doctest: +SKIP
+    """
+
+    def __init__(self, u_data, y_data, T_ini, horizon, Q, R, **options):
+        opts = DeePCOptions.from_kwargs(options)
+        us = as_trajectories(u_data, "u_data")
+        ys = as_trajectories(y_data, "y_data")
+        if len(us) != len(ys):
+            raise ValueError(f"u_data has {len(us)} trajectories but y_data has {len(ys)}")
+        for i, (a, b) in enumerate(zip(us, ys)):
+            if a.shape[0] != b.shape[0]:
+                raise ValueError(f"trajectory {i}: u_data has {a.shape[0]} samples but y_data has {b.shape[0]}")
+        m, p = us[0].shape[1], ys[0].shape[1]
+        self.T_ini = _check_int(T_ini, "T_ini")
+        self._init_common(m, p, horizon, Q, R, opts)
+        if opts.g_norm not in ("l1", "l2", "projection"):
+            raise ValueError(f"g_norm must be 'l1', 'l2' or 'projection', got {opts.g_norm!r}")
+        if opts.slack_norm not in ("l1", "l2"):
+            raise ValueError(f"slack_norm must be 'l1' or 'l2', got {opts.slack_norm!r}")
+        for name in ("lambda_g", "lambda_y"):
+            val = getattr(opts, name)
+            if not np.isfinite(val) or val < 0:
+                raise ValueError(f"{name} must be a finite non-negative number, got {val!r}")
+        if opts.pe_check not in ("error", "warn", "off"):
+            raise ValueError(f"pe_check must be 'error', 'warn' or 'off', got {opts.pe_check!r}")
+        form = opts.formulation
+        if form == "auto":
+            form = "full" if (opts.g_norm == "l1" and opts.lambda_g > 0) else "reduced"
+        if form not in ("reduced", "full"):
+            raise ValueError(f"formulation must be 'auto', 'reduced' or 'full', got {opts.formulation!r}")
+        if form == "reduced" and opts.g_norm == "l1" and opts.lambda_g > 0:
+            raise ValueError("the l1 regulariser needs formulation='full' (||g||_1 does not reduce to the data span)")
+        self.formulation = form
+        if opts.solver is None and form == "full":
+            self.solver = "osqp"
+        L = self.T_ini + self.horizon
+        longest = max(t.shape[0] for t in us)
+        if L > longest:
+            raise ValueError(f"T_ini + horizon = {L} is longer than the longest data trajectory ({longest} samples)")
+        self.n_columns = n_columns([t.shape[0] for t in us], L)
+        if self.n_columns < m * L:
+            raise ValueError(
+                f"too little data: {self.n_columns} Hankel columns of depth {L}, but at least m*L = {m * L} are needed "
+                f"(one trajectory of at least {(m + 1) * L - 1} samples)")
+        self.pe_report = persistency_of_excitation(us, ys, L, order=opts.order, tol=opts.rank_tol)
+        self._check_pe(opts.pe_check)
+        Hu, Hy = mosaic_hankel(us, L), mosaic_hankel(ys, L)
+        Ti = self.T_ini
+        self.H = np.vstack([Hu[: m * Ti], Hy[: p * Ti], Hu[m * Ti:], Hy[p * Ti:]])
+        self._np_past = (m + p) * Ti
+        if form == "reduced":
+            self._prepare_reduced(opts)
+        else:
+            self._prepare_full(opts)
+
+    # -- data preparation ------------------------------------------------------
+    def _check_pe(self, mode):
+        r = self.pe_report
+        problems = []
+        if not r.inputs_exciting:
+            problems.append(f"inputs not persistently exciting of order {r.depth}: rank H_L(u) = {r.input_rank} < m*L = {r.input_required}")
+        if r.generalized_pe is False:
+            problems.append(f"data not persistently exciting: rank H_L(w) = {r.io_rank} < m*L + n = {r.io_required}")
+        if problems and mode != "off":
+            msg = "; ".join(problems)
+            if mode == "error":
+                raise ValueError(msg + " (collect more or richer data, or pass pe_check='warn')")
+            warnings.warn(msg, RuntimeWarning, stacklevel=3)
+
+    def _prepare_reduced(self, opts):
+        H = self.H
+        rows, cols = H.shape
+        U, s, Vt = np.linalg.svd(H, full_matrices=cols < rows)
+        r = numerical_rank(s, opts.rank_tol, H.shape)
+        self.rank = r
+        Ur, sr, Vr = U[:, :r], s[:r], Vt[:r].T
+        self._K = (Ur / sr).T  # a = K w are the coordinates of the least-norm g in V_r
+        self._Vr = Vr
+        # Equality constraints w in im H, projected onto those that involve the future.
+        E = U[:, r:].T
+        npast = self._np_past
+        if E.shape[0]:
+            Ue, se, _ = np.linalg.svd(E[:, npast:], full_matrices=False)
+            rf = numerical_rank(se, opts.rank_tol, E[:, npast:].shape) if se.size else 0
+            self._E = Ue[:, :rf].T @ E
+        else:
+            self._E = np.zeros((0, rows))
+        if opts.g_norm == "projection":
+            Z = H[: rows - self.horizon * self.p]
+            _, sz, Vzt = np.linalg.svd(Z, full_matrices=False)
+            rz = numerical_rank(sz, opts.rank_tol, Z.shape)
+            W = Vr.T @ Vzt[:rz].T  # (r, rz), orthonormal columns inside span(V_r)
+            Uw, sw, _ = np.linalg.svd(W, full_matrices=True)
+            kw = numerical_rank(sw, 1e-8, W.shape) if sw.size else 0
+            self._Preg = Uw[:, kw:].T @ self._K  # ||(I - Pi) g||^2 = ||Preg w||^2
+        else:
+            self._Preg = self._K
+
+    def _prepare_full(self, opts):
+        npast = self._np_past
+        Hp = self.H[:npast]
+        U, s, _ = np.linalg.svd(Hp, full_matrices=False)
+        rp = numerical_rank(s, opts.rank_tol, Hp.shape)
+        self._Qp = U[:, :rp].T  # independent combinations of the past rows
+        self.rank = numerical_rank(np.linalg.svd(self.H, compute_uv=False), opts.rank_tol, self.H.shape)
+        if opts.g_norm == "projection":
+            Z = self.H[: self.H.shape[0] - self.horizon * self.p]
+            _, sz, Vzt = np.linalg.svd(Z, full_matrices=False)
+            rz = numerical_rank(sz, opts.rank_tol, Z.shape)
+            self._Vz = Vzt[:rz].T
+
+    # -- QP pieces ---------------------------------------------------------------
+    def _head_size(self):
+        return self._np_past
+
+    def _slack(self):
+        n = self.T_ini * self.p
+        if self.options.lambda_y <= 0:
+            return None, 0, []
+        if self.options.slack_norm == "l2":
+            s = ca.MX.sym("sigma", n)
+            return s, self.options.lambda_y * ca.sumsqr(s), [(s, -np.inf, np.inf)]
+        sp, sm = ca.MX.sym("sig_plus", n), ca.MX.sym("sig_minus", n)
+        cost = self.options.lambda_y * (ca.sum1(sp) + ca.sum1(sm))
+        return sp - sm, cost, [(sp, 0.0, np.inf), (sm, 0.0, np.inf)]
+
+    def _predictor(self, u, y, head):
+        m, p, Ti = self.m, self.p, self.T_ini
+        u_ini, y_ini = head[: m * Ti], head[m * Ti:]
+        sigma, cost, blocks = self._slack()
+        y_past = y_ini + sigma if sigma is not None else y_ini
+        lam = self.options.lambda_g
+        g_cons, lb, ub = [], [], []
+        if self.formulation == "reduced":
+            w = ca.vertcat(u_ini, y_past, u, y)
+            if lam > 0:
+                cost = cost + lam * ca.sumsqr(ca.mtimes(ca.DM(self._Preg), w))
+            if self._E.shape[0]:
+                g_cons.append(ca.mtimes(ca.DM(self._E), w))
+                lb.append(np.zeros(self._E.shape[0]))
+                ub.append(np.zeros(self._E.shape[0]))
+        else:
+            ncol = self.H.shape[1]
+            g = ca.MX.sym("g", ncol)
+            blocks.append((g, -np.inf, np.inf))
+            npast = self._np_past
+            Hp = ca.DM(self._Qp @ self.H[:npast])
+            g_cons.append(ca.mtimes(Hp, g) - ca.mtimes(ca.DM(self._Qp), ca.vertcat(u_ini, y_past)))
+            g_cons.append(ca.mtimes(ca.DM(self.H[npast:]), g) - ca.vertcat(u, y))
+            neq = self._Qp.shape[0] + self.H.shape[0] - npast
+            lb.append(np.zeros(neq))
+            ub.append(np.zeros(neq))
+            if lam > 0:
+                if self.options.g_norm == "l2":
+                    cost = cost + lam * ca.sumsqr(g)
+                elif self.options.g_norm == "projection":
+                    Vz = ca.DM(self._Vz)
+                    cost = cost + lam * ca.sumsqr(g - ca.mtimes(Vz, ca.mtimes(Vz.T, g)))
+                else:
+                    t = ca.MX.sym("t", ncol)
+                    blocks.append((t, 0.0, np.inf))
+                    cost = cost + lam * ca.sum1(t)
+                    g_cons.append(ca.vertcat(t - g, t + g))
+                    lb.append(np.zeros(2 * ncol))
+                    ub.append(np.full(2 * ncol, np.inf))
+        extra = ca.vertcat(*[b[0] for b in blocks]) if blocks else None
+        lbe = np.concatenate([np.full(b[0].shape[0], b[1]) for b in blocks]) if blocks else np.zeros(0)
+        ube = np.concatenate([np.full(b[0].shape[0], b[2]) for b in blocks]) if blocks else np.zeros(0)
+        gexpr = ca.vertcat(*g_cons) if g_cons else None
+        return (extra, gexpr, np.concatenate(lb) if lb else None, np.concatenate(ub) if ub else None,
+                cost, lbe, ube)
+
+    # -- solving -----------------------------------------------------------------
+    def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None) -> PredictiveResult:
+        """Solve the DeePC problem for the current initial window.
+
+        Parameters
+        ----------
+        u_ini : array_like
+            Last ``T_ini`` inputs, ``(T_ini, m)`` (exogenous columns included).
+        y_ini : array_like
+            Last ``T_ini`` outputs, ``(T_ini, p)``.
+        y_ref : array_like
+            Output reference, ``(horizon, p)`` or ``(p,)`` (broadcast).
+        u_ref : array_like, optional
+            Input reference, ``(horizon, m)``/``(m,)`` (exogenous columns ignored) or
+            of the chosen inputs' size; zero by default.
+        d : array_like, optional
+            Forecast of the exogenous inputs, ``(horizon, n_exogenous)``; required
+            when the controller has exogenous inputs.
+
+        Returns
+        -------
+        PredictiveResult
+            ``u``, ``y``, ``g`` (least-norm for the reduced formulation), ``sigma_y``
+            when a slack is used, ``cost``, ``success``, ``status``, ``solve_time``.
+        """
+        t0 = time.perf_counter()
+        ui = _array(u_ini, (self.T_ini, self.m), "u_ini")
+        yi = _array(y_ini, (self.T_ini, self.p), "y_ini")
+        yref, uref, dd = self._prepare_refs(y_ref, u_ref, d)
+        head = np.concatenate([ui.reshape(-1), yi.reshape(-1)])
+        sol, u, y = self._solve_qp(head, yref, uref, dd)
+        nv_y = self.nv + self.horizon * self.p
+        sigma = None
+        if self.options.lambda_y > 0:
+            n = self.T_ini * self.p
+            if self.options.slack_norm == "l2":
+                sigma = sol.x[nv_y: nv_y + n]
+            else:
+                sigma = sol.x[nv_y: nv_y + n] - sol.x[nv_y + n: nv_y + 2 * n]
+            sigma = sigma.reshape(self.T_ini, self.p)
+        if self.formulation == "full":
+            off = nv_y + (0 if sigma is None else (self.T_ini * self.p * (1 if self.options.slack_norm == "l2" else 2)))
+            g = sol.x[off: off + self.H.shape[1]]
+        else:
+            w = np.concatenate([ui.reshape(-1), (yi + (sigma if sigma is not None else 0)).reshape(-1),
+                                u.reshape(-1), y.reshape(-1)])
+            K, Vr = self._K, self._Vr
+            g = (lambda: Vr @ (K @ w))
+        return PredictiveResult(u=u, y=y, cost=sol.cost, success=sol.success, status=sol.status,
+                                solve_time=time.perf_counter() - t0, sigma_y=sigma,
+                                iterations=sol.iterations, _g=g)

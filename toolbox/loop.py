@@ -1,0 +1,217 @@
+"""The receding-horizon loop (Algorithm 1 of the paper), for any plant and controller.
+
+A *controller* is anything with ``solve(u_ini, y_ini, y_ref, u_ref=None, d=None)``
+returning an object with ``u`` (``(horizon, m)``), ``success``, ``status`` and
+``solve_time``, and attributes ``T_ini`` and ``horizon``: :class:`~toolbox.DeePC`,
+:class:`~toolbox.LinearMPC` and :class:`ConstantController` all are.
+
+Fallback: when a solve fails (``success`` False, or an exception inside the
+solver), the loop applies the previously applied chosen input (the plant's
+``u_nominal`` before the first success), counts the failure in
+``ClosedLoopResult.failures`` and logs a warning. It never stops the run.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .predictive import PredictiveResult
+
+__all__ = ["closed_loop", "ClosedLoopResult", "ConstantController"]
+
+log = logging.getLogger(__name__)
+
+
+class ConstantController:
+    """A controller that always returns the same chosen input (e.g. the fixed-time plan).
+
+    Parameters
+    ----------
+    u : array_like
+        Chosen input, ``(m_c,)``.
+    horizon : int
+        Horizon of the returned plans.
+    T_ini : int
+        Window length it asks for (unused).
+    """
+
+    def __init__(self, u, horizon: int = 1, T_ini: int = 1):
+        self.u = np.asarray(u, dtype=float).reshape(-1)
+        self.horizon, self.T_ini = int(horizon), int(T_ini)
+
+    def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None):
+        """Return the constant plan (exogenous columns appended from ``d``)."""
+        plan = np.tile(self.u, (self.horizon, 1))
+        if d is not None and np.size(d):
+            plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(self.horizon, -1)])
+        return PredictiveResult(u=plan, y=np.full((self.horizon, 0), np.nan), cost=0.0, success=True,
+                                status="constant", solve_time=0.0)
+
+
+@dataclass
+class ClosedLoopResult:
+    """Record of a closed-loop run (time-major arrays, one row per sample).
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Time at the start of each sample (s), ``(T,)``.
+    u : numpy.ndarray
+        Chosen inputs applied, ``(T, m_c)``.
+    d : numpy.ndarray
+        Exogenous inputs that acted, ``(T, n_exogenous)``.
+    y : numpy.ndarray
+        Outputs, ``(T, p)``.
+    y_ref : numpy.ndarray
+        Output reference at each sample, ``(T, p)``.
+    controlled : numpy.ndarray
+        True for samples whose input came from the controller (False during warm-up).
+    solve_times : numpy.ndarray
+        Wall time of each solve (s).
+    statuses : list of str
+        Solver status of each solve.
+    failures : int
+        Solves that failed and fell back to the previous input.
+    metrics : dict
+        ``plant.metrics()`` at the end of the run.
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    y: np.ndarray
+    y_ref: np.ndarray
+    controlled: np.ndarray
+    solve_times: np.ndarray
+    statuses: list = field(default_factory=list)
+    failures: int = 0
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def u_full(self) -> np.ndarray:
+        """Chosen and exogenous inputs side by side, ``(T, m)``."""
+        return np.hstack([self.u, self.d])
+
+
+def _reference(y_ref, k: int, n: int, p: int, dt: float) -> np.ndarray:
+    if callable(y_ref):
+        return np.array([np.asarray(y_ref((k + i) * dt), dtype=float).reshape(p) for i in range(n)])
+    arr = np.asarray(y_ref, dtype=float)
+    if arr.ndim == 1:
+        if arr.shape != (p,):
+            raise ValueError(f"y_ref must have shape ({p},), (T, {p}) or be a function of time")
+        return np.tile(arr, (n, 1))
+    if arr.ndim != 2 or arr.shape[1] != p:
+        raise ValueError(f"y_ref must have shape ({p},), (T, {p}) or be a function of time, got {arr.shape}")
+    idx = np.minimum(np.arange(k, k + n), arr.shape[0] - 1)
+    return arr[idx]
+
+
+def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | None = None,
+                seed: int | None = None, reset: bool = True, progress: bool = True,
+                on_step=None) -> ClosedLoopResult:
+    """Run Algorithm 1: solve, apply the first ``apply`` inputs, shift the window, repeat.
+
+    The first ``controller.T_ini`` samples are a warm-up with the plant's nominal
+    input, to fill the initial window.
+
+    Parameters
+    ----------
+    plant : models.Plant
+        The plant (any backend).
+    controller : object
+        See the module docstring. Its inputs are ``(chosen, exogenous)`` in the
+        plant's order, i.e. exogenous indices ``plant.exogenous_indices``.
+    steps : int
+        Total number of samples, warm-up included.
+    y_ref : array_like or callable
+        Output reference: ``(p,)``, ``(T, p)`` indexed by sample, or a function of
+        time in seconds returning ``(p,)``.
+    u_ref : array_like, optional
+        Input reference passed to the controller (``(m_c,)`` or ``(horizon, m_c)``).
+    apply : int, optional
+        Inputs applied per solve (``j`` in Algorithm 1); default ``plant.hold``.
+    seed : int, optional
+        Passed to ``plant.reset``.
+    reset : bool
+        Reset the plant (and the controller's warm start) first.
+    progress : bool
+        Show a tqdm progress bar.
+    on_step : callable, optional
+        Called as ``on_step(k, plant)`` after each sample (e.g. to record extra data).
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    steps = int(steps)
+    T_ini = int(getattr(controller, "T_ini", 1))
+    horizon = int(getattr(controller, "horizon", 1))
+    j = int(apply if apply is not None else max(getattr(plant, "hold", 1), 1))
+    if j < 1 or j > horizon:
+        raise ValueError(f"apply must be between 1 and the horizon {horizon}, got {j}")
+    if steps <= T_ini:
+        raise ValueError(f"steps ({steps}) must exceed the warm-up length T_ini ({T_ini})")
+    p, mc, ne = plant.n_outputs, plant.n_inputs, plant.n_exogenous
+    if reset:
+        plant.reset(seed)
+        if hasattr(controller, "reset"):
+            controller.reset()
+    U = np.zeros((steps, mc))
+    Dx = np.zeros((steps, ne))
+    Y = np.zeros((steps, p))
+    ctrl_mask = np.zeros(steps, dtype=bool)
+    solve_times, statuses = [], []
+    failures = 0
+    last_u = np.asarray(plant.u_nominal, dtype=float).copy()
+    lo, hi = np.asarray(plant.u_min, dtype=float), np.asarray(plant.u_max, dtype=float)
+    Yref = np.zeros((steps, p))
+    plan, plan_pos = None, 0
+    bar = tqdm(total=steps, desc=type(controller).__name__, disable=not progress, leave=False)
+    try:
+        for k in range(steps):
+            Yref[k] = _reference(y_ref, k, 1, p, plant.dt)[0]
+            if k >= T_ini and (plan is None or plan_pos >= j):
+                u_ini = np.hstack([U[k - T_ini:k], Dx[k - T_ini:k]])
+                y_ini = Y[k - T_ini:k]
+                ref = _reference(y_ref, k, horizon, p, plant.dt)
+                t0 = time.perf_counter()
+                try:
+                    res = controller.solve(u_ini, y_ini, ref, u_ref=u_ref, d=plant.forecast(horizon) if ne else None)
+                    ok, status = bool(res.success), str(res.status)
+                    st = float(getattr(res, "solve_time", time.perf_counter() - t0))
+                except (RuntimeError, np.linalg.LinAlgError) as exc:
+                    res, ok, status, st = None, False, f"error: {exc}", time.perf_counter() - t0
+                solve_times.append(st)
+                statuses.append(status)
+                if ok:
+                    plan = np.clip(np.asarray(res.u)[:, :mc], lo, hi)
+                else:
+                    failures += 1
+                    log.warning("solve failed at sample %d (%s): applying the previous input", k, status)
+                    plan = np.tile(last_u, (horizon, 1))
+                plan_pos = 0
+            if plan is not None and k >= T_ini:
+                u = plan[plan_pos]
+                plan_pos += 1
+                ctrl_mask[k] = True
+            else:
+                u = np.asarray(plant.u_nominal, dtype=float)
+            Dx[k] = plant.exogenous() if ne else 0.0
+            Y[k] = plant.step(u)
+            U[k] = u
+            last_u = u
+            if on_step is not None:
+                on_step(k, plant)
+            bar.update(1)
+    finally:
+        bar.close()
+    if failures:
+        log.warning("%d of %d solves failed and fell back to the previous input", failures, len(statuses))
+    return ClosedLoopResult(t=np.arange(steps) * plant.dt, u=U, d=Dx, y=Y, y_ref=Yref, controlled=ctrl_mask,
+                            solve_times=np.array(solve_times), statuses=statuses, failures=failures,
+                            metrics=plant.metrics())

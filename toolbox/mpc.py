@@ -1,0 +1,170 @@
+"""Linear model predictive control on a discrete-time state-space model.
+
+Same cost, constraints and ``solve`` signature as :class:`~toolbox.DeePC`; the
+predictor is ``y = O x0 + G u`` (``O`` the extended observability matrix, ``G``
+the block-Toeplitz matrix of Markov parameters). The initial state is either
+given (``solve(..., x0=...)``) or estimated from the last samples by least
+squares on the observability matrix::
+
+    y_ini = O_Tini x_first + G_Tini u_ini   =>   x_first = O_Tini^+ (y_ini - G_Tini u_ini)
+
+and propagated to the start of the horizon.
+"""
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from .predictive import PredictiveController, PredictiveOptions, PredictiveResult, _array, _check_int
+
+__all__ = ["LinearMPC", "prediction_matrices"]
+
+
+def _as_matrices(model):
+    if isinstance(model, (tuple, list)) and len(model) == 4:
+        A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in model)
+        dt = None
+    else:
+        try:
+            A, B, C, D = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C, model.D))
+            dt = model.dt
+        except AttributeError:
+            raise ValueError("model must be a discrete-time control.StateSpace or a tuple (A, B, C, D)") from None
+        if dt is None or dt == 0 or dt is False:
+            raise ValueError("model must be discrete-time (dt > 0 or True); got a continuous-time system")
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A must be square, got shape {A.shape}")
+    if B.ndim != 2 or B.shape[0] != n:
+        raise ValueError(f"B must have {n} rows, got shape {B.shape}")
+    if C.ndim != 2 or C.shape[1] != n:
+        raise ValueError(f"C must have {n} columns, got shape {C.shape}")
+    if D.shape != (C.shape[0], B.shape[1]):
+        raise ValueError(f"D must have shape {(C.shape[0], B.shape[1])}, got {D.shape}")
+    for name, M in zip("ABCD", (A, B, C, D)):
+        if not np.isfinite(M).all():
+            raise ValueError(f"{name} contains NaN or inf")
+    return A, B, C, D
+
+
+def prediction_matrices(A, B, C, D, steps: int):
+    """Return ``(O, G)`` with ``y = O x0 + G u`` for ``steps`` samples, stacked time-major."""
+    n, m = B.shape
+    p = C.shape[0]
+    O = np.zeros((steps * p, n))
+    G = np.zeros((steps * p, steps * m))
+    Ak = np.eye(n)
+    markov = [D]
+    for k in range(steps):
+        O[k * p:(k + 1) * p] = C @ Ak
+        if k < steps - 1:
+            markov.append(C @ Ak @ B)
+        Ak = Ak @ A
+    for i in range(steps):
+        for j in range(i + 1):
+            G[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[i - j]
+    return O, G
+
+
+class LinearMPC(PredictiveController):
+    """Linear MPC with the same interface as :class:`~toolbox.DeePC`.
+
+    Parameters
+    ----------
+    model : control.StateSpace or tuple
+        Discrete-time model ``(A, B, C, D)``; its inputs are the full input
+        vector (chosen and exogenous).
+    horizon : int
+        Prediction horizon.
+    Q, R : float or array_like
+        Output and chosen-input weights, as for :class:`~toolbox.DeePC`.
+    T_ini : int, optional
+        Number of past samples the closed loop passes for state estimation
+        (default: the model order).
+    **options
+        ``u_min``, ``u_max``, ``y_min``, ``y_max``, ``hold``, ``exogenous``,
+        ``solver``, ``solver_options`` (see
+        :class:`~toolbox.predictive.PredictiveOptions`). Unknown keywords raise
+        TypeError.
+    """
+
+    def __init__(self, model, horizon, Q, R, T_ini=None, **options):
+        opts = PredictiveOptions.from_kwargs(options)
+        self.A, self.B, self.C, self.D = _as_matrices(model)
+        self.n = self.A.shape[0]
+        self.T_ini = max(self.n, 1) if T_ini is None else _check_int(T_ini, "T_ini")
+        self._init_common(self.B.shape[1], self.C.shape[0], horizon, Q, R, opts)
+        self._O, self._G = prediction_matrices(self.A, self.B, self.C, self.D, self.horizon)
+        self._estimators = {}
+
+    def _head_size(self):
+        return self.n
+
+    def _predictor(self, u, y, head):
+        g = y - ca.mtimes(ca.DM(self._O), head) - ca.mtimes(ca.DM(self._G), u)
+        z = np.zeros(self.horizon * self.p)
+        return None, g, z, z, 0, np.zeros(0), np.zeros(0)
+
+    def state_estimator(self, T_ini: int):
+        """Return ``(Ku, Ky)`` with ``x_now = Ku u_ini + Ky y_ini`` (stacked, time-major).
+
+        Raises
+        ------
+        ValueError
+            If ``T_ini`` samples do not determine the state (observability matrix
+            rank below the order).
+        """
+        if T_ini not in self._estimators:
+            O, G = prediction_matrices(self.A, self.B, self.C, self.D, T_ini)
+            rank = np.linalg.matrix_rank(O)
+            if rank < self.n:
+                raise ValueError(f"{T_ini} samples cannot determine the state: observability matrix rank {rank} < "
+                                 f"order {self.n}; give more samples or x0")
+            Op = np.linalg.pinv(O)
+            # x_now = A^T x_first + sum_k A^{T-1-k} B u_k
+            AT = np.linalg.matrix_power(self.A, T_ini)
+            reach = np.hstack([np.linalg.matrix_power(self.A, T_ini - 1 - k) @ self.B for k in range(T_ini)])
+            Ky = AT @ Op
+            Ku = reach - AT @ Op @ G
+            self._estimators[T_ini] = (Ku, Ky)
+        return self._estimators[T_ini]
+
+    def solve(self, u_ini=None, y_ini=None, y_ref=None, u_ref=None, d=None, x0=None) -> PredictiveResult:
+        """Solve the MPC problem.
+
+        Parameters
+        ----------
+        u_ini, y_ini : array_like, optional
+            Last samples ``(T, m)`` and ``(T, p)``, used to estimate the state when
+            ``x0`` is not given.
+        y_ref, u_ref, d : array_like
+            As for :meth:`toolbox.DeePC.solve`.
+        x0 : array_like, optional
+            State at the start of the horizon, ``(n,)``.
+
+        Returns
+        -------
+        PredictiveResult
+        """
+        t0 = time.perf_counter()
+        if y_ref is None:
+            raise ValueError("y_ref is required")
+        if x0 is None:
+            if u_ini is None or y_ini is None:
+                raise ValueError("give either x0 or both u_ini and y_ini")
+            ui = np.asarray(u_ini, dtype=float)
+            if ui.ndim != 2 or ui.shape[0] < 1:
+                raise ValueError(f"u_ini must have shape (T, {self.m}), got {np.shape(u_ini)}")
+            Ti = ui.shape[0]
+            ui = _array(ui, (Ti, self.m), "u_ini")
+            yi = _array(y_ini, (Ti, self.p), "y_ini")
+            Ku, Ky = self.state_estimator(Ti)
+            x = Ku @ ui.reshape(-1) + Ky @ yi.reshape(-1)
+        else:
+            x = _array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n, 1), "x0").reshape(-1)
+        yref, uref, dd = self._prepare_refs(y_ref, u_ref, d)
+        sol, u, y = self._solve_qp(x, yref, uref, dd)
+        return PredictiveResult(u=u, y=y, cost=sol.cost, success=sol.success, status=sol.status,
+                                solve_time=time.perf_counter() - t0, iterations=sol.iterations)

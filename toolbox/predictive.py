@@ -1,0 +1,297 @@
+"""What DeePC and linear MPC share: options, weights, bounds, input hold, exogenous inputs,
+the tracking cost and the result object.
+
+Both controllers optimise over the same decision variables::
+
+    z = (v, y, extra)
+
+where ``v`` holds one value per chosen input and hold block (the input-hold
+constraint ``M u = 0`` of the paper is built into the parametrisation, so it
+holds exactly), ``y`` the predicted outputs over the horizon, and ``extra``
+whatever the predictor needs (slacks, ``g``). Exogenous inputs are not
+variables: they are parameters fixed to the forecast ``d`` (``D u = d``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass, field
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .qp import ParametricQP
+from .solvers import DEFAULT_SOLVER
+
+__all__ = ["PredictiveOptions", "PredictiveResult", "PredictiveController", "as_weight"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PredictiveOptions:
+    """Options common to :class:`~toolbox.DeePC` and :class:`~toolbox.LinearMPC`."""
+
+    u_min: object = -np.inf
+    """Lower bounds of the chosen inputs: a scalar, or one value per chosen input
+    (or per input, exogenous entries ignored). May be ``-inf``."""
+    u_max: object = np.inf
+    """Upper bounds of the chosen inputs, like ``u_min``."""
+    y_min: object = -np.inf
+    """Lower bounds of the outputs over the horizon: a scalar or one per output."""
+    y_max: object = np.inf
+    """Upper bounds of the outputs over the horizon: a scalar or one per output."""
+    hold: int = 1
+    """Chosen inputs may change only every ``hold`` steps, in blocks aligned with the
+    start of the horizon (the paper's ``M u = 0`` for a duty cycle of ``hold`` samples)."""
+    exogenous: tuple = ()
+    """Indices of the inputs that are measured, not chosen (e.g. the demand). Over the
+    horizon they are fixed to the forecast ``d`` given to ``solve`` and carry no cost."""
+    solver: str | None = None
+    """CasADi conic plugin; see :data:`toolbox.solvers.SOLVERS`. None picks
+    :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp"``) for the small dense QPs of
+    linear MPC and reduced DeePC, and ``"osqp"`` (sparse, tight tolerances) for the
+    full DeePC formulation, whose QP grows with the data."""
+    solver_options: dict = field(default_factory=dict)
+    """Plugin options, merged over the plugin's defaults."""
+
+    @classmethod
+    def from_kwargs(cls, kwargs: dict):
+        """Build options from keywords, rejecting unknown ones with a clear error."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise TypeError(f"unknown option(s) {', '.join(unknown)}; valid options: {', '.join(sorted(names))}")
+        return cls(**kwargs)
+
+
+@dataclass
+class PredictiveResult:
+    """Solution of one predictive-control problem.
+
+    Attributes
+    ----------
+    u : numpy.ndarray
+        Optimal inputs over the horizon, ``(horizon, m)``; exogenous columns equal ``d``.
+    y : numpy.ndarray
+        Predicted outputs, ``(horizon, p)``.
+    cost : float
+        Optimal objective value (tracking cost plus regularisers).
+    success : bool
+        True when the solver reported an optimal solution.
+    status : str
+        The solver's return status.
+    solve_time : float
+        Wall time of the solve in seconds.
+    sigma_y : numpy.ndarray or None
+        Slack on ``y_ini`` (``(T_ini, p)``), for DeePC with ``lambda_y > 0``.
+    iterations : int or None
+        Solver iterations, when reported.
+    """
+
+    u: np.ndarray
+    y: np.ndarray
+    cost: float
+    success: bool
+    status: str
+    solve_time: float
+    sigma_y: np.ndarray | None = None
+    iterations: int | None = None
+    _g: Callable | np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def g(self) -> np.ndarray | None:
+        """DeePC's combination of data columns (None for model-based controllers).
+
+        For the reduced formulation this is the minimum-norm ``g`` reproducing the
+        optimal trajectory; it is computed on first access.
+        """
+        if callable(self._g):
+            self._g = self._g()
+        return self._g
+
+
+def as_weight(W, n: int, name: str) -> np.ndarray:
+    """A symmetric positive semi-definite ``(n, n)`` weight from a scalar, vector or matrix."""
+    arr = np.asarray(W, dtype=float)
+    if np.isnan(arr).any() or not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    if arr.ndim == 0:
+        arr = float(arr) * np.eye(n)
+    elif arr.ndim == 1:
+        if arr.size != n:
+            raise ValueError(f"{name} as a vector must have {n} entries, got {arr.size}")
+        arr = np.diag(arr)
+    elif arr.shape != (n, n):
+        raise ValueError(f"{name} must be a scalar, a vector of {n} or a ({n}, {n}) matrix, got shape {arr.shape}")
+    if not np.allclose(arr, arr.T, atol=1e-12 * max(1.0, np.abs(arr).max())):
+        raise ValueError(f"{name} must be symmetric")
+    if n and np.linalg.eigvalsh(arr).min() < -1e-10 * max(1.0, np.abs(arr).max()):
+        raise ValueError(f"{name} must be positive semi-definite")
+    return arr
+
+
+def _bound(val, n: int, m_full: int, keep: list, name: str) -> np.ndarray:
+    arr = np.asarray(val, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    arr = arr.reshape(-1)
+    if arr.size == m_full and m_full != n:
+        arr = arr[keep]
+    if arr.size != n:
+        raise ValueError(f"{name} must be a scalar or have {n} entries, got {arr.size}")
+    if np.isnan(arr).any():
+        raise ValueError(f"{name} contains NaN")
+    return arr
+
+
+def _check_int(val, name: str, minimum: int = 1) -> int:
+    if isinstance(val, bool) or not float(val).is_integer() or int(val) < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {val!r}")
+    return int(val)
+
+
+def _array(val, shape: tuple, name: str, allow_broadcast: bool = False) -> np.ndarray:
+    arr = np.asarray(val, dtype=float)
+    if allow_broadcast and arr.ndim == 1 and arr.shape == (shape[1],):
+        arr = np.tile(arr, (shape[0], 1))
+    if arr.ndim == 1 and shape[1] == 1 and arr.shape == (shape[0],):
+        arr = arr[:, None]
+    if arr.shape != shape:
+        extra = f" or ({shape[1]},)" if allow_broadcast else ""
+        raise ValueError(f"{name} must have shape {shape}{extra}, got {np.shape(val)}")
+    if np.isnan(arr).any():
+        raise ValueError(f"{name} contains NaN")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains inf")
+    return arr
+
+
+class PredictiveController:
+    """Base class: validates dimensions and options, builds the shared part of the QP.
+
+    Subclasses call :meth:`_init_common` in ``__init__``, implement
+    :meth:`_predictor` (parameters of the head, extra variables, constraints and
+    cost of the predictor) and :meth:`_head` (the head parameter values for a
+    solve); :meth:`setup` builds the QP once.
+    """
+
+    T_ini: int = 0
+
+    def _init_common(self, m: int, p: int, horizon: int, Q, R, opts: PredictiveOptions):
+        self.m, self.p = int(m), int(p)
+        self.horizon = N = _check_int(horizon, "horizon")
+        exo = tuple(int(i) for i in np.atleast_1d(np.asarray(opts.exogenous, dtype=int))) if len(opts.exogenous) else ()
+        if len(set(exo)) != len(exo) or any(i < 0 or i >= m for i in exo):
+            raise ValueError(f"exogenous must list distinct input indices in [0, {m}), got {opts.exogenous!r}")
+        if len(exo) == m:
+            raise ValueError("every input is exogenous: nothing to control")
+        self.exogenous = tuple(sorted(exo))
+        self.chosen = [i for i in range(m) if i not in exo]
+        self.m_c, self.n_exo = len(self.chosen), len(exo)
+        self.Q = as_weight(Q, p, "Q")
+        Rm = np.asarray(R, dtype=float)
+        if Rm.ndim == 2 and Rm.shape == (m, m) and m != self.m_c:
+            Rm = Rm[np.ix_(self.chosen, self.chosen)]
+        elif Rm.ndim == 1 and Rm.size == m and m != self.m_c:
+            Rm = Rm[self.chosen]
+        self.R = as_weight(Rm, self.m_c, "R")
+        self.u_min = _bound(opts.u_min, self.m_c, m, self.chosen, "u_min")
+        self.u_max = _bound(opts.u_max, self.m_c, m, self.chosen, "u_max")
+        self.y_min = _bound(opts.y_min, p, p, list(range(p)), "y_min")
+        self.y_max = _bound(opts.y_max, p, p, list(range(p)), "y_max")
+        for lo, hi, nm in ((self.u_min, self.u_max, "u"), (self.y_min, self.y_max, "y")):
+            bad = np.nonzero(lo > hi)[0]
+            if bad.size:
+                raise ValueError(f"inconsistent bounds: {nm}_min above {nm}_max for signal(s) {bad.tolist()}")
+        self.hold = _check_int(opts.hold, "hold")
+        self.n_blocks = -(-N // self.hold)
+        self.options = opts
+        self.solver = opts.solver or DEFAULT_SOLVER
+        # u (stacked time-major, N*m) = Su v + Sd d
+        nv = self.m_c * self.n_blocks
+        Su = np.zeros((N * m, nv))
+        Sd = np.zeros((N * m, N * self.n_exo))
+        for k in range(N):
+            blk = k // self.hold
+            for j, c in enumerate(self.chosen):
+                Su[k * m + c, blk * self.m_c + j] = 1.0
+            for j, e in enumerate(self.exogenous):
+                Sd[k * m + e, k * self.n_exo + j] = 1.0
+        self._Su, self._Sd, self.nv = Su, Sd, nv
+        self._qp = None
+
+    # -- to be provided by subclasses ------------------------------------
+    def _predictor(self, u, y, head):
+        """Return ``(extra_vars, g, lbg, ubg, cost, lbx_extra, ubx_extra)`` for the model."""
+        raise NotImplementedError
+
+    def _head_size(self) -> int:
+        raise NotImplementedError
+
+    # -- building ----------------------------------------------------------
+    def setup(self):
+        """Build the QP (once). Called by the first :meth:`solve` if not called before."""
+        if self._qp is not None:
+            return self
+        N, p, m_c = self.horizon, self.p, self.m_c
+        v = ca.MX.sym("v", self.nv)
+        y = ca.MX.sym("y", N * p)
+        head = ca.MX.sym("head", self._head_size())
+        yref = ca.MX.sym("yref", N * p)
+        uref = ca.MX.sym("uref", N * m_c)
+        d = ca.MX.sym("d", N * self.n_exo)
+        u = ca.mtimes(ca.DM(self._Su), v) + (ca.mtimes(ca.DM(self._Sd), d) if self.n_exo else 0)
+        # Tracking cost: sum_k ||y_k - yref_k||_Q^2 + ||u_c,k - uref_k||_R^2.
+        QN = ca.DM(np.kron(np.eye(N), self.Q))
+        RN = ca.DM(np.kron(np.eye(N), self.R))
+        uc = ca.mtimes(ca.DM(self._Su[np.concatenate([k * self.m + np.array(self.chosen) for k in range(N)])]), v)
+        ey, eu = y - yref, uc - uref
+        cost = ca.dot(ey, ca.mtimes(QN, ey)) + ca.dot(eu, ca.mtimes(RN, eu))
+        extra, g, lbg, ubg, pcost, lbe, ube = self._predictor(u, y, head)
+        x = ca.vertcat(v, y, extra) if extra is not None else ca.vertcat(v, y)
+        lbx = np.concatenate([np.tile(self.u_min, self.n_blocks), np.tile(self.y_min, N), lbe])
+        ubx = np.concatenate([np.tile(self.u_max, self.n_blocks), np.tile(self.y_max, N), ube])
+        params = ca.vertcat(head, yref, uref, d)
+        self._qp = ParametricQP(x, params, cost + pcost, g, lbg, ubg, lbx, ubx,
+                                solver=self.solver, solver_options=self.options.solver_options)
+        return self
+
+    # -- solving -----------------------------------------------------------
+    def _prepare_refs(self, y_ref, u_ref, d):
+        N = self.horizon
+        yref = _array(y_ref, (N, self.p), "y_ref", allow_broadcast=True)
+        if u_ref is None:
+            uref = np.zeros((N, self.m_c))
+        else:
+            ur = np.asarray(u_ref, dtype=float)
+            if ur.shape in ((self.m,), (N, self.m)) and self.m != self.m_c:
+                ur = ur[..., self.chosen]
+            uref = _array(ur, (N, self.m_c), "u_ref", allow_broadcast=True)
+        if self.n_exo:
+            if d is None:
+                raise ValueError(f"d (forecast of the {self.n_exo} exogenous input(s) over the horizon) is required")
+            dd = _array(d, (N, self.n_exo), "d")
+        else:
+            if d is not None and np.size(d):
+                raise ValueError("d was given but the controller has no exogenous inputs")
+            dd = np.zeros((N, 0))
+        return yref, uref, dd
+
+    def _solve_qp(self, head: np.ndarray, yref, uref, dd):
+        self.setup()
+        params = np.concatenate([head, yref.reshape(-1), uref.reshape(-1), dd.reshape(-1)])
+        sol = self._qp.solve(params)
+        N = self.horizon
+        v = sol.x[: self.nv]
+        u = (self._Su @ v + self._Sd @ dd.reshape(-1)).reshape(N, self.m)
+        y = sol.x[self.nv: self.nv + N * self.p].reshape(N, self.p)
+        if not sol.success:
+            log.debug("QP solve failed: %s", sol.status)
+        return sol, u, y
+
+    def reset(self):
+        """Forget the warm start (e.g. before a new closed-loop run)."""
+        if self._qp is not None:
+            self._qp.reset_warm_start()

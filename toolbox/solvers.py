@@ -1,0 +1,103 @@
+"""The QP solver plugins of CasADi that the toolbox supports, with their capabilities.
+
+One table lists every plugin, its default options (quiet, tight tolerances)
+and what it can do; the tests run against every plugin in it that loads here.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+__all__ = ["SolverInfo", "SOLVERS", "DEFAULT_SOLVER", "available_solvers", "solver_info"]
+
+
+@dataclass(frozen=True)
+class SolverInfo:
+    """Capabilities and defaults of one CasADi ``conic`` plugin.
+
+    Attributes
+    ----------
+    name : str
+        CasADi plugin name.
+    options : dict
+        Default plugin options (merged under the user's ``solver_options``).
+    exact : bool
+        True for solvers that reach about 1e-9 accuracy (active-set or
+        interior-point); False for first-order methods (ADMM) whose results are
+        accurate to roughly their tolerances.
+    warm_start : bool
+        True when the plugin uses the initial guess / multipliers given to it.
+    detects_infeasibility : bool
+        True when an infeasible QP is reported as a failure status rather than
+        an inaccurate "solution".
+    semidefinite_options : dict or None
+        Extra options the plugin needs when the Hessian is only positive
+        semi-definite (e.g. l1 terms, or no regularisation in the full DeePC
+        formulation); None when it handles that case as it is.
+    """
+
+    name: str
+    options: dict = field(default_factory=dict)
+    exact: bool = True
+    warm_start: bool = True
+    detects_infeasibility: bool = True
+    semidefinite_options: dict | None = None
+
+
+SOLVERS = {
+    "daqp": SolverInfo("daqp", {"error_on_fail": False}, semidefinite_options={"daqp": {"eps_prox": 1e-6}}),
+    "qpoases": SolverInfo("qpoases", {"error_on_fail": False, "printLevel": "none", "sparse": False}),
+    "qrqp": SolverInfo("qrqp", {"error_on_fail": False, "print_iter": False, "print_header": False,
+                                "print_info": False, "max_iter": 2000}),
+    "proxqp": SolverInfo("proxqp", {"error_on_fail": False,
+                                    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 10000}},
+                         warm_start=False),
+    "osqp": SolverInfo("osqp", {"error_on_fail": False, "warm_start_primal": True, "warm_start_dual": True,
+                                "osqp": {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10,
+                                         "max_iter": 200000, "polishing": True}},
+                       exact=False),
+    "highs": SolverInfo("highs", {"error_on_fail": False, "highs": {"output_flag": False}}, warm_start=False),
+}
+"""Supported plugins, by name."""
+
+DEFAULT_SOLVER = "daqp"
+"""The plugin used when none is given (fastest on the lattice-size benchmark)."""
+
+
+def solver_info(name: str) -> SolverInfo:
+    """Return the :class:`SolverInfo` of a plugin, with a clear error for unknown names."""
+    if name not in SOLVERS:
+        raise ValueError(f"unknown QP solver {name!r}; supported: {', '.join(sorted(SOLVERS))}")
+    return SOLVERS[name]
+
+
+def merged_options(name: str, user: dict | None) -> dict:
+    """Plugin defaults recursively updated with the user's options (nothing dropped)."""
+    opts = copy.deepcopy(solver_info(name).options)
+    for key, val in (user or {}).items():
+        if isinstance(val, dict) and isinstance(opts.get(key), dict):
+            opts[key] = {**opts[key], **val}
+        else:
+            opts[key] = val
+    return opts
+
+
+_AVAILABLE: list | None = None
+
+
+def available_solvers() -> list:
+    """Names of the supported plugins that load in this CasADi build (probed once)."""
+    global _AVAILABLE
+    if _AVAILABLE is None:
+        import casadi as ca
+
+        found = []
+        for name in SOLVERS:
+            try:
+                ca.conic("probe", name, {"h": ca.Sparsity.dense(1, 1), "a": ca.Sparsity(0, 1)},
+                         merged_options(name, None))
+                found.append(name)
+            except RuntimeError:
+                pass
+        _AVAILABLE = found
+    return list(_AVAILABLE)
