@@ -1,0 +1,368 @@
+"""Benchmark of DeePC at the lattice's size: build time, per-solve latency, growth with the data.
+
+Run from the repository root::
+
+    .venv/bin/python benchmarks/bench_deepc.py [--quick] [--solves 200] [--seed 0]
+
+Problem (the lattice controller's size): m = 16 inputs (12 chosen green ratios in
+[0.1, 0.9] and 4 exogenous demand entries), p = 2 outputs in [0, y_max],
+T_ini = 6, horizon = 12, about 650 Hankel columns of data from a random stable
+positive LTI system of order 6 with small measurement noise; squared-l2
+regulariser on g (lambda_g) and l2 slack on y_ini (lambda_y).
+
+It measures
+
+1. :class:`toolbox.DeePC` build time (constructor + ``setup()``) and the median
+   / p90 latency of ``ctrl.solve`` (warm-started, as a user calls it) for every
+   plugin in :func:`toolbox.available_solvers`;
+2. the same problem in CVXPY with ``cp.Parameter`` for u_ini, y_ini, y_ref, d
+   (variables g, u, y, sigma, as PyDeePC does), solved by OSQP, and the maximum
+   difference of the optimal u from DeePC's;
+3. the growth of build and solve time with the number of data columns
+   (300 to 3,000) for DeePC (``g_norm`` "l2" and "projection") and CVXPY+OSQP.
+
+Targets: median DeePC solve <= 2 ms; >= 10x faster than CVXPY+OSQP; build
+<= 0.5 s; DeePC solve(3000)/solve(300) <= 1.5 for l2 and projection.
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import gc
+import io
+import os
+import pstats
+import sys
+import time
+import warnings
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from toolbox import DeePC, available_solvers  # noqa: E402
+from toolbox.solvers import DEFAULT_SOLVER  # noqa: E402
+
+M, P, N_ORDER = 16, 2, 6
+EXO = [12, 13, 14, 15]
+CHOSEN = [i for i in range(M) if i not in EXO]
+T_INI, HORIZON = 6, 12
+L = T_INI + HORIZON
+U_MIN, U_MAX = 0.1, 0.9
+Q_W, R_W = 1.0, 0.1
+LAMBDA_G, LAMBDA_Y = 0.1, 1e3
+NOISE = 1e-3
+
+
+# -- data ----------------------------------------------------------------------
+class System:
+    """A random stable positive LTI system ``x+ = A x + B u``, ``y = C x + noise``."""
+
+    def __init__(self, rng: np.random.Generator):
+        A = rng.uniform(0.0, 1.0, (N_ORDER, N_ORDER))
+        self.A = 0.85 * A / np.max(np.abs(np.linalg.eigvals(A)))
+        self.B = rng.uniform(0.0, 1.0, (N_ORDER, M)) / M
+        self.C = rng.uniform(0.0, 1.0, (P, N_ORDER))
+        self.rng = rng
+
+    def inputs(self, T: int) -> np.ndarray:
+        u = np.empty((T, M))
+        u[:, CHOSEN] = self.rng.uniform(U_MIN, U_MAX, (T, len(CHOSEN)))
+        u[:, EXO] = self.rng.uniform(0.2, 1.0, (T, len(EXO)))
+        return u
+
+    def simulate(self, u: np.ndarray, burn: int = 50) -> np.ndarray:
+        x = np.zeros(N_ORDER)
+        for k in range(burn):  # start near the operating point
+            x = self.A @ x + self.B @ u[k % len(u)]
+        y = np.empty((len(u), P))
+        for k in range(len(u)):
+            y[k] = self.C @ x
+            x = self.A @ x + self.B @ u[k]
+        return y + NOISE * self.rng.standard_normal(y.shape)
+
+
+def make_data(sys_: System, n_cols: int):
+    u = sys_.inputs(n_cols + L - 1)
+    return u, sys_.simulate(u)
+
+
+def make_scenarios(sys_: System, n: int, y_max: float):
+    """``n`` (u_ini, y_ini, y_ref, d) from one fresh trajectory, with a varying reference."""
+    u = sys_.inputs(n + L)
+    y = sys_.simulate(u)
+    ymean = y.mean(axis=0)
+    out = []
+    for i in range(n):
+        k = np.arange(HORIZON)[:, None]
+        ref = ymean * (1.0 + 0.4 * np.sin(0.3 * (i + k) + np.arange(P)))
+        out.append((u[i:i + T_INI], y[i:i + T_INI], np.clip(ref, 0.0, y_max), u[i + T_INI:i + L, EXO]))
+    return out
+
+
+# -- DeePC ---------------------------------------------------------------------
+def build_deepc(u, y, y_max, solver=None, g_norm="l2"):
+    t0 = time.perf_counter()
+    ctrl = DeePC(u, y, T_INI, HORIZON, Q=Q_W, R=R_W, u_min=U_MIN, u_max=U_MAX, y_min=0.0, y_max=y_max,
+                 exogenous=EXO, lambda_g=LAMBDA_G, g_norm=g_norm, lambda_y=LAMBDA_Y, slack_norm="l2",
+                 solver=solver)
+    ctrl.setup()
+    return ctrl, time.perf_counter() - t0
+
+
+def time_deepc(ctrl, scen, budget=np.inf):
+    """Wall and reported latencies (s) of ``ctrl.solve`` over the scenarios, the u's and failures."""
+    wall, rep, us, fails = [], [], [], 0
+    ctrl.reset()
+    gc.disable()
+    try:
+        start = time.perf_counter()
+        for ui, yi, yr, d in scen:
+            t0 = time.perf_counter()
+            res = ctrl.solve(ui, yi, yr, d=d)
+            wall.append(time.perf_counter() - t0)
+            rep.append(res.solve_time)
+            us.append(res.u)
+            fails += not res.success
+            if time.perf_counter() - start > budget:
+                break
+    finally:
+        gc.enable()
+    return np.array(wall), np.array(rep), us, fails
+
+
+# -- CVXPY ---------------------------------------------------------------------
+def build_cvxpy(u, y, y_max):
+    """The same problem in CVXPY (PyDeePC style); returns ``(problem, params, u_var, construct_s)``."""
+    import cvxpy as cp
+
+    t0 = time.perf_counter()
+    cols = u.shape[0] - L + 1
+    Hu = np.column_stack([u[j:j + L].reshape(-1) for j in range(cols)])
+    Hy = np.column_stack([y[j:j + L].reshape(-1) for j in range(cols)])
+    Up, Uf = Hu[:M * T_INI], Hu[M * T_INI:]
+    Yp, Yf = Hy[:P * T_INI], Hy[P * T_INI:]
+    g = cp.Variable(cols)
+    uv = cp.Variable(HORIZON * M)
+    yv = cp.Variable(HORIZON * P)
+    sig = cp.Variable(T_INI * P)
+    u_ini = cp.Parameter(T_INI * M)
+    y_ini = cp.Parameter(T_INI * P)
+    y_ref = cp.Parameter(HORIZON * P)
+    d = cp.Parameter(HORIZON * len(EXO))
+    ch = np.array([k * M + c for k in range(HORIZON) for c in CHOSEN])
+    ex = np.array([k * M + e for k in range(HORIZON) for e in EXO])
+    cons = [Up @ g == u_ini, Yp @ g == y_ini + sig, Uf @ g == uv, Yf @ g == yv,
+            uv[ch] >= U_MIN, uv[ch] <= U_MAX, yv >= 0.0, yv <= y_max, uv[ex] == d]
+    cost = (Q_W * cp.sum_squares(yv - y_ref) + R_W * cp.sum_squares(uv[ch])
+            + LAMBDA_G * cp.sum_squares(g) + LAMBDA_Y * cp.sum_squares(sig))
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    return prob, (u_ini, y_ini, y_ref, d), uv, time.perf_counter() - t0
+
+
+def cvxpy_solve(prob, params, scen_item):
+    import cvxpy as cp
+
+    ui, yi, yr, d = scen_item
+    for par, val in zip(params, (ui, yi, yr, d)):
+        par.value = np.asarray(val).reshape(-1)
+    prob.solve(solver=cp.OSQP, warm_start=True, eps_abs=1e-6, eps_rel=1e-6, max_iter=100000)
+    return prob.status
+
+
+def time_cvxpy(prob, params, uv, scen, budget=np.inf):
+    wall, rep, us, fails = [], [], [], 0
+    gc.disable()
+    try:
+        start = time.perf_counter()
+        for item in scen:
+            t0 = time.perf_counter()
+            status = cvxpy_solve(prob, params, item)
+            wall.append(time.perf_counter() - t0)
+            st = prob.solver_stats.solve_time
+            rep.append(st if st is not None else np.nan)
+            us.append(None if uv.value is None else uv.value.reshape(HORIZON, M))
+            fails += status != "optimal"
+            if time.perf_counter() - start > budget:
+                break
+    finally:
+        gc.enable()
+    return np.array(wall), np.array(rep), us, fails
+
+
+def build_and_first_cvxpy(u, y, y_max, first):
+    prob, params, uv, t_con = build_cvxpy(u, y, y_max)
+    t0 = time.perf_counter()
+    cvxpy_solve(prob, params, first)  # canonicalisation and OSQP setup happen here
+    return prob, params, uv, t_con, time.perf_counter() - t0
+
+
+# -- helpers -------------------------------------------------------------------
+def ms(x):
+    return 1e3 * float(x)
+
+
+def pct(a, q):
+    return ms(np.percentile(a, q)) if len(a) else np.nan
+
+
+def verdict(ok):
+    return "PASS" if ok else "MISS"
+
+
+def profile_solves(ctrl, scen, top=14):
+    """cProfile of the warm-started solve loop; returns the report text."""
+    ctrl.reset()
+    pr = cProfile.Profile()
+    pr.enable()
+    for ui, yi, yr, d in scen:
+        ctrl.solve(ui, yi, yr, d=d)
+    pr.disable()
+    s = io.StringIO()
+    pstats.Stats(pr, stream=s).strip_dirs().sort_stats("tottime").print_stats(top)
+    return s.getvalue()
+
+
+def profile_build(u, y, y_max, g_norm="l2", top=14):
+    pr = cProfile.Profile()
+    pr.enable()
+    build_deepc(u, y, y_max, g_norm=g_norm)
+    pr.disable()
+    s = io.StringIO()
+    pstats.Stats(pr, stream=s).strip_dirs().sort_stats("cumulative").print_stats(top)
+    return s.getvalue()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short run (fewer solves, smaller growth sweep)")
+    ap.add_argument("--solves", type=int, default=None, help="solves per lattice-size measurement (default 200)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--profile", action="store_true", help="always print the cProfile reports")
+    args = ap.parse_args(argv)
+    n_solve = args.solves or (40 if args.quick else 200)
+    n_grow = 20 if args.quick else 60
+    n_grow_cvx = 8 if args.quick else 25
+    sizes = [300, 650, 1500] if args.quick else [300, 650, 1500, 3000]
+    budget = 5.0 if args.quick else 15.0  # per-solver wall budget for slow plugins
+    warnings.simplefilter("ignore", RuntimeWarning)
+
+    rng = np.random.default_rng(args.seed)
+    plant = System(rng)
+    data = {n: make_data(plant, n) for n in sizes}
+    u650, y650 = data[650]
+    y_max = 1.5 * float(y650.max())
+    scen = make_scenarios(plant, max(n_solve, n_grow), y_max)
+    t_start = time.perf_counter()
+
+    print(f"DeePC benchmark: m={M} ({len(CHOSEN)} chosen in [{U_MIN}, {U_MAX}], exogenous={EXO}), p={P}, "
+          f"T_ini={T_INI}, horizon={HORIZON}, n={N_ORDER}, noise={NOISE}, lambda_g={LAMBDA_G} (l2), "
+          f"lambda_y={LAMBDA_Y} (l2), y in [0, {y_max:.3f}], seed={args.seed}")
+    build_deepc(u650, y650, y_max)  # warm-up: loads the plugins, JIT-free but first-call costs
+    solvers = available_solvers()
+    print(f"available solvers: {', '.join(solvers)}; default: {DEFAULT_SOLVER}")
+
+    # 1. lattice size, every plugin ---------------------------------------------
+    print(f"\n[1] lattice size: {u650.shape[0] - L + 1} data columns, {n_solve} warm-started solves per solver "
+          f"(budget {budget:.0f} s each)")
+    hdr = (f"{'solver':<9} {'build ms':>9} {'nx':>4} {'ng':>4} {'solves':>6} {'fail':>4} {'med wall':>9} "
+           f"{'p90 wall':>9} {'med rep':>8} {'p90 rep':>8} {'max|du|':>9}")
+    print(hdr)
+    print("-" * len(hdr))
+    rows = {}
+    ref_u = None
+    for name in [DEFAULT_SOLVER] + [s for s in solvers if s != DEFAULT_SOLVER]:
+        try:
+            builds = []
+            for _ in range(1 if args.quick else 3):
+                ctrl, tb = build_deepc(u650, y650, y_max, solver=name)
+                builds.append(tb)
+            wall, rep, us, fails = time_deepc(ctrl, scen[:n_solve], budget)
+        except Exception as exc:  # a plugin that fails is reported, not fatal
+            print(f"{name:<9} error: {type(exc).__name__}: {str(exc).splitlines()[0][:80]}")
+            continue
+        if ref_u is None:
+            ref_u = us
+        du = max(float(np.max(np.abs(a - b))) for a, b in zip(us, ref_u))
+        rows[name] = dict(build=float(np.median(builds)), med=np.median(wall), rep=np.median(rep), ctrl=ctrl)
+        print(f"{name:<9} {ms(np.median(builds)):9.1f} {ctrl._qp.nx:4d} {ctrl._qp.ng:4d} {len(wall):6d} {fails:4d} "
+              f"{pct(wall, 50):9.3f} {pct(wall, 90):9.3f} {pct(rep, 50):8.3f} {pct(rep, 90):8.3f} {du:9.2e}")
+    fastest = min(rows, key=lambda k: rows[k]["med"])
+    print(f"fastest plugin (median wall): {fastest} ({ms(rows[fastest]['med']):.3f} ms); "
+          f"max|du| is against {DEFAULT_SOLVER}")
+
+    # 2. CVXPY + OSQP --------------------------------------------------------------
+    print(f"\n[2] CVXPY + OSQP (eps_abs = eps_rel = 1e-6, warm_start=True), same problem, {n_solve} solves")
+    prob, params, uv, t_con, t_first = build_and_first_cvxpy(u650, y650, y_max, scen[0])
+    cw, crep, cus, cfails = time_cvxpy(prob, params, uv, scen[:n_solve], budget=4 * budget)
+    dref = rows[DEFAULT_SOLVER]
+    ctrl = dref["ctrl"]
+    dw, drep, dus, _ = time_deepc(ctrl, scen[:len(cw)])
+    du = max(float(np.max(np.abs(a - b))) for a, b in zip(dus, cus) if b is not None)
+    print(f"{'':<28} {'DeePC/' + DEFAULT_SOLVER:>14} {'CVXPY+OSQP':>12} {'CVXPY/DeePC':>12}")
+    dbuild = dref["build"]
+    cbuild = t_con + t_first
+    for label, a, b in (("build (ms)", dbuild, cbuild),
+                        ("median solve, wall (ms)", np.median(dw), np.median(cw)),
+                        ("p90 solve, wall (ms)", np.percentile(dw, 90), np.percentile(cw, 90)),
+                        ("median solve, reported (ms)", np.median(drep), np.nanmedian(crep))):
+        print(f"{label:<28} {ms(a):14.3f} {ms(b):12.3f} {b / a:12.1f}")
+    print(f"CVXPY build = construction {ms(t_con):.1f} ms + first solve (canonicalisation, OSQP setup) "
+          f"{ms(t_first):.1f} ms; CVXPY reported = OSQP's own solve time; failures: {cfails}/{len(cw)}")
+    print(f"max |u_DeePC - u_CVXPY| over {len(cw)} solves: {du:.2e} (OSQP tolerance 1e-6)")
+    speedup = np.median(cw) / np.median(dw)
+
+    # 3. growth -------------------------------------------------------------------------
+    print(f"\n[3] growth with the number of data columns ({n_grow} solves for DeePC, {n_grow_cvx} for CVXPY)")
+    hdr = f"{'method':<22}" + "".join(f"{'cols=' + str(n):>18}" for n in sizes) + f"{'ratio':>8}"
+    print(hdr)
+    print(f"{'':<22}" + "".join(f"{'build / median':>18}" for _ in sizes) + f"{'solve':>8}")
+    print("-" * len(hdr))
+    growth = {}
+    for method in ("DeePC l2", "DeePC projection", "CVXPY+OSQP l2"):
+        cells, meds = [], []
+        for n in sizes:
+            u, y = data[n]
+            if method.startswith("DeePC"):
+                c, tb = build_deepc(u, y, y_max, g_norm=method.split()[1])
+                w, _, _, _ = time_deepc(c, scen[:n_grow])
+            else:
+                pr, pa, v, t_c, t_f = build_and_first_cvxpy(u, y, y_max, scen[0])
+                tb = t_c + t_f
+                w, _, _, _ = time_cvxpy(pr, pa, v, scen[:n_grow_cvx], budget=budget)
+            meds.append(np.median(w))
+            cells.append(f"{ms(tb):8.0f} /{ms(np.median(w)):8.3f}")
+        growth[method] = meds[-1] / meds[0]
+        print(f"{method:<22}" + "".join(f"{c:>18}" for c in cells) + f"{growth[method]:8.2f}")
+    print(f"(ms; ratio = median solve at {sizes[-1]} / at {sizes[0]} columns)")
+
+    # targets ---------------------------------------------------------------------------
+    med = rows[DEFAULT_SOLVER]["med"]
+    targets = [
+        (f"median DeePC solve at lattice size <= 2 ms ({DEFAULT_SOLVER})", f"{ms(med):.3f} ms", med <= 2e-3),
+        (f"median DeePC solve <= 2 ms (fastest: {fastest})", f"{ms(rows[fastest]['med']):.3f} ms",
+         rows[fastest]["med"] <= 2e-3),
+        (">= 10x faster than CVXPY+OSQP (median wall)", f"{speedup:.1f}x", speedup >= 10),
+        ("build (constructor + setup) <= 0.5 s", f"{dbuild:.3f} s", dbuild <= 0.5),
+        (f"DeePC l2 solve({sizes[-1]})/solve({sizes[0]}) <= 1.5", f"{growth['DeePC l2']:.2f}",
+         growth["DeePC l2"] <= 1.5),
+        (f"DeePC projection solve({sizes[-1]})/solve({sizes[0]}) <= 1.5", f"{growth['DeePC projection']:.2f}",
+         growth["DeePC projection"] <= 1.5),
+    ]
+    print("\ntargets")
+    for label, val, ok in targets:
+        print(f"  {verdict(ok)}  {label:<52} {val}")
+
+    missed_solve = not (targets[0][2] and targets[4][2] and targets[5][2])
+    if args.profile or missed_solve:
+        print(f"\ncProfile of {min(n_solve, 100)} solves ({DEFAULT_SOLVER}, lattice size), by own time:")
+        print(profile_solves(ctrl, scen[:min(n_solve, 100)]))
+    if args.profile or not targets[3][2]:
+        print("cProfile of one build (lattice size), by cumulative time:")
+        print(profile_build(u650, y650, y_max))
+    print(f"total benchmark time: {time.perf_counter() - t_start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

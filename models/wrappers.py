@@ -1,0 +1,98 @@
+"""Plant wrappers that change what a controller sees, not how the plant works."""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .base import Plant, as_vector
+
+__all__ = ["GroupedPlant"]
+
+
+class GroupedPlant(Plant):
+    """A plant whose chosen inputs are shared by groups, and whose exogenous inputs are a subset.
+
+    Group ``k``'s single input value is applied to every plant input in the
+    group (e.g. one green ratio for all boundary lights). Inputs in no group are
+    held at their nominal value. Only the exogenous inputs listed in ``exogenous``
+    are passed on (e.g. the demand entries that are not identically zero).
+
+    Parameters
+    ----------
+    plant : Plant
+        The wrapped plant; it keeps running the simulation.
+    groups : dict
+        Group name -> sequence of input indices (or names) of ``plant``.
+    exogenous : sequence of int or str, optional
+        Exogenous inputs of ``plant`` to keep (indices into its exogenous inputs,
+        or names); all by default.
+    """
+
+    def __init__(self, plant: Plant, groups: dict, exogenous: Sequence | None = None):
+        self.plant = plant
+        names = list(plant.input_names)
+        self._groups = []
+        used = set()
+        for gname, members in groups.items():
+            idx = [names.index(x) if isinstance(x, str) else int(x) for x in members]
+            if not idx or any(i < 0 or i >= len(names) for i in idx):
+                raise ValueError(f"group {gname!r} must list inputs of the plant, got {members!r}")
+            if used & set(idx):
+                raise ValueError(f"group {gname!r} overlaps another group")
+            used |= set(idx)
+            self._groups.append(np.array(idx))
+        exo_names = list(plant.exogenous_names)
+        if exogenous is None:
+            self._exo = np.arange(len(exo_names))
+        else:
+            self._exo = np.array([exo_names.index(x) if isinstance(x, str) else int(x) for x in exogenous], dtype=int)
+        self.input_names = tuple(groups)
+        self.exogenous_names = tuple(exo_names[i] for i in self._exo)
+        self.output_names = plant.output_names
+        self.input_units = tuple(plant.input_units[g[0]] for g in self._groups) if plant.input_units else ()
+        self.exogenous_units = tuple(plant.exogenous_units[i] for i in self._exo) if plant.exogenous_units else ()
+        self.output_units = plant.output_units
+        self.dt = plant.dt
+        self.hold = plant.hold
+        lo, hi = (np.asarray(v, dtype=float) for v in (plant.u_min, plant.u_max))
+        self.u_min = np.array([lo[g].max() for g in self._groups])
+        self.u_max = np.array([hi[g].min() for g in self._groups])
+
+    @property
+    def u_nominal(self) -> np.ndarray:
+        """Mean nominal input of each group (read from the plant: it may change on reset)."""
+        nom = np.asarray(self.plant.u_nominal, dtype=float)
+        return np.array([nom[g].mean() for g in self._groups])
+
+    def expand(self, u) -> np.ndarray:
+        """The wrapped plant's input vector for grouped inputs ``u``."""
+        u = as_vector(u, self.n_inputs, "u")
+        full = np.asarray(self.plant.u_nominal, dtype=float).copy()
+        for val, g in zip(u, self._groups):
+            full[g] = val
+        return full
+
+    def reset(self, seed=None):
+        return self.plant.reset(seed)
+
+    def step(self, u):
+        return self.plant.step(self.expand(self.check_input(u)))
+
+    def exogenous(self):
+        return np.asarray(self.plant.exogenous(), dtype=float)[self._exo]
+
+    def forecast(self, horizon):
+        return np.asarray(self.plant.forecast(horizon), dtype=float)[:, self._exo]
+
+    def metrics(self):
+        return self.plant.metrics()
+
+    def close(self):
+        self.plant.close()
+
+    def __getattr__(self, name):
+        # finish(), road_data(), history() ... of the wrapped plant
+        if name == "plant":
+            raise AttributeError(name)
+        return getattr(self.plant, name)

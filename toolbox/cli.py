@@ -1,0 +1,55 @@
+"""Command line: ``deepc-traffic lattice ...`` runs the paper's lattice comparison."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+__all__ = ["main"]
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="deepc-traffic", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+    lat = sub.add_parser("lattice", help="DeePC vs linear MPC vs no control on the lattice (Tables I and II)")
+    lat.add_argument("--scenario", choices=["uncongested", "congested", "both"], default="both")
+    lat.add_argument("--controllers", default="deepc,mpc,none",
+                     help="comma-separated from deepc, mpc, none (default: all)")
+    lat.add_argument("--seed", type=int, default=0)
+    lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h)")
+    lat.add_argument("--duration", type=float, default=3600.0, help="controlled duration of each run (s)")
+    lat.add_argument("--out", default="out/lattice", help="output folder")
+    lat.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
+    lat.add_argument("--data-runs", type=int, default=6, help="excitation runs for the data")
+    lat.add_argument("--sensor-failure", type=float, default=0.0, help="fraction of failed road sensors")
+    lat.add_argument("--forecast-bias", type=float, default=1.0, help="multiplier of the demand forecast")
+    lat.add_argument("--quiet", action="store_true", help="no progress bars")
+    lat.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``deepc-traffic`` console script."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    from .lattice import LatticeSettings, format_table, run_lattice
+
+    ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    bad = sorted(set(ctrls) - {"deepc", "mpc", "none"})
+    if bad or not ctrls:
+        print(f"deepc-traffic: unknown controller(s) {bad}; choose from deepc, mpc, none", file=sys.stderr)
+        return 2
+    scenarios = ("uncongested", "congested") if args.scenario == "both" else (args.scenario,)
+    settings = LatticeSettings(plant=args.plant, seed=args.seed, peak_flow=args.peak_flow, duration=args.duration,
+                               data_runs=args.data_runs, sensor_failure=args.sensor_failure,
+                               forecast_bias=args.forecast_bias, progress=not args.quiet)
+    summary = run_lattice(settings, args.out, scenarios=scenarios, controllers=ctrls)
+    print(format_table(summary))
+    print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, fig3.png, mfd.png "
+          f"in {summary['wall_s']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,459 @@
+"""Case study 1 of the paper, end to end: data, MFD, DeePC vs linear MPC vs no control.
+
+Pipeline (:func:`run_lattice`):
+
+1. **Data.** Excitation runs of the plant with random green ratios (uniform in
+   ``[lambda_min, lambda_max]``, a new value every duty cycle) under several demand
+   levels and seeds; ``u = (lambda, d)``, ``y`` = mean region densities, one sample
+   per cycle. Kept as HDF5 (``data.h5``); the last run is held out for validation.
+2. **MFD.** Each region's MFD fitted from the per-road density and flow of the
+   data runs (cubic through the origin): critical density ``rho_cr`` (the
+   reference) and gridlock density ``rho_max`` (the output bound).
+3. **Controllers.** The same cost, constraints and horizon for both:
+   ``Q`` on the density error, ``R`` on the deviation of the green ratios from the
+   nominal plan, ``lambda`` in its box, ``y in [0, rho_max]``, the demand fixed to
+   its forecast. DeePC uses the data directly (projection regulariser, slack on
+   ``y_ini``); MPC uses an ARX model identified by least squares from the same data
+   and realised as state space (a linear model of the regional densities, like the
+   linear MPC baseline of the paper). No control runs the fixed-time plan.
+4. **Runs.** Each controller closes the loop for ``duration`` seconds (one input per
+   cycle, ``j = 1`` cycle applied per solve), then the plant simulates on with the
+   last inputs until the network is empty or the cap, so every controller is
+   judged on the same vehicles.
+
+Choices (documented, not from the paper): the 12 lights are driven by two shared
+green ratios, one for the 8 lights on the outer/inner boundary and one for the
+4 interior lights (12 independent inputs need far more data for the same
+excitation); the exogenous input is the one non-zero demand entry ``d_outer_inner``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from identification.datasets import Dataset, Trajectory, save_dataset
+from identification.mfd_fit import fit_mfd, fit_regions, save_mfd_plot
+from identification.sysid import arx, prediction_error
+from identification.excitation import persistency_of_excitation
+
+from .deepc import DeePC
+from .loop import ConstantController, closed_loop
+from .mpc import LinearMPC
+
+__all__ = ["LatticeSettings", "run_lattice", "make_plant", "PAPER", "SCENARIOS", "METRIC_KEYS"]
+
+log = logging.getLogger(__name__)
+
+SCENARIOS = ("uncongested", "congested")
+PAPER_PEAK = {"uncongested": 180.0, "congested": 1080.0}  # veh/h per origin road
+PAPER = {  # Tables I and II (per vehicle; minutes and kg)
+    "uncongested": {"deepc": {"travel_time_min": 5.84, "waiting_time_min": 2.89, "co2_kg": 0.958},
+                    "mpc": {"travel_time_min": 6.56, "waiting_time_min": 3.51, "co2_kg": 1.075},
+                    "no_control": {"travel_time_min": 9.33, "waiting_time_min": 6.74, "co2_kg": 1.501}},
+    "congested": {"deepc": {"travel_time_min": 18.41, "waiting_time_min": 15.56, "co2_kg": 2.892},
+                  "mpc": {"travel_time_min": 20.55, "waiting_time_min": 18.35, "co2_kg": 3.241},
+                  "no_control": {"travel_time_min": 20.63, "waiting_time_min": 18.43, "co2_kg": 3.254}},
+}
+METRIC_KEYS = ("travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min", "co_kg", "co2_kg",
+               "hc_kg", "pmx_kg", "nox_kg", "vehicles", "unfinished")
+CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc"}
+BOUNDARY = ("n2_3", "n2_4", "n5_3", "n5_4", "n3_2", "n4_2", "n3_5", "n4_5")
+INTERIOR = ("n3_3", "n4_3", "n3_4", "n4_4")
+
+
+@dataclass
+class LatticeSettings:
+    """Settings of the lattice comparison."""
+
+    plant: str = "sumo"
+    """``"sumo"`` (SUMO mesoscopic through libsumo) or ``"mfd"`` (the synthetic MFD model)."""
+    seed: int = 0
+    """Seed of the evaluation runs (data runs use seeds derived from it)."""
+    peak_flow: float | None = None
+    """Peak demand per origin road (veh/h) for every scenario; None: the paper's 180 / 1080."""
+    duration: float = 3600.0
+    """Controlled part of each run (s); the plant then runs on until empty or the cap."""
+    T_ini: int = 6
+    """Initial window (samples)."""
+    horizon: int = 12
+    """Prediction horizon (samples)."""
+    data_runs: int = 6
+    """Number of excitation runs (the last is held out for validation)."""
+    Q: float = 1.0
+    """Weight of the density error (per (veh/km)^2)."""
+    R: float = 1.0
+    """Weight of the green-ratio deviation from the nominal plan."""
+    lambda_g: float = 1.0
+    """DeePC regulariser weight (projection form)."""
+    lambda_y: float = 1e3
+    """DeePC weight of the slack on y_ini (squared l2)."""
+    arx_order: int = 2
+    """Lags of the ARX model identified for MPC."""
+    sensor_failure: float = 0.0
+    """Fraction of road sensors returning no data (robustness study)."""
+    forecast_bias: float = 1.0
+    """Multiplier of the demand forecast given to the controllers (robustness study)."""
+    cap: float = 7200.0
+    """Simulation time at which a run is stopped at the latest (s)."""
+    progress: bool = True
+    """Show progress bars."""
+
+
+def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float = 1.0, sensors: bool = True):
+    """The lattice plant of the chosen backend, with grouped lights and the one demand entry.
+
+    Returns
+    -------
+    models.wrappers.GroupedPlant
+    """
+    from models.wrappers import GroupedPlant
+
+    peak_scale = 1.0 if settings.peak_flow is None else settings.peak_flow / PAPER_PEAK[scenario]
+    failures = settings.sensor_failure if (sensors and settings.sensor_failure > 0) else None
+    if settings.plant == "sumo":
+        from models.sumo import SumoPlant
+
+        plant = SumoPlant.lattice(scenario, seed=seed, demand_scale=scale * peak_scale, cap=settings.cap,
+                                  sensor_failures=failures, sensor_seed=seed, forecast_bias=settings.forecast_bias)
+    elif settings.plant == "mfd":
+        from models.mfd import MFDRegionPlant
+
+        plant = MFDRegionPlant.lattice(scenario, seed=seed, peak=_mfd_peak(scenario) * scale * peak_scale,
+                                       forecast_bias=settings.forecast_bias, dt=MFD_DT, cycle=MFD_DT)
+    else:
+        raise ValueError(f"plant must be 'sumo' or 'mfd', got {settings.plant!r}")
+    return GroupedPlant(plant, {"boundary": BOUNDARY, "interior": INTERIOR}, exogenous=["d_outer_inner"])
+
+
+MFD_DT = 90.0  # the MFD plant samples once per 90 s cycle
+
+
+def _mfd_peak(scenario):
+    return {"uncongested": 6000.0, "congested": 22000.0}[scenario]
+
+
+def _finish(plant, cap):
+    inner = plant.plant
+    if hasattr(inner, "finish"):
+        try:
+            return inner.finish(cap=cap)
+        except TypeError:
+            return inner.finish()
+    return inner.metrics()
+
+
+# -- 1. data -------------------------------------------------------------------
+DATA_LEVELS = (("uncongested", 1.0), ("congested", 0.6), ("congested", 1.0), ("uncongested", 2.0),
+               ("congested", 0.8), ("uncongested", 1.5))
+
+
+def collect_data(settings: LatticeSettings):
+    """Excitation runs; returns ``(trajectories, road)`` with road = per-road density/flow arrays."""
+    trajs, dens, flow, regions = [], [], [], None
+    steps = int(round(settings.duration / _plant_dt(settings)))
+    for i in range(settings.data_runs):
+        scenario, scale = DATA_LEVELS[i % len(DATA_LEVELS)]
+        seed = 1000 + 17 * settings.seed + i
+        plant = make_plant(settings, scenario, seed, scale=scale, sensors=False)
+        rng = np.random.default_rng(seed)
+        try:
+            plant.reset(seed)
+            U, D, Y = [], [], []
+            for k in range(steps):
+                u = rng.uniform(plant.u_min, plant.u_max)
+                D.append(plant.exogenous())
+                Y.append(plant.step(u))
+                U.append(u)
+            _finish_data(plant)
+            road = plant.road_data()
+        finally:
+            plant.close()
+        U, D, Y = np.array(U), np.array(D), np.array(Y)
+        rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
+        regions = road.get("region", road.get("regions"))
+        dens.append(rd[:steps])
+        flow.append(rf[:steps])
+        trajs.append(Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
+                                input_names=list(plant.input_names) + list(plant.exogenous_names),
+                                output_names=list(plant.output_names),
+                                input_units=["-"] * plant.n_inputs + ["veh/h"] * plant.n_exogenous,
+                                output_units=["veh/km"] * plant.n_outputs,
+                                extra={"road_density": rd, "road_flow": rf},
+                                metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
+                                          "plant": settings.plant, "excitation": "uniform per cycle"}))
+    return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": list(regions)}
+
+
+def _finish_data(plant):
+    inner = plant.plant
+    if inner.__class__.__name__ == "SumoPlant":
+        inner.finish(until_empty=False)
+
+
+def _plant_dt(settings):
+    return 75.0 if settings.plant == "sumo" else MFD_DT
+
+
+# -- 2. MFD ----------------------------------------------------------------------
+def fit_lattice_mfd(road, region_names):
+    """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``."""
+    names = road["regions"]
+    if len(names) == len(region_names) and road["density"].shape[1] == len(region_names):
+        cols = {r: [i] for i, r in enumerate(region_names)}  # region-level data (MFD plant)
+    else:
+        cols = {r: [i for i, n in enumerate(names) if n == r] for r in region_names}
+    return fit_regions(road["density"], road["flow"], cols)
+
+
+# -- 3. controllers ---------------------------------------------------------------
+def build_controllers(settings, data, fits, plant, which):
+    """The controllers to compare, all with the same cost, constraints and horizon."""
+    us, ys = [t.u for t in data[:-1]], [t.y for t in data[:-1]]
+    region_names = [n.replace("density_", "").replace("rho_", "") for n in plant.output_names]
+    rho_cr = np.array([fits[r].critical_density for r in region_names])
+    rho_max = np.array([fits[r].jam_density if np.isfinite(fits[r].jam_density) else 3 * fits[r].critical_density
+                        for r in region_names])
+    common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max,
+                  exogenous=plant.exogenous_indices, hold=1)
+    info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
+    ctrls = {}
+    if "deepc" in which:
+        ctrls["deepc"] = DeePC(us, ys, settings.T_ini, settings.horizon, Q=settings.Q, R=settings.R,
+                               lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y,
+                               pe_check="warn", **common)
+        info["pe"] = ctrls["deepc"].pe_report.summary()
+    if "mpc" in which:
+        model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
+        sys = model.to_state_space(minimal=True)
+        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=settings.Q, R=settings.R,
+                                 T_ini=max(settings.T_ini, sys.nstates // plant.n_outputs + 1), **common)
+        val = data[-1]
+        try:
+            pe = prediction_error(sys, val.u, val.y, settings.horizon)
+            info["mpc_validation_nrmse"] = np.asarray(pe.nrmse).tolist()
+        except ValueError as exc:
+            info["mpc_validation_nrmse"] = str(exc)
+    if "none" in which:
+        ctrls["none"] = ConstantController(plant.u_nominal, horizon=settings.horizon, T_ini=settings.T_ini)
+    return ctrls, rho_cr, info
+
+
+def deepc_validation_error(ctrl: DeePC, traj, horizon):
+    """Multi-step (open-loop, ``horizon`` samples) prediction NRMSE of DeePC on a held-out run."""
+    Ti = ctrl.T_ini
+    errs, ys = [], []
+    m = ctrl.m
+    for k in range(Ti, len(traj.y) - horizon, horizon):
+        # the data-driven predictor: minimise the regularised fit with u fixed to the recorded inputs
+        uf = traj.u[k:k + horizon]
+        res = _predict_deepc(ctrl, traj.u[k - Ti:k], traj.y[k - Ti:k], uf)
+        if res is not None:
+            errs.append(res - traj.y[k:k + horizon])
+            ys.append(traj.y[k:k + horizon])
+    if not errs:
+        return None
+    e, y = np.vstack(errs), np.vstack(ys)
+    return (np.sqrt(np.mean(e ** 2, axis=0)) / np.maximum(np.std(y, axis=0), 1e-12)).tolist()
+
+
+def _predict_deepc(ctrl, u_ini, y_ini, u_future):
+    """y predicted by DeePC's data model for given future inputs (least-norm g, slack-free)."""
+    H = ctrl.H
+    Ti, N, m, p = ctrl.T_ini, ctrl.horizon, ctrl.m, ctrl.p
+    rows_known = np.r_[0:(m + p) * Ti, (m + p) * Ti:(m + p) * Ti + m * N]
+    A = H[rows_known]
+    b = np.concatenate([u_ini.ravel(), y_ini.ravel(), u_future.ravel()])
+    g, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return (H[(m + p) * Ti + m * N:] @ g).reshape(N, p)
+
+
+# -- 4. runs ----------------------------------------------------------------------
+def run_scenario(settings, scenario, ctrls, rho_cr):
+    """Run every controller on one scenario; returns ``{key: (metrics, record, road)}``."""
+    out = {}
+    for name, ctrl in ctrls.items():
+        plant = make_plant(settings, scenario, settings.seed)
+        steps = int(round(settings.duration / plant.dt))
+        t0 = time.perf_counter()
+        try:
+            rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref=plant.u_nominal, apply=1, seed=settings.seed,
+                              progress=settings.progress)
+            metrics = _finish(plant, settings.cap)
+            road = plant.road_data()
+        finally:
+            plant.close()
+        metrics = dict(metrics)
+        st = rec.solve_times * 1e3 if name != "none" else np.zeros(0)
+        metrics["solve_time_median_ms"] = float(np.median(st)) if st.size else 0.0
+        metrics["solve_time_max_ms"] = float(np.max(st)) if st.size else 0.0
+        metrics["solver_failures"] = int(rec.failures)
+        metrics["wall_s"] = time.perf_counter() - t0
+        metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
+            "depart_delay_min", 0.0)
+        log.info("%s / %s: travel time %.2f min, %d vehicles, %d unfinished", scenario, name,
+                 metrics.get("travel_time_min", np.nan), metrics.get("vehicles", -1), metrics.get("unfinished", -1))
+        out[CONTROLLER_KEYS[name]] = (metrics, rec, road)
+    return out
+
+
+def _inner_flow(road, region="inner"):
+    names = road.get("region", road.get("regions"))
+    flow = np.asarray(road["flow"], float)
+    if flow.shape[1] == len(names) and len(set(names)) == len(names):
+        return flow[:, list(names).index(region)]
+    cols = [i for i, n in enumerate(names) if n == region]
+    with np.errstate(all="ignore"):
+        return np.nanmean(flow[:, cols], axis=1)
+
+
+def plot_fig3(results, rho_cr, path):
+    """Density and flow of the inner region and the control inputs, per scenario (like Fig. 3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scen = list(results)
+    fig, axes = plt.subplots(3, len(scen), figsize=(6 * len(scen), 9), squeeze=False, sharex="col")
+    for j, s in enumerate(scen):
+        for key, (metrics, rec, road) in results[s].items():
+            t = rec.t / 60
+            axes[0, j].plot(t, rec.y[:, 0], label=key)
+            fl = _inner_flow(road)
+            axes[1, j].plot(t, fl[:len(t)] if len(fl) >= len(t) else np.pad(fl, (0, len(t) - len(fl)),
+                                                                             constant_values=np.nan), label=key)
+            if key != "no_control":
+                for i in range(rec.u.shape[1]):
+                    axes[2, j].step(t, rec.u[:, i], where="post", label=f"{key}: {('boundary', 'interior')[i]}")
+        axes[0, j].axhline(rho_cr[s][0], color="k", ls="--", lw=1, label=r"$\rho_{cr}$")
+        axes[0, j].set_title(f"{s}: (a) density, inner region")
+        axes[0, j].set_ylabel("density (veh/km)")
+        axes[1, j].set_title("(b) flow, inner region")
+        axes[1, j].set_ylabel("flow (veh/h)")
+        axes[2, j].set_title("(c) green ratios")
+        axes[2, j].set_ylabel(r"$\lambda$")
+        axes[2, j].set_xlabel("time (min)")
+        for a in axes[:, j]:
+            a.legend(fontsize=7)
+            a.grid(alpha=0.3)
+    fig.tight_layout()
+    _atomic_save(fig, path)
+    plt.close(fig)
+
+
+def _atomic_save(fig, path):
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png.tmp")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png", dpi=110)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _atomic_json(obj, path):
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2, default=_json_default)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def format_table(results_json) -> str:
+    """Tables I/II layout: measured beside the paper's values."""
+    lines = []
+    rows = [("Travel time (min)", "travel_time_min"), ("  + insertion delay (min)", "travel_time_with_delay_min"),
+            ("Waiting time (min)", "waiting_time_min"), ("Time loss (min)", "time_loss_min"),
+            ("CO (kg)", "co_kg"), ("CO2 (kg)", "co2_kg"), ("HC (1e-4 kg)", "hc_kg"), ("PMx (1e-4 kg)", "pmx_kg"),
+            ("NOx (1e-4 kg)", "nox_kg"), ("Vehicles completed", "vehicles"), ("Unfinished", "unfinished"),
+            ("Solve time median (ms)", "solve_time_median_ms"), ("Solver failures", "solver_failures")]
+    for scen, ctrls in results_json["scenarios"].items():
+        keys = [k for k in ("deepc", "mpc", "no_control") if k in ctrls]
+        lines.append(f"\n{scen.capitalize()} scenario (measured | paper)")
+        lines.append(f"{'':28s}" + "".join(f"{k:>22s}" for k in keys))
+        for label, key in rows:
+            cells = []
+            for k in keys:
+                v = ctrls[k].get(key, np.nan)
+                if key in ("hc_kg", "pmx_kg", "nox_kg"):
+                    v = v * 1e4
+                pv = PAPER.get(scen, {}).get(k, {}).get(key)
+                cell = f"{v:10.3f}" if isinstance(v, float) else f"{v:10}"
+                cell += f" | {pv:7.3f}" if pv is not None else " |        "
+                cells.append(f"{cell:>22s}")
+            lines.append(f"{label:28s}" + "".join(cells))
+        if "no_control" in ctrls:
+            base = ctrls["no_control"]["travel_time_min"]
+            for k in keys:
+                if k != "no_control":
+                    gain = 100 * (1 - ctrls[k]["travel_time_min"] / base)
+                    bd = ctrls["no_control"]["travel_time_with_delay_min"]
+                    gd = 100 * (1 - ctrls[k]["travel_time_with_delay_min"] / bd)
+                    lines.append(f"  {k}: travel time {gain:+.1f}% vs no control (with insertion delay {gd:+.1f}%)")
+    return "\n".join(lines)
+
+
+def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=("deepc", "mpc", "none")):
+    """Run the whole comparison and write ``results.json``, ``trajectories.h5``, ``data.h5`` and PNGs into ``out``.
+
+    Returns
+    -------
+    dict
+        The content of ``results.json``.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    data, road = collect_data(settings)
+    save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
+    probe = make_plant(settings, "uncongested", settings.seed)
+    regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]
+    fits = fit_lattice_mfd(road, regions)
+    save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
+    ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers)
+    probe.close()
+    if "deepc" in ctrls:
+        info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)
+    log.info("MFD: rho_cr %s, rho_max %s (veh/km)", info["rho_cr"], info["rho_max"])
+    results, summary = {}, {"scenarios": {}, "settings": dataclasses.asdict(settings), "info": info}
+    trajs = []
+    for scen in scenarios:
+        results[scen] = run_scenario(settings, scen, ctrls, rho_cr)
+        summary["scenarios"][scen] = {k: {kk: _json_default(vv) if isinstance(vv, (np.generic, np.ndarray)) else vv
+                                          for kk, vv in m.items()} for k, (m, _, _) in results[scen].items()}
+        for k, (m, rec, rd) in results[scen].items():
+            T = len(rec.y)  # road data past the controlled part (the run-out to empty) is left out here
+            rd = {"density": np.asarray(rd["density"], float)[:T], "flow": np.asarray(rd["flow"], float)[:T]}
+            trajs.append(Trajectory(u=rec.u_full, y=rec.y, dt=float(rec.t[1] - rec.t[0]) if len(rec.t) > 1 else 1.0,
+                                    extra={"y_ref": rec.y_ref, "road_density": np.asarray(rd["density"], float),
+                                           "road_flow": np.asarray(rd["flow"], float)},
+                                    metadata={"scenario": scen, "controller": k, "failures": rec.failures}))
+    save_dataset(out / "trajectories.h5", Dataset(trajs, metadata={"what": "closed-loop runs"}))
+    plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png")
+    summary["wall_s"] = time.perf_counter() - t0
+    _atomic_json(summary, out / "results.json")
+    return summary
