@@ -64,6 +64,7 @@ PAPER = {  # Tables I and II (per vehicle; minutes and kg)
 }
 METRIC_KEYS = ("travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min", "co_kg", "co2_kg",
                "hc_kg", "pmx_kg", "nox_kg", "vehicles", "unfinished")
+JAM_DENSITY = 1000.0 / 7.5  # veh/km per lane
 CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc"}
 BOUNDARY = ("n2_3", "n2_4", "n5_3", "n5_4", "n3_2", "n4_2", "n3_5", "n4_5")
 INTERIOR = ("n3_3", "n4_3", "n3_4", "n4_4")
@@ -87,6 +88,8 @@ class LatticeSettings:
     """Prediction horizon (samples)."""
     data_runs: int = 6
     """Number of excitation runs (the last is held out for validation)."""
+    data_duration: float = 4500.0
+    """Length of each excitation run (s)."""
     Q: float = 1.0
     """Weight of the density error (per (veh/km)^2)."""
     R: float = 1.0
@@ -158,7 +161,7 @@ DATA_LEVELS = (("uncongested", 1.0), ("congested", 0.6), ("congested", 1.0), ("u
 def collect_data(settings: LatticeSettings):
     """Excitation runs; returns ``(trajectories, road)`` with road = per-road density/flow arrays."""
     trajs, dens, flow, regions = [], [], [], None
-    steps = int(round(settings.duration / _plant_dt(settings)))
+    steps = int(round(settings.data_duration / _plant_dt(settings)))
     for i in range(settings.data_runs):
         scenario, scale = DATA_LEVELS[i % len(DATA_LEVELS)]
         seed = 1000 + 17 * settings.seed + i
@@ -219,8 +222,10 @@ def build_controllers(settings, data, fits, plant, which):
     us, ys = [t.u for t in data[:-1]], [t.y for t in data[:-1]]
     region_names = [n.replace("density_", "").replace("rho_", "") for n in plant.output_names]
     rho_cr = np.array([fits[r].critical_density for r in region_names])
-    rho_max = np.array([fits[r].jam_density if np.isfinite(fits[r].jam_density) else 3 * fits[r].critical_density
-                        for r in region_names])
+    # gridlock density: the fit's zero-flow density when the data reach it, else the physical jam
+    # density of single-lane roads of SUMO's default car (5 m long, 2.5 m minimum gap)
+    rho_max = np.array([fits[r].jam_density if (np.isfinite(fits[r].jam_density) and not fits[r].extrapolated)
+                        else JAM_DENSITY for r in region_names])
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max,
                   exogenous=plant.exogenous_indices, hold=1)
     info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}

@@ -1,0 +1,68 @@
+"""Tune DeePC and MPC on the lattice the same way, on a tuning seed kept apart from the reported ones.
+
+For each controller a small grid is run in closed loop on both scenarios:
+the input weight ``R`` (shared by both) and each controller's own knob
+(DeePC: the regulariser weight ``lambda_g``; MPC: the ARX order of its model).
+The score is the mean, over the two scenarios, of the travel time plus the
+insertion delay relative to no control (lower is better): a controller gains
+nothing by holding vehicles out of the network.
+
+Run: ``python examples/tune_lattice.py --plant sumo --seed 100``
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import logging
+
+import numpy as np
+
+from toolbox.lattice import (SCENARIOS, LatticeSettings, build_controllers, collect_data, fit_lattice_mfd,
+                             make_plant, run_scenario)
+
+log = logging.getLogger("tune_lattice")
+
+GRID_R = (1.0, 20.0, 400.0)
+GRID_LAMBDA_G = (0.3, 3.0, 30.0)
+GRID_ARX = (1, 2, 3)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
+    ap.add_argument("--seed", type=int, default=100, help="tuning seed (not one of the reported seeds 0-4)")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    base = LatticeSettings(plant=args.plant, seed=args.seed, progress=False)
+    data, road = collect_data(base)
+    probe = make_plant(base, "uncongested", base.seed)
+    regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]
+    fits = fit_lattice_mfd(road, regions)
+    ctrls, rho_cr, _ = build_controllers(base, data, fits, probe, ("none",))
+    ref = {s: run_scenario(base, s, ctrls, rho_cr)["no_control"][0] for s in SCENARIOS}
+    rows = []
+    for kind, R, knob in itertools.chain(((("deepc",) + x) for x in itertools.product(GRID_R, GRID_LAMBDA_G)),
+                                         ((("mpc",) + x) for x in itertools.product(GRID_R, GRID_ARX))):
+        s = dataclasses.replace(base, R=R, **({"lambda_g": knob} if kind == "deepc" else {"arx_order": int(knob)}))
+        c, rc, _ = build_controllers(s, data, fits, probe, (kind,))
+        rel, cells = [], []
+        for scen in SCENARIOS:
+            m = run_scenario(s, scen, c, rc)[kind][0]
+            rel.append(m["travel_time_with_delay_min"] / ref[scen]["travel_time_with_delay_min"])
+            cells.append(f"{m['travel_time_min']:6.2f}/{m['travel_time_with_delay_min']:6.2f}")
+        rows.append((kind, R, knob, float(np.mean(rel)), cells))
+        print(f"{kind:6s} R={R:<6g} knob={knob:<5g} score={np.mean(rel):.3f}  "
+              + "  ".join(f"{sc}: {c}" for sc, c in zip(SCENARIOS, cells)), flush=True)
+    print("\nno control: " + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc]['travel_time_with_delay_min']:.2f}"
+                                        for sc in SCENARIOS))
+    for kind in ("deepc", "mpc"):
+        best = min((r for r in rows if r[0] == kind), key=lambda r: r[3])
+        print(f"best {kind}: R={best[1]:g}, {'lambda_g' if kind == 'deepc' else 'arx_order'}={best[2]:g}, "
+              f"score {best[3]:.3f}")
+    probe.close()
+    return rows
+
+
+if __name__ == "__main__":
+    main()

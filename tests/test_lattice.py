@@ -1,0 +1,83 @@
+"""The lattice comparison pipeline and the CLI, on the fast MFD plant; closed loop on every backend."""
+import json
+
+import numpy as np
+import pytest
+
+from identification.datasets import load_dataset
+from models import LTIPlant, MFDRegionPlant, SumoPlant
+from models.wrappers import GroupedPlant
+from toolbox import ConstantController, closed_loop
+from toolbox.cli import main
+from toolbox.lattice import METRIC_KEYS, LatticeSettings, run_lattice
+
+
+@pytest.fixture(scope="module")
+def mfd_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("lat")
+    s = LatticeSettings(plant="mfd", duration=2700.0, data_runs=4, progress=False)
+    return out, run_lattice(s, out)
+
+
+def test_results_json_layout(mfd_run):
+    out, summary = mfd_run
+    on_disk = json.loads((out / "results.json").read_text())
+    assert set(on_disk["scenarios"]) == {"uncongested", "congested"}
+    for scen in on_disk["scenarios"].values():
+        assert set(scen) == {"deepc", "mpc", "no_control"}
+        totals = set()
+        for ctrl in scen.values():
+            for key in METRIC_KEYS + ("solve_time_median_ms", "solve_time_max_ms", "solver_failures"):
+                assert key in ctrl and np.isfinite(ctrl[key]), key
+            totals.add(round(ctrl["vehicles"] + ctrl["unfinished"], 3))
+        assert len(totals) == 1  # every controller judged on the same demand
+    assert 0 < on_disk["info"]["rho_cr"][0] < on_disk["info"]["rho_max"][0]
+
+
+def test_outputs_written(mfd_run):
+    out, _ = mfd_run
+    for name in ("fig3.png", "mfd.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    data = load_dataset(out / "data.h5")
+    assert len(data) == 4 and data[0].u.shape[1] == 3
+    runs = load_dataset(out / "trajectories.h5")
+    assert {t.metadata["controller"] for t in runs} == {"deepc", "mpc", "no_control"}
+    assert not list(out.glob("*.tmp"))
+
+
+def test_cli_runs_and_prints_table(tmp_path, capsys):
+    rc = main(["lattice", "--plant", "mfd", "--scenario", "uncongested", "--controllers", "none,deepc",
+               "--duration", "1800", "--data-runs", "4", "--out", str(tmp_path), "--quiet"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "Travel time (min)" in text and "9.330" in text  # the paper's value beside the measured one
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert set(res["scenarios"]["uncongested"]) == {"deepc", "no_control"}
+
+
+def test_cli_rejects_unknown_controller(capsys):
+    assert main(["lattice", "--controllers", "pid"]) == 2
+    assert "pid" in capsys.readouterr().err
+
+
+def _lti():
+    return LTIPlant((np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.0]])), u_nominal=0.2)
+
+
+@pytest.mark.parametrize("backend", ["lti", "mfd", "sumo"])
+def test_closed_loop_runs_unchanged_on_every_backend(backend):
+    if backend == "lti":
+        plant = _lti()
+    elif backend == "mfd":
+        plant = MFDRegionPlant.lattice("uncongested", seed=0)
+    else:
+        plant = GroupedPlant(SumoPlant.lattice("uncongested", seed=0, cap=600.0),
+                             {"all": list(range(12))}, exogenous=["d_outer_inner"])
+    try:
+        ctrl = ConstantController(np.full(plant.n_inputs, 0.5 if backend != "lti" else 0.1), horizon=3, T_ini=2)
+        rec = closed_loop(plant, ctrl, 5, np.zeros(plant.n_outputs), apply=1, progress=False)
+        assert rec.y.shape == (5, plant.n_outputs) and np.isfinite(rec.y).all()
+        assert rec.u.shape == (5, plant.n_inputs) and rec.d.shape == (5, plant.n_exogenous)
+        assert rec.failures == 0
+    finally:
+        plant.close()
