@@ -36,12 +36,19 @@ import sys
 import time
 import warnings
 
+# One BLAS thread: on a small, shared machine multithreaded OpenBLAS makes the SVDs of
+# the build 10x slower and noisy; the QP solvers are single-threaded anyway.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import contextlib
+
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from toolbox import DeePC, available_solvers  # noqa: E402
-from toolbox.solvers import DEFAULT_SOLVER  # noqa: E402
+from toolbox import DeePC, available_solvers
+from toolbox.solvers import DEFAULT_SOLVER
 
 M, P, N_ORDER = 16, 2, 6
 EXO = [12, 13, 14, 15]
@@ -100,19 +107,34 @@ def make_scenarios(sys_: System, n: int, y_max: float):
     return out
 
 
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence C-level stdout (qpOASES prints its licence banner when created)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+
+
 # -- DeePC ---------------------------------------------------------------------
 def build_deepc(u, y, y_max, solver=None, g_norm="l2"):
     t0 = time.perf_counter()
-    ctrl = DeePC(u, y, T_INI, HORIZON, Q=Q_W, R=R_W, u_min=U_MIN, u_max=U_MAX, y_min=0.0, y_max=y_max,
+    with quiet_stdout():
+        ctrl = DeePC(u, y, T_INI, HORIZON, Q=Q_W, R=R_W, u_min=U_MIN, u_max=U_MAX, y_min=0.0, y_max=y_max,
                  exogenous=EXO, lambda_g=LAMBDA_G, g_norm=g_norm, lambda_y=LAMBDA_Y, slack_norm="l2",
-                 solver=solver)
-    ctrl.setup()
+                     solver=solver)
+        ctrl.setup()
     return ctrl, time.perf_counter() - t0
 
 
 def time_deepc(ctrl, scen, budget=np.inf):
     """Wall and reported latencies (s) of ``ctrl.solve`` over the scenarios, the u's and failures."""
-    wall, rep, us, fails = [], [], [], 0
+    wall, rep, us, costs, fails = [], [], [], [], 0
     ctrl.reset()
     gc.disable()
     try:
@@ -123,12 +145,13 @@ def time_deepc(ctrl, scen, budget=np.inf):
             wall.append(time.perf_counter() - t0)
             rep.append(res.solve_time)
             us.append(res.u)
+            costs.append(res.cost)
             fails += not res.success
             if time.perf_counter() - start > budget:
                 break
     finally:
         gc.enable()
-    return np.array(wall), np.array(rep), us, fails
+    return np.array(wall), np.array(rep), us, fails, np.array(costs)
 
 
 # -- CVXPY ---------------------------------------------------------------------
@@ -210,6 +233,37 @@ def verdict(ok):
     return "PASS" if ok else "MISS"
 
 
+def split_solve(ctrl, scen):
+    """Median ms of the three parts of one solve: ``ParametricQP.data`` (p -> q, c, b), the conic
+    plugin call, and everything else in ``ctrl.solve`` (input checks, result assembly)."""
+    qp = ctrl._qp
+    t_data, t_conic, t_total = [], [], []
+    ctrl.reset()
+    gc.disable()
+    try:
+        for ui, yi, yr, d in scen:
+            head = np.concatenate([ui.reshape(-1), yi.reshape(-1)])
+            par = np.concatenate([head, yr.reshape(-1), np.zeros(HORIZON * len(CHOSEN)), d.reshape(-1)])
+            t0 = time.perf_counter()
+            q, _, b = qp.data(par)
+            t_data.append(time.perf_counter() - t0)
+            b = np.asarray(b).reshape(-1)
+            args = {"h": qp.H, "g": q, "a": qp.A, "lbx": qp.lbx, "ubx": qp.ubx, "lba": qp.lbg - b, "uba": qp.ubg - b}
+            if qp._warm is not None and qp.info.warm_start:  # the warm start ctrl.solve will use
+                args.update(x0=qp._warm[0], lam_x0=qp._warm[1], lam_a0=qp._warm[2])
+            t0 = time.perf_counter()
+            qp._solver(**args)
+            t_conic.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            res = ctrl.solve(ui, yi, yr, d=d)
+            t_total.append(time.perf_counter() - t0)
+    finally:
+        gc.enable()
+    dat, con, tot = (ms(np.median(t)) for t in (t_data, t_conic, t_total))
+    del res
+    return dat, con, tot - dat - con, tot
+
+
 def profile_solves(ctrl, scen, top=14):
     """cProfile of the warm-started solve loop; returns the report text."""
     ctrl.reset()
@@ -259,14 +313,15 @@ def main(argv=None) -> int:
           f"T_ini={T_INI}, horizon={HORIZON}, n={N_ORDER}, noise={NOISE}, lambda_g={LAMBDA_G} (l2), "
           f"lambda_y={LAMBDA_Y} (l2), y in [0, {y_max:.3f}], seed={args.seed}")
     build_deepc(u650, y650, y_max)  # warm-up: loads the plugins, JIT-free but first-call costs
-    solvers = available_solvers()
+    with quiet_stdout():
+        solvers = available_solvers()
     print(f"available solvers: {', '.join(solvers)}; default: {DEFAULT_SOLVER}")
 
     # 1. lattice size, every plugin ---------------------------------------------
     print(f"\n[1] lattice size: {u650.shape[0] - L + 1} data columns, {n_solve} warm-started solves per solver "
           f"(budget {budget:.0f} s each)")
     hdr = (f"{'solver':<9} {'build ms':>9} {'nx':>4} {'ng':>4} {'solves':>6} {'fail':>4} {'med wall':>9} "
-           f"{'p90 wall':>9} {'med rep':>8} {'p90 rep':>8} {'max|du|':>9}")
+           f"{'p90 wall':>9} {'med rep':>8} {'p90 rep':>8} {'max|du|':>9} {'max dJ/J':>9}")
     print(hdr)
     print("-" * len(hdr))
     rows = {}
@@ -277,19 +332,21 @@ def main(argv=None) -> int:
             for _ in range(1 if args.quick else 3):
                 ctrl, tb = build_deepc(u650, y650, y_max, solver=name)
                 builds.append(tb)
-            wall, rep, us, fails = time_deepc(ctrl, scen[:n_solve], budget)
-        except Exception as exc:  # a plugin that fails is reported, not fatal
+            wall, rep, us, fails, costs = time_deepc(ctrl, scen[:n_solve], budget)
+        except (RuntimeError, ValueError) as exc:  # a plugin that fails is reported, not fatal
             print(f"{name:<9} error: {type(exc).__name__}: {str(exc).splitlines()[0][:80]}")
             continue
         if ref_u is None:
-            ref_u = us
+            ref_u, ref_cost = us, costs
         du = max(float(np.max(np.abs(a - b))) for a, b in zip(us, ref_u))
-        rows[name] = dict(build=float(np.median(builds)), med=np.median(wall), rep=np.median(rep), ctrl=ctrl)
+        dj = float(np.max((costs - ref_cost[:len(costs)]) / np.abs(ref_cost[:len(costs)])))
+        rows[name] = {"build": float(np.median(builds)), "med": np.median(wall), "ctrl": ctrl}
         print(f"{name:<9} {ms(np.median(builds)):9.1f} {ctrl._qp.nx:4d} {ctrl._qp.ng:4d} {len(wall):6d} {fails:4d} "
-              f"{pct(wall, 50):9.3f} {pct(wall, 90):9.3f} {pct(rep, 50):8.3f} {pct(rep, 90):8.3f} {du:9.2e}")
+              f"{pct(wall, 50):9.3f} {pct(wall, 90):9.3f} {pct(rep, 50):8.3f} {pct(rep, 90):8.3f} {du:9.2e} {dj:9.2e}")
     fastest = min(rows, key=lambda k: rows[k]["med"])
-    print(f"fastest plugin (median wall): {fastest} ({ms(rows[fastest]['med']):.3f} ms); "
-          f"max|du| is against {DEFAULT_SOLVER}")
+    print(f"fastest plugin (median wall): {fastest} ({ms(rows[fastest]['med']):.3f} ms)")
+    print(f"times in ms; 'rep' = res.solve_time; max|du|, max dJ/J = largest difference of u and largest relative "
+          f"excess of the optimal cost against {DEFAULT_SOLVER} on the same solves (dJ/J > 0: worse optimum)")
 
     # 2. CVXPY + OSQP --------------------------------------------------------------
     print(f"\n[2] CVXPY + OSQP (eps_abs = eps_rel = 1e-6, warm_start=True), same problem, {n_solve} solves")
@@ -297,7 +354,7 @@ def main(argv=None) -> int:
     cw, crep, cus, cfails = time_cvxpy(prob, params, uv, scen[:n_solve], budget=4 * budget)
     dref = rows[DEFAULT_SOLVER]
     ctrl = dref["ctrl"]
-    dw, drep, dus, _ = time_deepc(ctrl, scen[:len(cw)])
+    dw, drep, dus, _, _ = time_deepc(ctrl, scen[:len(cw)])
     du = max(float(np.max(np.abs(a - b))) for a, b in zip(dus, cus) if b is not None)
     print(f"{'':<28} {'DeePC/' + DEFAULT_SOLVER:>14} {'CVXPY+OSQP':>12} {'CVXPY/DeePC':>12}")
     dbuild = dref["build"]
@@ -313,19 +370,24 @@ def main(argv=None) -> int:
     speedup = np.median(cw) / np.median(dw)
 
     # 3. growth -------------------------------------------------------------------------
-    print(f"\n[3] growth with the number of data columns ({n_grow} solves for DeePC, {n_grow_cvx} for CVXPY)")
-    hdr = f"{'method':<22}" + "".join(f"{'cols=' + str(n):>18}" for n in sizes) + f"{'ratio':>8}"
+    print(f"\n[3] growth with the number of data columns (DeePC: best of 3 medians of {n_grow} solves; "
+          f"CVXPY: median of {n_grow_cvx} solves; build = one build)")
+    hdr = f"{'method':<22}" + "".join(f"{'cols=' + str(n):>18}" for n in sizes) + f"{'ratio':>8}{'ratio2':>8}"
     print(hdr)
-    print(f"{'':<22}" + "".join(f"{'build / median':>18}" for _ in sizes) + f"{'solve':>8}")
+    print(f"{'':<22}" + "".join(f"{'build / median':>18}" for _ in sizes) + f"{'solve':>8}{'':>8}")
     print("-" * len(hdr))
-    growth = {}
+    growth, growth2, notes = {}, {}, []
     for method in ("DeePC l2", "DeePC projection", "CVXPY+OSQP l2"):
         cells, meds = [], []
         for n in sizes:
             u, y = data[n]
             if method.startswith("DeePC"):
                 c, tb = build_deepc(u, y, y_max, g_norm=method.split()[1])
-                w, _, _, _ = time_deepc(c, scen[:n_grow])
+                # best of 3 medians: the QP does not change, so this only filters out interference
+                w = min((time_deepc(c, scen[:n_grow])[0] for _ in range(3)), key=np.median)
+                notes.append(f"  {method:<16} @ {n:>4} cols: H {c.H.shape[0]}x{c.H.shape[1]}, rank {c.rank}, "
+                             f"{c._E.shape[0]} equality rows, regulariser rows {c._Preg.shape[0]}, "
+                             f"QP nx={c._qp.nx} ng={c._qp.ng}")
             else:
                 pr, pa, v, t_c, t_f = build_and_first_cvxpy(u, y, y_max, scen[0])
                 tb = t_c + t_f
@@ -333,8 +395,13 @@ def main(argv=None) -> int:
             meds.append(np.median(w))
             cells.append(f"{ms(tb):8.0f} /{ms(np.median(w)):8.3f}")
         growth[method] = meds[-1] / meds[0]
-        print(f"{method:<22}" + "".join(f"{c:>18}" for c in cells) + f"{growth[method]:8.2f}")
-    print(f"(ms; ratio = median solve at {sizes[-1]} / at {sizes[0]} columns)")
+        growth2[method] = meds[-1] / meds[1]
+        print(f"{method:<22}" + "".join(f"{c:>18}" for c in cells) + f"{growth[method]:8.2f}"
+              f"{growth2[method]:8.2f}")
+    print(f"(ms; ratio = median solve at {sizes[-1]} / at {sizes[0]} columns, ratio2 = at {sizes[-1]} / at "
+          f"{sizes[1]}; at {sizes[0]} columns H has fewer columns than rows, so the reduced QP differs: see below)")
+    print("reduced QP structure:")
+    print("\n".join(notes))
 
     # targets ---------------------------------------------------------------------------
     med = rows[DEFAULT_SOLVER]["med"]
@@ -357,6 +424,14 @@ def main(argv=None) -> int:
     if args.profile or missed_solve:
         print(f"\ncProfile of {min(n_solve, 100)} solves ({DEFAULT_SOLVER}, lattice size), by own time:")
         print(profile_solves(ctrl, scen[:min(n_solve, 100)]))
+        print("split of one solve (median ms) into CasADi qp_data | conic plugin | rest of ctrl.solve | total:")
+        for name in rows:
+            if name == "qrqp":
+                continue
+            parts = split_solve(rows[name]["ctrl"], scen[:min(n_solve, 60)])
+            print(f"  {name:<9} " + " | ".join(f"{x:7.3f}" for x in parts))
+        dim = ctrl._qp.nx
+        print(f"  (QP: {dim} variables, dense Hessian with {ctrl._qp.H.nnz()} nonzeros, {ctrl._qp.ng} constraints)")
     if args.profile or not targets[3][2]:
         print("cProfile of one build (lattice size), by cumulative time:")
         print(profile_build(u650, y650, y_max))

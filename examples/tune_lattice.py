@@ -23,8 +23,8 @@ from toolbox.lattice import (SCENARIOS, LatticeSettings, build_controllers, coll
 
 log = logging.getLogger("tune_lattice")
 
-GRID_R = (1.0, 20.0, 400.0)
-GRID_LAMBDA_G = (0.3, 3.0, 30.0)
+GRID_R = (1.0, 20.0)
+GRID_LAMBDA_G = (3.0, 30.0, 300.0)
 GRID_ARX = (1, 2, 3)
 
 
@@ -32,6 +32,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
     ap.add_argument("--seed", type=int, default=100, help="tuning seed (not one of the reported seeds 0-4)")
+    ap.add_argument("--only", choices=["deepc", "mpc"], default=None, help="tune one controller only")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     base = LatticeSettings(plant=args.plant, seed=args.seed, progress=False)
@@ -44,6 +45,8 @@ def main(argv=None):
     rows = []
     for kind, R, knob in itertools.chain(((("deepc",) + x) for x in itertools.product(GRID_R, GRID_LAMBDA_G)),
                                          ((("mpc",) + x) for x in itertools.product(GRID_R, GRID_ARX))):
+        if args.only and kind != args.only:
+            continue
         s = dataclasses.replace(base, R=R, **({"lambda_g": knob} if kind == "deepc" else {"arx_order": int(knob)}))
         c, rc, _ = build_controllers(s, data, fits, probe, (kind,))
         rel, cells = [], []
@@ -56,7 +59,7 @@ def main(argv=None):
               + "  ".join(f"{sc}: {c}" for sc, c in zip(SCENARIOS, cells)), flush=True)
     print("\nno control: " + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc]['travel_time_with_delay_min']:.2f}"
                                         for sc in SCENARIOS))
-    for kind in ("deepc", "mpc"):
+    for kind in ("deepc", "mpc") if not args.only else (args.only,):
         best = min((r for r in rows if r[0] == kind), key=lambda r: r[3])
         print(f"best {kind}: R={best[1]:g}, {'lambda_g' if kind == 'deepc' else 'arx_order'}={best[2]:g}, "
               f"score {best[3]:.3f}")

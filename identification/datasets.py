@@ -22,13 +22,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
+
+from .atomic import atomic_path
 
 __all__ = ["Trajectory", "Dataset", "save_dataset", "load_dataset", "FORMAT_NAME", "FORMAT_VERSION"]
 
@@ -270,12 +270,7 @@ def save_dataset(path, dataset: Dataset, compression: str | None = None) -> Path
     if not isinstance(dataset, Dataset):
         raise ValueError(f"dataset must be a Dataset, got {type(dataset).__name__}")
     path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise FileNotFoundError(f"cannot write {path}: directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format"] = FORMAT_NAME
             f.attrs["format_version"] = FORMAT_VERSION
@@ -283,26 +278,6 @@ def save_dataset(path, dataset: Dataset, compression: str | None = None) -> Path
             f.attrs["metadata"] = _to_json(dataset.metadata, "dataset metadata")
             for i, traj in enumerate(dataset):
                 _write_trajectory(f.create_group(f"traj_{i:03d}"), traj, compression)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # persist the rename itself (best effort; not possible on every platform)
-        dfd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
     logger.info("wrote data set with %d trajectories to %s", len(dataset), path)
     return path
 

@@ -22,14 +22,14 @@ and :func:`save_mfd_plot` draw the paper's Fig. 4.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from numpy.polynomial import Polynomial
 from scipy.optimize import least_squares
+
+from .atomic import atomic_path
 
 __all__ = ["MFDFit", "aggregate_region", "fit_mfd", "fit_regions", "save_mfd_plot"]
 
@@ -425,21 +425,7 @@ def save_mfd_plot(fits, path, ncols: int | None = None, dpi: int = 120) -> Path:
             ax.set_title(str(key))
     fig.tight_layout()
     path = Path(path)
-    directory = path.parent if str(path.parent) else Path(".")
-    if not directory.is_dir():
-        raise FileNotFoundError(f"cannot write {path}: directory {directory} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=dpi)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=dpi)
     logger.info("wrote MFD plot of %d region(s) to %s", n, path)
     return path

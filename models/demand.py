@@ -11,8 +11,6 @@ region ``destination`` is ``n_origins * peak_flow * tri(t)``.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 from xml.sax.saxutils import quoteattr
@@ -20,6 +18,8 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 __all__ = ["TriangularDemand", "SCENARIOS"]
+
+from identification.atomic import write_text_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -367,14 +367,6 @@ class TriangularDemand:
                          f'from={quoteattr(o)} to={quoteattr(d)}/>')
         lines.append("</routes>\n")
         path = Path(path)
-        fd, tmp = tempfile.mkstemp(dir=str(path.parent), prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write("\n".join(lines))
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_text_atomic(path, "\n".join(lines))
         logger.debug("wrote %d trips to %s (seed %s)", len(trips), path, seed)
         return len(trips)

@@ -42,6 +42,8 @@ __all__ = [
     "LATTICE_LIGHTS",
 ]
 
+from identification.atomic import write_text_atomic
+
 logger = logging.getLogger(__name__)
 
 #: Grid positions (in units of 100 m) of the 12 controlled junctions of the lattice.
@@ -340,15 +342,7 @@ def lattice_layout() -> dict:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=str(path.parent), prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_text_atomic(path, text)
 
 
 def _default_cache_dir() -> Path:

@@ -5,6 +5,7 @@ import h5py
 import numpy as np
 import pytest
 
+import identification.atomic as atomic_mod
 import identification.datasets as ds_mod
 from identification.datasets import Dataset, Trajectory, load_dataset, save_dataset
 
@@ -87,7 +88,7 @@ def test_atomic_failure_at_replace_and_new_file(tmp_path, monkeypatch):
     def boom(src, dst):
         raise OSError("replace failed")
 
-    monkeypatch.setattr(ds_mod.os, "replace", boom)
+    monkeypatch.setattr(atomic_mod.os, "replace", boom)
     with pytest.raises(OSError, match="replace failed"):
         save_dataset(tmp_path / "new.h5", Dataset([_traj()]))
     assert os.listdir(tmp_path) == []

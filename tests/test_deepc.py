@@ -52,7 +52,7 @@ def test_deepc_trajectory_is_consistent_with_g(lti_data):
     assert_allclose(ctrl.H @ res.g, w, atol=1e-8)
     # the predicted outputs are what the plant does with these inputs
     A, B, C, D = sys
-    up = np.vstack([ui, res.u])
+    np.vstack([ui, res.u])
     # recover the state from the window, then simulate
     from toolbox.mpc import LinearMPC as _M
     Ku, Ky = _M(sys, N, 1, 1).state_estimator(T_INI)
@@ -231,3 +231,17 @@ def test_infeasible_problem_reports_failure(lti_data, solver):
     # the controller recovers on the next, feasible, problem
     ok = DeePC(u, y, T_INI, N, 1, 1, solver=solver)
     assert ok.solve(ui, yi, [0.1, 0.1]).success
+
+
+@pytest.mark.parametrize("kw", [dict(lambda_g=0.5, g_norm="projection", lambda_y=10.0),
+                                dict(lambda_g=0.5, g_norm="l1", lambda_y=10.0, slack_norm="l1"),
+                                dict(hold=2, exogenous=[1])])
+def test_assembled_qp_matches_symbolic_objective(noisy, kw):
+    # reference path: the CasADi expression of the objective against the assembled matrices
+    sys, u, y = noisy
+    ctrl = DeePC(u, y, T_INI, N, Q=[1, 3], R=0.2, **kw).setup()
+    qp = ctrl._qp
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        x, p = rng.standard_normal(qp.nx), rng.standard_normal(qp.np)
+        assert_allclose(qp.objective(x, p), qp.evaluate(x, p), rtol=1e-9)

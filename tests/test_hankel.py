@@ -1,7 +1,7 @@
 """Data matrices and persistency-of-excitation diagnostics."""
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose, assert_array_equal
+from numpy.testing import assert_array_equal
 
 from conftest import random_system, simulate
 from identification.excitation import min_data_length, persistency_of_excitation

@@ -226,27 +226,28 @@ class DeePC(PredictiveController):
         return self._np_past
 
     def _slack(self):
+        """Slack variables on y_ini: ``(sigma expression, squares, linear, variable blocks)``."""
         n = self.T_ini * self.p
-        if self.options.lambda_y <= 0:
-            return None, 0, []
+        lam = self.options.lambda_y
+        if lam <= 0:
+            return None, [], [], []
         if self.options.slack_norm == "l2":
             s = ca.MX.sym("sigma", n)
-            return s, self.options.lambda_y * ca.sumsqr(s), [(s, -np.inf, np.inf)]
+            return s, [(lam, None, s)], [], [(s, -np.inf, np.inf)]
         sp, sm = ca.MX.sym("sig_plus", n), ca.MX.sym("sig_minus", n)
-        cost = self.options.lambda_y * (ca.sum1(sp) + ca.sum1(sm))
-        return sp - sm, cost, [(sp, 0.0, np.inf), (sm, 0.0, np.inf)]
+        return sp - sm, [], [(np.full(n, lam), sp), (np.full(n, lam), sm)], [(sp, 0.0, np.inf), (sm, 0.0, np.inf)]
 
     def _predictor(self, u, y, head):
         m, p, Ti = self.m, self.p, self.T_ini
         u_ini, y_ini = head[: m * Ti], head[m * Ti:]
-        sigma, cost, blocks = self._slack()
+        sigma, squares, linear, blocks = self._slack()
         y_past = y_ini + sigma if sigma is not None else y_ini
         lam = self.options.lambda_g
         g_cons, lb, ub = [], [], []
         if self.formulation == "reduced":
             w = ca.vertcat(u_ini, y_past, u, y)
             if lam > 0:
-                cost = cost + lam * ca.sumsqr(ca.mtimes(ca.DM(self._Preg), w))
+                squares.append((lam, self._Preg, w))
             if self._E.shape[0]:
                 g_cons.append(ca.mtimes(ca.DM(self._E), w))
                 lb.append(np.zeros(self._E.shape[0]))
@@ -264,14 +265,15 @@ class DeePC(PredictiveController):
             ub.append(np.zeros(neq))
             if lam > 0:
                 if self.options.g_norm == "l2":
-                    cost = cost + lam * ca.sumsqr(g)
+                    squares.append((lam, None, g))
                 elif self.options.g_norm == "projection":
-                    Vz = ca.DM(self._Vz)
-                    cost = cost + lam * ca.sumsqr(g - ca.mtimes(Vz, ca.mtimes(Vz.T, g)))
+                    # ||(I - Pi) g||^2 = ||g||^2 - ||Vz' g||^2 (Vz orthonormal)
+                    squares.append((lam, None, g))
+                    squares.append((-lam, self._Vz.T, g))
                 else:
                     t = ca.MX.sym("t", ncol)
                     blocks.append((t, 0.0, np.inf))
-                    cost = cost + lam * ca.sum1(t)
+                    linear.append((np.full(ncol, lam), t))
                     g_cons.append(ca.vertcat(t - g, t + g))
                     lb.append(np.zeros(2 * ncol))
                     ub.append(np.full(2 * ncol, np.inf))
@@ -280,7 +282,7 @@ class DeePC(PredictiveController):
         ube = np.concatenate([np.full(b[0].shape[0], b[2]) for b in blocks]) if blocks else np.zeros(0)
         gexpr = ca.vertcat(*g_cons) if g_cons else None
         return (extra, gexpr, np.concatenate(lb) if lb else None, np.concatenate(ub) if ub else None,
-                cost, lbe, ube)
+                squares, linear, lbe, ube)
 
     # -- solving -----------------------------------------------------------------
     def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None) -> PredictiveResult:

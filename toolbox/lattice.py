@@ -31,18 +31,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
-import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from identification.atomic import atomic_path, write_text_atomic
 from identification.datasets import Dataset, Trajectory, save_dataset
-from identification.mfd_fit import fit_mfd, fit_regions, save_mfd_plot
+from identification.mfd_fit import fit_regions, save_mfd_plot
 from identification.sysid import arx, prediction_error
-from identification.excitation import persistency_of_excitation
 
 from .deepc import DeePC
 from .loop import ConstantController, closed_loop
@@ -91,7 +89,11 @@ class LatticeSettings:
     data_duration: float = 4500.0
     """Length of each excitation run (s)."""
     Q: float = 1.0
-    """Weight of the density error (per (veh/km)^2)."""
+    """Weight of the inner region's density error (per (veh/km)^2)."""
+    Q_outer: float = 0.0
+    """Weight of the outer region's density error. 0 by default: every trip of the lattice
+    ends in the inner region, and pulling the outer (entry) region up to its critical
+    density would mean holding vehicles outside."""
     R: float = 1.0
     """Weight of the green-ratio deviation from the nominal plan."""
     lambda_g: float = 1.0
@@ -229,16 +231,17 @@ def build_controllers(settings, data, fits, plant, which):
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max,
                   exogenous=plant.exogenous_indices, hold=1)
     info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
+    Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in region_names])
     ctrls = {}
     if "deepc" in which:
-        ctrls["deepc"] = DeePC(us, ys, settings.T_ini, settings.horizon, Q=settings.Q, R=settings.R,
+        ctrls["deepc"] = DeePC(us, ys, settings.T_ini, settings.horizon, Q=Q, R=settings.R,
                                lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y,
                                pe_check="warn", **common)
         info["pe"] = ctrls["deepc"].pe_report.summary()
     if "mpc" in which:
         model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
         sys = model.to_state_space(minimal=True)
-        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=settings.Q, R=settings.R,
+        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=Q, R=settings.R,
                                  T_ini=max(settings.T_ini, sys.nstates // plant.n_outputs + 1), **common)
         val = data[-1]
         try:
@@ -255,7 +258,6 @@ def deepc_validation_error(ctrl: DeePC, traj, horizon):
     """Multi-step (open-loop, ``horizon`` samples) prediction NRMSE of DeePC on a held-out run."""
     Ti = ctrl.T_ini
     errs, ys = [], []
-    m = ctrl.m
     for k in range(Ti, len(traj.y) - horizon, horizon):
         # the data-driven predictor: minimise the regularised fit with u fixed to the recorded inputs
         uf = traj.u[k:k + horizon]
@@ -355,29 +357,13 @@ def plot_fig3(results, rho_cr, path):
 
 
 def _atomic_save(fig, path):
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png.tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
-def _atomic_json(obj, path):
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, default=_json_default)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def save_json(obj, path):
+    """Write ``obj`` as JSON (NumPy values converted) atomically."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=_json_default))
 
 
 def _json_default(o):
@@ -460,5 +446,5 @@ def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers
     save_dataset(out / "trajectories.h5", Dataset(trajs, metadata={"what": "closed-loop runs"}))
     plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png")
     summary["wall_s"] = time.perf_counter() - t0
-    _atomic_json(summary, out / "results.json")
+    save_json(summary, out / "results.json")
     return summary

@@ -105,7 +105,7 @@ class LinearMPC(PredictiveController):
     def _predictor(self, u, y, head):
         g = y - ca.mtimes(ca.DM(self._O), head) - ca.mtimes(ca.DM(self._G), u)
         z = np.zeros(self.horizon * self.p)
-        return None, g, z, z, 0, np.zeros(0), np.zeros(0)
+        return None, g, z, z, [], [], np.zeros(0), np.zeros(0)
 
     def state_estimator(self, T_ini: int):
         """Return ``(Ku, Ky)`` with ``x_now = Ku u_ini + Ky y_ini`` (stacked, time-major).

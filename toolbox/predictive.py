@@ -168,6 +168,15 @@ def _array(val, shape: tuple, name: str, allow_broadcast: bool = False) -> np.nd
     return arr
 
 
+def _sqrt_psd(W: np.ndarray):
+    """A factor ``M`` with ``M'M = W`` (None for the identity)."""
+    if W.shape[0] and np.allclose(W, np.eye(W.shape[0]), rtol=0, atol=0):
+        return None
+    ev, V = np.linalg.eigh(0.5 * (W + W.T))
+    keep = ev > 1e-14 * max(ev.max(), 1e-300)
+    return (V[:, keep] * np.sqrt(ev[keep])).T
+
+
 class PredictiveController:
     """Base class: validates dimensions and options, builds the shared part of the QP.
 
@@ -224,7 +233,10 @@ class PredictiveController:
 
     # -- to be provided by subclasses ------------------------------------
     def _predictor(self, u, y, head):
-        """Return ``(extra_vars, g, lbg, ubg, cost, lbx_extra, ubx_extra)`` for the model."""
+        """Return ``(extra_vars, g, lbg, ubg, squares, linear, lbx_extra, ubx_extra)`` for the model.
+
+        ``squares`` and ``linear`` are cost terms in the form of :class:`~toolbox.qp.ParametricQP`.
+        """
         raise NotImplementedError
 
     def _head_size(self) -> int:
@@ -243,18 +255,16 @@ class PredictiveController:
         uref = ca.MX.sym("uref", N * m_c)
         d = ca.MX.sym("d", N * self.n_exo)
         u = ca.mtimes(ca.DM(self._Su), v) + (ca.mtimes(ca.DM(self._Sd), d) if self.n_exo else 0)
-        # Tracking cost: sum_k ||y_k - yref_k||_Q^2 + ||u_c,k - uref_k||_R^2.
-        QN = ca.DM(np.kron(np.eye(N), self.Q))
-        RN = ca.DM(np.kron(np.eye(N), self.R))
+        # Tracking cost: sum_k ||y_k - yref_k||_Q^2 + ||u_c,k - uref_k||_R^2, as least-squares terms.
         uc = ca.mtimes(ca.DM(self._Su[np.concatenate([k * self.m + np.array(self.chosen) for k in range(N)])]), v)
-        ey, eu = y - yref, uc - uref
-        cost = ca.dot(ey, ca.mtimes(QN, ey)) + ca.dot(eu, ca.mtimes(RN, eu))
-        extra, g, lbg, ubg, pcost, lbe, ube = self._predictor(u, y, head)
+        squares = [(1.0, _sqrt_psd(np.kron(np.eye(N), self.Q)), y - yref),
+                   (1.0, _sqrt_psd(np.kron(np.eye(N), self.R)), uc - uref)]
+        extra, g, lbg, ubg, psq, plin, lbe, ube = self._predictor(u, y, head)
         x = ca.vertcat(v, y, extra) if extra is not None else ca.vertcat(v, y)
         lbx = np.concatenate([np.tile(self.u_min, self.n_blocks), np.tile(self.y_min, N), lbe])
         ubx = np.concatenate([np.tile(self.u_max, self.n_blocks), np.tile(self.y_max, N), ube])
         params = ca.vertcat(head, yref, uref, d)
-        self._qp = ParametricQP(x, params, cost + pcost, g, lbg, ubg, lbx, ubx,
+        self._qp = ParametricQP(x, params, squares + psq, plin, g, lbg, ubg, lbx, ubx,
                                 solver=self.solver, solver_options=self.options.solver_options)
         return self
 

@@ -5,12 +5,12 @@ The problem is written symbolically (MX) as::
     min_x  f(x, p)          f quadratic in x, affine-quadratic in p
     s.t.   lbg <= g(x, p) <= ubg,   lbx <= x <= ubx
 
-with ``g`` affine in ``x`` and ``p``. :class:`ParametricQP` checks that the
-Hessian and the constraint Jacobian do not depend on ``p``, evaluates them
-once, and keeps one compiled CasADi function ``p -> (q, c, b)`` for the
-linear term, the constant term and the constraint offset. Each solve is then
-one call of that function and one call of the ``conic`` plugin, warm-started
-from the previous solution.
+with ``f`` quadratic and ``g`` affine jointly in ``(x, p)``. :class:`ParametricQP`
+checks that, evaluates the Hessian of ``f`` and the Jacobian of ``g`` with
+respect to ``(x, p)`` once, and keeps their blocks: the QP matrices ``H`` and
+``A``, and the maps from ``p`` to the linear term, the constant term and the
+constraint offset. Each solve is then a few small matrix-vector products and one
+call of the ``conic`` plugin, warm-started from the previous solution.
 """
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy import sparse
 
 from .solvers import merged_options, solver_info
 
@@ -59,16 +60,30 @@ class QPSolution:
 class ParametricQP:
     """Parametric convex QP: built once, solved many times.
 
+    The objective is given as a sum of weighted least-squares and linear terms
+    of affine CasADi expressions (the form every predictive-control cost takes)::
+
+        f(x, p) = sum_k w_k ||M_k z_k(x, p)||^2 + sum_l a_l' z_l(x, p)
+
+    Only the Jacobians of the affine ``z`` with respect to ``x`` and ``p`` are
+    taken with CasADi (cheap: the expressions are linear and sparse); the QP
+    matrices are then assembled numerically, so building does not grow with the
+    size of the dense weights, and the symbolic objective ``f`` stays available
+    (:attr:`f`) for inspection and for cross-checking.
+
     Parameters
     ----------
     x : casadi.MX
         Decision variable (column vector symbol).
     p : casadi.MX
         Parameter (column vector symbol).
-    f : casadi.MX
-        Scalar objective, quadratic in ``x``.
+    squares : list of tuple
+        ``(w, M, z)``: scalar weight, matrix (``None`` for the identity) and affine
+        MX expression. ``w * M' M`` must be positive semi-definite.
+    linear : list of tuple, optional
+        ``(a, z)``: coefficient vector and affine MX expression.
     g : casadi.MX, optional
-        Constraint expressions, affine in ``x``.
+        Constraint expressions, affine in ``x`` and ``p``.
     lbg, ubg : array_like, optional
         Constant bounds of ``g`` (may be infinite).
     lbx, ubx : array_like, optional
@@ -81,33 +96,55 @@ class ParametricQP:
     Raises
     ------
     ValueError
-        If the problem is not a QP with parameter-independent matrices, or the
-        bounds are inconsistent.
+        If an expression is not affine, or the bounds are inconsistent.
     """
 
-    def __init__(self, x, p, f, g=None, lbg=None, ubg=None, lbx=None, ubx=None,
+    def __init__(self, x, p, squares, linear=(), g=None, lbg=None, ubg=None, lbx=None, ubx=None,
                  solver="daqp", solver_options=None):
-        self.nx = x.shape[0]
-        self.np = p.shape[0]
+        self.nx = nx = x.shape[0]
+        self.np = npar = p.shape[0]
         g = ca.MX(0, 1) if g is None else g
         self.ng = g.shape[0]
-        zero_x = ca.DM.zeros(self.nx)
-        Hs, grad = ca.hessian(f, x)
-        J = ca.jacobian(g, x)
-        if ca.depends_on(Hs, p) or ca.depends_on(J, p):
-            raise ValueError("the problem's Hessian or constraint matrix depends on the parameters: not a parametric QP")
-        if ca.depends_on(Hs, x) or ca.depends_on(J, x):
-            raise ValueError("the objective is not quadratic or the constraints are not affine in x")
-        mats = ca.Function("qp_mats", [x, p], [Hs, J])
-        H, A = mats(zero_x, ca.DM.zeros(self.np))
-        self.H = ca.DM(H)
-        self.A = ca.DM(A)
-        q = ca.substitute(grad, x, zero_x)
-        c = ca.substitute(f, x, zero_x)
-        b = ca.substitute(g, x, zero_x)
-        self._data = ca.Function("qp_data", [p], [q, c, b])
-        self.lbx = self._bounds(lbx, self.nx, -np.inf, "lbx")
-        self.ubx = self._bounds(ubx, self.nx, np.inf, "ubx")
+        self._x, self._p = x, p
+        affine = _AffineMaps(x, p)
+        H = sparse.csc_matrix((nx, nx))
+        Qxp = np.zeros((nx, npar))
+        q0 = np.zeros(nx)
+        Cpp = np.zeros((npar, npar))
+        cp = np.zeros(npar)
+        c0 = 0.0
+        f = 0
+        for w, M, z in squares:
+            Jx, Jp, z0 = affine(z)
+            if M is not None:
+                M = np.asarray(M, dtype=float)
+                Jx, Jp, z0 = sparse.csc_matrix(Jx.T @ M.T).T, M @ Jp, M @ z0
+            H = H + 2 * w * (Jx.T @ Jx)
+            Qxp += 2 * w * (Jx.T @ Jp)
+            q0 += 2 * w * (Jx.T @ z0)
+            Cpp += w * (Jp.T @ Jp)
+            cp += 2 * w * (Jp.T @ z0)
+            c0 += w * float(z0 @ z0)
+            f = f + w * ca.sumsqr(z if M is None else ca.mtimes(ca.DM(M), z))
+        for a, z in linear:
+            Jx, Jp, z0 = affine(z)
+            a = np.asarray(a, dtype=float).reshape(-1)
+            q0 += Jx.T @ a
+            cp += Jp.T @ a
+            c0 += float(a @ z0)
+            f = f + ca.dot(ca.DM(a), z)
+        self.f = f
+        """The symbolic objective (MX), equal to ``0.5 x'Hx + q(p)'x + c(p)``."""
+        self.g = g
+        """The symbolic constraints (MX)."""
+        Ax, Ap, b0 = affine(g)
+        self.H = _to_dm(0.5 * (H + H.T))
+        self.A = _to_dm(sparse.csc_matrix(Ax))
+        self._q0, self._Qxp = q0, Qxp
+        self._c0, self._cp, self._Cpp = c0, cp, Cpp
+        self._b0, self._Bp = b0, Ap
+        self.lbx = self._bounds(lbx, nx, -np.inf, "lbx")
+        self.ubx = self._bounds(ubx, nx, np.inf, "ubx")
         self.lbg = self._bounds(lbg, self.ng, -np.inf, "lbg")
         self.ubg = self._bounds(ubg, self.ng, np.inf, "ubg")
         for lo, hi, name in ((self.lbx, self.ubx, "x"), (self.lbg, self.ubg, "g")):
@@ -116,7 +153,7 @@ class ParametricQP:
                 raise ValueError(f"inconsistent bounds on {name}: lower above upper at entries {bad.tolist()[:10]}")
         self.solver_name = solver
         self.info = solver_info(solver)
-        self.semidefinite = not _is_positive_definite(np.asarray(self.H))
+        self.semidefinite = not _is_positive_definite(H)
         extra = self.info.semidefinite_options if self.semidefinite else None
         if extra:
             log.info("the QP Hessian is only positive semi-definite: using %s options %s", solver, extra)
@@ -127,6 +164,21 @@ class ParametricQP:
             raise ValueError(f"could not create QP solver {solver!r} with options {opts}: {_short(exc)}") from None
         self._warm = None
 
+    def data(self, p):
+        """The parameter-dependent QP data ``(q, c, b)``: linear term, constant, constraint offset."""
+        p = np.asarray(p, dtype=float).reshape(-1)
+        return (self._q0 + self._Qxp @ p, self._c0 + self._cp @ p + p @ (self._Cpp @ p),
+                self._b0 + self._Bp @ p)
+
+    def evaluate(self, x, p) -> float:
+        """The symbolic objective ``f(x, p)`` evaluated by CasADi (a cross-check of the assembly)."""
+        return float(ca.Function("f", [self._x, self._p], [self.f])(x, p))
+
+    def objective(self, x, p) -> float:
+        """``0.5 x'Hx + q(p)'x + c(p)`` from the assembled matrices."""
+        x = np.asarray(x, float).reshape(-1)
+        q, c, _ = self.data(p)
+        return float(0.5 * x @ (np.asarray(ca.DM(self.H)) @ x) + q @ x + c)
     @staticmethod
     def _bounds(val, n, default, name):
         if val is None:
@@ -147,8 +199,7 @@ class ParametricQP:
     def solve(self, p) -> QPSolution:
         """Solve the QP for the parameter value ``p`` (1-D array of length ``np``)."""
         t0 = time.perf_counter()
-        q, c, b = self._data(p)
-        b = np.asarray(b).reshape(-1)
+        q, c, b = self.data(p)
         args = dict(h=self.H, g=q, a=self.A, lbx=self.lbx, ubx=self.ubx,
                     lba=self.lbg - b, uba=self.ubg - b)
         if self._warm is not None and self.info.warm_start:
@@ -176,10 +227,42 @@ class ParametricQP:
         return QPSolution(x, cost, success, status, elapsed, int(iters) if iters is not None else None)
 
 
-def _is_positive_definite(H: np.ndarray, rtol: float = 1e-10) -> bool:
+class _AffineMaps:
+    """``z -> (Jx, Jp, z0)`` with ``z = Jx x + Jp p + z0`` for affine MX expressions of ``(x, p)``."""
+
+    def __init__(self, x, p):
+        self.x, self.p = x, p
+        self.zx, self.zp = ca.DM.zeros(x.shape[0]), ca.DM.zeros(p.shape[0])
+
+    def __call__(self, z):
+        n = z.shape[0]
+        if n == 0:
+            return sparse.csc_matrix((0, self.x.shape[0])), np.zeros((0, self.p.shape[0])), np.zeros(0)
+        Jx, Jp = ca.jacobian(z, self.x), ca.jacobian(z, self.p)
+        if ca.depends_on(Jx, ca.vertcat(self.x, self.p)) or ca.depends_on(Jp, ca.vertcat(self.x, self.p)):
+            raise ValueError("an objective term or constraint is not affine in (x, p): not a QP")
+        Jx, Jp, z0 = ca.Function("affine", [self.x, self.p], [Jx, Jp, z])(self.zx, self.zp)
+        return (sparse.csc_matrix(ca.DM(Jx).sparse()), np.asarray(ca.DM(Jp)),
+                np.asarray(ca.DM(z0)).reshape(-1))
+
+
+def _to_dm(S) -> ca.DM:
+    """CasADi matrix of a SciPy sparse matrix: dense when a quarter or more is filled."""
+    S = sparse.csc_matrix(S)
+    S.eliminate_zeros()
+    n = S.shape[0] * S.shape[1]
+    if n and S.nnz >= 0.25 * n:
+        return ca.DM(S.toarray())
+    return ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()), S.data.tolist())
+
+
+def _is_positive_definite(H, rtol: float = 1e-10) -> bool:
     """True when the smallest eigenvalue of ``H`` exceeds ``rtol`` times the largest."""
-    if H.size == 0:
+    if H.shape[0] == 0:
         return True
+    H = H.toarray() if sparse.issparse(H) else np.asarray(H)
+    if np.any(np.diag(H) <= 0):
+        return False
     ev = np.linalg.eigvalsh(0.5 * (H + H.T))
     return bool(ev[0] > rtol * max(ev[-1], 1e-300))
 

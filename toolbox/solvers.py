@@ -47,8 +47,10 @@ class SolverInfo:
 SOLVERS = {
     "daqp": SolverInfo("daqp", {"error_on_fail": False}, semidefinite_options={"daqp": {"eps_prox": 1e-6}}),
     "qpoases": SolverInfo("qpoases", {"error_on_fail": False, "printLevel": "none", "sparse": False}),
+    # qrqp is not warm-started: from a previous solution it reported success on non-optimal
+    # points (benchmarks/bench_deepc.py measured u off by up to 2.9 and costs 59% too high).
     "qrqp": SolverInfo("qrqp", {"error_on_fail": False, "print_iter": False, "print_header": False,
-                                "print_info": False, "max_iter": 2000}),
+                                "print_info": False, "max_iter": 2000}, warm_start=False),
     "proxqp": SolverInfo("proxqp", {"error_on_fail": False,
                                     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 10000}},
                          warm_start=False),

@@ -1,0 +1,71 @@
+"""The tutorial scripts in examples/ run and return sane results; the Sphinx docs build with -W."""
+import importlib.util
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+
+def load_example(name):
+    """Import ``examples/<name>.py`` as a module (the folder is not a package)."""
+    spec = importlib.util.spec_from_file_location(f"examples_{name}", EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def finite(*values):
+    return all(isinstance(v, (int, float)) and math.isfinite(v) for v in values)
+
+
+def test_lti_deepc_vs_mpc_example(tmp_path, capsys):
+    out = load_example("lti_deepc_vs_mpc").main(["--out", str(tmp_path)])
+    assert "DeePC" in capsys.readouterr().out
+    assert out["pe_inputs_exciting"] and out["pe_generalized"]
+    for key in ("deepc", "mpc"):
+        row = out[key]
+        assert finite(row["rms_error"], row["mean_abs_error_last_quarter"],
+                      row["solve_time_median_ms"], row["solve_time_max_ms"])
+        assert row["failures"] == 0 and row["solves"] > 0
+        # both track the (reachable) set-point closely on the noisy plant
+        assert row["mean_abs_error_last_quarter"] < 0.05, row
+    assert all(finite(v) and v < 0.1 for v in out["n4sid_nrmse"])
+    assert out["plot"] == tmp_path / "lti_deepc_vs_mpc.png"
+    assert out["plot"].is_file() and out["plot"].stat().st_size > 1000
+
+
+def test_mfd_lattice_example(tmp_path, capsys):
+    out = load_example("mfd_lattice").main(["--out", str(tmp_path)])
+    assert "travel_time_min" in capsys.readouterr().out
+    # the always-zero demand channels are not exciting; the selected channel is
+    assert not out["pe_all_inputs_exciting"] and out["pe_selected_inputs_exciting"]
+    nc, dc = out["no_control"], out["deepc"]
+    for row in (nc, dc):
+        assert finite(row["travel_time_min"], row["unfinished"], row["co2_kg"], row["vehicles"])
+        assert row["unfinished"] < 1.0          # both runs empty the network before the cap
+    assert abs(nc["vehicles"] - dc["vehicles"]) < 1.0  # judged on the same vehicles
+    assert dc["failures"] == 0
+    assert dc["travel_time_min"] < 0.8 * nc["travel_time_min"]
+    assert out["plot"] == tmp_path / "mfd_lattice.png"
+    assert out["plot"].is_file() and out["plot"].stat().st_size > 1000
+
+
+def test_sphinx_docs_build_without_warnings(tmp_path):
+    for mod in ("sphinx", "numpydoc"):
+        if importlib.util.find_spec(mod) is None:
+            pytest.skip(f"{mod} is not installed (pip install -e '.[docs]')")
+    html = tmp_path / "html"
+    proc = subprocess.run([sys.executable, "-m", "sphinx", "-W", "--keep-going", "-q", "-b", "html",
+                           str(ROOT / "docs"), str(html)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert (html / "index.html").is_file()
+    for page in ("getting_started", "concepts", "tutorials", "calibration", "api"):
+        assert (html / f"{page}.html").is_file(), page
+    api = (html / "api.html").read_text(encoding="utf-8")
+    assert 'id="toolbox.deepc.DeePC"' in api and 'id="models.mfd.MFDRegionPlant"' in api
