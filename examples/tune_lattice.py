@@ -32,10 +32,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
     ap.add_argument("--seed", type=int, default=100, help="tuning seed (not one of the reported seeds 0-4)")
+    ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
     ap.add_argument("--only", choices=["deepc", "mpc"], default=None, help="tune one controller only")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    base = LatticeSettings(plant=args.plant, seed=args.seed, progress=False)
+    base = LatticeSettings(plant=args.plant, seed=args.seed, progress=False, tracking=args.tracking)
     data, road = collect_data(base)
     probe = make_plant(base, "uncongested", base.seed)
     regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]

@@ -245,3 +245,22 @@ def test_assembled_qp_matches_symbolic_objective(noisy, kw):
     for _ in range(3):
         x, p = rng.standard_normal(qp.nx), rng.standard_normal(qp.np)
         assert_allclose(qp.objective(x, p), qp.evaluate(x, p), rtol=1e-9)
+
+
+def test_upper_tracking_penalises_only_excess(lti_data, solver):
+    # with the reference far above what the plant does, one-sided tracking costs nothing:
+    # the inputs stay at their reference; two-sided tracking pulls the outputs up
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+    kw = dict(Q=1, R=0.1, u_min=-0.5, u_max=0.5, solver=solver)
+    up = DeePC(u, y, T_INI, N, tracking="upper", **kw).solve(ui, yi, [50.0, 50.0])
+    two = DeePC(u, y, T_INI, N, **kw).solve(ui, yi, [50.0, 50.0])
+    assert up.success and two.success
+    # (the y variables carry no curvature here: daqp solves it by proximal iterations, ~1e-5)
+    assert np.abs(up.u).max() < 1e-4 and np.abs(two.u).max() > 0.1
+    # with the reference below the outputs it agrees with MPC using the same tracking
+    m = LinearMPC(sys, N, tracking="upper", **kw).solve(ui, yi, [-0.2, -0.2])
+    d = DeePC(u, y, T_INI, N, tracking="upper", **kw).solve(ui, yi, [-0.2, -0.2])
+    assert rel(d.u, m.u) < 100 * tol_for(solver)
+    with pytest.raises(ValueError, match="tracking"):
+        DeePC(u, y, T_INI, N, tracking="lower", **kw)

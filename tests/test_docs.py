@@ -55,6 +55,20 @@ def test_mfd_lattice_example(tmp_path, capsys):
     assert out["plot"].is_file() and out["plot"].stat().st_size > 1000
 
 
+def test_sumo_lattice_example(tmp_path, capsys):
+    out = load_example("sumo_lattice").main(["--out", str(tmp_path)])
+    assert "Travel time (min)" in capsys.readouterr().out
+    assert out["regions"] == {"inner": 48, "outer": 160}
+    res = out["results"]
+    assert set(res) == {"deepc", "mpc", "no_control"}
+    demand = {round(r["vehicles"] + r["unfinished"]) for r in res.values()}
+    assert len(demand) == 1  # every controller is judged on the same vehicles
+    for r in res.values():
+        assert finite(r["travel_time_min"], r["co2_kg"]) and r["travel_time_min"] > 0
+    for name in ("results.json", "fig3.png", "mfd.png", "data.h5", "trajectories.h5"):
+        assert (tmp_path / name).is_file()
+
+
 def test_sphinx_docs_build_without_warnings(tmp_path):
     for mod in ("sphinx", "numpydoc"):
         if importlib.util.find_spec(mod) is None:

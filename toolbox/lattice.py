@@ -94,6 +94,9 @@ class LatticeSettings:
     """Weight of the outer region's density error. 0 by default: every trip of the lattice
     ends in the inner region, and pulling the outer (entry) region up to its critical
     density would mean holding vehicles outside."""
+    tracking: str = "two_sided"
+    """Density tracking of both controllers: ``"two_sided"`` (the paper) or ``"upper"`` (only
+    densities above the critical one are penalised)."""
     R: float = 1.0
     """Weight of the green-ratio deviation from the nominal plan."""
     lambda_g: float = 1.0
@@ -228,7 +231,7 @@ def build_controllers(settings, data, fits, plant, which):
     # density of single-lane roads of SUMO's default car (5 m long, 2.5 m minimum gap)
     rho_max = np.array([fits[r].jam_density if (np.isfinite(fits[r].jam_density) and not fits[r].extrapolated)
                         else JAM_DENSITY for r in region_names])
-    common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max,
+    common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=settings.tracking,
                   exogenous=plant.exogenous_indices, hold=1)
     info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in region_names])

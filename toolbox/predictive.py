@@ -48,6 +48,10 @@ class PredictiveOptions:
     exogenous: tuple = ()
     """Indices of the inputs that are measured, not chosen (e.g. the demand). Over the
     horizon they are fixed to the forecast ``d`` given to ``solve`` and carry no cost."""
+    tracking: str = "two_sided"
+    """``"two_sided"``: penalise ``||y - y_ref||_Q^2`` (the paper's cost). ``"upper"``: penalise
+    only outputs above the reference, ``||max(y - y_ref, 0)||_Q^2`` (through slacks), e.g. to
+    keep a region's density from exceeding its critical value without pushing it up to it."""
     solver: str | None = None
     """CasADi conic plugin; see :data:`toolbox.solvers.SOLVERS`. None picks
     :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp"``) for the small dense QPs of
@@ -215,6 +219,8 @@ class PredictiveController:
             if bad.size:
                 raise ValueError(f"inconsistent bounds: {nm}_min above {nm}_max for signal(s) {bad.tolist()}")
         self.hold = _check_int(opts.hold, "hold")
+        if opts.tracking not in ("two_sided", "upper"):
+            raise ValueError(f"tracking must be 'two_sided' or 'upper', got {opts.tracking!r}")
         self.n_blocks = -(-N // self.hold)
         self.options = opts
         self.solver = opts.solver or DEFAULT_SOLVER
@@ -257,12 +263,29 @@ class PredictiveController:
         u = ca.mtimes(ca.DM(self._Su), v) + (ca.mtimes(ca.DM(self._Sd), d) if self.n_exo else 0)
         # Tracking cost: sum_k ||y_k - yref_k||_Q^2 + ||u_c,k - uref_k||_R^2, as least-squares terms.
         uc = ca.mtimes(ca.DM(self._Su[np.concatenate([k * self.m + np.array(self.chosen) for k in range(N)])]), v)
-        squares = [(1.0, _sqrt_psd(np.kron(np.eye(N), self.Q)), y - yref),
-                   (1.0, _sqrt_psd(np.kron(np.eye(N), self.R)), uc - uref)]
+        QN = _sqrt_psd(np.kron(np.eye(N), self.Q))
+        squares = [(1.0, _sqrt_psd(np.kron(np.eye(N), self.R)), uc - uref)]
         extra, g, lbg, ubg, psq, plin, lbe, ube = self._predictor(u, y, head)
-        x = ca.vertcat(v, y, extra) if extra is not None else ca.vertcat(v, y)
-        lbx = np.concatenate([np.tile(self.u_min, self.n_blocks), np.tile(self.y_min, N), lbe])
-        ubx = np.concatenate([np.tile(self.u_max, self.n_blocks), np.tile(self.y_max, N), ube])
+        parts, lbx, ubx = [v, y], [np.tile(self.u_min, self.n_blocks), np.tile(self.y_min, N)], \
+            [np.tile(self.u_max, self.n_blocks), np.tile(self.y_max, N)]
+        if extra is not None:
+            parts.append(extra)
+            lbx.append(lbe)
+            ubx.append(ube)
+        if self.options.tracking == "upper":
+            # s >= y - yref, s >= 0, cost ||s||_Q^2
+            s_up = ca.MX.sym("s_up", N * p)
+            parts.append(s_up)
+            lbx.append(np.zeros(N * p))
+            ubx.append(np.full(N * p, np.inf))
+            squares.append((1.0, QN, s_up))
+            g = ca.vertcat(g, y - s_up - yref) if g is not None else y - s_up - yref
+            lbg = np.concatenate([lbg if lbg is not None else np.zeros(0), np.full(N * p, -np.inf)])
+            ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), np.zeros(N * p)])
+        else:
+            squares.append((1.0, QN, y - yref))
+        x = ca.vertcat(*parts)
+        lbx, ubx = np.concatenate(lbx), np.concatenate(ubx)
         params = ca.vertcat(head, yref, uref, d)
         self._qp = ParametricQP(x, params, squares + psq, plin, g, lbg, ubg, lbx, ubx,
                                 solver=self.solver, solver_options=self.options.solver_options)
