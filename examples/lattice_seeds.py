@@ -41,11 +41,12 @@ def main(argv=None):
     ap.add_argument("--no-robustness", action="store_true")
     ap.add_argument("--out", default="out/seeds")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    cases = {f"seed{s}": LatticeSettings(plant=args.plant, seed=s, progress=False) for s in args.seeds}
+    cases = {f"seed{s}": LatticeSettings(plant=args.plant, seed=s, progress=False, tracking=args.tracking) for s in args.seeds}
     if not args.no_robustness:
-        base = LatticeSettings(plant=args.plant, seed=args.seeds[0], progress=False)
+        base = LatticeSettings(plant=args.plant, seed=args.seeds[0], progress=False, tracking=args.tracking)
         cases["sensors20"] = dataclasses.replace(base, sensor_failure=0.2)
         cases["forecast-20"] = dataclasses.replace(base, forecast_bias=0.8)
         cases["forecast+20"] = dataclasses.replace(base, forecast_bias=1.2)

@@ -23,6 +23,8 @@ def _parser():
     lat.add_argument("--data-runs", type=int, default=6, help="excitation runs for the data")
     lat.add_argument("--sensor-failure", type=float, default=0.0, help="fraction of failed road sensors")
     lat.add_argument("--forecast-bias", type=float, default=1.0, help="multiplier of the demand forecast")
+    lat.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided",
+                     help="density tracking: the paper's two-sided cost, or only densities above critical")
     lat.add_argument("--quiet", action="store_true", help="no progress bars")
     lat.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -43,7 +45,8 @@ def main(argv=None) -> int:
     scenarios = ("uncongested", "congested") if args.scenario == "both" else (args.scenario,)
     settings = LatticeSettings(plant=args.plant, seed=args.seed, peak_flow=args.peak_flow, duration=args.duration,
                                data_runs=args.data_runs, sensor_failure=args.sensor_failure,
-                               forecast_bias=args.forecast_bias, progress=not args.quiet)
+                               forecast_bias=args.forecast_bias, tracking=args.tracking,
+                               progress=not args.quiet)
     summary = run_lattice(settings, args.out, scenarios=scenarios, controllers=ctrls)
     print(format_table(summary))
     print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, fig3.png, mfd.png "

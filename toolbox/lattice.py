@@ -90,20 +90,20 @@ class LatticeSettings:
     """Length of each excitation run (s)."""
     Q: float = 1.0
     """Weight of the inner region's density error (per (veh/km)^2)."""
-    Q_outer: float = 0.0
-    """Weight of the outer region's density error. 0 by default: every trip of the lattice
-    ends in the inner region, and pulling the outer (entry) region up to its critical
-    density would mean holding vehicles outside."""
+    Q_outer: float = 1.0
+    """Weight of the outer region's density error (the paper tracks every region's critical
+    density; every trip of the lattice ends in the inner region, so 0 is a sensible variant)."""
     tracking: str = "two_sided"
     """Density tracking of both controllers: ``"two_sided"`` (the paper) or ``"upper"`` (only
     densities above the critical one are penalised)."""
-    R: float = 1.0
-    """Weight of the green-ratio deviation from the nominal plan."""
-    lambda_g: float = 1.0
+    R: float = 20.0
+    """Weight of the green-ratio deviation from the nominal plan (tuned on seed 100:
+    ``examples/tune_lattice.py``)."""
+    lambda_g: float = 30.0
     """DeePC regulariser weight (projection form)."""
     lambda_y: float = 1e3
     """DeePC weight of the slack on y_ini (squared l2)."""
-    arx_order: int = 2
+    arx_order: int = 3
     """Lags of the ARX model identified for MPC."""
     sensor_failure: float = 0.0
     """Fraction of road sensors returning no data (robustness study)."""

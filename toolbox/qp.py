@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy import sparse
+from scipy import linalg, sparse
 
 from .solvers import merged_options, solver_info
 
@@ -138,10 +138,9 @@ class ParametricQP:
         self.g = g
         """The symbolic constraints (MX)."""
         Ax, Ap, b0 = affine(g)
-        self.H = _to_dm(0.5 * (H + H.T))
-        self.A = _to_dm(sparse.csc_matrix(Ax))
-        self._q0, self._Qxp = q0, Qxp
-        self._c0, self._cp, self._Cpp = c0, cp, Cpp
+        H = sparse.csc_matrix(0.5 * (H + H.T))
+        Ax = sparse.csc_matrix(Ax)
+        self._full = (H, q0, Qxp, c0, cp, Cpp)  # the objective before condensing (objective())
         self._b0, self._Bp = b0, Ap
         self.lbx = self._bounds(lbx, nx, -np.inf, "lbx")
         self.ubx = self._bounds(ubx, nx, np.inf, "ubx")
@@ -151,6 +150,35 @@ class ParametricQP:
             bad = np.nonzero(lo > hi)[0]
             if bad.size:
                 raise ValueError(f"inconsistent bounds on {name}: lower above upper at entries {bad.tolist()[:10]}")
+        # Condense out variables that are free (no bounds, in no constraint) and strictly convex
+        # (e.g. the l2 slack of DeePC): exact, and it makes the QP handed to the solver smaller.
+        free = np.isinf(self.lbx) & np.isinf(self.ubx) & (np.diff(Ax.indptr) == 0)
+        self._keep = np.arange(nx)
+        self._recover = None
+        if free.any() and not free.all():
+            fi, ki = np.flatnonzero(free), np.flatnonzero(~free)
+            Hd = H.toarray()
+            try:
+                cf = linalg.cho_factor(Hd[np.ix_(fi, fi)])
+            except linalg.LinAlgError:
+                cf = None
+            if cf is not None:
+                Hkf = Hd[np.ix_(ki, fi)]
+                Kf = linalg.cho_solve(cf, Hkf.T)          # Hff^-1 Hfk
+                a0 = linalg.cho_solve(cf, q0[fi])         # Hff^-1 q0f
+                Ap_ = linalg.cho_solve(cf, Qxp[fi])       # Hff^-1 Qf
+                H = sparse.csc_matrix(Hd[np.ix_(ki, ki)] - Hkf @ Kf)
+                c0 = c0 - 0.5 * float(q0[fi] @ a0)
+                cp = cp - Qxp[fi].T @ a0
+                Cpp = Cpp - 0.5 * (Qxp[fi].T @ Ap_)
+                q0, Qxp = q0[ki] - Hkf @ a0, Qxp[ki] - Hkf @ Ap_
+                Ax = Ax[:, ki]
+                self._keep, self._recover = ki, (fi, Kf, a0, Ap_)
+        self.H = _to_dm(0.5 * (H + H.T))
+        self.A = _to_dm(Ax)
+        self._q0, self._Qxp = q0, Qxp
+        self._c0, self._cp, self._Cpp = c0, cp, Cpp
+        self._lbx_s, self._ubx_s = self.lbx[self._keep], self.ubx[self._keep]
         self.solver_name = solver
         self.info = solver_info(solver)
         self.semidefinite = not _is_positive_definite(H)
@@ -164,6 +192,16 @@ class ParametricQP:
             raise ValueError(f"could not create QP solver {solver!r} with options {opts}: {_short(exc)}") from None
         self._warm = None
 
+    def _expand(self, xk, p):
+        """Full solution from the solver's (condensed) one."""
+        if self._recover is None:
+            return xk
+        fi, Kf, a0, Ap_ = self._recover
+        x = np.empty(self.nx)
+        x[self._keep] = xk
+        x[fi] = -(Kf @ xk) - a0 - Ap_ @ np.asarray(p, dtype=float).reshape(-1)
+        return x
+
     def data(self, p):
         """The parameter-dependent QP data ``(q, c, b)``: linear term, constant, constraint offset."""
         p = np.asarray(p, dtype=float).reshape(-1)
@@ -176,9 +214,9 @@ class ParametricQP:
 
     def objective(self, x, p) -> float:
         """``0.5 x'Hx + q(p)'x + c(p)`` from the assembled matrices."""
-        x = np.asarray(x, float).reshape(-1)
-        q, c, _ = self.data(p)
-        return float(0.5 * x @ (np.asarray(ca.DM(self.H)) @ x) + q @ x + c)
+        x, p = np.asarray(x, float).reshape(-1), np.asarray(p, float).reshape(-1)
+        H, q0, Qxp, c0, cp, Cpp = self._full
+        return float(0.5 * x @ (H @ x) + (q0 + Qxp @ p) @ x + c0 + cp @ p + p @ (Cpp @ p))
     @staticmethod
     def _bounds(val, n, default, name):
         if val is None:
@@ -200,7 +238,7 @@ class ParametricQP:
         """Solve the QP for the parameter value ``p`` (1-D array of length ``np``)."""
         t0 = time.perf_counter()
         q, c, b = self.data(p)
-        args = dict(h=self.H, g=q, a=self.A, lbx=self.lbx, ubx=self.ubx,
+        args = dict(h=self.H, g=q, a=self.A, lbx=self._lbx_s, ubx=self._ubx_s,
                     lba=self.lbg - b, uba=self.ubg - b)
         if self._warm is not None and self.info.warm_start:
             args.update(x0=self._warm[0], lam_x0=self._warm[1], lam_a0=self._warm[2])
@@ -216,7 +254,7 @@ class ParametricQP:
         if sol is None:
             self._warm = None
             return QPSolution(np.full(self.nx, np.nan), np.nan, False, status, elapsed, None)
-        x = np.asarray(sol["x"]).reshape(-1)
+        x = self._expand(np.asarray(sol["x"]).reshape(-1), p)
         if not np.isfinite(x).all():
             success = False
         if success:
