@@ -34,24 +34,10 @@ import numpy as np
 from identification.excitation import persistency_of_excitation
 from identification.sysid import n4sid, prediction_error
 from models import LTIPlant
+from models.lti import random_system
 from toolbox import DeePC, LinearMPC, closed_loop
 
 log = logging.getLogger("lti_deepc_vs_mpc")
-
-
-def random_stable_system(n: int, m: int, p: int, seed: int = 0, radius: float = 0.8):
-    """A random ``(A, B, C, D)`` with spectral radius ``radius``, controllable and observable."""
-    rng = np.random.default_rng(seed)
-    while True:
-        A = rng.standard_normal((n, n))
-        A *= radius / max(abs(np.linalg.eigvals(A)))
-        B = rng.standard_normal((n, m))
-        C = rng.standard_normal((p, n))
-        D = np.zeros((p, m))
-        ctrb = np.hstack([np.linalg.matrix_power(A, k) @ B for k in range(n)])
-        obsv = np.vstack([C @ np.linalg.matrix_power(A, k) for k in range(n)])
-        if np.linalg.matrix_rank(ctrb) == n and np.linalg.matrix_rank(obsv) == n:
-            return A, B, C, D
 
 
 def collect(plant, T: int, amplitude: float, seed: int):
@@ -126,7 +112,7 @@ def main(argv=None) -> dict:
 
     # 1. the plant: order 4, two inputs, two outputs, noisy
     n, m, p = 4, 2, 2
-    system = random_stable_system(n, m, p, seed=args.seed)
+    system = random_system(n, m, p, seed=args.seed)
     u_lim = 2.0
     plant = LTIPlant(system, process_noise=0.002, measurement_noise=0.01,
                      u_min=-u_lim, u_max=u_lim, seed=0)

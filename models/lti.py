@@ -7,7 +7,7 @@ import numpy as np
 
 from .base import Plant, as_vector
 
-__all__ = ["LTIPlant"]
+__all__ = ["LTIPlant", "random_system"]
 
 
 class LTIPlant(Plant):
@@ -128,3 +128,30 @@ class LTIPlant(Plant):
             self.x = self.x + self.process_noise * self._rng.standard_normal(self.x.shape)
         self.k += 1
         return y
+
+
+def random_system(n: int = 4, m: int = 2, p: int = 2, seed: int = 0, radius: float = 0.8, direct: bool = False):
+    """A random stable, controllable and observable discrete-time system ``(A, B, C, D)``.
+
+    Parameters
+    ----------
+    n, m, p : int
+        Order, number of inputs and of outputs.
+    seed : int
+        Seed of the generator (the result is deterministic for a seed).
+    radius : float
+        Spectral radius of ``A`` (below 1: stable).
+    direct : bool
+        Draw a non-zero feedthrough ``D`` (scaled by 0.3); zero otherwise.
+    """
+    rng = np.random.default_rng(seed)
+    while True:
+        A = rng.standard_normal((n, n))
+        A *= radius / max(abs(np.linalg.eigvals(A)))
+        B = rng.standard_normal((n, m))
+        C = rng.standard_normal((p, n))
+        D = rng.standard_normal((p, m)) * 0.3 if direct else np.zeros((p, m))
+        ctrb = np.hstack([np.linalg.matrix_power(A, k) @ B for k in range(n)])
+        obsv = np.vstack([C @ np.linalg.matrix_power(A, k) for k in range(n)])
+        if np.linalg.matrix_rank(ctrb) == n and np.linalg.matrix_rank(obsv) == n:
+            return A, B, C, D

@@ -2,22 +2,8 @@
 import numpy as np
 import pytest
 
+from models.lti import random_system  # noqa: F401  (re-exported for the tests)
 from toolbox import available_solvers
-
-
-def random_system(n=4, m=2, p=2, seed=0, direct=False):
-    """A random stable, controllable and observable discrete-time system (A, B, C, D)."""
-    rng = np.random.default_rng(seed)
-    while True:
-        A = rng.standard_normal((n, n))
-        A *= 0.8 / max(abs(np.linalg.eigvals(A)))
-        B = rng.standard_normal((n, m))
-        C = rng.standard_normal((p, n))
-        D = rng.standard_normal((p, m)) * 0.3 if direct else np.zeros((p, m))
-        ctrb = np.hstack([np.linalg.matrix_power(A, k) @ B for k in range(n)])
-        obsv = np.vstack([C @ np.linalg.matrix_power(A, k) for k in range(n)])
-        if np.linalg.matrix_rank(ctrb) == n and np.linalg.matrix_rank(obsv) == n:
-            return A, B, C, D
 
 
 def simulate(sys, u, x0=None, noise=0.0, seed=0):
