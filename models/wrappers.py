@@ -13,8 +13,10 @@ __all__ = ["GroupedPlant"]
 class GroupedPlant(Plant):
     """A plant whose chosen inputs are shared by groups, and whose exogenous inputs are a subset.
 
-    Group ``k``'s single input value is applied to every plant input in the
-    group (e.g. one green ratio for all boundary lights). Inputs in no group are
+    Group ``k``'s single input is the mean of its members (e.g. one green ratio for
+    all boundary lights): each member gets the group value plus its own offset from
+    the group's nominal mean, clipped to its bounds, so that the group's nominal
+    input gives every member exactly its own nominal value. Inputs in no group are
     held at their nominal value. Only the exogenous inputs listed in ``exogenous``
     are passed on (e.g. the demand entries that are not identically zero).
 
@@ -68,10 +70,11 @@ class GroupedPlant(Plant):
     def expand(self, u) -> np.ndarray:
         """The wrapped plant's input vector for grouped inputs ``u``."""
         u = as_vector(u, self.n_inputs, "u")
-        full = np.asarray(self.plant.u_nominal, dtype=float).copy()
+        nom = np.asarray(self.plant.u_nominal, dtype=float)
+        full = nom.copy()
         for val, g in zip(u, self._groups):
-            full[g] = val
-        return full
+            full[g] = val + (nom[g] - nom[g].mean())
+        return np.clip(full, self.plant.u_min, self.plant.u_max)
 
     def reset(self, seed=None):
         return self.plant.reset(seed)

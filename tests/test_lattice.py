@@ -81,3 +81,13 @@ def test_closed_loop_runs_unchanged_on_every_backend(backend):
         assert rec.failures == 0
     finally:
         plant.close()
+
+
+def test_grouped_plant_nominal_is_every_members_nominal():
+    base = MFDRegionPlant.lattice("uncongested", seed=0)
+    base.u_nominal = np.linspace(0.4, 0.6, base.n_inputs)
+    g = GroupedPlant(base, {"a": range(0, 6), "b": range(6, 12)}, exogenous=["d_outer_inner"])
+    np.testing.assert_allclose(g.expand(g.u_nominal), base.u_nominal)
+    full = g.expand([0.9, 0.1])  # offsets kept, clipped to the members' bounds
+    assert full.max() <= base.u_max.max() and full.min() >= base.u_min.min()
+    assert g.n_exogenous == 1 and g.forecast(3).shape == (3, 1)
