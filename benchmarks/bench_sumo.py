@@ -70,8 +70,13 @@ def plain_run(plant: SumoPlant, seed: int, until: float) -> float:
         return time.perf_counter() - t0
 
 
-def plant_run(plant: SumoPlant, seed: int, until: float) -> float:
-    """Wall time (s) of a plant run with new ratios every cycle.
+def plant_run(plant: SumoPlant, seed: int, until: float, random: bool = True) -> float:
+    """Wall time (s) of a plant run that re-times all lights every cycle.
+
+    With ``random`` the ratios are drawn anew each cycle (the traffic then differs
+    from the plain run's); without, every light is re-timed each cycle to its
+    nominal ratio plus or minus 1e-9 (a real ``setProgramLogic`` on all 12 lights,
+    the same traffic as the plain run), which isolates the cost of the I/O.
 
     Parameters
     ----------
@@ -81,6 +86,8 @@ def plant_run(plant: SumoPlant, seed: int, until: float) -> float:
         Seed.
     until : float
         Simulated seconds.
+    random : bool
+        Random ratios (True) or the nominal plan re-timed every cycle (False).
 
     Returns
     -------
@@ -92,7 +99,10 @@ def plant_run(plant: SumoPlant, seed: int, until: float) -> float:
     rng = np.random.default_rng(seed)
     k = 0
     while plant.time < until:
-        u = rng.uniform(plant.u_min, plant.u_max) if k % plant.hold == 0 else u
+        if random:
+            u = rng.uniform(plant.u_min, plant.u_max) if k % plant.hold == 0 else u
+        else:
+            u = plant.u_nominal + (1e-9 if (k // plant.hold) % 2 else -1e-9)
         plant.step(u)
         k += 1
     plant.finish(until_empty=False)
@@ -118,9 +128,11 @@ def bench(scenario: str, seed: int, until: float, cycle: float) -> None:
     plant = SumoPlant.lattice(scenario, seed=seed, cycle=cycle)
     plain_run(plant, seed, 60)  # warm-up (file cache, libsumo load)
     plain = plain_run(plant, seed, until)
-    wrapped = plant_run(plant, seed, until)
-    print(f"{scenario:12s} {until:6.0f} s simulated: plain {plain:6.2f} s, plant {wrapped:6.2f} s, "
-          f"ratio {wrapped / plain:5.2f} (I/O overhead {100 * (wrapped / plain - 1):+.0f} %)")
+    same = plant_run(plant, seed, until, random=False)
+    rand = plant_run(plant, seed, until, random=True)
+    print(f"{scenario:12s} {until:6.0f} s simulated: plain {plain:6.2f} s | plant, plan re-timed every cycle "
+          f"{same:6.2f} s, ratio {same / plain:5.2f} (I/O overhead {100 * (same / plain - 1):+.0f} %) | "
+          f"plant, random ratios {rand:6.2f} s (other traffic), ratio {rand / plain:5.2f}")
 
 
 def calibrate(scenario: str, seeds, cycle: float, cap: float) -> None:

@@ -238,7 +238,7 @@ class DeePC(PredictiveController):
         return sp - sm, [], [(np.full(n, lam), sp), (np.full(n, lam), sm)], [(sp, 0.0, np.inf), (sm, 0.0, np.inf)]
 
     def _predictor(self, u, y, head):
-        m, p, Ti = self.m, self.p, self.T_ini
+        m, Ti = self.m, self.T_ini
         u_ini, y_ini = head[: m * Ti], head[m * Ti:]
         sigma, squares, linear, blocks = self._slack()
         y_past = y_ini + sigma if sigma is not None else y_ini

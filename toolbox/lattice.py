@@ -115,8 +115,25 @@ class LatticeSettings:
     """Show progress bars."""
 
 
+MFD_DT = 90.0  # the MFD plant samples once per 90 s cycle
+MFD_PEAK = {"uncongested": 6000.0, "congested": 22000.0}  # network-wide veh/h of the MFD preset
+
+
 def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float = 1.0, sensors: bool = True):
     """The lattice plant of the chosen backend, with grouped lights and the one demand entry.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        Backend, peak flow, cap, sensor failures and forecast bias.
+    scenario : {"uncongested", "congested"}
+        Demand preset.
+    seed : int
+        Seed of the run (trips, noise, failed sensors).
+    scale : float
+        Extra demand multiplier (data runs use several levels).
+    sensors : bool
+        Apply ``settings.sensor_failure`` (False for the data runs).
 
     Returns
     -------
@@ -134,28 +151,21 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
     elif settings.plant == "mfd":
         from models.mfd import MFDRegionPlant
 
-        plant = MFDRegionPlant.lattice(scenario, seed=seed, peak=_mfd_peak(scenario) * scale * peak_scale,
+        plant = MFDRegionPlant.lattice(scenario, seed=seed, peak=MFD_PEAK[scenario] * scale * peak_scale,
                                        forecast_bias=settings.forecast_bias, dt=MFD_DT, cycle=MFD_DT)
     else:
         raise ValueError(f"plant must be 'sumo' or 'mfd', got {settings.plant!r}")
     return GroupedPlant(plant, {"boundary": BOUNDARY, "interior": INTERIOR}, exogenous=["d_outer_inner"])
 
 
-MFD_DT = 90.0  # the MFD plant samples once per 90 s cycle
-
-
-def _mfd_peak(scenario):
-    return {"uncongested": 6000.0, "congested": 22000.0}[scenario]
-
-
 def _finish(plant, cap):
+    """Run the plant on until empty or the cap, and return its metrics."""
+    from models.mfd import MFDRegionPlant
+
     inner = plant.plant
-    if hasattr(inner, "finish"):
-        try:
-            return inner.finish(cap=cap)
-        except TypeError:
-            return inner.finish()
-    return inner.metrics()
+    if isinstance(inner, MFDRegionPlant):
+        return inner.finish(cap=cap)
+    return inner.finish()  # SumoPlant: until empty or its own cap
 
 
 # -- 1. data -------------------------------------------------------------------
@@ -201,9 +211,11 @@ def collect_data(settings: LatticeSettings):
 
 
 def _finish_data(plant):
-    inner = plant.plant
-    if inner.__class__.__name__ == "SumoPlant":
-        inner.finish(until_empty=False)
+    """End a data run where it is (SUMO writes its per-road flows then)."""
+    from models.sumo import SumoPlant
+
+    if isinstance(plant.plant, SumoPlant):
+        plant.plant.finish(until_empty=False)
 
 
 def _plant_dt(settings):
