@@ -29,7 +29,7 @@ logger = logging.getLogger("bench_sumo")
 
 
 def plain_run(plant: SumoPlant, seed: int, until: float) -> float:
-    """Wall time (s) of plain SUMO on the plant's scenario: only ``simulationStep``.
+    """Wall time (s) of plain SUMO on the plant's scenario: write the trips, then only ``simulationStep``.
 
     Parameters
     ----------
@@ -51,16 +51,10 @@ def plain_run(plant: SumoPlant, seed: int, until: float) -> float:
         tmp = Path(tmp)
         routes = tmp / "trips.rou.xml"
         attrs = {"vClass": "passenger", "emissionClass": plant.emission_class}
+        t0 = time.perf_counter()  # like plant_run, which writes its trips inside reset()
         plant.demand.write_trips(plant.network, routes, seed=seed, vtype_attrs=attrs)
-        cmd = ["sumo", "-n", str(plant.network.net_file), "-r", str(routes),
-               "--mesosim", "true", "--meso-junction-control", "true", "--seed", str(seed),
-               "--time-to-teleport", f"{plant.time_to_teleport:g}",
-               "--tripinfo-output", str(tmp / "tripinfo.xml"),
-               "--tripinfo-output.write-unfinished", "true",
-               "--tripinfo-output.write-undeparted", "true",
-               "--device.emissions.probability", "1",
-               "--no-step-log", "true", "--no-warnings", "true"]
-        t0 = time.perf_counter()
+        plant._seed = seed
+        cmd = plant._command(tmp, routes)  # the same SUMO outputs as the plant's own runs
         libsumo.start(cmd)
         try:
             for _ in range(int(until)):
@@ -105,8 +99,8 @@ def plant_run(plant: SumoPlant, seed: int, until: float, random: bool = True) ->
             u = plant.u_nominal + (1e-9 if (k // plant.hold) % 2 else -1e-9)
         plant.step(u)
         k += 1
+    wall = time.perf_counter() - t0  # the run with its I/O; parsing the outputs comes after
     plant.finish(until_empty=False)
-    wall = time.perf_counter() - t0
     plant.close()
     return wall
 
