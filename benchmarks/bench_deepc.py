@@ -245,12 +245,8 @@ def split_solve(ctrl, scen):
             head = np.concatenate([ui.reshape(-1), yi.reshape(-1)])
             par = np.concatenate([head, yr.reshape(-1), np.zeros(HORIZON * len(CHOSEN)), d.reshape(-1)])
             t0 = time.perf_counter()
-            q, _, b = qp.data(par)
+            args, _ = qp.conic_args(par)  # the data and the warm start ctrl.solve will use
             t_data.append(time.perf_counter() - t0)
-            b = np.asarray(b).reshape(-1)
-            args = {"h": qp.H, "g": q, "a": qp.A, "lbx": qp.lbx, "ubx": qp.ubx, "lba": qp.lbg - b, "uba": qp.ubg - b}
-            if qp._warm is not None and qp.info.warm_start:  # the warm start ctrl.solve will use
-                args.update(x0=qp._warm[0], lam_x0=qp._warm[1], lam_a0=qp._warm[2])
             t0 = time.perf_counter()
             qp._solver(**args)
             t_conic.append(time.perf_counter() - t0)
@@ -341,7 +337,7 @@ def main(argv=None) -> int:
         du = max(float(np.max(np.abs(a - b))) for a, b in zip(us, ref_u))
         dj = float(np.max((costs - ref_cost[:len(costs)]) / np.abs(ref_cost[:len(costs)])))
         rows[name] = {"build": float(np.median(builds)), "med": np.median(wall), "ctrl": ctrl}
-        print(f"{name:<9} {ms(np.median(builds)):9.1f} {ctrl._qp.nx:4d} {ctrl._qp.ng:4d} {len(wall):6d} {fails:4d} "
+        print(f"{name:<9} {ms(np.median(builds)):9.1f} {ctrl._qp.n_solver:4d} {ctrl._qp.ng:4d} {len(wall):6d} {fails:4d} "
               f"{pct(wall, 50):9.3f} {pct(wall, 90):9.3f} {pct(rep, 50):8.3f} {pct(rep, 90):8.3f} {du:9.2e} {dj:9.2e}")
     fastest = min(rows, key=lambda k: rows[k]["med"])
     print(f"fastest plugin (median wall): {fastest} ({ms(rows[fastest]['med']):.3f} ms)")
@@ -387,7 +383,7 @@ def main(argv=None) -> int:
                 w = min((time_deepc(c, scen[:n_grow])[0] for _ in range(3)), key=np.median)
                 notes.append(f"  {method:<16} @ {n:>4} cols: H {c.H.shape[0]}x{c.H.shape[1]}, rank {c.rank}, "
                              f"{c._E.shape[0]} equality rows, regulariser rows {c._Preg.shape[0]}, "
-                             f"QP nx={c._qp.nx} ng={c._qp.ng}")
+                             f"QP nx={c._qp.n_solver} (of {c._qp.nx} before condensing) ng={c._qp.ng}")
             else:
                 pr, pa, v, t_c, t_f = build_and_first_cvxpy(u, y, y_max, scen[0])
                 tb = t_c + t_f
@@ -430,7 +426,7 @@ def main(argv=None) -> int:
                 continue
             parts = split_solve(rows[name]["ctrl"], scen[:min(n_solve, 60)])
             print(f"  {name:<9} " + " | ".join(f"{x:7.3f}" for x in parts))
-        dim = ctrl._qp.nx
+        dim = ctrl._qp.n_solver
         print(f"  (QP: {dim} variables, dense Hessian with {ctrl._qp.H.nnz()} nonzeros, {ctrl._qp.ng} constraints)")
     if args.profile or not targets[3][2]:
         print("cProfile of one build (lattice size), by cumulative time:")

@@ -208,6 +208,24 @@ class ParametricQP:
         return (self._q0 + self._Qxp @ p, self._c0 + self._cp @ p + p @ (self._Cpp @ p),
                 self._b0 + self._Bp @ p)
 
+    def conic_args(self, p):
+        """Arguments of the ``conic`` call for parameter ``p`` (warm start included), and ``c(p)``.
+
+        The solver sees the condensed problem (see the class docstring): its size is
+        :attr:`n_solver` variables.
+        """
+        q, c, b = self.data(p)
+        args = dict(h=self.H, g=q, a=self.A, lbx=self._lbx_s, ubx=self._ubx_s,
+                    lba=self.lbg - b, uba=self.ubg - b)
+        if self._warm is not None and self.info.warm_start:
+            args.update(x0=self._warm[0], lam_x0=self._warm[1], lam_a0=self._warm[2])
+        return args, c
+
+    @property
+    def n_solver(self) -> int:
+        """Number of variables of the QP handed to the solver (after condensing)."""
+        return len(self._keep)
+
     def evaluate(self, x, p) -> float:
         """The symbolic objective ``f(x, p)`` evaluated by CasADi (a cross-check of the assembly)."""
         return float(ca.Function("f", [self._x, self._p], [self.f])(x, p))
@@ -237,11 +255,7 @@ class ParametricQP:
     def solve(self, p) -> QPSolution:
         """Solve the QP for the parameter value ``p`` (1-D array of length ``np``)."""
         t0 = time.perf_counter()
-        q, c, b = self.data(p)
-        args = dict(h=self.H, g=q, a=self.A, lbx=self._lbx_s, ubx=self._ubx_s,
-                    lba=self.lbg - b, uba=self.ubg - b)
-        if self._warm is not None and self.info.warm_start:
-            args.update(x0=self._warm[0], lam_x0=self._warm[1], lam_a0=self._warm[2])
+        args, c = self.conic_args(p)
         try:
             sol = self._solver(**args)
             stats = self._solver.stats()
