@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .hankel import as_trajectories, mosaic_hankel, n_columns
+from .hankel import as_trajectories, mosaic_hankel
 
-__all__ = ["PEReport", "persistency_of_excitation", "min_data_length", "numerical_rank"]
+__all__ = ["PEReport", "persistency_of_excitation", "pe_report", "min_data_length", "numerical_rank"]
 
 
 def numerical_rank(singular_values: np.ndarray, tol: float | None = None, shape=None) -> int:
@@ -162,24 +162,51 @@ def persistency_of_excitation(u, y=None, depth: int = 1, order: int | None = Non
         If the data are invalid or shorter than ``depth``.
     """
     us = as_trajectories(u, "u")
-    m = us[0].shape[1]
     Hu = mosaic_hankel(us, depth)
-    su = np.linalg.svd(Hu, compute_uv=False)
-    report = PEReport(
-        depth=int(depth), n_inputs=m, n_outputs=0, n_columns=n_columns([t.shape[0] for t in us], depth),
-        input_rank=numerical_rank(su, tol, Hu.shape), input_required=m * int(depth), input_singular_values=su,
-        order=order,
-    )
+    Hy = None
     if y is not None:
         ys = as_trajectories(y, "y")
         if [t.shape[0] for t in ys] != [t.shape[0] for t in us]:
             raise ValueError("u and y trajectories must have the same lengths")
-        Hw = np.vstack([Hu, mosaic_hankel(ys, depth)])
-        sw = np.linalg.svd(Hw, compute_uv=False)
-        report.n_outputs = ys[0].shape[1]
-        report.io_rank = numerical_rank(sw, tol, Hw.shape)
+        Hy = mosaic_hankel(ys, depth)
+    return pe_report(Hu, Hy, depth, order=order, tol=tol)
+
+
+def pe_report(Hu, Hy, depth: int, order: int | None = None, tol: float | None = 1e-9,
+              io_singular_values=None) -> PEReport:
+    """:func:`persistency_of_excitation` from Hankel matrices already built.
+
+    Parameters
+    ----------
+    Hu : numpy.ndarray
+        ``H_L(u)``, shape ``(m*L, columns)``.
+    Hy : numpy.ndarray or None
+        ``H_L(y)``, shape ``(p*L, columns)``, or None for the input check only.
+    depth : int
+        ``L``.
+    order : int, optional
+        Order bound ``n``.
+    tol : float, optional
+        Relative singular-value threshold.
+    io_singular_values : numpy.ndarray, optional
+        Singular values of ``[Hu; Hy]`` (any row order) when the caller has them
+        already, to avoid a second decomposition.
+    """
+    m = Hu.shape[0] // int(depth)
+    su = np.linalg.svd(Hu, compute_uv=False)
+    report = PEReport(
+        depth=int(depth), n_inputs=m, n_outputs=0, n_columns=Hu.shape[1],
+        input_rank=numerical_rank(su, tol, Hu.shape), input_required=m * int(depth), input_singular_values=su,
+        order=order,
+    )
+    if Hy is not None:
+        shape = (Hu.shape[0] + Hy.shape[0], Hu.shape[1])
+        sw = io_singular_values if io_singular_values is not None else \
+            np.linalg.svd(np.vstack([Hu, Hy]), compute_uv=False)
+        report.n_outputs = Hy.shape[0] // int(depth)
+        report.io_rank = numerical_rank(sw, tol, shape)
         report.io_singular_values = sw
-        if report.io_rank < min(Hw.shape):
+        if report.io_rank < min(shape):
             report.estimated_order = max(report.io_rank - m * int(depth), 0)
     if order is not None:
         if int(order) != order or order < 0:

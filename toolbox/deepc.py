@@ -39,7 +39,7 @@ import numpy as np
 
 from dataclasses import dataclass
 
-from identification.excitation import numerical_rank, persistency_of_excitation
+from identification.excitation import numerical_rank, pe_report
 from identification.hankel import as_trajectories, mosaic_hankel, n_columns
 
 from .predictive import PredictiveController, PredictiveOptions, PredictiveResult, _array, _check_int
@@ -154,14 +154,21 @@ class DeePC(PredictiveController):
             raise ValueError(
                 f"too little data: {self.n_columns} Hankel columns of depth {L}, but at least m*L = {m * L} are needed "
                 f"(one trajectory of at least {(m + 1) * L - 1} samples)")
-        self.pe_report = persistency_of_excitation(us, ys, L, order=opts.order, tol=opts.rank_tol)
-        self._check_pe(opts.pe_check)
         Hu, Hy = mosaic_hankel(us, L), mosaic_hankel(ys, L)
         Ti = self.T_ini
         self.H = np.vstack([Hu[: m * Ti], Hy[: p * Ti], Hu[m * Ti:], Hy[p * Ti:]])
         self._np_past = (m + p) * Ti
+        # One SVD of H serves the PE check (rows reordered: same singular values) and the reduction.
         if form == "reduced":
-            self._prepare_reduced(opts)
+            svd = np.linalg.svd(self.H, full_matrices=self.H.shape[1] < self.H.shape[0])
+            sv = svd[1]
+        else:
+            svd, sv = None, np.linalg.svd(self.H, compute_uv=False)
+        self.pe_report = pe_report(Hu, Hy, L, order=opts.order, tol=opts.rank_tol, io_singular_values=sv)
+        self._check_pe(opts.pe_check)
+        self.rank = numerical_rank(sv, opts.rank_tol, self.H.shape)
+        if form == "reduced":
+            self._prepare_reduced(opts, svd)
         else:
             self._prepare_full(opts)
 
@@ -179,12 +186,11 @@ class DeePC(PredictiveController):
                 raise ValueError(msg + " (collect more or richer data, or pass pe_check='warn')")
             warnings.warn(msg, RuntimeWarning, stacklevel=3)
 
-    def _prepare_reduced(self, opts):
+    def _prepare_reduced(self, opts, svd):
         H = self.H
         rows, cols = H.shape
-        U, s, Vt = np.linalg.svd(H, full_matrices=cols < rows)
-        r = numerical_rank(s, opts.rank_tol, H.shape)
-        self.rank = r
+        U, s, Vt = svd
+        r = self.rank
         Ur, sr, Vr = U[:, :r], s[:r], Vt[:r].T
         self._K = (Ur / sr).T  # a = K w are the coordinates of the least-norm g in V_r
         self._Vr = Vr
@@ -214,7 +220,6 @@ class DeePC(PredictiveController):
         U, s, _ = np.linalg.svd(Hp, full_matrices=False)
         rp = numerical_rank(s, opts.rank_tol, Hp.shape)
         self._Qp = U[:, :rp].T  # independent combinations of the past rows
-        self.rank = numerical_rank(np.linalg.svd(self.H, compute_uv=False), opts.rank_tol, self.H.shape)
         if opts.g_norm == "projection":
             Z = self.H[: self.H.shape[0] - self.horizon * self.p]
             _, sz, Vzt = np.linalg.svd(Z, full_matrices=False)
