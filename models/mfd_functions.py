@@ -22,28 +22,29 @@ __all__ = ["MFD", "CubicMFD", "CallableMFD"]
 class MFD(abc.ABC):
     """A production function ``P(n)`` of a region (veh km/h of accumulation ``n`` veh).
 
-    Subclasses implement :meth:`production` and set :attr:`n_jam`; the
-    critical accumulation, maximum production and free-flow speed are derived
-    numerically unless the subclass knows them in closed form.
+    Subclasses implement :meth:`_raw` (the production before clipping) and set
+    :attr:`n_jam`; the critical accumulation, maximum production and free-flow
+    speed are derived numerically unless the subclass knows them in closed form.
     """
 
     #: Jam accumulation (veh): the largest accumulation the region holds.
     n_jam: float
 
-    @abc.abstractmethod
     def production(self, n):
-        """Production (veh km/h) at accumulation ``n`` (veh); vectorised.
+        """Production (veh km/h) at accumulation ``n`` (veh), clipped to ``[0, n_jam]``
+        in ``n`` and to ``>= 0``; vectorised.
 
         Parameters
         ----------
         n : array_like
-            Accumulations in ``[0, n_jam]``.
+            Accumulations (veh).
 
         Returns
         -------
         numpy.ndarray or float
             Production, non-negative, same shape as ``n``.
         """
+        return np.maximum(self._raw(np.clip(n, 0.0, self.n_jam)), 0.0)
 
     def __call__(self, n):
         """Alias of :meth:`production`."""
@@ -89,9 +90,9 @@ class MFD(abc.ABC):
             v = np.where(n > 0, p / np.where(n > 0, n, 1.0), self.v_free)
         return v
 
+    @abc.abstractmethod
     def _raw(self, n):
-        """Production before clipping at zero (for validation)."""
-        return self.production(n)
+        """Production before clipping at zero (also used for validation)."""
 
     def _validate(self) -> None:
         if not (np.isfinite(self.n_jam) and self.n_jam > 0):
@@ -207,21 +208,6 @@ class CubicMFD(MFD):
         a, b, c = 1.4877e-7 * 3.6, -2.9815e-3 * 3.6, 15.0912 * 3.6
         return cls(a / scale ** 2, b / scale, c, n_jam=10000.0 * scale)
 
-    def production(self, n):
-        """Production (veh km/h), clipped to ``[0, n_jam]`` in ``n`` and to ``>= 0``.
-
-        Parameters
-        ----------
-        n : array_like
-            Accumulations (veh).
-
-        Returns
-        -------
-        numpy.ndarray or float
-        """
-        n = np.clip(n, 0.0, self.n_jam)
-        return np.maximum(((self.a * n + self.b) * n + self.c) * n, 0.0)
-
     def _raw(self, n):
         n = np.asarray(n, dtype=float)
         return ((self.a * n + self.b) * n + self.c) * n
@@ -298,21 +284,6 @@ class CallableMFD(MFD):
     def n_critical(self) -> float:
         """Critical accumulation (veh)."""
         return self._n_cr
-
-    def production(self, n):
-        """Production (veh km/h) at accumulation ``n`` (clipped to ``[0, n_jam]``).
-
-        Parameters
-        ----------
-        n : array_like
-            Accumulations (veh).
-
-        Returns
-        -------
-        numpy.ndarray or float
-        """
-        n = np.clip(n, 0.0, self.n_jam)
-        return np.maximum(self._raw(n), 0.0)
 
     def _raw(self, n):
         return self.lane_km * np.asarray(self.flow(np.asarray(n, dtype=float) / self.lane_km),
