@@ -264,3 +264,19 @@ def test_upper_tracking_penalises_only_excess(lti_data, solver):
     assert rel(d.u, m.u) < 100 * tol_for(solver)
     with pytest.raises(ValueError, match="tracking"):
         DeePC(u, y, T_INI, N, tracking="lower", **kw)
+
+
+def test_lazy_output_bounds_give_the_same_optimum(noisy):
+    # full-rank data: y is free but for its bounds; the QP is first solved with y condensed out
+    sys, u, y = noisy
+    ui, yi = u[-T_INI:], y[-T_INI:]
+    kw = dict(Q=1, R=0.1, u_min=-1, u_max=1, lambda_g=0.5, lambda_y=100.0)
+    for y_max in (50.0, 0.3):  # inactive, then active at the optimum
+        lazy = DeePC(u, y, T_INI, N, y_max=y_max, **kw)
+        ref = DeePC(u, y, T_INI, N, y_max=y_max, formulation="full", solver="highs", **kw)
+        a, b = lazy.solve(ui, yi, [1, 1]), ref.solve(ui, yi, [1, 1])
+        assert len(lazy._qp._stages) == 2 and lazy._qp.n_solver < lazy._qp.nx
+        assert a.success and b.success
+        assert a.y.max() <= y_max + 1e-8
+        assert rel(a.u, b.u) < 1e-5
+        assert_allclose(a.cost, b.cost, rtol=1e-6)

@@ -143,6 +143,7 @@ class DeePC(PredictiveController):
         if form == "reduced" and opts.g_norm == "l1" and opts.lambda_g > 0:
             raise ValueError("the l1 regulariser needs formulation='full' (||g||_1 does not reduce to the data span)")
         self.formulation = form
+        self._lazy_outputs = form == "reduced"
         if opts.solver is None and form == "full":
             self.solver = "osqp"
         L = self.T_ini + self.horizon

@@ -191,6 +191,7 @@ class PredictiveController:
     """
 
     T_ini: int = 0
+    _lazy_outputs: bool = False  # impose the output bounds lazily (see toolbox.qp.ParametricQP)
 
     def _init_common(self, m: int, p: int, horizon: int, Q, R, opts: PredictiveOptions):
         self.m, self.p = int(m), int(p)
@@ -286,9 +287,12 @@ class PredictiveController:
             squares.append((1.0, QN, y - yref))
         x = ca.vertcat(*parts)
         lbx, ubx = np.concatenate(lbx), np.concatenate(ubx)
+        lazy = np.zeros(x.shape[0], dtype=bool)
+        if self._lazy_outputs:
+            lazy[self.nv: self.nv + N * p] = True  # see ParametricQP: exact, often a smaller QP
         params = ca.vertcat(head, yref, uref, d)
         self._qp = ParametricQP(x, params, squares + psq, plin, g, lbg, ubg, lbx, ubx,
-                                solver=self.solver, solver_options=self.options.solver_options)
+                                solver=self.solver, solver_options=self.options.solver_options, lazy=lazy)
         return self
 
     # -- solving -----------------------------------------------------------

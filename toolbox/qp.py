@@ -92,6 +92,11 @@ class ParametricQP:
         CasADi conic plugin (see :data:`toolbox.solvers.SOLVERS`).
     solver_options : dict, optional
         Plugin options, merged over the defaults of the plugin.
+    lazy : array_like of bool, optional
+        Variables whose bounds may be checked after the solve instead of imposed in it:
+        where dropping them lets those variables be condensed out, a smaller QP is solved
+        first and its solution kept when it satisfies them; otherwise the full QP is solved.
+        The result is the same either way.
 
     Raises
     ------
@@ -100,7 +105,7 @@ class ParametricQP:
     """
 
     def __init__(self, x, p, squares, linear=(), g=None, lbg=None, ubg=None, lbx=None, ubx=None,
-                 solver="daqp", solver_options=None):
+                 solver="daqp", solver_options=None, lazy=None):
         self.nx = nx = x.shape[0]
         self.np = npar = p.shape[0]
         g = ca.MX(0, 1) if g is None else g
@@ -150,81 +155,52 @@ class ParametricQP:
             bad = np.nonzero(lo > hi)[0]
             if bad.size:
                 raise ValueError(f"inconsistent bounds on {name}: lower above upper at entries {bad.tolist()[:10]}")
-        # Condense out variables that are free (no bounds, in no constraint) and strictly convex
-        # (e.g. the l2 slack of DeePC): exact, and it makes the QP handed to the solver smaller.
-        free = np.isinf(self.lbx) & np.isinf(self.ubx) & (np.diff(Ax.indptr) == 0)
-        self._keep = np.arange(nx)
-        self._recover = None
-        if free.any() and not free.all():
-            fi, ki = np.flatnonzero(free), np.flatnonzero(~free)
-            Hd = H.toarray()
-            try:
-                cf = linalg.cho_factor(Hd[np.ix_(fi, fi)])
-            except linalg.LinAlgError:
-                cf = None
-            if cf is not None:
-                Hkf = Hd[np.ix_(ki, fi)]
-                Kf = linalg.cho_solve(cf, Hkf.T)          # Hff^-1 Hfk
-                a0 = linalg.cho_solve(cf, q0[fi])         # Hff^-1 q0f
-                Ap_ = linalg.cho_solve(cf, Qxp[fi])       # Hff^-1 Qf
-                H = sparse.csc_matrix(Hd[np.ix_(ki, ki)] - Hkf @ Kf)
-                c0 = c0 - 0.5 * float(q0[fi] @ a0)
-                cp = cp - Qxp[fi].T @ a0
-                Cpp = Cpp - 0.5 * (Qxp[fi].T @ Ap_)
-                q0, Qxp = q0[ki] - Hkf @ a0, Qxp[ki] - Hkf @ Ap_
-                Ax = Ax[:, ki]
-                self._keep, self._recover = ki, (fi, Kf, a0, Ap_)
-        self.H = _to_dm(0.5 * (H + H.T))
-        self.A = _to_dm(Ax)
-        self._q0, self._Qxp = q0, Qxp
-        self._c0, self._cp, self._Cpp = c0, cp, Cpp
-        self._lbx_s, self._ubx_s = self.lbx[self._keep], self.ubx[self._keep]
         self.solver_name = solver
         self.info = solver_info(solver)
-        self.semidefinite = not _is_positive_definite(H)
-        extra = self.info.semidefinite_options if self.semidefinite else None
-        if extra:
-            log.info("the QP Hessian is only positive semi-definite: using %s options %s", solver, extra)
-        opts = merged_options(solver, {**(extra or {}), **(solver_options or {})})
-        try:
-            self._solver = ca.conic("qp", solver, {"h": self.H.sparsity(), "a": self.A.sparsity()}, opts)
-        except RuntimeError as exc:
-            raise ValueError(f"could not create QP solver {solver!r} with options {opts}: {_short(exc)}") from None
-        self._warm = None
-
-    def _expand(self, xk, p):
-        """Full solution from the solver's (condensed) one."""
-        if self._recover is None:
-            return xk
-        fi, Kf, a0, Ap_ = self._recover
-        x = np.empty(self.nx)
-        x[self._keep] = xk
-        x[fi] = -(Kf @ xk) - a0 - Ap_ @ np.asarray(p, dtype=float).reshape(-1)
-        return x
+        self._solver_options = solver_options
+        # Lazy bounds: where dropping a variable's bounds lets it be condensed out, a first stage
+        # solves without them; its solution is returned when it satisfies them (it is then optimal
+        # for the full problem too), otherwise the full problem is solved.
+        lazy = np.zeros(nx, dtype=bool) if lazy is None else np.asarray(lazy, dtype=bool).reshape(-1)
+        if lazy.shape != (nx,):
+            raise ValueError(f"lazy must have {nx} entries, got {lazy.size}")
+        unconstrained = np.diff(Ax.indptr) == 0
+        lazy &= unconstrained & ~(np.isinf(self.lbx) & np.isinf(self.ubx))
+        data = (H, q0, Qxp, c0, cp, Cpp, Ax)
+        self._stages = []
+        if lazy.any():
+            relaxed = _Stage(*data, np.where(lazy, -np.inf, self.lbx), np.where(lazy, np.inf, self.ubx), self)
+            if relaxed.recover is not None and np.all(np.isin(np.flatnonzero(lazy), relaxed.recover[0])):
+                self._stages.append(relaxed)
+                self._lazy = np.flatnonzero(lazy)
+        self._stages.append(_Stage(*data, self.lbx, self.ubx, self))
+        primary = self._stages[0]
+        self.H, self.A, self.semidefinite = primary.H, primary.A, primary.semidefinite
 
     def data(self, p):
-        """The parameter-dependent QP data ``(q, c, b)``: linear term, constant, constraint offset."""
-        p = np.asarray(p, dtype=float).reshape(-1)
-        return (self._q0 + self._Qxp @ p, self._c0 + self._cp @ p + p @ (self._Cpp @ p),
-                self._b0 + self._Bp @ p)
+        """The parameter-dependent QP data ``(q, c, b)`` of the first stage (see :meth:`conic_args`)."""
+        q, c, b, _ = self._stages[0].data(p)
+        return q, c, b
 
     def conic_args(self, p):
-        """Arguments of the ``conic`` call for parameter ``p`` (warm start included), and ``c(p)``.
+        """Arguments of the first stage's ``conic`` call for ``p`` (warm start included), and ``c(p)``.
 
-        The solver sees the condensed problem (see the class docstring): its size is
-        :attr:`n_solver` variables.
+        The solver sees the condensed problem: :attr:`n_solver` variables.
         """
-        q, c, b = self.data(p)
-        args = dict(h=self.H, g=q, a=self.A, lbx=self._lbx_s, ubx=self._ubx_s,
-                    lba=self.lbg - b, uba=self.ubg - b)
-        if self._warm is not None and self.info.warm_start:
-            args.update(x0=self._warm[0], lam_x0=self._warm[1], lam_a0=self._warm[2])
-        return args, c
+        return self._stages[0].conic_args(p)
 
     @property
     def n_solver(self) -> int:
-        """Number of variables of the QP handed to the solver (after condensing)."""
-        return len(self._keep)
+        """Number of variables of the (first-stage) QP handed to the solver."""
+        return len(self._stages[0].keep)
+
+    @property
+    def _solver(self):
+        return self._stages[0].solver
+
+    @property
+    def _warm(self):
+        return self._stages[0].warm
 
     def evaluate(self, x, p) -> float:
         """The symbolic objective ``f(x, p)`` evaluated by CasADi (a cross-check of the assembly)."""
@@ -250,15 +226,102 @@ class ParametricQP:
 
     def reset_warm_start(self) -> None:
         """Forget the previous solution (the next solve starts cold)."""
-        self._warm = None
+        for st in self._stages:
+            st.warm = None
 
     def solve(self, p) -> QPSolution:
         """Solve the QP for the parameter value ``p`` (1-D array of length ``np``)."""
         t0 = time.perf_counter()
+        p = np.asarray(p, dtype=float).reshape(-1)
+        for k, stage in enumerate(self._stages):
+            sol = stage.solve(p)
+            last = k == len(self._stages) - 1
+            if last:
+                break
+            if sol.success:
+                x = sol.x[self._lazy]
+                lo, hi = self.lbx[self._lazy], self.ubx[self._lazy]
+                tol = 1e-9 * (1.0 + np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0)),
+                                               np.abs(np.where(np.isfinite(hi), hi, 0))))
+                if np.all(x >= lo - tol) and np.all(x <= hi + tol):
+                    break
+        sol.solve_time = time.perf_counter() - t0
+        return sol
+
+
+class _Stage:
+    """One QP handed to the solver: free, strictly convex variables condensed out exactly."""
+
+    def __init__(self, H, q0, Qxp, c0, cp, Cpp, Ax, lbx, ubx, owner):
+        nx = H.shape[0]
+        self.nx = nx
+        free = np.isinf(lbx) & np.isinf(ubx) & (np.diff(Ax.indptr) == 0)
+        self.keep = np.arange(nx)
+        self.recover = None
+        if free.any() and not free.all():
+            fi, ki = np.flatnonzero(free), np.flatnonzero(~free)
+            Hd = H.toarray()
+            try:
+                cf = linalg.cho_factor(Hd[np.ix_(fi, fi)])
+            except linalg.LinAlgError:
+                cf = None
+            if cf is not None:
+                Hkf = Hd[np.ix_(ki, fi)]
+                Kf = linalg.cho_solve(cf, Hkf.T)          # Hff^-1 Hfk
+                a0 = linalg.cho_solve(cf, q0[fi])         # Hff^-1 q0f
+                Ap_ = linalg.cho_solve(cf, Qxp[fi])       # Hff^-1 Qf
+                H = sparse.csc_matrix(Hd[np.ix_(ki, ki)] - Hkf @ Kf)
+                c0 = c0 - 0.5 * float(q0[fi] @ a0)
+                cp = cp - Qxp[fi].T @ a0
+                Cpp = Cpp - 0.5 * (Qxp[fi].T @ Ap_)
+                q0, Qxp = q0[ki] - Hkf @ a0, Qxp[ki] - Hkf @ Ap_
+                Ax = Ax[:, ki]
+                self.keep, self.recover = ki, (fi, Kf, a0, Ap_)
+        self.H = _to_dm(0.5 * (H + H.T))
+        self.A = _to_dm(Ax)
+        self.q0, self.Qxp, self.c0, self.cp, self.Cpp = q0, Qxp, c0, cp, Cpp
+        self.b0, self.Bp = owner._b0, owner._Bp
+        self.lbg, self.ubg = owner.lbg, owner.ubg
+        self.lbx, self.ubx = lbx[self.keep], ubx[self.keep]
+        self.info = owner.info
+        name = owner.solver_name
+        self.semidefinite = not _is_positive_definite(H)
+        extra = self.info.semidefinite_options if self.semidefinite else None
+        if extra:
+            log.info("the QP Hessian is only positive semi-definite: using %s options %s", name, extra)
+        opts = merged_options(name, {**(extra or {}), **(owner._solver_options or {})})
+        try:
+            self.solver = ca.conic("qp", name, {"h": self.H.sparsity(), "a": self.A.sparsity()}, opts)
+        except RuntimeError as exc:
+            raise ValueError(f"could not create QP solver {name!r} with options {opts}: {_short(exc)}") from None
+        self.warm = None
+
+    def data(self, p):
+        return (self.q0 + self.Qxp @ p, self.c0 + self.cp @ p + p @ (self.Cpp @ p),
+                self.b0 + self.Bp @ p, None)
+
+    def conic_args(self, p):
+        q, c, b, _ = self.data(np.asarray(p, dtype=float).reshape(-1))
+        args = dict(h=self.H, g=q, a=self.A, lbx=self.lbx, ubx=self.ubx, lba=self.lbg - b, uba=self.ubg - b)
+        if self.warm is not None and self.info.warm_start:
+            args.update(x0=self.warm[0], lam_x0=self.warm[1], lam_a0=self.warm[2])
+        return args, c
+
+    def expand(self, xk, p):
+        if self.recover is None:
+            return xk
+        fi, Kf, a0, Ap_ = self.recover
+        x = np.empty(self.nx)
+        x[self.keep] = xk
+        x[fi] = -(Kf @ xk) - a0 - Ap_ @ p
+        return x
+
+    def solve(self, p) -> QPSolution:
+        t0 = time.perf_counter()
         args, c = self.conic_args(p)
         try:
-            sol = self._solver(**args)
-            stats = self._solver.stats()
+            sol = self.solver(**args)
+            stats = self.solver.stats()
             status = str(stats.get("return_status", "unknown"))
             success = bool(stats.get("success", False))
             iters = stats.get("iter_count", stats.get("iterations"))
@@ -266,15 +329,12 @@ class ParametricQP:
             sol, status, success, iters = None, f"solver error: {_short(exc)}", False, None
         elapsed = time.perf_counter() - t0
         if sol is None:
-            self._warm = None
+            self.warm = None
             return QPSolution(np.full(self.nx, np.nan), np.nan, False, status, elapsed, None)
-        x = self._expand(np.asarray(sol["x"]).reshape(-1), p)
+        x = self.expand(np.asarray(sol["x"]).reshape(-1), p)
         if not np.isfinite(x).all():
             success = False
-        if success:
-            self._warm = (sol["x"], sol["lam_x"], sol["lam_a"])
-        else:
-            self._warm = None
+        self.warm = (sol["x"], sol["lam_x"], sol["lam_a"]) if success else None
         cost = float(sol["cost"]) + float(c)
         return QPSolution(x, cost, success, status, elapsed, int(iters) if iters is not None else None)
 
