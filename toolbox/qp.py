@@ -2,15 +2,17 @@
 
 The problem is written symbolically (MX) as::
 
-    min_x  f(x, p)          f quadratic in x, affine-quadratic in p
+    min_x  f(x, p) = sum_k w_k ||M_k z_k(x, p)||^2 + sum_l a_l' z_l(x, p)
     s.t.   lbg <= g(x, p) <= ubg,   lbx <= x <= ubx
 
-with ``f`` quadratic and ``g`` affine jointly in ``(x, p)``. :class:`ParametricQP`
-checks that, evaluates the Hessian of ``f`` and the Jacobian of ``g`` with
-respect to ``(x, p)`` once, and keeps their blocks: the QP matrices ``H`` and
-``A``, and the maps from ``p`` to the linear term, the constant term and the
-constraint offset. Each solve is then a few small matrix-vector products and one
-call of the ``conic`` plugin, warm-started from the previous solution.
+with every ``z`` and ``g`` affine in ``(x, p)``. :class:`ParametricQP` takes the
+Jacobians of those affine expressions with CasADi (checking that they are affine)
+and assembles, numerically and once, the QP matrices ``H`` and ``A`` and the maps
+from ``p`` to the linear term, the constant term and the constraint offset.
+Variables that are free and strictly convex are condensed out exactly, and
+bounds declared lazy are checked on a condensed first solve before the full QP
+is used. Each solve is then a few small matrix-vector products and one (rarely
+two) call of the ``conic`` plugin, warm-started from the previous solution.
 """
 from __future__ import annotations
 
