@@ -21,5 +21,8 @@ test: $(STAMP)
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(VENV)/bin/python $$b || exit 1; done
 
+docs: $(STAMP)
+	$(VENV)/bin/python -m sphinx -W -b html docs docs/_build/html
+
 clean:
 	rm -rf $(VENV) build *.egg-info
