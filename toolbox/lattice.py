@@ -389,6 +389,10 @@ def _json_default(o):
     return str(o)
 
 
+def _change(gain_percent: float) -> str:
+    return f"{abs(gain_percent):.1f}% {'lower' if gain_percent >= 0 else 'higher'}"
+
+
 def format_table(results_json) -> str:
     """Tables I/II layout: measured beside the paper's values."""
     lines = []
@@ -419,7 +423,8 @@ def format_table(results_json) -> str:
                     gain = 100 * (1 - ctrls[k]["travel_time_min"] / base)
                     bd = ctrls["no_control"]["travel_time_with_delay_min"]
                     gd = 100 * (1 - ctrls[k]["travel_time_with_delay_min"] / bd)
-                    lines.append(f"  {k}: travel time {gain:+.1f}% vs no control (with insertion delay {gd:+.1f}%)")
+                    lines.append(f"  {k}: travel time {_change(gain)} than no control "
+                                 f"(with the insertion delay added: {_change(gd)})")
     return "\n".join(lines)
 
 
