@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["as_trajectory", "as_trajectories", "hankel", "page", "mosaic_hankel", "n_columns"]
+__all__ = ["as_trajectory", "as_trajectories", "as_io_trajectories", "hankel", "page", "mosaic_hankel", "n_columns"]
 
 
 def as_trajectory(w, name: str = "w", n_signals: int | None = None) -> np.ndarray:
@@ -76,6 +76,27 @@ def as_trajectories(w, name: str = "w", n_signals: int | None = None) -> list:
     if isinstance(w, (list, tuple)) and not w:
         raise ValueError(f"{name} is an empty list of trajectories")
     return [as_trajectory(w, name, n_signals)]
+
+
+def as_io_trajectories(u, y, u_name: str = "u", y_name: str = "y") -> tuple:
+    """Validate paired input/output trajectories; return lists of ``(T_k, m)`` and ``(T_k, p)``.
+
+    Raises
+    ------
+    ValueError
+        If either side is invalid (see :func:`as_trajectories`), the numbers of
+        trajectories differ, or a pair is not time-aligned.
+    """
+    us = as_trajectories(u, u_name)
+    ys = as_trajectories(y, y_name)
+    if len(us) != len(ys):
+        raise ValueError(f"{u_name} holds {len(us)} trajectories but {y_name} holds {len(ys)}")
+    for k, (uk, yk) in enumerate(zip(us, ys)):
+        if uk.shape[0] != yk.shape[0]:
+            raise ValueError(
+                f"trajectory {k}: {u_name} has {uk.shape[0]} samples but {y_name} has {yk.shape[0]}; "
+                "inputs and outputs must be time-aligned with shapes (T, m) and (T, p)")
+    return us, ys
 
 
 def n_columns(lengths: Sequence[int], depth: int) -> int:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import control
 import numpy as np
 
-from identification.hankel import as_trajectories, as_trajectory, hankel, mosaic_hankel
+from identification.hankel import as_io_trajectories, as_trajectories, as_trajectory, hankel, mosaic_hankel
 
 __all__ = [
     "ArxResult", "arx", "n4sid", "simulate", "estimate_initial_state", "predict",
@@ -33,20 +33,6 @@ def _check_int(value, name: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
-
-
-def _io_pairs(u, y) -> tuple[list, list]:
-    """Validate paired input/output trajectories; return lists of ``(T_k, m)``, ``(T_k, p)``."""
-    us = as_trajectories(u, "u")
-    ys = as_trajectories(y, "y")
-    if len(us) != len(ys):
-        raise ValueError(f"u holds {len(us)} trajectories but y holds {len(ys)}")
-    for k, (uk, yk) in enumerate(zip(us, ys)):
-        if uk.shape[0] != yk.shape[0]:
-            raise ValueError(
-                f"trajectory {k}: u has {uk.shape[0]} samples but y has {yk.shape[0]}; "
-                "inputs and outputs must be time-aligned with shapes (T, m) and (T, p)")
-    return us, ys
 
 
 def nrmse(y_true, y_pred) -> np.ndarray:
@@ -177,7 +163,7 @@ class ArxResult:
         u, y : array_like or list of array_like
             Input ``(T, m)`` and measured output ``(T, p)`` trajectories.
         """
-        us, ys = _io_pairs(u, y)
+        us, ys = as_io_trajectories(u, y)
         return [(self.theta @ _arx_regressors(uk, yk, self.na, self.nb, self.direct)[0].T).T
                 for uk, yk in zip(us, ys)]
 
@@ -235,7 +221,7 @@ def arx(u, y, na: int, nb: int, dt: float = 1.0, ridge: float = 0.0, direct: boo
         raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite number, got {dt!r}")
-    us, ys = _io_pairs(u, y)
+    us, ys = as_io_trajectories(u, y)
     m, p = us[0].shape[1], ys[0].shape[1]
     n_reg = p * na + m * nb + (m if direct else 0)
     blocks = [_arx_regressors(uk, yk, na, nb, direct) for uk, yk in zip(us, ys)]
@@ -394,7 +380,7 @@ def n4sid(u, y, order: int, horizon: int | None = None, dt: float = 1.0) -> cont
     order = _check_int(order, "order", 1)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite number, got {dt!r}")
-    us, ys = _io_pairs(u, y)
+    us, ys = as_io_trajectories(u, y)
     m, p = us[0].shape[1], ys[0].shape[1]
     s = max(2 * order, -(-order // p) + 1) if horizon is None else _check_int(horizon, "horizon", 1)
     if s * p <= order:
@@ -591,7 +577,7 @@ def prediction_error(sys: control.StateSpace, u, y, horizon: int, n_init: int | 
         If no trajectory is long enough for one window.
     """
     horizon = _check_int(horizon, "horizon", 1)
-    us, ys = _io_pairs(u, y)
+    us, ys = as_io_trajectories(u, y)
     _ss_arrays(sys)
     p = sys.noutputs
     n_init = 2 * max(-(-sys.nstates // p), 1) if n_init is None else _check_int(n_init, "n_init", 1)

@@ -40,7 +40,7 @@ import numpy as np
 from dataclasses import dataclass
 
 from identification.excitation import numerical_rank, pe_report
-from identification.hankel import as_trajectories, mosaic_hankel, n_columns
+from identification.hankel import as_io_trajectories, mosaic_hankel, n_columns
 
 from .predictive import PredictiveController, PredictiveOptions, PredictiveResult, _array, _check_int
 
@@ -115,13 +115,7 @@ class DeePC(PredictiveController):
 
     def __init__(self, u_data, y_data, T_ini, horizon, Q, R, **options):
         opts = DeePCOptions.from_kwargs(options)
-        us = as_trajectories(u_data, "u_data")
-        ys = as_trajectories(y_data, "y_data")
-        if len(us) != len(ys):
-            raise ValueError(f"u_data has {len(us)} trajectories but y_data has {len(ys)}")
-        for i, (a, b) in enumerate(zip(us, ys)):
-            if a.shape[0] != b.shape[0]:
-                raise ValueError(f"trajectory {i}: u_data has {a.shape[0]} samples but y_data has {b.shape[0]}")
+        us, ys = as_io_trajectories(u_data, y_data, "u_data", "y_data")
         m, p = us[0].shape[1], ys[0].shape[1]
         self.T_ini = _check_int(T_ini, "T_ini")
         self._init_common(m, p, horizon, Q, R, opts)

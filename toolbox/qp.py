@@ -181,8 +181,7 @@ class ParametricQP:
 
     def data(self, p):
         """The parameter-dependent QP data ``(q, c, b)`` of the first stage (see :meth:`conic_args`)."""
-        q, c, b, _ = self._stages[0].data(p)
-        return q, c, b
+        return self._stages[0].data(np.asarray(p, dtype=float).reshape(-1))
 
     def conic_args(self, p):
         """Arguments of the first stage's ``conic`` call for ``p`` (warm start included), and ``c(p)``.
@@ -299,11 +298,10 @@ class _Stage:
         self.warm = None
 
     def data(self, p):
-        return (self.q0 + self.Qxp @ p, self.c0 + self.cp @ p + p @ (self.Cpp @ p),
-                self.b0 + self.Bp @ p, None)
+        return self.q0 + self.Qxp @ p, self.c0 + self.cp @ p + p @ (self.Cpp @ p), self.b0 + self.Bp @ p
 
     def conic_args(self, p):
-        q, c, b, _ = self.data(np.asarray(p, dtype=float).reshape(-1))
+        q, c, b = self.data(np.asarray(p, dtype=float).reshape(-1))
         args = dict(h=self.H, g=q, a=self.A, lbx=self.lbx, ubx=self.ubx, lba=self.lbg - b, uba=self.ubg - b)
         if self.warm is not None and self.info.warm_start:
             args.update(x0=self.warm[0], lam_x0=self.warm[1], lam_a0=self.warm[2])
