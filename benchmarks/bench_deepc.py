@@ -45,7 +45,7 @@ import contextlib
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
 
 from toolbox import DeePC, available_solvers
 from toolbox.solvers import DEFAULT_SOLVER

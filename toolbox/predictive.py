@@ -53,8 +53,8 @@ class PredictiveOptions:
     only outputs above the reference, ``||max(y - y_ref, 0)||_Q^2`` (through slacks), e.g. to
     keep a region's density from exceeding its critical value without pushing it up to it."""
     solver: str | None = None
-    """CasADi conic plugin; see :data:`toolbox.solvers.SOLVERS`. None picks
-    :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp"``) for the small dense QPs of
+    """QP solver: a CasADi conic plugin or ``"daqp-native"``; see :data:`toolbox.solvers.SOLVERS`.
+    None picks :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp-native"``) for the small dense QPs of
     linear MPC and reduced DeePC, and ``"osqp"`` (sparse, tight tolerances) for the
     full DeePC formulation, whose QP grows with the data."""
     solver_options: dict = field(default_factory=dict)

@@ -24,7 +24,8 @@ import casadi as ca
 import numpy as np
 from scipy import linalg, sparse
 
-from .solvers import merged_options, solver_info
+from .native import DaqpWorkspace
+from .solvers import DEFAULT_SOLVER, merged_options, solver_info
 
 __all__ = ["ParametricQP", "QPSolution"]
 
@@ -91,9 +92,9 @@ class ParametricQP:
     lbx, ubx : array_like, optional
         Constant bounds of ``x`` (may be infinite).
     solver : str
-        CasADi conic plugin (see :data:`toolbox.solvers.SOLVERS`).
+        QP solver: a CasADi conic plugin or ``"daqp-native"`` (see :data:`toolbox.solvers.SOLVERS`).
     solver_options : dict, optional
-        Plugin options, merged over the defaults of the plugin.
+        Solver options, merged over the solver's defaults.
     lazy : array_like of bool, optional
         Variables whose bounds may be checked after the solve instead of imposed in it:
         where dropping them lets those variables be condensed out, a smaller QP is solved
@@ -107,7 +108,7 @@ class ParametricQP:
     """
 
     def __init__(self, x, p, squares, linear=(), g=None, lbg=None, ubg=None, lbx=None, ubx=None,
-                 solver="daqp", solver_options=None, lazy=None):
+                 solver=DEFAULT_SOLVER, solver_options=None, lazy=None):
         self.nx = nx = x.shape[0]
         self.np = npar = p.shape[0]
         g = ca.MX(0, 1) if g is None else g
@@ -229,6 +230,8 @@ class ParametricQP:
         """Forget the previous solution (the next solve starts cold)."""
         for st in self._stages:
             st.warm = None
+            if isinstance(st.solver, DaqpWorkspace):
+                st.solver.reset()
 
     def solve(self, p) -> QPSolution:
         """Solve the QP for the parameter value ``p`` (1-D array of length ``np``)."""
@@ -292,8 +295,11 @@ class _Stage:
             log.info("the QP Hessian is only positive semi-definite: using %s options %s", name, extra)
         opts = merged_options(name, {**(extra or {}), **(owner._solver_options or {})})
         try:
-            self.solver = ca.conic("qp", name, {"h": self.H.sparsity(), "a": self.A.sparsity()}, opts)
-        except RuntimeError as exc:
+            if self.info.backend == "daqp":
+                self.solver = DaqpWorkspace(np.array(self.H), np.array(self.A), opts)
+            else:
+                self.solver = ca.conic("qp", name, {"h": self.H.sparsity(), "a": self.A.sparsity()}, opts)
+        except (RuntimeError, ValueError) as exc:
             raise ValueError(f"could not create QP solver {name!r} with options {opts}: {_short(exc)}") from None
         self.warm = None
 

@@ -1,7 +1,12 @@
-"""The QP solver plugins of CasADi that the toolbox supports, with their capabilities.
+"""The QP solvers the toolbox supports, with their capabilities.
 
-One table lists every plugin, its default options (quiet, tight tolerances)
-and what it can do; the tests run against every plugin in it that loads here.
+One table lists every solver, its default options (quiet, tight tolerances)
+and what it can do; the tests run against every solver in it that loads here.
+All but one are CasADi ``conic`` plugins; ``"daqp-native"`` is DAQP called
+through its own Python package with a workspace kept between solves (see
+:mod:`toolbox.native`), the default because it is the fastest on the
+lattice-size benchmark; CasADi's ``"daqp"`` plugin solves the same QPs and is
+the reference it is tested against.
 """
 from __future__ import annotations
 
@@ -13,12 +18,12 @@ __all__ = ["SolverInfo", "SOLVERS", "DEFAULT_SOLVER", "available_solvers", "solv
 
 @dataclass(frozen=True)
 class SolverInfo:
-    """Capabilities and defaults of one CasADi ``conic`` plugin.
+    """Capabilities and defaults of one QP solver.
 
     Attributes
     ----------
     name : str
-        CasADi plugin name.
+        Solver name (for CasADi plugins, the plugin name).
     options : dict
         Default plugin options (merged under the user's ``solver_options``).
     exact : bool
@@ -34,6 +39,9 @@ class SolverInfo:
         Extra options the plugin needs when the Hessian is only positive
         semi-definite (e.g. l1 terms, or no regularisation in the full DeePC
         formulation); None when it handles that case as it is.
+    backend : str
+        ``"casadi"`` (a ``casadi.conic`` plugin) or ``"daqp"``
+        (:class:`toolbox.native.DaqpWorkspace`).
     """
 
     name: str
@@ -42,9 +50,12 @@ class SolverInfo:
     warm_start: bool = True
     detects_infeasibility: bool = True
     semidefinite_options: dict | None = None
+    backend: str = "casadi"
 
 
 SOLVERS = {
+    # Warm start is internal: the workspace keeps its factorisation and active set.
+    "daqp-native": SolverInfo("daqp-native", {}, semidefinite_options={"eps_prox": 1e-6}, backend="daqp"),
     "daqp": SolverInfo("daqp", {"error_on_fail": False}, semidefinite_options={"daqp": {"eps_prox": 1e-6}}),
     "qpoases": SolverInfo("qpoases", {"error_on_fail": False, "printLevel": "none", "sparse": False}),
     # qrqp is not warm-started: from a previous solution it reported success on non-optimal
@@ -62,8 +73,8 @@ SOLVERS = {
 }
 """Supported plugins, by name."""
 
-DEFAULT_SOLVER = "daqp"
-"""The plugin used when none is given (fastest on the lattice-size benchmark)."""
+DEFAULT_SOLVER = "daqp-native"
+"""The solver used when none is given (fastest on the lattice-size benchmark)."""
 
 
 def solver_info(name: str) -> SolverInfo:
@@ -88,13 +99,19 @@ _AVAILABLE: list | None = None
 
 
 def available_solvers() -> list:
-    """Names of the supported plugins that load in this CasADi build (probed once)."""
+    """Names of the supported solvers that load here (probed once)."""
     global _AVAILABLE
     if _AVAILABLE is None:
         import casadi as ca
 
+        from .native import daqp_available
+
         found = []
-        for name in SOLVERS:
+        for name, info in SOLVERS.items():
+            if info.backend == "daqp":
+                if daqp_available():
+                    found.append(name)
+                continue
             try:
                 ca.conic("probe", name, {"h": ca.Sparsity.dense(1, 1), "a": ca.Sparsity(0, 1)},
                          merged_options(name, None))
