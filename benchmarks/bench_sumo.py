@@ -11,7 +11,7 @@ Targets: plant I/O adds <= 20 %; the uncongested hour takes <= 5 s.
 
 Calibration (no control, metrics over several seeds)::
 
-    python benchmarks/bench_sumo.py --calibrate uncongested --seeds 1 2 3 --cycle 75
+    python benchmarks/bench_sumo.py --calibrate uncongested --seeds 1 2 3 4 5 [--cycle 65] [--demand-scale 0.8125]
 """
 from __future__ import annotations
 
@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from models.demand import LATTICE_DEMAND_SCALE
+from models.networks import LATTICE_CYCLE
 from models.sumo import SumoPlant
 
 logger = logging.getLogger("bench_sumo")
@@ -105,8 +107,8 @@ def plant_run(plant: SumoPlant, seed: int, until: float, random: bool = True) ->
     return wall
 
 
-def bench(scenario: str, seed: int, until: float, cycle: float) -> None:
-    """Print plant vs plain wall times for one scenario.
+def bench(scenario: str, seed: int, until: float, cycle: float, repeat: int = 3) -> None:
+    """Print plant vs plain wall times for one scenario (medians of interleaved repetitions).
 
     Parameters
     ----------
@@ -118,18 +120,24 @@ def bench(scenario: str, seed: int, until: float, cycle: float) -> None:
         Simulated seconds.
     cycle : float
         Light cycle (s).
+    repeat : int
+        Repetitions of each run, interleaved (plain, plant, plain, plant, ...); the
+        medians are compared (a single hour takes about a second, so one run is noisy).
     """
     plant = SumoPlant.lattice(scenario, seed=seed, cycle=cycle)
     plain_run(plant, seed, 60)  # warm-up (file cache, libsumo load)
-    plain = plain_run(plant, seed, until)
-    same = plant_run(plant, seed, until, random=False)
+    plains, sames = [], []
+    for _ in range(repeat):
+        plains.append(plain_run(plant, seed, until))
+        sames.append(plant_run(plant, seed, until, random=False))
+    plain, same = float(np.median(plains)), float(np.median(sames))
     rand = plant_run(plant, seed, until, random=True)
-    print(f"{scenario:12s} {until:6.0f} s simulated: plain {plain:6.2f} s | plant, plan re-timed every cycle "
+    print(f"{scenario:12s} {until:6.0f} s simulated (median of {repeat}): plain {plain:6.2f} s | plant, plan re-timed every cycle "
           f"{same:6.2f} s, ratio {same / plain:5.2f} (I/O overhead {100 * (same / plain - 1):+.0f} %) | "
           f"plant, random ratios {rand:6.2f} s (other traffic), ratio {rand / plain:5.2f}")
 
 
-def calibrate(scenario: str, seeds, cycle: float, cap: float) -> None:
+def calibrate(scenario: str, seeds, cycle: float, cap: float, demand_scale: float = LATTICE_DEMAND_SCALE) -> None:
     """Print no-control metrics per seed and their mean.
 
     Parameters
@@ -142,11 +150,14 @@ def calibrate(scenario: str, seeds, cycle: float, cap: float) -> None:
         Light cycle (s).
     cap : float
         Latest end of each run (s).
+    demand_scale : float
+        Factor on the paper's peak flow per origin (1 = the paper's 180 / 1080 veh/h).
     """
     keys = ["travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min",
             "co2_kg", "vehicles", "running", "never_inserted", "teleports", "end_time_s", "wall_s"]
     rows = []
-    plant = SumoPlant.lattice(scenario, cycle=cycle, cap=cap)
+    plant = SumoPlant.lattice(scenario, cycle=cycle, cap=cap, demand_scale=demand_scale)
+    tag = f"{scenario} cycle={cycle:g} scale={demand_scale:g}"
     for seed in seeds:
         plant.reset(seed)
         while plant.time < plant.demand.duration:
@@ -154,11 +165,13 @@ def calibrate(scenario: str, seeds, cycle: float, cap: float) -> None:
         m = plant.metrics()
         plant.close()
         rows.append([m[k] for k in keys])
-        print(f"{scenario} cycle={cycle:g} seed={seed}: " +
+        print(f"{tag} seed={seed}: " +
               ", ".join(f"{k}={m[k]:.3f}" if isinstance(m[k], float) else f"{k}={m[k]}" for k in keys),
               flush=True)
     mean = np.mean(np.array(rows, dtype=float), axis=0)
-    print(f"{scenario} cycle={cycle:g} MEAN: " + ", ".join(f"{k}={v:.3f}" for k, v in zip(keys, mean)))
+    std = np.std(np.array(rows, dtype=float), axis=0)
+    print(f"{tag} MEAN: " + ", ".join(f"{k}={v:.3f}" for k, v in zip(keys, mean)))
+    print(f"{tag} STD:  " + ", ".join(f"{k}={v:.3f}" for k, v in zip(keys, std)))
 
 
 def main(argv=None) -> None:
@@ -172,18 +185,21 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="skip the congested benchmark")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--cycle", type=float, default=75.0)
+    ap.add_argument("--cycle", type=float, default=LATTICE_CYCLE, help="light cycle (s); default the calibrated one")
     ap.add_argument("--calibrate", choices=["uncongested", "congested"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--repeat", type=int, default=3, help="repetitions of each benchmark run (medians)")
     ap.add_argument("--cap", type=float, default=7200.0)
+    ap.add_argument("--demand-scale", type=float, default=LATTICE_DEMAND_SCALE,
+                    help="factor on the paper's peak flow (calibration only); default the calibrated one")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     if args.calibrate:
-        calibrate(args.calibrate, args.seeds, args.cycle, args.cap)
+        calibrate(args.calibrate, args.seeds, args.cycle, args.cap, args.demand_scale)
         return
-    bench("uncongested", args.seed, 3600, args.cycle)
+    bench("uncongested", args.seed, 3600, args.cycle, args.repeat)
     if not args.quick:
-        bench("congested", args.seed, 3600, args.cycle)
+        bench("congested", args.seed, 3600, args.cycle, args.repeat)
 
 
 if __name__ == "__main__":

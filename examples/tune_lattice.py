@@ -1,13 +1,16 @@
-"""Tune DeePC and MPC on the lattice the same way, on a tuning seed kept apart from the reported ones.
+"""Tune DeePC and MPC on the lattice the same way, on tuning seeds kept apart from the reported ones.
 
-For each controller a small grid is run in closed loop on both scenarios:
-the input weight ``R`` (shared by both) and each controller's own knob
-(DeePC: the regulariser weight ``lambda_g``; MPC: the ARX order of its model).
-The score is the mean, over the two scenarios, of the travel time plus the
-insertion delay relative to no control (lower is better): a controller gains
-nothing by holding vehicles out of the network.
+For each controller a small grid is run in closed loop on both scenarios and on
+every tuning seed (each seed with its own data, MFD fit and controllers, as a
+reported run): the input weight (the same grid for both: ``R`` for DeePC,
+``R_mpc`` for MPC) and each controller's own knob (DeePC: the regulariser weight
+``lambda_g``; MPC: the ARX order of its model); each controller then takes its
+own best pair. The score is the mean, over the scenarios and seeds, of the travel
+time plus the insertion delay relative to no control (lower is better): a
+controller gains nothing by holding vehicles out of the network.
 
-Run: ``python examples/tune_lattice.py --plant sumo --seed 100``
+Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101``
+(``--only deepc`` / ``--only mpc`` runs one controller's grid, e.g. one per core).
 """
 from __future__ import annotations
 
@@ -23,48 +26,61 @@ from toolbox.lattice import (SCENARIOS, LatticeSettings, build_controllers, coll
 
 log = logging.getLogger("tune_lattice")
 
-GRID_R = (1.0, 20.0)
-GRID_LAMBDA_G = (3.0, 30.0, 300.0)
+GRID_R = (20.0, 80.0, 300.0)
+GRID_LAMBDA_G = (30.0, 300.0, 1000.0)
 GRID_ARX = (1, 2, 3)
+
+
+def _prepare(base):
+    """Data, MFD fits, a probe plant and the no-control reference of one tuning seed."""
+    data, road = collect_data(base)
+    probe = make_plant(base, "uncongested", base.seed)
+    regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]
+    fits = fit_lattice_mfd(road, regions, base.mfd_degree)
+    ctrls, rho_cr, _ = build_controllers(base, data, fits, probe, ("none",))
+    ref = {s: run_scenario(base, s, ctrls, rho_cr)["no_control"][0] for s in SCENARIOS}
+    return data, fits, probe, ref
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
-    ap.add_argument("--seed", type=int, default=100, help="tuning seed (not one of the reported seeds 0-4)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101],
+                    help="tuning seeds (not among the reported seeds 0-4)")
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
     ap.add_argument("--only", choices=["deepc", "mpc"], default=None, help="tune one controller only")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    base = LatticeSettings(plant=args.plant, seed=args.seed, progress=False, tracking=args.tracking)
-    data, road = collect_data(base)
-    probe = make_plant(base, "uncongested", base.seed)
-    regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]
-    fits = fit_lattice_mfd(road, regions)
-    ctrls, rho_cr, _ = build_controllers(base, data, fits, probe, ("none",))
-    ref = {s: run_scenario(base, s, ctrls, rho_cr)["no_control"][0] for s in SCENARIOS}
+    bases = [LatticeSettings(plant=args.plant, seed=s, progress=False, tracking=args.tracking) for s in args.seeds]
+    prepared = [_prepare(b) for b in bases]
+    for b, (_, _, _, ref) in zip(bases, prepared):
+        print(f"seed {b.seed} no control (travel time / with insertion delay, min): "
+              + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc]['travel_time_with_delay_min']:.2f}"
+                          for sc in SCENARIOS), flush=True)
     rows = []
     for kind, R, knob in itertools.chain(((("deepc",) + x) for x in itertools.product(GRID_R, GRID_LAMBDA_G)),
                                          ((("mpc",) + x) for x in itertools.product(GRID_R, GRID_ARX))):
         if args.only and kind != args.only:
             continue
-        s = dataclasses.replace(base, R=R, **({"lambda_g": knob} if kind == "deepc" else {"arx_order": int(knob)}))
-        c, rc, _ = build_controllers(s, data, fits, probe, (kind,))
         rel, cells = [], []
-        for scen in SCENARIOS:
-            m = run_scenario(s, scen, c, rc)[kind][0]
-            rel.append(m["travel_time_with_delay_min"] / ref[scen]["travel_time_with_delay_min"])
-            cells.append(f"{m['travel_time_min']:6.2f}/{m['travel_time_with_delay_min']:6.2f}")
+        for base, (data, fits, probe, ref) in zip(bases, prepared):
+            s = dataclasses.replace(base, **({"R": R, "lambda_g": knob} if kind == "deepc"
+                                             else {"R_mpc": R, "arx_order": int(knob)}))
+            c, rc, _ = build_controllers(s, data, fits, probe, (kind,))
+            for scen in SCENARIOS:
+                m = run_scenario(s, scen, c, rc)[kind][0]
+                rel.append(m["travel_time_with_delay_min"] / ref[scen]["travel_time_with_delay_min"])
+                cells.append(f"{m['travel_time_min']:.2f}/{m['travel_time_with_delay_min']:.2f}")
         rows.append((kind, R, knob, float(np.mean(rel)), cells))
         print(f"{kind:6s} R={R:<6g} knob={knob:<5g} score={np.mean(rel):.3f}  "
-              + "  ".join(f"{sc}: {c}" for sc, c in zip(SCENARIOS, cells)), flush=True)
-    print("\nno control: " + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc]['travel_time_with_delay_min']:.2f}"
-                                        for sc in SCENARIOS))
+              + "  ".join(cells) + f"  (seed x scenario: {', '.join(f'{b.seed}/{sc[:3]}' for b in bases for sc in SCENARIOS)})",
+              flush=True)
     for kind in ("deepc", "mpc") if not args.only else (args.only,):
         best = min((r for r in rows if r[0] == kind), key=lambda r: r[3])
         print(f"best {kind}: R={best[1]:g}, {'lambda_g' if kind == 'deepc' else 'arx_order'}={best[2]:g}, "
               f"score {best[3]:.3f}")
-    probe.close()
+    for _, _, probe, _ in prepared:
+        probe.close()
     return rows
 
 

@@ -17,7 +17,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-__all__ = ["TriangularDemand", "SCENARIOS"]
+__all__ = ["TriangularDemand", "SCENARIOS", "LATTICE_DEMAND_SCALE", "triangle"]
 
 from identification.atomic import write_text_atomic
 
@@ -25,6 +25,33 @@ logger = logging.getLogger(__name__)
 
 #: Peak flow per origin edge (veh/h) of the paper's two scenarios.
 SCENARIOS = {"uncongested": 180.0, "congested": 1080.0}
+
+#: Calibrated share of the paper's peak flow on each of the lattice's 160 origin roads.
+#: The paper's tables imply about 2,600 completed trips in the uncongested hour, where
+#: 180 veh/h per origin road gives 3,200 (every trip completes there); 0.8125 = 2,600 / 3,200,
+#: i.e. peaks of 146.25 and 877.5 veh/h per origin road (``docs/calibration.md``).
+LATTICE_DEMAND_SCALE = 0.8125
+
+
+def triangle(t, peak_time: float, base: float):
+    """The unit triangle: 1 at ``peak_time``, 0 from ``base / 2`` either side of it.
+
+    Parameters
+    ----------
+    t : float or array_like
+        Time(s) (s).
+    peak_time : float
+        Time of the peak (s).
+    base : float
+        Width of the base (s).
+
+    Returns
+    -------
+    numpy.ndarray
+        Same shape as ``t``, in ``[0, 1]``.
+    """
+    t = np.asarray(t, dtype=float)
+    return np.clip(1.0 - np.abs(t - peak_time) / (0.5 * float(base)), 0.0, None)
 
 
 class TriangularDemand:
@@ -151,9 +178,7 @@ class TriangularDemand:
             Same shape as ``t``; zero outside ``[0, duration]``.
         """
         t = np.asarray(t, dtype=float)
-        half = self.base / 2.0
-        tri = np.clip(1.0 - np.abs(t - self.peak_time) / half, 0.0, None)
-        tri = np.where((t >= 0) & (t <= self.duration), tri, 0.0)
+        tri = np.where((t >= 0) & (t <= self.duration), triangle(t, self.peak_time, self.base), 0.0)
         return self.scale * self.peak_flow * tri
 
     def rate(self, t: float) -> np.ndarray:

@@ -40,6 +40,7 @@ __all__ = [
     "netconvert_binary",
     "sumo_home",
     "LATTICE_LIGHTS",
+    "LATTICE_CYCLE",
 ]
 
 from identification.atomic import write_text_atomic
@@ -353,7 +354,11 @@ def _default_cache_dir() -> Path:
     return Path(base) / "deepc-traffic" / "networks"
 
 
-def lattice(out_dir=None, cycle: float = 75.0, speed: float = 13.89, lanes: int = 1,
+#: Calibrated cycle (s) of the lattice's lights (``docs/calibration.md``).
+LATTICE_CYCLE = 65.0
+
+
+def lattice(out_dir=None, cycle: float = LATTICE_CYCLE, speed: float = 13.89, lanes: int = 1,
             yellow: float = 3.0, rebuild: bool = False) -> Network:
     """Build (or load from the cache) the lattice network of case study 1.
 
@@ -366,8 +371,8 @@ def lattice(out_dir=None, cycle: float = 75.0, speed: float = 13.89, lanes: int 
         a cached net is reused only when everything matches.
     cycle : float
         Cycle length (s) of the 12 traffic-light programs (netconvert's
-        ``--tls.cycle.time``; netconvert's own default is 90 s, 75 s is the
-        calibrated value of ``docs/calibration.md``).
+        ``--tls.cycle.time``; netconvert's own default is 90 s; the default,
+        :data:`LATTICE_CYCLE` = 65 s, is the calibrated value of ``docs/calibration.md``).
     speed : float
         Speed limit of every edge (m/s); 13.89 m/s = 50 km/h.
     lanes : int

@@ -62,8 +62,8 @@ from typing import Callable, Sequence
 import numpy as np
 
 from models.base import Plant, PlantError, as_vector  # noqa: F401 (as_vector re-exported)
-from models.demand import TriangularDemand
-from models.networks import Network, lattice, sumo_home
+from models.demand import LATTICE_DEMAND_SCALE, TriangularDemand
+from models.networks import LATTICE_CYCLE, Network, lattice, sumo_home
 from models.sumo_metrics import parse_statistics, parse_tripinfo
 
 __all__ = ["SumoPlant", "AGGREGATES"]
@@ -247,21 +247,23 @@ class SumoPlant(Plant):
 
     # -- presets -------------------------------------------------------------
     @classmethod
-    def lattice(cls, scenario: str = "uncongested", seed: int = 0, cycle: float = 75.0,
-                demand_scale: float = 1.0, net_dir=None, **kw) -> "SumoPlant":
+    def lattice(cls, scenario: str = "uncongested", seed: int = 0, cycle: float = LATTICE_CYCLE,
+                demand_scale: float = LATTICE_DEMAND_SCALE, net_dir=None, **kw) -> "SumoPlant":
         """Plant of the paper's case study 1 (lattice, triangular demand).
 
         Parameters
         ----------
         scenario : {"uncongested", "congested"}
-            Demand preset (180 or 1080 veh/h peak per origin edge).
+            Demand preset (the paper's 180 or 1080 veh/h peak per origin edge,
+            times ``demand_scale``).
         seed : int
             Default run seed.
         cycle : float
             Cycle length of the lights (s); the network is built with it.
-            75 s is the calibrated value (``docs/calibration.md``).
+            The default, 65 s, is the calibrated value (``docs/calibration.md``).
         demand_scale : float
-            Multiplier of the demand.
+            Multiplier of the paper's peak flow; the default 0.8125 is the calibrated
+            :data:`models.demand.LATTICE_DEMAND_SCALE` (2,600 trips uncongested, as the paper).
         net_dir : str or pathlib.Path, optional
             Where to build/cache the network (see :func:`models.networks.lattice`).
         **kw
@@ -582,7 +584,10 @@ class SumoPlant(Plant):
             logger.debug("input changed mid-cycle at t=%g s: applied at the next cycle boundary", self._t)
         d = self.exogenous()
         sim = self._sim
-        edge_num = sim.edge.getLastStepVehicleNumber
+        # libsumo's Python wrapper only forwards to its C function: call that directly (a third
+        # less time for the ~200 reads per sample); TraCI goes through its connection
+        edge_num = getattr(getattr(sim, "_libsumo", None), "edge_getLastStepVehicleNumber",
+                           sim.edge.getLastStepVehicleNumber)
         read = self._read_edges
         acc = np.zeros(len(read))
         n_samples = 0

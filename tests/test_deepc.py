@@ -280,3 +280,64 @@ def test_lazy_output_bounds_give_the_same_optimum(noisy):
         assert a.y.max() <= y_max + 1e-8
         assert rel(a.u, b.u) < 1e-5
         assert_allclose(a.cost, b.cost, rtol=1e-6)
+
+
+@pytest.mark.parametrize("cls", ["deepc", "mpc"])
+def test_soft_output_bounds(lti_data, cls):
+    """Soft bounds: an infeasible hard problem becomes solvable, and inactive bounds change nothing."""
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+
+    def make(**kw):
+        if cls == "deepc":
+            return DeePC(u, y, T_INI, N, 1, 1, **kw)
+        return LinearMPC(sys, N, 1, 1, **kw)
+
+    tight = dict(u_min=-1e-3, u_max=1e-3, y_min=5.0, y_max=6.0)
+    assert not make(**tight).solve(ui, yi, [5.5, 5.5]).success
+    res = make(y_soft=100.0, **tight).solve(ui, yi, [5.5, 5.5])
+    assert res.success
+    assert res.y.min() < 5.0 - 1e-3  # the lower bound is violated, as it must be
+    assert np.abs(res.u).max() <= 1e-3 + 1e-9  # input bounds stay hard
+    loose = dict(u_min=-0.4, u_max=0.4, y_min=-50.0, y_max=50.0)
+    hard, soft = make(**loose).solve(ui, yi, [1.0, -1.0]), make(y_soft=10.0, **loose).solve(ui, yi, [1.0, -1.0])
+    assert hard.success and soft.success
+    assert_allclose(soft.u, hard.u, atol=1e-6)
+    assert_allclose(soft.cost, hard.cost, rtol=1e-6)
+    # an active bound: with a weight above its multiplier the penalty is exact (the hard solution)
+    active = dict(u_min=-0.4, u_max=0.4, y_min=-2.0, y_max=0.8)
+    hard = make(**active).solve(ui, yi, [1.0, -1.0])
+    soft = make(y_soft=1e3, **active).solve(ui, yi, [1.0, -1.0])
+    assert hard.success and soft.success and hard.y.max() > 0.8 - 1e-6
+    assert_allclose(soft.u, hard.u, atol=1e-6)
+    assert soft.y.max() <= 0.8 + 1e-6
+    with pytest.raises(ValueError, match="y_soft"):
+        make(y_soft=-1.0)
+
+
+@pytest.mark.parametrize("cls", ["deepc", "mpc"])
+def test_tracking_mode_per_output(lti_data, cls):
+    """Output 0 tracked from above only, output 1 on both sides."""
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+
+    def make(**kw):
+        base = dict(R=0.1, u_min=-0.5, u_max=0.5)
+        if cls == "deepc":
+            return DeePC(u, y, T_INI, N, **base, **kw)
+        return LinearMPC(sys, N, **base, **kw)
+
+    ref = [50.0, 0.3]  # output 0 stays far below 50: its upper-only term never acts
+    mixed = make(Q=[1.0, 2.0], tracking=("upper", "two_sided")).solve(ui, yi, ref)
+    only1 = make(Q=[0.0, 2.0]).solve(ui, yi, ref)
+    both = make(Q=[1.0, 2.0]).solve(ui, yi, ref)
+    assert mixed.success and only1.success and both.success
+    assert_allclose(mixed.u, only1.u, atol=1e-5)
+    assert np.abs(both.u - mixed.u).max() > 1e-2  # two-sided on output 0 would pull it up
+    ref = [-5.0, 0.3]  # now output 0 is above its reference: the upper term acts as two-sided
+    assert_allclose(make(Q=[1.0, 2.0], tracking=("upper", "two_sided")).solve(ui, yi, ref).u,
+                    make(Q=[1.0, 2.0]).solve(ui, yi, ref).u, atol=1e-5)
+    with pytest.raises(ValueError, match="diagonal Q"):
+        make(Q=[[1.0, 0.2], [0.2, 1.0]], tracking=("upper", "two_sided"))
+    with pytest.raises(ValueError, match="tracking"):
+        make(Q=1.0, tracking=("upper",))

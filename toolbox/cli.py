@@ -16,7 +16,7 @@ def _parser():
     lat.add_argument("--controllers", default="deepc,mpc,none",
                      help="comma-separated from deepc, mpc, none (default: all)")
     lat.add_argument("--seed", type=int, default=0)
-    lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h)")
+    lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h); default the calibrated 146.25 (uncongested) / 877.5 (congested)")
     lat.add_argument("--duration", type=float, default=3600.0, help="controlled duration of each run (s)")
     lat.add_argument("--out", default="out/lattice", help="output folder")
     lat.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")

@@ -41,6 +41,9 @@ from identification.atomic import atomic_path, write_text_atomic
 from identification.datasets import Dataset, Trajectory, save_dataset
 from identification.mfd_fit import fit_regions, save_mfd_plot
 from identification.sysid import arx, prediction_error
+from models.demand import LATTICE_DEMAND_SCALE
+from models.demand import SCENARIOS as PAPER_PEAK  # the paper's peak per origin road (veh/h)
+from models.networks import LATTICE_CYCLE
 
 from .deepc import DeePC
 from .loop import ConstantController, closed_loop
@@ -51,7 +54,7 @@ __all__ = ["LatticeSettings", "run_lattice", "make_plant", "PAPER", "SCENARIOS",
 log = logging.getLogger(__name__)
 
 SCENARIOS = ("uncongested", "congested")
-PAPER_PEAK = {"uncongested": 180.0, "congested": 1080.0}  # veh/h per origin road
+DEFAULT_PEAK = {s: PAPER_PEAK[s] * LATTICE_DEMAND_SCALE for s in SCENARIOS}  # veh/h per origin road (calibrated)
 PAPER = {  # Tables I and II (per vehicle; minutes and kg)
     "uncongested": {"deepc": {"travel_time_min": 5.84, "waiting_time_min": 2.89, "co2_kg": 0.958},
                     "mpc": {"travel_time_min": 6.56, "waiting_time_min": 3.51, "co2_kg": 1.075},
@@ -77,7 +80,9 @@ class LatticeSettings:
     seed: int = 0
     """Seed of the evaluation runs (data runs use seeds derived from it)."""
     peak_flow: float | None = None
-    """Peak demand per origin road (veh/h) for every scenario; None: the paper's 180 / 1080."""
+    """Peak demand per origin road (veh/h) for every scenario; None: the calibrated 146.25 / 877.5
+    (0.8125 x the paper's 180 / 1080, ``docs/calibration.md``). The MFD plant scales its own
+    preset by the same ratio to these defaults."""
     duration: float = 3600.0
     """Controlled part of each run (s); the plant then runs on until empty or the cap."""
     T_ini: int = 6
@@ -90,21 +95,38 @@ class LatticeSettings:
     """Length of each excitation run (s)."""
     Q: float = 1.0
     """Weight of the inner region's density error (per (veh/km)^2)."""
-    Q_outer: float = 1.0
-    """Weight of the outer region's density error (the paper tracks every region's critical
-    density; every trip of the lattice ends in the inner region, so 0 is a sensible variant)."""
+    Q_outer: float = 0.0
+    """Weight of the outer region's density error. The paper tracks every region's critical
+    density (``Q_outer = Q``); every trip of the lattice ends in the inner region, and tracking
+    the outer region's critical density from below rewards holding vehicles in it (measured:
+    ``docs/lattice.rst``), so by default only the inner region is tracked."""
     tracking: str = "two_sided"
     """Density tracking of both controllers: ``"two_sided"`` (the paper) or ``"upper"`` (only
     densities above the critical one are penalised)."""
-    R: float = 20.0
-    """Weight of the green-ratio deviation from the nominal plan (tuned on seed 100:
+    tracking_outer: str | None = None
+    """Tracking mode of the outer region alone (None: ``tracking``); e.g. ``"upper"`` with
+    ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
+    rewarding vehicles held in it."""
+    R: float = 80.0
+    """DeePC's weight of the green-ratio deviation from the nominal plan (tuned on seed 100:
     ``examples/tune_lattice.py``)."""
-    lambda_g: float = 30.0
+    R_mpc: float | None = 300.0
+    """MPC's weight of the green-ratio deviation (tuned on the same grid and seed as ``R``);
+    None: the same as ``R``."""
+    lambda_g: float = 300.0
     """DeePC regulariser weight (projection form)."""
     lambda_y: float = 1e3
     """DeePC weight of the slack on y_ini (squared l2)."""
-    arx_order: int = 3
+    arx_order: int = 1
     """Lags of the ARX model identified for MPC."""
+    mfd_degree: int = 2
+    """Degree of the MFD polynomial (through the origin) whose maximum is the critical density.
+    2 (a parabola, as Greenshields) gives a steadier critical density over the seeds than 3,
+    whose maximum wanders along the flat top of the inner region's MFD (``docs/lattice.rst``)."""
+    y_soft: float | None = 1e3
+    """Weight of the soft density bounds ``[0, rho_max]`` of both controllers (None: hard bounds,
+    as in the paper; a prediction that cannot meet them is then an infeasible QP, and the loop
+    falls back to the previous input: measured up to 18 of 49 MPC solves in congestion)."""
     sensor_failure: float = 0.0
     """Fraction of road sensors returning no data (robustness study)."""
     forecast_bias: float = 1.0
@@ -141,12 +163,12 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
     """
     from models.wrappers import GroupedPlant
 
-    peak_scale = 1.0 if settings.peak_flow is None else settings.peak_flow / PAPER_PEAK[scenario]
+    peak_scale = 1.0 if settings.peak_flow is None else settings.peak_flow / DEFAULT_PEAK[scenario]
     failures = settings.sensor_failure if (sensors and settings.sensor_failure > 0) else None
     if settings.plant == "sumo":
         from models.sumo import SumoPlant
 
-        plant = SumoPlant.lattice(scenario, seed=seed, demand_scale=scale * peak_scale, cap=settings.cap,
+        plant = SumoPlant.lattice(scenario, seed=seed, demand_scale=LATTICE_DEMAND_SCALE * scale * peak_scale, cap=settings.cap,
                                   sensor_failures=failures, sensor_seed=seed, forecast_bias=settings.forecast_bias)
     elif settings.plant == "mfd":
         from models.mfd import MFDRegionPlant
@@ -219,18 +241,22 @@ def _finish_data(plant):
 
 
 def _plant_dt(settings):
-    return 75.0 if settings.plant == "sumo" else MFD_DT
+    return LATTICE_CYCLE if settings.plant == "sumo" else MFD_DT
 
 
 # -- 2. MFD ----------------------------------------------------------------------
-def fit_lattice_mfd(road, region_names):
-    """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``."""
+def fit_lattice_mfd(road, region_names, degree: int = 2):
+    """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``.
+
+    ``degree`` is that of the polynomial through the origin fitted to the region means
+    (:func:`identification.mfd_fit.fit_mfd`).
+    """
     names = road["regions"]
     if len(names) == len(region_names) and road["density"].shape[1] == len(region_names):
         cols = {r: [i] for i, r in enumerate(region_names)}  # region-level data (MFD plant)
     else:
         cols = {r: [i for i, n in enumerate(names) if n == r] for r in region_names}
-    return fit_regions(road["density"], road["flow"], cols)
+    return fit_regions(road["density"], road["flow"], cols, degree=degree)
 
 
 # -- 3. controllers ---------------------------------------------------------------
@@ -243,8 +269,10 @@ def build_controllers(settings, data, fits, plant, which):
     # density of single-lane roads of SUMO's default car (5 m long, 2.5 m minimum gap)
     rho_max = np.array([fits[r].jam_density if (np.isfinite(fits[r].jam_density) and not fits[r].extrapolated)
                         else JAM_DENSITY for r in region_names])
-    common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=settings.tracking,
-                  exogenous=plant.exogenous_indices, hold=1)
+    modes = tuple(settings.tracking if (r == "inner" or settings.tracking_outer is None) else settings.tracking_outer
+                  for r in region_names)
+    common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
+                  exogenous=plant.exogenous_indices, hold=1, y_soft=settings.y_soft)
     info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in region_names])
     ctrls = {}
@@ -256,7 +284,8 @@ def build_controllers(settings, data, fits, plant, which):
     if "mpc" in which:
         model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
         sys = model.to_state_space(minimal=True)
-        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=Q, R=settings.R,
+        R_mpc = settings.R if settings.R_mpc is None else settings.R_mpc
+        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=Q, R=R_mpc,
                                  T_ini=max(settings.T_ini, sys.nstates // plant.n_outputs + 1), **common)
         val = data[-1]
         try:
@@ -440,10 +469,11 @@ def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     data, road = collect_data(settings)
+    t_data = time.perf_counter() - t0
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = make_plant(settings, "uncongested", settings.seed)
     regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]
-    fits = fit_lattice_mfd(road, regions)
+    fits = fit_lattice_mfd(road, regions, settings.mfd_degree)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers)
     probe.close()
@@ -466,5 +496,6 @@ def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers
     save_dataset(out / "trajectories.h5", Dataset(trajs, metadata={"what": "closed-loop runs"}))
     plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png")
     summary["wall_s"] = time.perf_counter() - t0
+    summary["wall_data_s"] = t_data
     save_json(summary, out / "results.json")
     return summary

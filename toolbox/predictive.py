@@ -42,16 +42,23 @@ class PredictiveOptions:
     """Lower bounds of the outputs over the horizon: a scalar or one per output."""
     y_max: object = np.inf
     """Upper bounds of the outputs over the horizon: a scalar or one per output."""
+    y_soft: float | None = None
+    """None: the output bounds are hard constraints (a prediction that cannot meet them
+    makes the QP infeasible). A positive weight ``w`` makes them soft: a violation
+    ``e >= 0`` of ``y_min``/``y_max`` costs ``w * (sum(e) + ||e||^2)`` (the linear part
+    makes the penalty exact: no violation while the bounds can be met at a marginal cost
+    below ``w``)."""
     hold: int = 1
     """Chosen inputs may change only every ``hold`` steps, in blocks aligned with the
     start of the horizon (the paper's ``M u = 0`` for a duty cycle of ``hold`` samples)."""
     exogenous: tuple = ()
     """Indices of the inputs that are measured, not chosen (e.g. the demand). Over the
     horizon they are fixed to the forecast ``d`` given to ``solve`` and carry no cost."""
-    tracking: str = "two_sided"
+    tracking: object = "two_sided"
     """``"two_sided"``: penalise ``||y - y_ref||_Q^2`` (the paper's cost). ``"upper"``: penalise
     only outputs above the reference, ``||max(y - y_ref, 0)||_Q^2`` (through slacks), e.g. to
-    keep a region's density from exceeding its critical value without pushing it up to it."""
+    keep a region's density from exceeding its critical value without pushing it up to it.
+    A sequence gives one mode per output (then ``Q`` must be diagonal)."""
     solver: str | None = None
     """QP solver: a CasADi conic plugin or ``"daqp-native"``; see :data:`toolbox.solvers.SOLVERS`.
     None picks :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp-native"``) for the small dense QPs of
@@ -219,9 +226,16 @@ class PredictiveController:
             bad = np.nonzero(lo > hi)[0]
             if bad.size:
                 raise ValueError(f"inconsistent bounds: {nm}_min above {nm}_max for signal(s) {bad.tolist()}")
+        if opts.y_soft is not None and not (np.isfinite(opts.y_soft) and opts.y_soft > 0):
+            raise ValueError(f"y_soft must be None or a positive weight, got {opts.y_soft!r}")
         self.hold = _check_int(opts.hold, "hold")
-        if opts.tracking not in ("two_sided", "upper"):
-            raise ValueError(f"tracking must be 'two_sided' or 'upper', got {opts.tracking!r}")
+        modes = [opts.tracking] * p if isinstance(opts.tracking, str) else list(opts.tracking)
+        if len(modes) != p or any(md not in ("two_sided", "upper") for md in modes):
+            raise ValueError(f"tracking must be 'two_sided', 'upper' or one of them per output ({p}), "
+                             f"got {opts.tracking!r}")
+        if len(set(modes)) > 1 and np.count_nonzero(self.Q - np.diag(np.diag(self.Q))):
+            raise ValueError("a tracking mode per output needs a diagonal Q")
+        self._upper = np.array([md == "upper" for md in modes])
         self.n_blocks = -(-N // self.hold)
         self.options = opts
         self.solver = opts.solver or DEFAULT_SOLVER
@@ -267,22 +281,47 @@ class PredictiveController:
         QN = _sqrt_psd(np.kron(np.eye(N), self.Q))
         squares = [(1.0, _sqrt_psd(np.kron(np.eye(N), self.R)), uc - uref)]
         extra, g, lbg, ubg, psq, plin, lbe, ube = self._predictor(u, y, head)
-        parts, lbx, ubx = [v, y], [np.tile(self.u_min, self.n_blocks), np.tile(self.y_min, N)], \
-            [np.tile(self.u_max, self.n_blocks), np.tile(self.y_max, N)]
+        soft = self.options.y_soft
+        y_lo, y_hi = np.tile(self.y_min, N), np.tile(self.y_max, N)
+        parts, lbx, ubx = [v, y], [np.tile(self.u_min, self.n_blocks), np.full(N * p, -np.inf) if soft else y_lo], \
+            [np.tile(self.u_max, self.n_blocks), np.full(N * p, np.inf) if soft else y_hi]
         if extra is not None:
             parts.append(extra)
             lbx.append(lbe)
             ubx.append(ube)
-        if self.options.tracking == "upper":
-            # s >= y - yref, s >= 0, cost ||s||_Q^2
-            s_up = ca.MX.sym("s_up", N * p)
+        if soft:
+            # y_min - e <= y <= y_max + e, e >= 0, cost w (sum e + ||e||^2); only bounded outputs get an e
+            rows = np.flatnonzero(np.isfinite(y_lo) | np.isfinite(y_hi))
+            if rows.size:
+                e = ca.MX.sym("e_y", rows.size)
+                parts.append(e)
+                lbx.append(np.zeros(rows.size))
+                ubx.append(np.full(rows.size, np.inf))
+                squares.append((float(soft), None, e))
+                plin = list(plin) + [(np.full(rows.size, float(soft)), e)]
+                ysel = y[rows.tolist()]
+                gs = ca.vertcat(ysel - e, ysel + e)
+                g = ca.vertcat(g, gs) if g is not None else gs
+                lbg = np.concatenate([lbg if lbg is not None else np.zeros(0), np.full(rows.size, -np.inf), y_lo[rows]])
+                ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), y_hi[rows], np.full(rows.size, np.inf)])
+        up = np.tile(self._upper, N)  # tracking mode of each stacked output
+        if up.any():
+            # upper rows: s >= y - yref, s >= 0, cost ||s||_Q^2; two-sided rows: ||y - yref||_Q^2
+            ru, r2 = np.flatnonzero(up), np.flatnonzero(~up)
+            if up.all():
+                Wu, err_u = QN, y - yref
+            else:  # Q is diagonal here (checked in the constructor)
+                qd = np.sqrt(np.tile(np.diag(self.Q), N))
+                Wu, err_u = np.diag(qd[ru]), y[ru.tolist()] - yref[ru.tolist()]
+                squares.append((1.0, np.diag(qd[r2]), y[r2.tolist()] - yref[r2.tolist()]))
+            s_up = ca.MX.sym("s_up", ru.size)
             parts.append(s_up)
-            lbx.append(np.zeros(N * p))
-            ubx.append(np.full(N * p, np.inf))
-            squares.append((1.0, QN, s_up))
-            g = ca.vertcat(g, y - s_up - yref) if g is not None else y - s_up - yref
-            lbg = np.concatenate([lbg if lbg is not None else np.zeros(0), np.full(N * p, -np.inf)])
-            ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), np.zeros(N * p)])
+            lbx.append(np.zeros(ru.size))
+            ubx.append(np.full(ru.size, np.inf))
+            squares.append((1.0, Wu, s_up))
+            g = ca.vertcat(g, err_u - s_up) if g is not None else err_u - s_up
+            lbg = np.concatenate([lbg if lbg is not None else np.zeros(0), np.full(ru.size, -np.inf)])
+            ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), np.zeros(ru.size)])
         else:
             squares.append((1.0, QN, y - yref))
         x = ca.vertcat(*parts)
