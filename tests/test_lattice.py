@@ -91,3 +91,17 @@ def test_grouped_plant_nominal_is_every_members_nominal():
     full = g.expand([0.9, 0.1])  # offsets kept, clipped to the members' bounds
     assert full.max() <= base.u_max.max() and full.min() >= base.u_min.min()
     assert g.n_exogenous == 1 and g.forecast(3).shape == (3, 1)
+
+
+def test_table_flags_gains_from_unfinished_vehicles():
+    from toolbox.lattice import format_table
+
+    def m(tt, unfinished):
+        return {"travel_time_min": tt, "travel_time_with_delay_min": tt + 1.0, "vehicles": 1000 - unfinished,
+                "unfinished": unfinished}
+
+    res = {"scenarios": {"congested": {"deepc": m(9.0, 5), "mpc": m(5.0, 400), "no_control": m(10.0, 0)}}}
+    text = format_table(res)
+    lines = {ln.split(":")[0].strip(): ln for ln in text.splitlines() if "than no control" in ln}
+    assert "10.0% lower" in lines["deepc"] and "NOT COMPARABLE" not in lines["deepc"]
+    assert "50.0% lower" in lines["mpc"] and "NOT COMPARABLE: 400 more vehicles" in lines["mpc"]

@@ -422,6 +422,13 @@ def _change(gain_percent: float) -> str:
     return f"{abs(gain_percent):.1f}% {'lower' if gain_percent >= 0 else 'higher'}"
 
 
+def _unfinished_excess(m, base, share: float = 0.01) -> float:
+    """Vehicles left unfinished beyond no control's, when above ``share`` of the demand (else 0)."""
+    total = float(base.get("vehicles", 0)) + float(base.get("unfinished", 0))
+    extra = float(m.get("unfinished", 0)) - float(base.get("unfinished", 0))
+    return extra if total > 0 and extra > share * total else 0.0
+
+
 def format_table(results_json) -> str:
     """Tables I/II layout: measured beside the paper's values."""
     lines = []
@@ -452,8 +459,13 @@ def format_table(results_json) -> str:
                     gain = 100 * (1 - ctrls[k]["travel_time_min"] / base)
                     bd = ctrls["no_control"]["travel_time_with_delay_min"]
                     gd = 100 * (1 - ctrls[k]["travel_time_with_delay_min"] / bd)
-                    lines.append(f"  {k}: travel time {_change(gain)} than no control "
-                                 f"(with the insertion delay added: {_change(gd)})")
+                    line = (f"  {k}: travel time {_change(gain)} than no control "
+                            f"(with the insertion delay added: {_change(gd)})")
+                    extra = _unfinished_excess(ctrls[k], ctrls["no_control"])
+                    if extra:
+                        line += (f"; NOT COMPARABLE: {extra:.0f} more vehicles than with no control never "
+                                 "finished (these averages leave them out)")
+                    lines.append(line)
     return "\n".join(lines)
 
 
