@@ -7,6 +7,7 @@ Prints the mean and spread (min..max) over the seeds, and the robustness table
 by -20% and +20%); writes ``seeds.json`` into ``--out``.
 
 Run: ``python examples/lattice_seeds.py --plant sumo --seeds 0 1 2 3 4 --out out/seeds``
+(``--set horizon=6 --set R=20`` overrides any :class:`toolbox.lattice.LatticeSettings` field).
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from toolbox.lattice import LatticeSettings, run_lattice, save_json
+from toolbox.lattice import LatticeSettings, parse_overrides, run_lattice, save_json
 
 KEYS = ("travel_time_min", "travel_time_with_delay_min", "co2_kg", "vehicles", "unfinished", "solver_failures")
 
@@ -42,11 +43,16 @@ def main(argv=None):
     ap.add_argument("--out", default="out/seeds")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
     args = ap.parse_args(argv)
     out = Path(args.out)
-    cases = {f"seed{s}": LatticeSettings(plant=args.plant, seed=s, progress=False, tracking=args.tracking) for s in args.seeds}
+    try:
+        over = {"tracking": args.tracking, **parse_overrides(args.set)}
+    except ValueError as exc:
+        ap.error(f"--set {exc}")
+    cases = {f"seed{s}": LatticeSettings(plant=args.plant, seed=s, progress=False, **over) for s in args.seeds}
     if not args.no_robustness:
-        base = LatticeSettings(plant=args.plant, seed=args.seeds[0], progress=False, tracking=args.tracking)
+        base = LatticeSettings(plant=args.plant, seed=args.seeds[0], progress=False, **over)
         cases["sensors20"] = dataclasses.replace(base, sensor_failure=0.2)
         cases["forecast-20"] = dataclasses.replace(base, forecast_bias=0.8)
         cases["forecast+20"] = dataclasses.replace(base, forecast_bias=1.2)
@@ -67,11 +73,13 @@ def main(argv=None):
         for ctrl in ("deepc", "mpc"):
             g = [_gain(res[f"seed{s}"], scen, ctrl) for s in args.seeds]
             gd = [_gain(res[f"seed{s}"], scen, ctrl, "travel_time_with_delay_min") for s in args.seeds]
-            wins = sum(res[f"seed{s}"]["scenarios"][scen]["deepc"]["travel_time_min"]
-                       <= res[f"seed{s}"]["scenarios"][scen]["mpc"]["travel_time_min"] for s in args.seeds)
+            wins = {k: sum(res[f"seed{s}"]["scenarios"][scen]["deepc"][k]
+                           <= res[f"seed{s}"]["scenarios"][scen]["mpc"][k] for s in args.seeds)
+                    for k in ("travel_time_min", "co2_kg")}
             print(f"  {ctrl} gain vs no control: travel time {np.mean(g):+.1f}% [{min(g):+.1f}..{max(g):+.1f}], "
-                  f"with insertion delay {np.mean(gd):+.1f}%" + (f"; DeePC <= MPC in {wins}/{len(args.seeds)} seeds"
-                                                                  if ctrl == "mpc" else ""))
+                  f"with insertion delay {np.mean(gd):+.1f}%"
+                  + (f"; DeePC <= MPC in {wins['travel_time_min']}/{len(args.seeds)} seeds on travel time, "
+                     f"{wins['co2_kg']}/{len(args.seeds)} on CO2" if ctrl == "mpc" else ""))
     if not args.no_robustness:
         print("\nrobustness (seed %d): DeePC travel-time gain vs no control" % args.seeds[0])
         for name in ("seed%d" % args.seeds[0], "sensors20", "forecast-20", "forecast+20"):

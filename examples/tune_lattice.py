@@ -22,7 +22,7 @@ import logging
 import numpy as np
 
 from toolbox.lattice import (SCENARIOS, LatticeSettings, build_controllers, collect_data, fit_lattice_mfd,
-                             make_plant, run_scenario)
+                             make_plant, parse_overrides, run_scenario)
 
 log = logging.getLogger("tune_lattice")
 
@@ -49,9 +49,14 @@ def main(argv=None):
                     help="tuning seeds (not among the reported seeds 0-4)")
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
     ap.add_argument("--only", choices=["deepc", "mpc"], default=None, help="tune one controller only")
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    bases = [LatticeSettings(plant=args.plant, seed=s, progress=False, tracking=args.tracking) for s in args.seeds]
+    try:
+        over = {"tracking": args.tracking, **parse_overrides(args.set)}
+    except ValueError as exc:
+        ap.error(f"--set {exc}")
+    bases = [LatticeSettings(plant=args.plant, seed=s, progress=False, **over) for s in args.seeds]
     prepared = [_prepare(b) for b in bases]
     for b, (_, _, _, ref) in zip(bases, prepared):
         print(f"seed {b.seed} no control (travel time / with insertion delay, min): "

@@ -60,6 +60,19 @@ def test_cli_rejects_unknown_controller(capsys):
     assert "pid" in capsys.readouterr().err
 
 
+def test_settings_overrides_are_typed_and_checked(capsys):
+    from toolbox.lattice import parse_overrides
+
+    assert parse_overrides(["horizon=6", "R=20", "y_soft=none", "tracking_outer=upper", "R_mpc=50"]) == {
+        "horizon": 6, "R": 20.0, "y_soft": None, "tracking_outer": "upper", "R_mpc": 50.0}
+    assert parse_overrides(None) == {}
+    for bad, msg in (("horizon", "FIELD=VALUE"), ("horizn=6", "horizn"), ("horizon=six", "integer")):
+        with pytest.raises(ValueError, match=msg):
+            parse_overrides([bad])
+    assert main(["lattice", "--set", "lambda=3"]) == 2
+    assert "lambda" in capsys.readouterr().err
+
+
 def _lti():
     return LTIPlant((np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.0]])), u_nominal=0.2)
 
@@ -105,3 +118,27 @@ def test_table_flags_gains_from_unfinished_vehicles():
     lines = {ln.split(":")[0].strip(): ln for ln in text.splitlines() if "than no control" in ln}
     assert "10.0% lower" in lines["deepc"] and "NOT COMPARABLE" not in lines["deepc"]
     assert "50.0% lower" in lines["mpc"] and "NOT COMPARABLE: 400 more vehicles" in lines["mpc"]
+
+
+def test_samples_per_cycle_sets_sampling_and_hold():
+    from toolbox.lattice import make_plant
+
+    plant = make_plant(LatticeSettings(samples_per_cycle=5), "uncongested", 0)
+    try:
+        assert plant.dt == pytest.approx(13.0) and plant.hold == 5
+    finally:
+        plant.close()
+    with pytest.raises(ValueError, match="samples_per_cycle"):
+        make_plant(LatticeSettings(samples_per_cycle=0), "uncongested", 0)
+
+
+def test_data_runs_hold_each_plan_over_its_cycle():
+    from toolbox.lattice import collect_data
+
+    s = LatticeSettings(samples_per_cycle=5, data_runs=1, data_duration=260.0, progress=False)
+    (traj,), _ = collect_data(s)
+    u = traj.u[:, :2]  # the two green ratios (the demand column varies freely)
+    assert u.shape[0] == 20
+    blocks = u.reshape(4, 5, 2)
+    assert np.all(blocks == blocks[:, :1])  # constant within each cycle
+    assert np.any(np.diff(blocks[:, 0], axis=0) != 0)  # and new plans between cycles

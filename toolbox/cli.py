@@ -25,6 +25,8 @@ def _parser():
     lat.add_argument("--forecast-bias", type=float, default=1.0, help="multiplier of the demand forecast")
     lat.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided",
                      help="density tracking: the paper's two-sided cost, or only densities above critical")
+    lat.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[],
+                     help="override any toolbox.lattice.LatticeSettings field, e.g. --set horizon=6 (repeatable)")
     lat.add_argument("--quiet", action="store_true", help="no progress bars")
     lat.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -35,7 +37,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from .lattice import LatticeSettings, format_table, run_lattice
+    from .lattice import LatticeSettings, format_table, parse_overrides, run_lattice
 
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
     bad = sorted(set(ctrls) - {"deepc", "mpc", "none"})
@@ -43,10 +45,15 @@ def main(argv=None) -> int:
         print(f"deepc-traffic: unknown controller(s) {bad}; choose from deepc, mpc, none", file=sys.stderr)
         return 2
     scenarios = ("uncongested", "congested") if args.scenario == "both" else (args.scenario,)
-    settings = LatticeSettings(plant=args.plant, seed=args.seed, peak_flow=args.peak_flow, duration=args.duration,
-                               data_runs=args.data_runs, sensor_failure=args.sensor_failure,
-                               forecast_bias=args.forecast_bias, tracking=args.tracking,
-                               progress=not args.quiet)
+    try:
+        over = parse_overrides(args.set)
+    except ValueError as exc:
+        print(f"deepc-traffic: --set {exc}", file=sys.stderr)
+        return 2
+    settings = LatticeSettings(**{**dict(plant=args.plant, seed=args.seed, peak_flow=args.peak_flow,
+                                         duration=args.duration, data_runs=args.data_runs,
+                                         sensor_failure=args.sensor_failure, forecast_bias=args.forecast_bias,
+                                         tracking=args.tracking, progress=not args.quiet), **over})
     summary = run_lattice(settings, args.out, scenarios=scenarios, controllers=ctrls)
     print(format_table(summary))
     print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, fig3.png, mfd.png "

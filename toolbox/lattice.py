@@ -49,7 +49,7 @@ from .deepc import DeePC
 from .loop import ConstantController, closed_loop
 from .mpc import LinearMPC
 
-__all__ = ["LatticeSettings", "run_lattice", "make_plant", "PAPER", "SCENARIOS", "METRIC_KEYS"]
+__all__ = ["LatticeSettings", "run_lattice", "make_plant", "parse_overrides", "PAPER", "SCENARIOS", "METRIC_KEYS"]
 
 log = logging.getLogger(__name__)
 
@@ -85,9 +85,13 @@ class LatticeSettings:
     preset by the same ratio to these defaults."""
     duration: float = 3600.0
     """Controlled part of each run (s); the plant then runs on until empty or the cap."""
+    samples_per_cycle: int = 1
+    """Samples per light cycle (SUMO plant): the sampling time is ``cycle / samples_per_cycle``
+    and the green ratios are held over the cycle (the paper's duty cycle: ``hold`` in the
+    controllers, ``M u = 0``). ``T_ini`` and ``horizon`` count samples."""
     T_ini: int = 6
     """Initial window (samples)."""
-    horizon: int = 12
+    horizon: int = 6
     """Prediction horizon (samples)."""
     data_runs: int = 6
     """Number of excitation runs (the last is held out for validation)."""
@@ -168,8 +172,10 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
     if settings.plant == "sumo":
         from models.sumo import SumoPlant
 
+        dt = _plant_dt(settings)
         plant = SumoPlant.lattice(scenario, seed=seed, demand_scale=LATTICE_DEMAND_SCALE * scale * peak_scale, cap=settings.cap,
-                                  sensor_failures=failures, sensor_seed=seed, forecast_bias=settings.forecast_bias)
+                                  sensor_failures=failures, sensor_seed=seed, forecast_bias=settings.forecast_bias,
+                                  dt=dt, sample_interval=5.0 if float(dt / 5.0).is_integer() else dt)
     elif settings.plant == "mfd":
         from models.mfd import MFDRegionPlant
 
@@ -190,6 +196,52 @@ def _finish(plant, cap):
     return inner.finish()  # SumoPlant: until empty or its own cap
 
 
+def parse_overrides(items):
+    """Typed :class:`LatticeSettings` overrides from ``FIELD=VALUE`` strings.
+
+    ``["horizon=6", "y_soft=none"]`` gives ``{"horizon": 6, "y_soft": None}``; values
+    take the type of the field's default.
+
+    Parameters
+    ----------
+    items : sequence of str or None
+        ``FIELD=VALUE`` strings.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        For a malformed item, an unknown field or a value of the wrong type.
+    """
+    fields = {f.name: f for f in dataclasses.fields(LatticeSettings)}
+    out = {}
+    for item in items or ():
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(fields))}")
+        default = getattr(LatticeSettings(), key)
+        if text.lower() == "none":
+            out[key] = None
+        elif isinstance(default, bool):
+            out[key] = text.lower() in ("1", "true", "yes")
+        elif isinstance(default, int):
+            try:
+                out[key] = int(text)
+            except ValueError:
+                raise ValueError(f"{item!r}: {key} takes an integer") from None
+        elif isinstance(default, float) or default is None:
+            try:
+                out[key] = float(text)
+            except ValueError:
+                out[key] = text
+        else:
+            out[key] = text
+    return out
+
+
 # -- 1. data -------------------------------------------------------------------
 DATA_LEVELS = (("uncongested", 1.0), ("congested", 0.6), ("congested", 1.0), ("uncongested", 2.0),
                ("congested", 0.8), ("uncongested", 1.5))
@@ -208,7 +260,8 @@ def collect_data(settings: LatticeSettings):
             plant.reset(seed)
             U, D, Y = [], [], []
             for k in range(steps):
-                u = rng.uniform(plant.u_min, plant.u_max)
+                if k % plant.hold == 0:  # a new plan each cycle, held over its samples
+                    u = rng.uniform(plant.u_min, plant.u_max)
                 D.append(plant.exogenous())
                 Y.append(plant.step(u))
                 U.append(u)
@@ -241,7 +294,12 @@ def _finish_data(plant):
 
 
 def _plant_dt(settings):
-    return LATTICE_CYCLE if settings.plant == "sumo" else MFD_DT
+    if settings.plant != "sumo":
+        return MFD_DT
+    k = settings.samples_per_cycle
+    if isinstance(k, bool) or int(k) != k or k < 1:
+        raise ValueError(f"samples_per_cycle must be a positive integer, got {k!r}")
+    return LATTICE_CYCLE / int(k)
 
 
 # -- 2. MFD ----------------------------------------------------------------------
@@ -272,7 +330,7 @@ def build_controllers(settings, data, fits, plant, which):
     modes = tuple(settings.tracking if (r == "inner" or settings.tracking_outer is None) else settings.tracking_outer
                   for r in region_names)
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
-                  exogenous=plant.exogenous_indices, hold=1, y_soft=settings.y_soft)
+                  exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft)
     info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in region_names])
     ctrls = {}
