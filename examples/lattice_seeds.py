@@ -48,11 +48,12 @@ def main(argv=None):
     out = Path(args.out)
     try:
         over = {"tracking": args.tracking, **parse_overrides(args.set)}
+        cases = {f"seed{s}": LatticeSettings(**{**over, "plant": args.plant, "seed": s, "progress": False})
+                 for s in args.seeds}
     except ValueError as exc:
-        ap.error(f"--set {exc}")
-    cases = {f"seed{s}": LatticeSettings(plant=args.plant, seed=s, progress=False, **over) for s in args.seeds}
+        ap.error(str(exc))
     if not args.no_robustness:
-        base = LatticeSettings(plant=args.plant, seed=args.seeds[0], progress=False, **over)
+        base = cases[f"seed{args.seeds[0]}"]
         cases["sensors20"] = dataclasses.replace(base, sensor_failure=0.2)
         cases["forecast-20"] = dataclasses.replace(base, forecast_bias=0.8)
         cases["forecast+20"] = dataclasses.replace(base, forecast_bias=1.2)

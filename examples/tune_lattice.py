@@ -54,9 +54,9 @@ def main(argv=None):
     logging.basicConfig(level=logging.WARNING)
     try:
         over = {"tracking": args.tracking, **parse_overrides(args.set)}
+        bases = [LatticeSettings(**{**over, "plant": args.plant, "seed": s, "progress": False}) for s in args.seeds]
     except ValueError as exc:
-        ap.error(f"--set {exc}")
-    bases = [LatticeSettings(plant=args.plant, seed=s, progress=False, **over) for s in args.seeds]
+        ap.error(str(exc))
     prepared = [_prepare(b) for b in bases]
     for b, (_, _, _, ref) in zip(bases, prepared):
         print(f"seed {b.seed} no control (travel time / with insertion delay, min): "

@@ -50,6 +50,8 @@ def triangle(t, peak_time: float, base: float):
     numpy.ndarray
         Same shape as ``t``, in ``[0, 1]``.
     """
+    if not (np.isfinite(base) and base > 0):
+        raise ValueError(f"base must be a positive number of seconds, got {base!r}")
     t = np.asarray(t, dtype=float)
     return np.clip(1.0 - np.abs(t - peak_time) / (0.5 * float(base)), 0.0, None)
 

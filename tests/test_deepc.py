@@ -311,8 +311,9 @@ def test_soft_output_bounds(lti_data, cls):
     assert hard.success and soft.success and hard.y.max() > 0.8 - 1e-6
     assert_allclose(soft.u, hard.u, atol=1e-6)
     assert soft.y.max() <= 0.8 + 1e-6
-    with pytest.raises(ValueError, match="y_soft"):
-        make(y_soft=-1.0)
+    for bad in (-1.0, "abc", True, np.inf):
+        with pytest.raises(ValueError, match="y_soft"):
+            make(y_soft=bad)
 
 
 @pytest.mark.parametrize("cls", ["deepc", "mpc"])
@@ -337,7 +338,9 @@ def test_tracking_mode_per_output(lti_data, cls):
     ref = [-5.0, 0.3]  # now output 0 is above its reference: the upper term acts as two-sided
     assert_allclose(make(Q=[1.0, 2.0], tracking=("upper", "two_sided")).solve(ui, yi, ref).u,
                     make(Q=[1.0, 2.0]).solve(ui, yi, ref).u, atol=1e-5)
-    with pytest.raises(ValueError, match="diagonal Q"):
-        make(Q=[[1.0, 0.2], [0.2, 1.0]], tracking=("upper", "two_sided"))
-    with pytest.raises(ValueError, match="tracking"):
-        make(Q=1.0, tracking=("upper",))
+    for modes in (("upper", "two_sided"), "upper"):
+        with pytest.raises(ValueError, match="diagonal Q"):
+            make(Q=[[1.0, 0.2], [0.2, 1.0]], tracking=modes)
+    for bad in (("upper",), None, 5):
+        with pytest.raises(ValueError, match="tracking"):
+            make(Q=1.0, tracking=bad)

@@ -66,11 +66,21 @@ def test_settings_overrides_are_typed_and_checked(capsys):
     assert parse_overrides(["horizon=6", "R=20", "y_soft=none", "tracking_outer=upper", "R_mpc=50"]) == {
         "horizon": 6, "R": 20.0, "y_soft": None, "tracking_outer": "upper", "R_mpc": 50.0}
     assert parse_overrides(None) == {}
-    for bad, msg in (("horizon", "FIELD=VALUE"), ("horizn=6", "horizn"), ("horizon=six", "integer")):
+    assert parse_overrides(["progress=false"]) == {"progress": False}
+    for bad, msg in (("horizon", "FIELD=VALUE"), ("horizn=6", "horizn"), ("horizon=six", "integer"),
+                     ("R=abc", "number"), ("horizon=none", "cannot be None"), ("progress=maybe", "true or false")):
         with pytest.raises(ValueError, match=msg):
             parse_overrides([bad])
     assert main(["lattice", "--set", "lambda=3"]) == 2
     assert "lambda" in capsys.readouterr().err
+    # settings are checked before anything runs
+    for bad, msg in ((dict(horizon=0), "horizon"), (dict(samples_per_cycle=5, horizon=3), "cover"),
+                     (dict(tracking_outer="lower"), "tracking_outer"), (dict(y_soft=-1.0), "y_soft"),
+                     (dict(plant="vissim"), "plant"), (dict(sensor_failure=1.0), "sensor_failure")):
+        with pytest.raises(ValueError, match=msg):
+            LatticeSettings(**bad)
+    assert main(["lattice", "--set", "horizon=0"]) == 2
+    assert "horizon" in capsys.readouterr().err
 
 
 def _lti():
@@ -135,8 +145,8 @@ def test_samples_per_cycle_sets_sampling_and_hold():
 def test_data_runs_hold_each_plan_over_its_cycle():
     from toolbox.lattice import collect_data
 
-    s = LatticeSettings(samples_per_cycle=5, data_runs=1, data_duration=260.0, progress=False)
-    (traj,), _ = collect_data(s)
+    s = LatticeSettings(samples_per_cycle=5, data_runs=2, data_duration=260.0, progress=False)
+    traj = collect_data(s)[0][0]
     u = traj.u[:, :2]  # the two green ratios (the demand column varies freely)
     assert u.shape[0] == 20
     blocks = u.reshape(4, 5, 2)

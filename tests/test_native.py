@@ -37,6 +37,38 @@ def test_workspace_sequence_matches_cold_solves():
         assert_allclose(sol["x"], np.asarray(r["x"]).ravel(), atol=1e-8)
         assert_allclose(sol["cost"], float(r["cost"]), rtol=1e-9, atol=1e-9)
         assert_allclose(A[2] @ sol["x"], 0.2, atol=1e-9)
+    # hot start: DAQP is set up once, and later solves start from the previous active set
+    assert ws._model is not None
+    model = ws._model
+    ws(g=g, lbx=lbx, ubx=ubx, lba=lba, uba=uba)
+    assert ws._model is model and ws.stats()["iter_count"] <= 1  # the same QP again: nothing to do
+
+
+def test_workspace_handles_changing_equalities_empty_a_and_semidefinite():
+    import casadi as ca
+
+    rng = np.random.default_rng(5)
+    H, _ = random_qp(rng, n=5, nc=0)
+    ws = DaqpWorkspace(H, np.zeros((0, 5)))
+    ref = ca.conic("r", "daqp", {"h": ca.Sparsity.dense(5, 5), "a": ca.Sparsity(0, 5)}, {"error_on_fail": False})
+    for k in range(4):  # bounds that become equalities and back (the workspace is set up again)
+        g = rng.standard_normal(5)
+        lbx, ubx = -np.ones(5), np.ones(5)
+        if k % 2:
+            lbx[1] = ubx[1] = 0.3
+        sol = ws(g=g, lbx=lbx, ubx=ubx)
+        r = ref(h=H, g=g, lbx=lbx, ubx=ubx)
+        assert ws.stats()["success"]
+        assert_allclose(sol["x"], np.asarray(r["x"]).ravel(), atol=1e-9)
+    Hs = np.diag([1.0, 1.0, 0.0])  # semi-definite: DAQP's proximal iterations
+    ws = DaqpWorkspace(Hs, np.zeros((0, 3)), {"eps_prox": 1e-6})
+    sol = ws(g=np.array([-1.0, 0.5, 1.0]), lbx=-2 * np.ones(3), ubx=2 * np.ones(3))
+    assert ws.stats()["success"]
+    assert_allclose(sol["x"], [1.0, -0.5, -2.0], atol=1e-5)
+    with pytest.raises(ValueError, match="lower above upper"):
+        ws(g=np.zeros(3), lbx=np.ones(3), ubx=np.zeros(3))
+    with pytest.raises(ValueError, match="g must have 3"):
+        ws(g=np.zeros(4))
 
 
 def test_workspace_reports_infeasible_and_recovers():
@@ -47,6 +79,7 @@ def test_workspace_reports_infeasible_and_recovers():
     big = 10 * np.abs(A).sum()
     ws(g=np.zeros(4), lba=[big], uba=[np.inf], **box)  # A x >= big is out of the box
     assert not ws.stats()["success"] and ws.stats()["return_status"] == "infeasible"
+    assert ws._model is None  # the failed working set is dropped
     g = 0.1 * np.ones(4)  # small enough that the unconstrained optimum is inside the box
     sol = ws(g=g, lba=[-np.inf], uba=[np.inf], **box)  # the next QP is solved again
     assert ws.stats()["success"]
@@ -61,6 +94,8 @@ def test_workspace_rejects_unknown_option_and_bad_shapes():
         DaqpWorkspace(H, A, {"eps_proxx": 1e-6})
     with pytest.raises(ValueError, match="columns"):
         DaqpWorkspace(H, np.ones((1, 4)))
+    with pytest.raises(ValueError, match="iter_limit"):
+        DaqpWorkspace(H, A, {"iter_limit": "many"})
     with pytest.raises(ValueError, match="unknown daqp option"):
         u = np.random.default_rng(3).uniform(-1, 1, (60, 1))
         DeePC(u, np.cumsum(u, axis=0), 2, 3, Q=1, R=1, solver="daqp-native",

@@ -47,13 +47,13 @@ def main(argv=None) -> int:
     scenarios = ("uncongested", "congested") if args.scenario == "both" else (args.scenario,)
     try:
         over = parse_overrides(args.set)
+        settings = LatticeSettings(**{**dict(plant=args.plant, seed=args.seed, peak_flow=args.peak_flow,
+                                             duration=args.duration, data_runs=args.data_runs,
+                                             sensor_failure=args.sensor_failure, forecast_bias=args.forecast_bias,
+                                             tracking=args.tracking, progress=not args.quiet), **over})
     except ValueError as exc:
-        print(f"deepc-traffic: --set {exc}", file=sys.stderr)
+        print(f"deepc-traffic: {exc}", file=sys.stderr)
         return 2
-    settings = LatticeSettings(**{**dict(plant=args.plant, seed=args.seed, peak_flow=args.peak_flow,
-                                         duration=args.duration, data_runs=args.data_runs,
-                                         sensor_failure=args.sensor_failure, forecast_bias=args.forecast_bias,
-                                         tracking=args.tracking, progress=not args.quiet), **over})
     summary = run_lattice(settings, args.out, scenarios=scenarios, controllers=ctrls)
     print(format_table(summary))
     print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, fig3.png, mfd.png "

@@ -6,9 +6,10 @@ Pipeline (:func:`run_lattice`):
    ``[lambda_min, lambda_max]``, a new value every duty cycle) under several demand
    levels and seeds; ``u = (lambda, d)``, ``y`` = mean region densities, one sample
    per cycle. Kept as HDF5 (``data.h5``); the last run is held out for validation.
-2. **MFD.** Each region's MFD fitted from the per-road density and flow of the
-   data runs (cubic through the origin): critical density ``rho_cr`` (the
-   reference) and gridlock density ``rho_max`` (the output bound).
+2. **MFD.** Each region's MFD fitted to the region means of the per-road density
+   and flow of the data runs (a parabola through the origin by default,
+   ``mfd_degree``): critical density ``rho_cr`` (the reference) and gridlock
+   density ``rho_max`` (the output bound).
 3. **Controllers.** The same cost, constraints and horizon for both:
    ``Q`` on the density error, ``R`` on the deviation of the green ratios from the
    nominal plan, ``lambda`` in its box, ``y in [0, rho_max]``, the demand fixed to
@@ -112,10 +113,10 @@ class LatticeSettings:
     ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
     rewarding vehicles held in it."""
     R: float = 80.0
-    """DeePC's weight of the green-ratio deviation from the nominal plan (tuned on seed 100:
-    ``examples/tune_lattice.py``)."""
+    """DeePC's weight of the green-ratio deviation from the nominal plan (tuned on seeds 100
+    and 101: ``examples/tune_lattice.py``)."""
     R_mpc: float | None = 300.0
-    """MPC's weight of the green-ratio deviation (tuned on the same grid and seed as ``R``);
+    """MPC's weight of the green-ratio deviation (tuned on the same grid and seeds as ``R``);
     None: the same as ``R``."""
     lambda_g: float = 300.0
     """DeePC regulariser weight (projection form)."""
@@ -139,6 +140,44 @@ class LatticeSettings:
     """Simulation time at which a run is stopped at the latest (s)."""
     progress: bool = True
     """Show progress bars."""
+
+    def __post_init__(self):
+        """Check every field before anything runs (a bad value fails here, not after the data runs)."""
+        def check(ok, msg):
+            if not ok:
+                raise ValueError(f"LatticeSettings: {msg}")
+
+        def is_int(v):
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+        def is_num(v):
+            return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
+
+        check(self.plant in ("sumo", "mfd"), f"plant must be 'sumo' or 'mfd', got {self.plant!r}")
+        check(is_int(self.seed), f"seed must be an integer, got {self.seed!r}")
+        for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order"):
+            v = getattr(self, name)
+            check(is_int(v) and v >= 1, f"{name} must be a positive integer, got {v!r}")
+        check(is_int(self.data_runs) and self.data_runs >= 2,
+              f"data_runs must be an integer >= 2 (one run is held out), got {self.data_runs!r}")
+        check(is_int(self.mfd_degree) and self.mfd_degree >= 2, f"mfd_degree must be an integer >= 2, got {self.mfd_degree!r}")
+        check(self.horizon >= self.samples_per_cycle,
+              f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
+        for name in ("duration", "data_duration", "cap", "R", "forecast_bias"):
+            v = getattr(self, name)
+            check(is_num(v) and v > 0, f"{name} must be a positive number, got {v!r}")
+        for name in ("Q", "Q_outer", "lambda_g", "lambda_y"):
+            v = getattr(self, name)
+            check(is_num(v) and v >= 0, f"{name} must be a non-negative number, got {v!r}")
+        for name in ("peak_flow", "R_mpc", "y_soft"):
+            v = getattr(self, name)
+            check(v is None or (is_num(v) and v > 0), f"{name} must be None or a positive number, got {v!r}")
+        check(is_num(self.sensor_failure) and 0 <= self.sensor_failure < 1,
+              f"sensor_failure must be in [0, 1), got {self.sensor_failure!r}")
+        check(self.tracking in ("two_sided", "upper"), f"tracking must be 'two_sided' or 'upper', got {self.tracking!r}")
+        check(self.tracking_outer in (None, "two_sided", "upper"),
+              f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
+        check(isinstance(self.progress, bool), f"progress must be True or False, got {self.progress!r}")
 
 
 MFD_DT = 90.0  # the MFD plant samples once per 90 s cycle
@@ -200,7 +239,8 @@ def parse_overrides(items):
     """Typed :class:`LatticeSettings` overrides from ``FIELD=VALUE`` strings.
 
     ``["horizon=6", "y_soft=none"]`` gives ``{"horizon": 6, "y_soft": None}``; values
-    take the type of the field's default.
+    take the field's annotated type (``none`` only where the field may be None; booleans
+    as true/false, yes/no or 1/0).
 
     Parameters
     ----------
@@ -222,21 +262,26 @@ def parse_overrides(items):
         key, sep, text = item.partition("=")
         if not sep or key not in fields:
             raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(fields))}")
-        default = getattr(LatticeSettings(), key)
-        if text.lower() == "none":
+        kinds = {t.strip() for t in str(fields[key].type).split("|")}
+        low = text.strip().lower()
+        if low == "none":
+            if "None" not in kinds:
+                raise ValueError(f"{item!r}: {key} cannot be None")
             out[key] = None
-        elif isinstance(default, bool):
-            out[key] = text.lower() in ("1", "true", "yes")
-        elif isinstance(default, int):
+        elif "bool" in kinds:
+            if low not in ("1", "0", "true", "false", "yes", "no"):
+                raise ValueError(f"{item!r}: {key} takes true or false")
+            out[key] = low in ("1", "true", "yes")
+        elif "int" in kinds:
             try:
                 out[key] = int(text)
             except ValueError:
                 raise ValueError(f"{item!r}: {key} takes an integer") from None
-        elif isinstance(default, float) or default is None:
+        elif "float" in kinds:
             try:
                 out[key] = float(text)
             except ValueError:
-                out[key] = text
+                raise ValueError(f"{item!r}: {key} takes a number") from None
         else:
             out[key] = text
     return out

@@ -6,7 +6,7 @@ QPs of a receding-horizon loop keep their Hessian and constraint matrix and only
 change the linear term and the bounds, so :class:`DaqpWorkspace` sets DAQP up
 once and then only updates ``f`` and the bounds: the factorisation is reused and
 each solve starts from the previous active set. On the lattice-size DeePC QP
-this is about 4x faster than the CasADi plugin for the same solution
+this is about 3.5x faster than the CasADi plugin for the same solution
 (``benchmarks/bench_deepc.py`` prints both).
 
 The object mimics the part of a CasADi ``conic`` Function that
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["DaqpWorkspace", "daqp_available"]
+__all__ = ["DaqpWorkspace", "daqp_available", "as_vector"]
 
 _INF = 1e30  # DAQP's infinity
 _ACTIVE, _IMMUTABLE = 1, 4
@@ -34,6 +34,18 @@ def daqp_available() -> bool:
     except ImportError:
         return False
     return hasattr(daqp, "Model")
+
+
+def as_vector(v, n, name):
+    """``v`` as a float vector of ``n`` entries (a scalar is broadcast), NaN-free, or ValueError."""
+    arr = np.asarray(v, dtype=float).reshape(-1)
+    if arr.size == 1 and n != 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have {n} entries, got {arr.size}")
+    if np.isnan(arr).any():
+        raise ValueError(f"{name} contains NaN")
+    return arr
 
 
 def _finite(v, sign):
@@ -67,6 +79,8 @@ class DaqpWorkspace:
             import daqp
         except ImportError:
             raise ImportError("solver 'daqp-native' needs the daqp package: pip install 'daqp>=0.11'") from None
+        if not hasattr(daqp, "Model"):
+            raise ImportError("solver 'daqp-native' needs daqp.Model: pip install 'daqp>=0.11'")
         self._daqp = daqp
         self.H = np.ascontiguousarray(np.asarray(H, dtype=float))
         A = np.asarray(A, dtype=float)
@@ -84,6 +98,12 @@ class DaqpWorkspace:
         unknown = sorted(set(options) - known)
         if unknown:
             raise ValueError(f"unknown daqp option(s) {unknown}; known: {sorted(known)}")
+        probe = daqp.Model()
+        for key, val in options.items():  # a value of the wrong type fails here, not at a solve
+            try:
+                probe.settings = {key: val}
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise ValueError(f"daqp option {key}={val!r}: {exc}") from None
         self.options = options
         self._model = None
         self._sense = None
@@ -105,15 +125,21 @@ class DaqpWorkspace:
         workspace keeps the previous active set.
         """
         n, nc = self.n, self.nc
-        f = np.asarray(g, dtype=float).reshape(-1)
-        lo = np.concatenate([_finite(np.full(n, -np.inf) if lbx is None else lbx, -1.0),
-                             _finite(np.full(nc, -np.inf) if lba is None else lba, -1.0)])
-        hi = np.concatenate([_finite(np.full(n, np.inf) if ubx is None else ubx, 1.0),
-                             _finite(np.full(nc, np.inf) if uba is None else uba, 1.0)])
+        f = as_vector(np.zeros(n) if g is None else g, n, "g")
+        lo = np.concatenate([_finite(as_vector(-np.inf if lbx is None else lbx, n, "lbx"), -1.0),
+                             _finite(as_vector(-np.inf if lba is None else lba, nc, "lba"), -1.0)])
+        hi = np.concatenate([_finite(as_vector(np.inf if ubx is None else ubx, n, "ubx"), 1.0),
+                             _finite(as_vector(np.inf if uba is None else uba, nc, "uba"), 1.0)])
+        bad = np.flatnonzero(lo > hi)
+        if bad.size:
+            raise ValueError(f"inconsistent bounds: lower above upper at entries {bad.tolist()[:10]}")
         sense = np.where(lo == hi, _ACTIVE | _IMMUTABLE, 0).astype(np.intc)
+        updated = False
         if self._model is not None and np.array_equal(sense, self._sense):
-            self._model.update(f=f, bupper=hi, blower=lo)
-        else:
+            flag = self._model.update(f=f, bupper=hi, blower=lo)
+            flag = flag[0] if isinstance(flag, tuple) else flag
+            updated = flag is None or flag >= 0  # a refused update: set up afresh below
+        if not updated:
             model = self._daqp.Model()
             for key, val in self.options.items():
                 model.settings = {key: val}

@@ -58,7 +58,7 @@ class PredictiveOptions:
     """``"two_sided"``: penalise ``||y - y_ref||_Q^2`` (the paper's cost). ``"upper"``: penalise
     only outputs above the reference, ``||max(y - y_ref, 0)||_Q^2`` (through slacks), e.g. to
     keep a region's density from exceeding its critical value without pushing it up to it.
-    A sequence gives one mode per output (then ``Q`` must be diagonal)."""
+    A sequence gives one mode per output. ``"upper"`` on any output needs a diagonal ``Q``."""
     solver: str | None = None
     """QP solver: a CasADi conic plugin or ``"daqp-native"``; see :data:`toolbox.solvers.SOLVERS`.
     None picks :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp-native"``) for the small dense QPs of
@@ -226,15 +226,22 @@ class PredictiveController:
             bad = np.nonzero(lo > hi)[0]
             if bad.size:
                 raise ValueError(f"inconsistent bounds: {nm}_min above {nm}_max for signal(s) {bad.tolist()}")
-        if opts.y_soft is not None and not (np.isfinite(opts.y_soft) and opts.y_soft > 0):
+        if opts.y_soft is not None and (isinstance(opts.y_soft, bool) or not isinstance(opts.y_soft, (int, float, np.number))
+                                        or not (np.isfinite(opts.y_soft) and opts.y_soft > 0)):
             raise ValueError(f"y_soft must be None or a positive weight, got {opts.y_soft!r}")
         self.hold = _check_int(opts.hold, "hold")
-        modes = [opts.tracking] * p if isinstance(opts.tracking, str) else list(opts.tracking)
+        if isinstance(opts.tracking, str):
+            modes = [opts.tracking] * p
+        elif isinstance(opts.tracking, (list, tuple, np.ndarray)):
+            modes = list(opts.tracking)
+        else:
+            modes = []
         if len(modes) != p or any(md not in ("two_sided", "upper") for md in modes):
             raise ValueError(f"tracking must be 'two_sided', 'upper' or one of them per output ({p}), "
                              f"got {opts.tracking!r}")
-        if len(set(modes)) > 1 and np.count_nonzero(self.Q - np.diag(np.diag(self.Q))):
-            raise ValueError("a tracking mode per output needs a diagonal Q")
+        if "upper" in modes and np.count_nonzero(self.Q - np.diag(np.diag(self.Q))):
+            # with off-diagonal weights the slacks s >= max(y - y_ref, 0) could grow to lower s'Qs
+            raise ValueError("upper tracking (on any output) needs a diagonal Q")
         self._upper = np.array([md == "upper" for md in modes])
         self.n_blocks = -(-N // self.hold)
         self.options = opts

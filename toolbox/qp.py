@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 from scipy import linalg, sparse
 
-from .native import DaqpWorkspace
+from .native import DaqpWorkspace, as_vector
 from .solvers import DEFAULT_SOLVER, merged_options, solver_info
 
 __all__ = ["ParametricQP", "QPSolution"]
@@ -213,18 +213,10 @@ class ParametricQP:
         x, p = np.asarray(x, float).reshape(-1), np.asarray(p, float).reshape(-1)
         H, q0, Qxp, c0, cp, Cpp = self._full
         return float(0.5 * x @ (H @ x) + (q0 + Qxp @ p) @ x + c0 + cp @ p + p @ (Cpp @ p))
+
     @staticmethod
     def _bounds(val, n, default, name):
-        if val is None:
-            return np.full(n, default)
-        arr = np.asarray(val, dtype=float).reshape(-1)
-        if arr.size == 1:
-            arr = np.full(n, float(arr[0]))
-        if arr.shape != (n,):
-            raise ValueError(f"{name} must have {n} entries, got {arr.size}")
-        if np.isnan(arr).any():
-            raise ValueError(f"{name} contains NaN")
-        return arr
+        return np.full(n, default) if val is None else as_vector(val, n, name)
 
     def reset_warm_start(self) -> None:
         """Forget the previous solution (the next solve starts cold)."""
