@@ -22,7 +22,7 @@ import logging
 import numpy as np
 
 from toolbox.lattice import (SCENARIOS, LatticeSettings, build_controllers, collect_data, fit_lattice_mfd,
-                             make_plant, parse_overrides, run_scenario)
+                             make_plant, parse_overrides, region_names, run_scenario)
 
 log = logging.getLogger("tune_lattice")
 
@@ -35,7 +35,7 @@ def _prepare(base):
     """Data, MFD fits, a probe plant and the no-control reference of one tuning seed."""
     data, road = collect_data(base)
     probe = make_plant(base, "uncongested", base.seed)
-    regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]
+    regions = region_names(probe)
     fits = fit_lattice_mfd(road, regions, base.mfd_degree)
     ctrls, rho_cr, _ = build_controllers(base, data, fits, probe, ("none",))
     ref = {s: run_scenario(base, s, ctrls, rho_cr)["no_control"][0] for s in SCENARIOS}

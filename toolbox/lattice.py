@@ -338,13 +338,15 @@ def _finish_data(plant):
         plant.plant.finish(until_empty=False)
 
 
+def region_names(plant):
+    """Region names of a lattice plant, in the order of its outputs (``density_inner`` -> ``inner``)."""
+    return [n.replace("density_", "").replace("rho_", "") for n in plant.output_names]
+
+
 def _plant_dt(settings):
     if settings.plant != "sumo":
         return MFD_DT
-    k = settings.samples_per_cycle
-    if isinstance(k, bool) or int(k) != k or k < 1:
-        raise ValueError(f"samples_per_cycle must be a positive integer, got {k!r}")
-    return LATTICE_CYCLE / int(k)
+    return LATTICE_CYCLE / settings.samples_per_cycle  # validated by LatticeSettings
 
 
 # -- 2. MFD ----------------------------------------------------------------------
@@ -366,18 +368,18 @@ def fit_lattice_mfd(road, region_names, degree: int = 2):
 def build_controllers(settings, data, fits, plant, which):
     """The controllers to compare, all with the same cost, constraints and horizon."""
     us, ys = [t.u for t in data[:-1]], [t.y for t in data[:-1]]
-    region_names = [n.replace("density_", "").replace("rho_", "") for n in plant.output_names]
-    rho_cr = np.array([fits[r].critical_density for r in region_names])
+    names = region_names(plant)
+    rho_cr = np.array([fits[r].critical_density for r in names])
     # gridlock density: the fit's zero-flow density when the data reach it, else the physical jam
     # density of single-lane roads of SUMO's default car (5 m long, 2.5 m minimum gap)
     rho_max = np.array([fits[r].jam_density if (np.isfinite(fits[r].jam_density) and not fits[r].extrapolated)
-                        else JAM_DENSITY for r in region_names])
+                        else JAM_DENSITY for r in names])
     modes = tuple(settings.tracking if (r == "inner" or settings.tracking_outer is None) else settings.tracking_outer
-                  for r in region_names)
+                  for r in names)
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
                   exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft)
     info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
-    Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in region_names])
+    Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}
     if "deepc" in which:
         ctrls["deepc"] = DeePC(us, ys, settings.T_ini, settings.horizon, Q=Q, R=settings.R,
@@ -587,7 +589,7 @@ def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers
     t_data = time.perf_counter() - t0
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = make_plant(settings, "uncongested", settings.seed)
-    regions = [n.replace("density_", "").replace("rho_", "") for n in probe.output_names]
+    regions = region_names(probe)
     fits = fit_lattice_mfd(road, regions, settings.mfd_degree)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers)

@@ -48,6 +48,11 @@ def as_vector(v, n, name):
     return arr
 
 
+def _flag(ret):
+    """DAQP's exit flag from a ``setup``/``update`` return value (a tuple, an int or None)."""
+    return ret[0] if isinstance(ret, tuple) else ret
+
+
 def _finite(v, sign):
     v = np.asarray(v, dtype=float).reshape(-1)
     return np.where(np.isinf(v), sign * _INF, v)
@@ -93,12 +98,12 @@ class DaqpWorkspace:
             raise ValueError(f"A must have {n} columns (one per variable), got shape {A.shape}")
         self.A = np.ascontiguousarray(A)
         self.n, self.nc = n, self.A.shape[0]
-        known = set(daqp.Model().settings)
+        probe = daqp.Model()
+        known = set(probe.settings)
         options = dict(options or {})
         unknown = sorted(set(options) - known)
         if unknown:
             raise ValueError(f"unknown daqp option(s) {unknown}; known: {sorted(known)}")
-        probe = daqp.Model()
         for key, val in options.items():  # a value of the wrong type fails here, not at a solve
             try:
                 probe.settings = {key: val}
@@ -136,15 +141,13 @@ class DaqpWorkspace:
         sense = np.where(lo == hi, _ACTIVE | _IMMUTABLE, 0).astype(np.intc)
         updated = False
         if self._model is not None and np.array_equal(sense, self._sense):
-            flag = self._model.update(f=f, bupper=hi, blower=lo)
-            flag = flag[0] if isinstance(flag, tuple) else flag
+            flag = _flag(self._model.update(f=f, bupper=hi, blower=lo))
             updated = flag is None or flag >= 0  # a refused update: set up afresh below
         if not updated:
             model = self._daqp.Model()
             for key, val in self.options.items():
                 model.settings = {key: val}
-            flag = model.setup(self.H, f, self.A, hi, lo, sense)
-            flag = flag[0] if isinstance(flag, tuple) else flag
+            flag = _flag(model.setup(self.H, f, self.A, hi, lo, sense))
             if flag is not None and flag < 0:
                 self.reset()
                 self._stats = {"return_status": f"setup failed: {_EXIT.get(flag, flag)}", "success": False,
