@@ -344,3 +344,63 @@ def test_tracking_mode_per_output(lti_data, cls):
     for bad in (("upper",), None, 5):
         with pytest.raises(ValueError, match="tracking"):
             make(Q=1.0, tracking=bad)
+
+
+def _delta_reference(sys, ui, yi, yref, Q, R, Rd, u_prev):
+    """Unconstrained optimum of the tracking cost plus the increment cost, by least squares."""
+    ctrl = LinearMPC(sys, N, Q=Q, R=R)
+    Ku, Ky = ctrl.state_estimator(T_INI)
+    x = Ku @ ui.ravel() + Ky @ yi.ravel()
+    O, G = ctrl._O, ctrl._G
+    m = G.shape[1] // N
+    Dv = np.eye(N * m) - np.eye(N * m, k=-m)
+    e0 = np.zeros(N * m)
+    e0[:m] = u_prev
+    sq = np.sqrt
+    A = np.vstack([sq(Q) * G, sq(R) * np.eye(N * m), sq(Rd) * Dv])
+    b = np.concatenate([sq(Q) * (np.tile(yref, N) - O @ x), np.zeros(N * m), sq(Rd) * e0])
+    return np.linalg.lstsq(A, b, rcond=None)[0].reshape(N, m)
+
+
+@pytest.mark.parametrize("cls", ["deepc", "mpc"])
+def test_input_increment_cost(lti_data, solver, cls):
+    """R_delta adds sum_k ||u_k - u_{k-1}||^2 with u_{-1} the last applied input: checked against least squares."""
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+    yref = np.array([1.0, -1.0])
+
+    def make(**kw):
+        if cls == "deepc":
+            return DeePC(u, y, T_INI, N, Q=1.0, R=0.1, solver=solver, **kw)
+        return LinearMPC(sys, N, Q=1.0, R=0.1, solver=solver, **kw)
+
+    ref = _delta_reference(sys, ui, yi, yref, 1.0, 0.1, 5.0, ui[-1])
+    res = make(R_delta=5.0).solve(ui, yi, yref)
+    assert res.success
+    assert rel(res.u, ref) < tol_for(solver)
+    plain = make().solve(ui, yi, yref)
+    # the first move from the last input is smaller with the increment cost
+    assert np.abs(res.u[0] - ui[-1]).max() < np.abs(plain.u[0] - ui[-1]).max()
+    if cls == "mpc":
+        up = np.array([0.3, -0.2])
+        res = make(R_delta=5.0).solve(ui, yi, yref, u_prev=up)
+        assert rel(res.u, _delta_reference(sys, ui, yi, yref, 1.0, 0.1, 5.0, up)) < tol_for(solver)
+
+
+def test_input_increment_cost_bad_input(lti_data):
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+    ctrl = LinearMPC(sys, N, Q=1.0, R=0.1, R_delta=1.0)
+    x0 = np.zeros(sys[0].shape[0])
+    with pytest.raises(ValueError, match="R_delta > 0 needs the last applied input"):
+        ctrl.solve(y_ref=[0.0, 0.0], x0=x0)
+    with pytest.raises(ValueError, match="u_prev must have 2 entries"):
+        ctrl.solve(y_ref=[0.0, 0.0], x0=x0, u_prev=[1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="u_prev contains NaN"):
+        ctrl.solve(y_ref=[0.0, 0.0], x0=x0, u_prev=[np.nan, 0.0])
+    for bad in (-1.0, [1.0, -2.0], np.nan):
+        with pytest.raises(ValueError, match="R_delta"):
+            DeePC(u, y, T_INI, N, Q=1.0, R=0.1, R_delta=bad)
+    # with exogenous inputs the weight may be given for all inputs or the chosen ones only
+    ctrl = DeePC(u, y, T_INI, N, Q=1.0, R=0.1, R_delta=[2.0, 0.0], exogenous=[1])
+    assert_allclose(ctrl.R_delta, [[2.0]])

@@ -76,7 +76,8 @@ def test_settings_overrides_are_typed_and_checked(capsys):
     # settings are checked before anything runs
     for bad, msg in ((dict(horizon=0), "horizon"), (dict(samples_per_cycle=5, horizon=3), "cover"),
                      (dict(tracking_outer="lower"), "tracking_outer"), (dict(y_soft=-1.0), "y_soft"),
-                     (dict(plant="vissim"), "plant"), (dict(sensor_failure=1.0), "sensor_failure")):
+                     (dict(plant="vissim"), "plant"), (dict(sensor_failure=1.0), "sensor_failure"),
+                     (dict(R_delta=-1.0), "R_delta"), (dict(R=-1.0), "R must"), (dict(R_mpc=-5.0), "R_mpc")):
         with pytest.raises(ValueError, match=msg):
             LatticeSettings(**bad)
     assert main(["lattice", "--set", "horizon=0"]) == 2

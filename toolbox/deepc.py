@@ -98,7 +98,7 @@ class DeePC(PredictiveController):
         See :class:`DeePCOptions`: ``u_min``, ``u_max``, ``y_min``, ``y_max``,
         ``hold``, ``exogenous``, ``lambda_g``, ``g_norm``, ``lambda_y``,
         ``slack_norm``, ``formulation``, ``rank_tol``, ``pe_check``, ``order``,
-        ``solver``, ``solver_options``. Unknown keywords raise TypeError.
+        ``y_soft``, ``tracking``, ``R_delta``, ``solver``, ``solver_options``. Unknown keywords raise TypeError.
 
     Raises
     ------
@@ -314,7 +314,7 @@ class DeePC(PredictiveController):
         yi = _array(y_ini, (self.T_ini, self.p), "y_ini")
         yref, uref, dd = self._prepare_refs(y_ref, u_ref, d)
         head = np.concatenate([ui.reshape(-1), yi.reshape(-1)])
-        sol, u, y = self._solve_qp(head, yref, uref, dd)
+        sol, u, y = self._solve_qp(head, yref, uref, dd, self._previous_input(None, ui))
         nv_y = self.nv + self.horizon * self.p
         sigma = None
         if self.options.lambda_y > 0:

@@ -118,6 +118,9 @@ class LatticeSettings:
     R_mpc: float | None = 300.0
     """MPC's weight of the green-ratio deviation (tuned on the same grid and seeds as ``R``);
     None: the same as ``R``."""
+    R_delta: float = 0.0
+    """Weight of the green-ratio increments from one cycle to the next (both controllers;
+    :class:`~toolbox.predictive.PredictiveOptions`); 0 leaves the term out, as in the paper."""
     lambda_g: float = 300.0
     """DeePC regulariser weight (projection form)."""
     lambda_y: float = 1e3
@@ -163,15 +166,17 @@ class LatticeSettings:
         check(is_int(self.mfd_degree) and self.mfd_degree >= 2, f"mfd_degree must be an integer >= 2, got {self.mfd_degree!r}")
         check(self.horizon >= self.samples_per_cycle,
               f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
-        for name in ("duration", "data_duration", "cap", "R", "forecast_bias"):
+        for name in ("duration", "data_duration", "cap", "forecast_bias"):
             v = getattr(self, name)
             check(is_num(v) and v > 0, f"{name} must be a positive number, got {v!r}")
-        for name in ("Q", "Q_outer", "lambda_g", "lambda_y"):
+        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y"):
             v = getattr(self, name)
             check(is_num(v) and v >= 0, f"{name} must be a non-negative number, got {v!r}")
-        for name in ("peak_flow", "R_mpc", "y_soft"):
+        for name in ("peak_flow", "y_soft"):
             v = getattr(self, name)
             check(v is None or (is_num(v) and v > 0), f"{name} must be None or a positive number, got {v!r}")
+        check(self.R_mpc is None or (is_num(self.R_mpc) and self.R_mpc >= 0),
+              f"R_mpc must be None or a non-negative number, got {self.R_mpc!r}")
         check(is_num(self.sensor_failure) and 0 <= self.sensor_failure < 1,
               f"sensor_failure must be in [0, 1), got {self.sensor_failure!r}")
         check(self.tracking in ("two_sided", "upper"), f"tracking must be 'two_sided' or 'upper', got {self.tracking!r}")
@@ -377,7 +382,8 @@ def build_controllers(settings, data, fits, plant, which):
     modes = tuple(settings.tracking if (r == "inner" or settings.tracking_outer is None) else settings.tracking_outer
                   for r in names)
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
-                  exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft)
+                  exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft,
+                  R_delta=settings.R_delta)
     info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}

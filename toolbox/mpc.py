@@ -84,8 +84,8 @@ class LinearMPC(PredictiveController):
         Number of past samples the closed loop passes for state estimation
         (default: the model order).
     **options
-        ``u_min``, ``u_max``, ``y_min``, ``y_max``, ``hold``, ``exogenous``,
-        ``solver``, ``solver_options`` (see
+        ``u_min``, ``u_max``, ``y_min``, ``y_max``, ``y_soft``, ``tracking``,
+        ``R_delta``, ``hold``, ``exogenous``, ``solver``, ``solver_options`` (see
         :class:`~toolbox.predictive.PredictiveOptions`). Unknown keywords raise
         TypeError.
     """
@@ -131,7 +131,7 @@ class LinearMPC(PredictiveController):
             self._estimators[T_ini] = (Ku, Ky)
         return self._estimators[T_ini]
 
-    def solve(self, u_ini=None, y_ini=None, y_ref=None, u_ref=None, d=None, x0=None) -> PredictiveResult:
+    def solve(self, u_ini=None, y_ini=None, y_ref=None, u_ref=None, d=None, x0=None, u_prev=None) -> PredictiveResult:
         """Solve the MPC problem.
 
         Parameters
@@ -143,6 +143,9 @@ class LinearMPC(PredictiveController):
             As for :meth:`toolbox.DeePC.solve`.
         x0 : array_like, optional
             State at the start of the horizon, ``(n,)``.
+        u_prev : array_like, optional
+            Last applied input (chosen inputs, or all ``m``) for the ``R_delta`` cost;
+            by default the last row of ``u_ini``.
 
         Returns
         -------
@@ -165,6 +168,6 @@ class LinearMPC(PredictiveController):
         else:
             x = _array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n, 1), "x0").reshape(-1)
         yref, uref, dd = self._prepare_refs(y_ref, u_ref, d)
-        sol, u, y = self._solve_qp(x, yref, uref, dd)
+        sol, u, y = self._solve_qp(x, yref, uref, dd, self._previous_input(u_prev, u_ini))
         return PredictiveResult(u=u, y=y, cost=sol.cost, success=sol.success, status=sol.status,
                                 solve_time=time.perf_counter() - t0, iterations=sol.iterations)

@@ -48,6 +48,11 @@ class PredictiveOptions:
     ``e >= 0`` of ``y_min``/``y_max`` costs ``w * (sum(e) + ||e||^2)`` (the linear part
     makes the penalty exact: no violation while the bounds can be met at a marginal cost
     below ``w``)."""
+    R_delta: object = 0.0
+    """Weight of the input increments, ``sum_k ||u_k - u_{k-1}||_{R_delta}^2`` over the chosen
+    inputs (``u_{-1}`` is the last applied input: the last row of ``u_ini``, or ``u_prev``):
+    a scalar, vector or matrix like ``R``; 0 (the default) leaves it out. Unlike ``R``, which
+    pulls the inputs towards ``u_ref``, it only smooths them (do-mpc's ``rterm``)."""
     hold: int = 1
     """Chosen inputs may change only every ``hold`` steps, in blocks aligned with the
     start of the horizon (the paper's ``M u = 0`` for a duty cycle of ``hold`` samples)."""
@@ -212,12 +217,10 @@ class PredictiveController:
         self.chosen = [i for i in range(m) if i not in exo]
         self.m_c, self.n_exo = len(self.chosen), len(exo)
         self.Q = as_weight(Q, p, "Q")
-        Rm = np.asarray(R, dtype=float)
-        if Rm.ndim == 2 and Rm.shape == (m, m) and m != self.m_c:
-            Rm = Rm[np.ix_(self.chosen, self.chosen)]
-        elif Rm.ndim == 1 and Rm.size == m and m != self.m_c:
-            Rm = Rm[self.chosen]
+        Rm = self._chosen_weight(R, m)
         self.R = as_weight(Rm, self.m_c, "R")
+        self.R_delta = as_weight(self._chosen_weight(opts.R_delta, m), self.m_c, "R_delta")
+        self._use_delta = bool(np.any(self.R_delta))
         self.u_min = _bound(opts.u_min, self.m_c, m, self.chosen, "u_min")
         self.u_max = _bound(opts.u_max, self.m_c, m, self.chosen, "u_max")
         self.y_min = _bound(opts.y_min, p, p, list(range(p)), "y_min")
@@ -259,6 +262,15 @@ class PredictiveController:
         self._Su, self._Sd, self.nv = Su, Sd, nv
         self._qp = None
 
+    def _chosen_weight(self, W, m: int) -> np.ndarray:
+        """A weight given for all ``m`` inputs, restricted to the chosen ones (else as given)."""
+        Wm = np.asarray(W, dtype=float)
+        if Wm.ndim == 2 and Wm.shape == (m, m) and m != self.m_c:
+            return Wm[np.ix_(self.chosen, self.chosen)]
+        if Wm.ndim == 1 and Wm.size == m and m != self.m_c:
+            return Wm[self.chosen]
+        return Wm
+
     # -- to be provided by subclasses ------------------------------------
     def _predictor(self, u, y, head):
         """Return ``(extra_vars, g, lbg, ubg, squares, linear, lbx_extra, ubx_extra)`` for the model.
@@ -287,6 +299,15 @@ class PredictiveController:
         uc = ca.mtimes(ca.DM(self._Su[np.concatenate([k * self.m + np.array(self.chosen) for k in range(N)])]), v)
         QN = _sqrt_psd(np.kron(np.eye(N), self.Q))
         squares = [(1.0, _sqrt_psd(np.kron(np.eye(N), self.R)), uc - uref)]
+        uprev = ca.MX.sym("uprev", m_c if self._use_delta else 0)
+        if self._use_delta:
+            # the chosen inputs change only between hold blocks: sum_b ||v_b - v_{b-1}||^2, v_{-1} = uprev
+            nb = self.n_blocks
+            Dv = np.eye(nb * m_c) - np.eye(nb * m_c, k=-m_c)
+            E0 = np.zeros((nb * m_c, m_c))
+            E0[:m_c] = np.eye(m_c)
+            squares.append((1.0, _sqrt_psd(np.kron(np.eye(nb), self.R_delta)),
+                            ca.mtimes(ca.DM(Dv), v) - ca.mtimes(ca.DM(E0), uprev)))
         extra, g, lbg, ubg, psq, plin, lbe, ube = self._predictor(u, y, head)
         soft = self.options.y_soft
         y_lo, y_hi = np.tile(self.y_min, N), np.tile(self.y_max, N)
@@ -336,7 +357,7 @@ class PredictiveController:
         lazy = np.zeros(x.shape[0], dtype=bool)
         if self._lazy_outputs:
             lazy[self.nv: self.nv + N * p] = True  # see ParametricQP: exact, often a smaller QP
-        params = ca.vertcat(head, yref, uref, d)
+        params = ca.vertcat(head, yref, uref, d, uprev)
         self._qp = ParametricQP(x, params, squares + psq, plin, g, lbg, ubg, lbx, ubx,
                                 solver=self.solver, solver_options=self.options.solver_options, lazy=lazy)
         return self
@@ -362,9 +383,27 @@ class PredictiveController:
             dd = np.zeros((N, 0))
         return yref, uref, dd
 
-    def _solve_qp(self, head: np.ndarray, yref, uref, dd):
+    def _previous_input(self, u_prev, u_ini) -> np.ndarray:
+        """The last applied chosen input for the increment cost (empty when ``R_delta`` is 0)."""
+        if not self._use_delta:
+            return np.zeros(0)
+        if u_prev is not None:
+            up = np.asarray(u_prev, dtype=float).reshape(-1)
+            if up.size == self.m and self.m != self.m_c:
+                up = up[self.chosen]
+            if up.size != self.m_c:
+                raise ValueError(f"u_prev must have {self.m_c} entries (the chosen inputs) or {self.m}, got {up.size}")
+            if not np.isfinite(up).all():
+                raise ValueError("u_prev contains NaN or inf")
+            return up
+        if u_ini is None or len(u_ini) == 0:
+            raise ValueError("R_delta > 0 needs the last applied input: give u_ini or u_prev")
+        return np.asarray(u_ini, dtype=float)[-1, self.chosen]
+
+    def _solve_qp(self, head: np.ndarray, yref, uref, dd, uprev=None):
         self.setup()
-        params = np.concatenate([head, yref.reshape(-1), uref.reshape(-1), dd.reshape(-1)])
+        uprev = np.zeros(0) if uprev is None else uprev
+        params = np.concatenate([head, yref.reshape(-1), uref.reshape(-1), dd.reshape(-1), uprev])
         sol = self._qp.solve(params)
         N = self.horizon
         v = sol.x[: self.nv]

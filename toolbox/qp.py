@@ -359,7 +359,9 @@ class _AffineMaps:
 def _to_dm(S) -> ca.DM:
     """CasADi matrix of a SciPy sparse matrix: dense when a quarter or more is filled."""
     S = sparse.csc_matrix(S)
+    S.sum_duplicates()  # CasADi needs sorted, unique row indices in each column
     S.eliminate_zeros()
+    S.sort_indices()
     n = S.shape[0] * S.shape[1]
     if n and S.nnz >= 0.25 * n:
         return ca.DM(S.toarray())
