@@ -44,26 +44,9 @@ they leave, so accumulations never go negative.
 
 Metrics
 -------
-Trip times are obtained from cumulative curves under a first-in-first-out
-assumption (network-wide): with ``G(t)`` the vehicles generated, ``A(t)`` the
-vehicles that entered the network and ``D(t)`` those that completed their
-trip, and ``D_f = D(end)``, the ``D_f`` completed vehicles spent
-``int (min(A, D_f) - D) dt`` in the network and
-``int (min(G, D_f) - min(A, D_f)) dt`` in origin queues. ``travel_time_min``
-and ``depart_delay_min`` are these totals divided by ``D_f`` (SUMO's tripinfo
-``duration`` and ``departDelay``). Time loss is SUMO's definition in aggregate
-form, ``int (n_i - P_i / v_free,i) dt`` (time spent below the free-flow
-speed); waiting time is the stopped part of it after the two-fluid model of
-Herman & Prigogine (1979): the stopped fraction of the vehicles in a region is
-``1 - (v / v_free) ** (1 / (1 + two_fluid_n))``. Both are network totals that
-are attributed to completed vehicles in proportion to their share of the
-vehicle-hours (exact once the network has emptied, e.g. after
-:meth:`MFDRegionPlant.finish`). Emissions are a crude average-speed proxy in
-the COPERT form ``e(v) = e_km + e_h / v`` (g/km), i.e.
-``E = e_km * vehicle-km + e_h * vehicle-hours`` in the network; the default
-factors are a petrol-car guess tuned so that the pollutant ratios match the
-paper's tables (CO2 about 0.11 kg/km at speed plus 1.9 kg per hour).
-Compare gains between controllers, not absolute values.
+Trip times, depart delay, waiting time, time loss and emissions per
+completed vehicle are computed from network-wide cumulative curves and
+accumulators; :mod:`models.mfd_metrics` gives the definitions.
 
 Example
 -------
@@ -75,18 +58,18 @@ Example
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
-from collections import deque
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
 from .base import Plant, as_vector
-from .demand import triangle
-from .mfd_config import POLLUTANTS, EmissionFactors, Light, MFDSettings, Region
+from .mfd_config import POLLUTANTS, EmissionFactors, Light, MFDSettings, Region  # noqa: F401 (re-exported)
 from .mfd_functions import MFD, CallableMFD, CubicMFD
+from .mfd_graph import free_flow_trip_time, light_incidence, region_adjacency, shortest_next_hop
+from .mfd_lattice import lattice_preset, triangular_profile
+from .mfd_metrics import run_metrics
 
 __all__ = [
     "MFD",
@@ -103,48 +86,14 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 
-def triangular_profile(peak: float, peak_time: float = 1800.0, base: float = 800.0):
-    """Scalar triangular profile ``t -> rate`` (veh/h), zero outside the base.
-
-    Parameters
-    ----------
-    peak : float
-        Rate at ``peak_time`` (veh/h).
-    peak_time : float
-        Time of the peak (s).
-    base : float
-        Width of the base (s).
-
-    Returns
-    -------
-    callable
-        ``f(t) -> float``.
-    """
-    def f(t):
-        return float(peak) * float(triangle(t, peak_time, base))
-
-    return f
-
-
-class _ODProfile:
-    """``rate(t)`` of a single origin-destination pair with a scalar profile."""
-
-    def __init__(self, p: int, origin: int, destination: int, profile: Callable):
-        self.p, self.o, self.d, self.profile = p, origin, destination, profile
-
-    def rate(self, t: float) -> np.ndarray:
-        r = np.zeros((self.p, self.p))
-        r[self.o, self.d] = self.profile(t)
-        return r
-
-
 # ---------------------------------------------------------------------------
 # The plant
 # ---------------------------------------------------------------------------
 class MFDRegionPlant(Plant):
     """p-region accumulation plant with MFD dynamics, perimeter lights and origin queues.
 
-    See the module docstring for the equations and metric definitions.
+    See the module docstring for the equations and :mod:`models.mfd_metrics` for the
+    metric definitions.
 
     Parameters
     ----------
@@ -193,7 +142,6 @@ class MFDRegionPlant(Plant):
         names = [r.name for r in regions]
         if len(set(names)) != p:
             raise ValueError(f"duplicate region names {names}")
-        idx = {nm: i for i, nm in enumerate(names)}
         self.region_names = tuple(names)
         for r in regions:
             if not isinstance(r.mfd, MFD):
@@ -241,29 +189,8 @@ class MFDRegionPlant(Plant):
             raise ValueError("u_nominal must be > 0 and within [u_min, u_max]")
 
         # --- topology ----------------------------------------------------
-        adj = np.zeros((p, p), dtype=bool)
-        for lt in lights:
-            if lt.region not in idx or (lt.to_region is not None and lt.to_region not in idx):
-                raise ValueError(f"light {lt.name}: unknown region")
-            if lt.to_region is not None:
-                a, b = idx[lt.region], idx[lt.to_region]
-                if a == b:
-                    raise ValueError(f"light {lt.name}: boundary from a region to itself")
-                adj[a, b] = adj[b, a] = True
-        if neighbours is not None:
-            adj[:] = False
-            for a, b in neighbours:
-                if a not in idx or b not in idx or a == b:
-                    raise ValueError(f"bad neighbour pair {(a, b)}")
-                adj[idx[a], idx[b]] = adj[idx[b], idx[a]] = True
-            for lt in lights:
-                if lt.to_region is not None and not adj[idx[lt.region], idx[lt.to_region]]:
-                    raise ValueError(f"light {lt.name} on a boundary of non-neighbours")
-        elif not adj.any():
-            adj[:] = True
-        np.fill_diagonal(adj, False)
-        self.adjacency = adj
-        self._next_hop = self._shortest_next_hop(adj)
+        self.adjacency = adj = region_adjacency(names, lights, neighbours)
+        self._next_hop = shortest_next_hop(adj)
 
         # flat stock index s = i * p + j ; the target region of stock s
         i_of = np.repeat(np.arange(p), p)
@@ -287,21 +214,8 @@ class MFDRegionPlant(Plant):
         self._dgm = 1.0 - self._trm
         self._nh_flat = self._next_hop.reshape(-1).copy()
         # light -> boundary / internal incidence (averaging matrices)
-        self._bnd_pairs = sorted({(idx[lt.region], idx[lt.to_region]) for lt in lights
-                                  if lt.to_region is not None})
-        Bm = np.zeros((len(self._bnd_pairs), m))
-        for l, lt in enumerate(lights):
-            if lt.to_region is not None:
-                Bm[self._bnd_pairs.index((idx[lt.region], idx[lt.to_region])), l] = 1.0
-        Bm /= np.maximum(Bm.sum(1, keepdims=True), 1.0)
-        self._Bm = Bm
-        Im = np.zeros((p, m))
-        for l, lt in enumerate(lights):
-            if lt.to_region is None:
-                Im[idx[lt.region], l] = 1.0
-        self._has_internal = Im.sum(1) > 0
-        Im /= np.maximum(Im.sum(1, keepdims=True), 1.0)
-        self._Im = Im
+        self._bnd_pairs, self._Bm, self._Im = light_incidence(names, lights)
+        self._has_internal = self._Im.sum(1) > 0
         # stock s uses the boundary factor of pair (i, next_hop)
         self._stock_bnd = np.full(p * p, -1)
         for b, (a, c) in enumerate(self._bnd_pairs):
@@ -326,15 +240,7 @@ class MFDRegionPlant(Plant):
         cubic = all(isinstance(r.mfd, CubicMFD) for r in regions)
         self._cubic = np.array([[r.mfd.a, r.mfd.b, r.mfd.c] for r in regions]).T if cubic else None
         # free-flow trip time (h) of an OD pair along its path of regions
-        tff = np.zeros((p, p))
-        for i in range(p):
-            for j in range(p):
-                k, t = i, self.trip_length[i] / self.v_free[i]
-                while k != j:
-                    k = self._next_hop[k, j]
-                    t += self.trip_length[k] / self.v_free[k]
-                tff[i, j] = t
-        self._tff = tff
+        self._tff = free_flow_trip_time(self._next_hop, self.trip_length, self.v_free)
 
         # --- demand ----------------------------------------------------------
         if hasattr(demand, "rate"):
@@ -355,25 +261,6 @@ class MFDRegionPlant(Plant):
         self.reset(seed)
 
     # ------------------------------------------------------------------
-    @staticmethod
-    def _shortest_next_hop(adj: np.ndarray) -> np.ndarray:
-        p = adj.shape[0]
-        nh = np.tile(np.arange(p), (p, 1))  # nh[i, i] = i
-        for j in range(p):  # BFS from destination j over the undirected graph
-            dist = np.full(p, -1)
-            dist[j] = 0
-            q = deque([j])
-            while q:
-                k = q.popleft()
-                for m in np.nonzero(adj[k])[0]:
-                    if dist[m] < 0:
-                        dist[m] = dist[k] + 1
-                        nh[m, j] = k
-                        q.append(m)
-            if np.any(dist < 0):
-                raise ValueError("the region graph is not connected")
-        return nh
-
     def _set_bias(self, bias) -> None:
         b = np.asarray(bias, dtype=float)
         if b.ndim == 0:
@@ -454,44 +341,7 @@ class MFDRegionPlant(Plant):
         ValueError
             On an unknown scenario; ``TypeError`` on an unknown override.
         """
-        peaks = {"uncongested": 6000.0, "congested": 22000.0}
-        if scenario not in peaks:
-            raise ValueError(f"scenario must be one of {sorted(peaks)}, got {scenario!r}")
-        preset = dict(peak=peaks[scenario], peak_time=1800.0, base=800.0, demand=None,
-                      v_free=18.0, rho_jam=1000.0 / 7.5, rho_critical=0.4 * 1000.0 / 7.5,
-                      trip_length_inner=0.3, trip_length_outer=0.6,
-                      receiving_inner=None, receiving_outer=None)
-        fields = {f.name for f in dataclasses.fields(MFDSettings)}
-        settings_kw = {}
-        for k, v in overrides.items():
-            if k in preset:
-                preset[k] = v
-            elif k in fields:
-                settings_kw[k] = v
-            else:
-                raise TypeError(f"unknown override {k!r}")
-        lane_in, lane_out = 4.8, 16.0
-
-        def mfd(lane_km):
-            return CubicMFD.from_shape(preset["v_free"], preset["rho_critical"] * lane_km,
-                                       preset["rho_jam"] * lane_km)
-
-        regions = [
-            Region("inner", lane_in, mfd(lane_in), preset["trip_length_inner"],
-                   preset["receiving_inner"]),
-            Region("outer", lane_out, mfd(lane_out), preset["trip_length_outer"],
-                   preset["receiving_outer"]),
-        ]
-        internal = ("n3_3", "n4_3", "n3_4", "n4_4")
-        boundary = ("n2_3", "n2_4", "n5_3", "n5_4", "n3_2", "n4_2", "n3_5", "n4_5")
-        lights = [Light(nm, "inner") for nm in internal] + \
-                 [Light(nm, "outer", "inner") for nm in boundary]
-        demand = preset["demand"]
-        if demand is None:
-            demand = _ODProfile(2, 1, 0, triangular_profile(preset["peak"], preset["peak_time"],
-                                                            preset["base"]))
-        return cls(regions, lights, demand, settings=MFDSettings(**settings_kw), seed=seed,
-                   name=f"mfd-lattice-{scenario}")
+        return cls(**lattice_preset(scenario, **overrides), seed=seed)
 
     # ------------------------------------------------------------------
     # life cycle
@@ -807,7 +657,7 @@ class MFDRegionPlant(Plant):
         return float(self.generated.sum() - self.completed.sum() - self.n.sum() - self.w.sum())
 
     def metrics(self) -> dict:
-        """Run metrics (see the module docstring for the definitions).
+        """Run metrics (see :mod:`models.mfd_metrics` for the definitions).
 
         Returns
         -------
@@ -823,44 +673,15 @@ class MFDRegionPlant(Plant):
             ``time_s``, ``conservation_error``. Vehicle counts are fluid
             (fractional).
         """
-        G = np.concatenate(self._cG + [[self._G_run]])
-        A = np.concatenate(self._cA + [[self._A_run]])
-        D = np.concatenate(self._cD + [[self._D_run]])
-        H = np.full(G.size - 1, self._h)
-        Df = float(D[-1])
-        vht = float(self._vht.sum())
-        vkt = float(self._vkt.sum())
-        running = float(self.n.sum())
-        queued = float(self.w.sum())
-        if H.size:
-            tt_tot = float(np.sum((np.minimum(A[:-1], Df) - D[:-1]) * H)) / 3600.0  # veh h
-            dd_tot = float(np.sum((np.minimum(G[:-1], Df) - np.minimum(A[:-1], Df)) * H)) / 3600.0
-            q_tot = float(np.sum((G[:-1] - A[:-1]) * H)) / 3600.0
-        else:
-            tt_tot = dd_tot = q_tot = 0.0
-        share = tt_tot / vht if vht > 0 else 0.0
-        em = self._ef[:, 0] * vkt + self._ef[:, 1] * vht  # g
-        out = {}
-        per = (lambda x: x / Df) if Df > 1e-9 else (lambda x: float("nan"))
-        out["travel_time_min"] = per(tt_tot * 60.0)
-        out["depart_delay_min"] = per(dd_tot * 60.0)
-        out["waiting_time_min"] = per(self._stop * share * 60.0)
-        out["time_loss_min"] = per(self._loss * share * 60.0)
-        for k, e in zip(POLLUTANTS, em):
-            out[f"{k}_kg"] = per(e * share / 1000.0)
-        for k, e in zip(POLLUTANTS, em):
-            out[f"{k}_total_kg"] = float(e) / 1000.0
-        gen_od = self.generated.reshape(-1)
-        tff = float(np.sum(gen_od * self._tff.reshape(-1)) / gen_od.sum()) if gen_od.sum() > 0 else 0.0
-        out.update(
-            vehicles=Df, running=running, never_inserted=queued, unfinished=running + queued,
-            teleports=0, generated=float(self.generated.sum()), vehicle_hours=vht,
-            vehicle_km=vkt, queue_vehicle_hours=q_tot,
-            mean_speed_kmh=vkt / vht if vht > 0 else float(np.mean(self.v_free)),
-            free_flow_time_min=tff * 60.0, time_s=self.t,
-            conservation_error=self.conservation_error(),
-        )
-        return out
+        return run_metrics(
+            cum_generated=np.concatenate(self._cG + [[self._G_run]]),
+            cum_entered=np.concatenate(self._cA + [[self._A_run]]),
+            cum_completed=np.concatenate(self._cD + [[self._D_run]]),
+            substep=self._h, vehicle_hours=float(self._vht.sum()),
+            vehicle_km=float(self._vkt.sum()), stopped_hours=self._stop, loss_hours=self._loss,
+            running=float(self.n.sum()), queued=float(self.w.sum()), emission_factors=self._ef,
+            generated=self.generated, free_flow_time=self._tff, v_free=self.v_free,
+            time_s=self.t, conservation_error=self.conservation_error())
 
     def __repr__(self) -> str:
         return (f"MFDRegionPlant({self.name!r}, regions={self.region_names}, "

@@ -9,22 +9,10 @@ junction control, meso ignores the lights).
 Inputs
 ------
 One green ratio ``lambda`` per controlled light (``input_names`` = light
-ids). Each light's program (``getAllProgramLogics(id)[0]``) has green stages
-separated by fixed phases (phases with a yellow signal, or without any green);
-the cycle length stays fixed and so do the fixed phases, so the green total is
-``G = cycle - sum(fixed)``. ``lambda`` is the share of ``G`` given to the
-light's **primary stage**; the other stages share ``(1 - lambda) G``; within
-a group, phases keep their original proportions. The primary stage is
-
-* ``lambda_stage="inflow"`` (default): for a light with approaches from two
-  regions (for the lattice: the 8 core-boundary lights), the stage that gives
-  green to the approach from the *other* region, i.e. the connection entering
-  the core; for a light inside one region (the 4 interior core lights), the
-  first stage of the program. For the lattice netconvert's first stage serves
-  the north-south approaches, so ``lambda`` is the inflow green share at the
-  8 boundary lights and the north-south green share at the 4 interior ones.
-  Raising every ``lambda`` lets more traffic into the inner region.
-* ``lambda_stage="first"``: always the first green stage of the program.
+ids): the share of the light's green time given to its primary stage, the
+cycle length and the fixed phases (yellow, or without green) unchanged. The
+phase classification, the choice of the primary stage (``lambda_stage``) and
+the re-timing are described in :mod:`models.sumo_tls`.
 
 Lights change only at cycle boundaries (``t = k * cycle``): ``hold = cycle /
 dt`` samples; the ``u`` given to the :meth:`SumoPlant.step` that starts a cycle
@@ -55,7 +43,6 @@ import shutil
 import tempfile
 import time
 import weakref
-import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -63,8 +50,10 @@ import numpy as np
 
 from models.base import Plant, PlantError, as_vector  # noqa: F401 (as_vector re-exported)
 from models.demand import LATTICE_DEMAND_SCALE, TriangularDemand
-from models.networks import LATTICE_CYCLE, Network, lattice, sumo_home
+from models.networks import LATTICE_CYCLE, Network, lattice
 from models.sumo_metrics import parse_statistics, parse_tripinfo
+from models.sumo_run import read_edgedata, run_command
+from models.sumo_tls import apply_durations, network_cycle, plan_durations, read_plan
 
 __all__ = ["SumoPlant", "AGGREGATES"]
 
@@ -127,7 +116,7 @@ class SumoPlant(Plant):
     sensor_seed : int
         Seed for a random fraction of failed sensors.
     lambda_stage : {"inflow", "first"}
-        Which stage ``lambda`` refers to (see the module docstring).
+        Which stage ``lambda`` refers to (see :mod:`models.sumo_tls`).
     lambda_nominal : float, optional
         Nominal (no-control) ratio; default the programs' own split (0.5 for
         the lattice's 42/42 s programs).
@@ -186,7 +175,7 @@ class SumoPlant(Plant):
         self.sumo_args = list(sumo_args)
         self.step_length = float(step_length)
 
-        self.cycle = float(cycle if cycle is not None else self._net_cycle())
+        self.cycle = float(cycle if cycle is not None else network_cycle(network))
         self.dt = float(dt if dt is not None else self.cycle)
         hold = self.cycle / self.dt
         if self.dt <= 0 or abs(hold - round(hold)) > 1e-9 or round(hold) < 1:
@@ -279,13 +268,6 @@ class SumoPlant(Plant):
         return cls(net, demand, cycle=cycle, seed=seed, **kw)
 
     # -- helpers -------------------------------------------------------------
-    def _net_cycle(self) -> float:
-        if "cycle" in self.network.meta:
-            return float(self.network.meta["cycle"])
-        tls = {t.getID(): t for t in self.network.net.getTrafficLights()}
-        progs = list(tls[self.network.controlled_lights[0]].getPrograms().values())
-        return float(sum(float(p.duration) for p in progs[0].getPhases()))
-
     def _draw_failures(self, failures, seed) -> frozenset:
         if failures is None:
             return frozenset()
@@ -317,31 +299,11 @@ class SumoPlant(Plant):
 
     # -- SUMO process --------------------------------------------------------
     def _command(self, run_dir: Path, routes: Path) -> list:
-        binary = "sumo-gui" if self.gui else "sumo"
-        if self.mode == "traci":
-            path = sumo_home() / "bin" / binary
-            if not path.is_file():
-                raise FileNotFoundError(f"SUMO binary not found: {path} (reinstall eclipse-sumo)")
-            binary = str(path)
-        add = run_dir / "edgedata.add.xml"
-        add.write_text(f'<additional>\n    <edgeData id="roads" period="{self.dt:g}" '
-                       f'file="{run_dir / "edgedata.xml"}" excludeEmpty="false"/>\n</additional>\n',
-                       encoding="utf-8")
-        self._edgedata_file = run_dir / "edgedata.xml"
-        cmd = [binary, "-n", str(self.network.net_file), "-r", str(routes), "-a", str(add),
-               "--mesosim", "true", "--meso-junction-control", "true",
-               "--step-length", f"{self.step_length:g}", "--seed", str(int(self._seed)),
-               "--time-to-teleport", f"{self.time_to_teleport:g}",
-               "--tripinfo-output", str(run_dir / "tripinfo.xml"),
-               "--tripinfo-output.write-unfinished", "true",
-               "--tripinfo-output.write-undeparted", "true",
-               "--device.emissions.probability", "1",
-               "--statistic-output", str(run_dir / "statistics.xml"),
-               "--log", str(run_dir / "sumo.log"),
-               "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"]
-        if self.gui:
-            cmd += ["--start", "true"]
-        return cmd + self.sumo_args
+        cmd, self._edgedata_file = run_command(
+            run_dir, routes, net_file=self.network.net_file, period=self.dt, seed=self._seed,
+            step_length=self.step_length, time_to_teleport=self.time_to_teleport,
+            mode=self.mode, gui=self.gui, extra_args=self.sumo_args)
+        return cmd
 
     def _start(self, cmd):
         global _LIBSUMO_OWNER
@@ -391,58 +353,8 @@ class SumoPlant(Plant):
         """Read every controlled program and classify its phases (once per net)."""
         tl = self._sim.trafficlight
         region_of = self.network.region_of()
-        plans = {}
-        for lid in self.input_names:
-            logic = tl.getAllProgramLogics(lid)[0]
-            states = [p.state for p in logic.phases]
-            durs = np.array([float(p.duration) for p in logic.phases])
-            fixed = np.array([("y" in s.lower()) or not any(c in "Gg" for c in s) for s in states])
-            if fixed.all():
-                raise PlantError(f"traffic light {lid} has no green phase")
-            stage = np.zeros(len(states), dtype=int)
-            k, seen_green = 0, False
-            for i, f in enumerate(fixed):
-                if f and seen_green:
-                    k += 1
-                    seen_green = False
-                elif not f:
-                    seen_green = True
-                stage[i] = k if not f else -1
-            # primary stage
-            first = int(stage[np.flatnonzero(~fixed)[0]])
-            primary = first
-            if self.lambda_stage == "inflow":
-                links = tl.getControlledLinks(lid)
-                in_edge = {}
-                for idx, link in enumerate(links):
-                    if link:
-                        in_edge[idx] = link[0][0].rsplit("_", 1)[0]
-                regs = [region_of.get(e) for e in set(in_edge.values())]
-                regs = [r for r in regs if r is not None]
-                if regs and len(set(regs)) > 1:
-                    major = max(set(regs), key=regs.count)
-                    minor_links = {i for i, e in in_edge.items() if region_of.get(e) not in (None, major)}
-                    score = {}
-                    for i, s in enumerate(states):
-                        if not fixed[i]:
-                            score[stage[i]] = score.get(stage[i], 0) + sum(
-                                1 for j in minor_links if j < len(s) and s[j] in "Gg")
-                    primary = max(score, key=lambda st: (score[st], -st))
-            cyc = float(durs.sum())
-            green = self.cycle - float(durs[fixed].sum())
-            if green <= 0:
-                raise ValueError(f"cycle={self.cycle} s leaves no green time at light {lid}")
-            is_p = (~fixed) & (stage == primary)
-            is_o = (~fixed) & (stage != primary)
-            if not is_o.any():
-                raise PlantError(f"traffic light {lid} has a single green stage; cannot split it")
-            lam0 = float(durs[is_p].sum() / durs[~fixed].sum())
-            plans[lid] = {"logic": logic, "states": states, "durs": durs, "fixed": fixed,
-                          "is_p": is_p, "is_o": is_o,
-                          "share_p": durs * is_p / durs[is_p].sum(),
-                          "share_o": durs * is_o / durs[is_o].sum(),
-                          "green": green, "lambda0": lam0, "cycle0": cyc}
-        self._plans = plans
+        self._plans = {lid: read_plan(tl, lid, region_of, self.cycle, self.lambda_stage)
+                       for lid in self.input_names}
 
     def phase_durations(self, light: str, lam: float) -> np.ndarray:
         """Phase durations (s) the re-timing gives ``light`` for ratio ``lam``.
@@ -461,9 +373,7 @@ class SumoPlant(Plant):
         """
         if self._plans is None:
             raise PlantError("phase plans are read at reset(); call reset() first")
-        p = self._plans[light]
-        return np.where(p["fixed"], p["durs"],
-                        lam * p["green"] * p["share_p"] + (1 - lam) * p["green"] * p["share_o"])
+        return plan_durations(self._plans[light], lam)
 
     def _retime(self, u: np.ndarray):
         tl = self._sim.trafficlight
@@ -471,13 +381,7 @@ class SumoPlant(Plant):
             lam = float(u[i])
             if abs(lam - self._applied[i]) < 1e-12:
                 continue
-            p = self._plans[lid]
-            durs = self.phase_durations(lid, lam)
-            phases = [tl.Phase(float(d), s, float(d), float(d)) for d, s in zip(durs, p["states"])]
-            logic = p["logic"]
-            tl.setProgramLogic(lid, tl.Logic(logic.programID, logic.type, 0, phases))
-            tl.setPhase(lid, 0)
-            tl.setPhaseDuration(lid, float(durs[0]))
+            apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam))
             self._applied[i] = lam
 
     # -- life cycle ------------------------------------------------------------
@@ -724,30 +628,7 @@ class SumoPlant(Plant):
         return dict(self._metrics)
 
     def _read_edgedata(self):
-        path = getattr(self, "_edgedata_file", None)
-        if path is None or not Path(path).is_file():
-            return None
-        index = {e: i for i, e in enumerate(self.edges)}
-        rows = []
-        try:
-            for _, el in ET.iterparse(str(path), events=("end",)):
-                if el.tag != "interval":
-                    continue
-                T = float(el.get("end")) - float(el.get("begin"))
-                q = np.full(len(self.edges), np.nan)
-                out = np.full(len(self.edges), np.nan)
-                for ed in el.iter("edge"):
-                    i = index.get(ed.get("id"))
-                    if i is None:
-                        continue
-                    dist = float(ed.get("distance", 0.0))
-                    q[i] = dist / 1000.0 / self._lane_km[i] / T * 3600.0  # Edie, veh/h per lane
-                    out[i] = float(ed.get("left", 0.0)) / T * 3600.0
-                rows.append((float(el.get("end")), q, out))
-                el.clear()
-        except ET.ParseError:
-            logger.warning("edgeData output %s is incomplete", path)
-        return rows
+        return read_edgedata(getattr(self, "_edgedata_file", None), self.edges, self._lane_km)
 
     def road_data(self) -> dict:
         """Per-road density and flow of the run, time-major.

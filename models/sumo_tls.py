@@ -1,0 +1,180 @@
+"""Re-timing of the controlled lights of :class:`models.sumo.SumoPlant`: green ratio to phase durations.
+
+Each light's program (``getAllProgramLogics(id)[0]``) has green stages
+separated by fixed phases (phases with a yellow signal, or without any green);
+the cycle length stays fixed and so do the fixed phases, so the green total is
+``G = cycle - sum(fixed)``. ``lambda`` is the share of ``G`` given to the
+light's **primary stage**; the other stages share ``(1 - lambda) G``; within
+a group, phases keep their original proportions. The primary stage is
+
+* ``lambda_stage="inflow"`` (default): for a light with approaches from two
+  regions (for the lattice: the 8 core-boundary lights), the stage that gives
+  green to the approach from the *other* region, i.e. the connection entering
+  the core; for a light inside one region (the 4 interior core lights), the
+  first stage of the program. For the lattice netconvert's first stage serves
+  the north-south approaches, so ``lambda`` is the inflow green share at the
+  8 boundary lights and the north-south green share at the 4 interior ones.
+  Raising every ``lambda`` lets more traffic into the inner region.
+* ``lambda_stage="first"``: always the first green stage of the program.
+
+:func:`read_plan` classifies a light's phases once per network (a *plan*),
+:func:`plan_durations` gives the phase durations for a ratio and
+:func:`apply_durations` installs them in the running simulation;
+:func:`network_cycle` is the cycle kept by default.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from models.base import PlantError
+
+__all__ = ["network_cycle", "read_plan", "plan_durations", "apply_durations"]
+
+
+def network_cycle(network) -> float:
+    """Cycle length (s) of a network's light programs.
+
+    Parameters
+    ----------
+    network : models.networks.Network
+        The network.
+
+    Returns
+    -------
+    float
+        ``network.meta["cycle"]`` if given, else the sum of the phase
+        durations of the first controlled light's first program in the
+        network file.
+    """
+    if "cycle" in network.meta:
+        return float(network.meta["cycle"])
+    tls = {t.getID(): t for t in network.net.getTrafficLights()}
+    progs = list(tls[network.controlled_lights[0]].getPrograms().values())
+    return float(sum(float(p.duration) for p in progs[0].getPhases()))
+
+
+def read_plan(tl, light: str, region_of: dict, cycle: float, lambda_stage: str) -> dict:
+    """Read a light's program and classify its phases (see the module docstring).
+
+    Parameters
+    ----------
+    tl : module or object
+        The ``trafficlight`` domain of the running simulation (libsumo or a
+        TraCI connection).
+    light : str
+        Controlled light id.
+    region_of : dict
+        Region name of each road (``Network.region_of()``).
+    cycle : float
+        Cycle length (s) the re-timing keeps.
+    lambda_stage : {"inflow", "first"}
+        Which stage the ratio refers to.
+
+    Returns
+    -------
+    dict
+        The plan: ``logic`` (the program), ``states``, ``durs`` (original
+        durations), ``fixed``, ``is_p``, ``is_o`` (phase masks: fixed, primary
+        stage, other stages), ``share_p``, ``share_o`` (each phase's share of
+        its group), ``green`` (green total at ``cycle``), ``lambda0`` (the
+        program's own ratio) and ``cycle0`` (its cycle).
+
+    Raises
+    ------
+    PlantError
+        If the light has no green phase or a single green stage.
+    ValueError
+        If ``cycle`` leaves no green time.
+    """
+    logic = tl.getAllProgramLogics(light)[0]
+    states = [p.state for p in logic.phases]
+    durs = np.array([float(p.duration) for p in logic.phases])
+    fixed = np.array([("y" in s.lower()) or not any(c in "Gg" for c in s) for s in states])
+    if fixed.all():
+        raise PlantError(f"traffic light {light} has no green phase")
+    stage = np.zeros(len(states), dtype=int)
+    k, seen_green = 0, False
+    for i, f in enumerate(fixed):
+        if f and seen_green:
+            k += 1
+            seen_green = False
+        elif not f:
+            seen_green = True
+        stage[i] = k if not f else -1
+    # primary stage
+    first = int(stage[np.flatnonzero(~fixed)[0]])
+    primary = first
+    if lambda_stage == "inflow":
+        links = tl.getControlledLinks(light)
+        in_edge = {}
+        for idx, link in enumerate(links):
+            if link:
+                in_edge[idx] = link[0][0].rsplit("_", 1)[0]
+        regs = [region_of.get(e) for e in set(in_edge.values())]
+        regs = [r for r in regs if r is not None]
+        if regs and len(set(regs)) > 1:
+            major = max(set(regs), key=regs.count)
+            minor_links = {i for i, e in in_edge.items() if region_of.get(e) not in (None, major)}
+            score = {}
+            for i, s in enumerate(states):
+                if not fixed[i]:
+                    score[stage[i]] = score.get(stage[i], 0) + sum(
+                        1 for j in minor_links if j < len(s) and s[j] in "Gg")
+            primary = max(score, key=lambda st: (score[st], -st))
+    cyc = float(durs.sum())
+    green = cycle - float(durs[fixed].sum())
+    if green <= 0:
+        raise ValueError(f"cycle={cycle} s leaves no green time at light {light}")
+    is_p = (~fixed) & (stage == primary)
+    is_o = (~fixed) & (stage != primary)
+    if not is_o.any():
+        raise PlantError(f"traffic light {light} has a single green stage; cannot split it")
+    lam0 = float(durs[is_p].sum() / durs[~fixed].sum())
+    return {"logic": logic, "states": states, "durs": durs, "fixed": fixed,
+            "is_p": is_p, "is_o": is_o,
+            "share_p": durs * is_p / durs[is_p].sum(),
+            "share_o": durs * is_o / durs[is_o].sum(),
+            "green": green, "lambda0": lam0, "cycle0": cyc}
+
+
+def plan_durations(plan: dict, lam: float) -> np.ndarray:
+    """Phase durations (s) of a plan for green ratio ``lam``.
+
+    Parameters
+    ----------
+    plan : dict
+        A plan from :func:`read_plan`.
+    lam : float
+        Green ratio of the primary stage.
+
+    Returns
+    -------
+    numpy.ndarray
+        One duration per phase: fixed phases unchanged, ``lam`` of the green
+        total to the primary stage and the rest to the other stages; sums to
+        the plan's cycle.
+    """
+    green = plan["green"]
+    return np.where(plan["fixed"], plan["durs"],
+                    lam * green * plan["share_p"] + (1 - lam) * green * plan["share_o"])
+
+
+def apply_durations(tl, light: str, plan: dict, durations: np.ndarray) -> None:
+    """Install a program with the given phase durations and restart it at phase 0.
+
+    Parameters
+    ----------
+    tl : module or object
+        The ``trafficlight`` domain of the running simulation.
+    light : str
+        Controlled light id.
+    plan : dict
+        The light's plan from :func:`read_plan`.
+    durations : numpy.ndarray
+        One duration (s) per phase, e.g. from :func:`plan_durations`.
+    """
+    phases = [tl.Phase(float(d), s, float(d), float(d)) for d, s in zip(durations, plan["states"])]
+    logic = plan["logic"]
+    tl.setProgramLogic(light, tl.Logic(logic.programID, logic.type, 0, phases))
+    tl.setPhase(light, 0)
+    tl.setPhaseDuration(light, float(durations[0]))
