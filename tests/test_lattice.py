@@ -153,3 +153,20 @@ def test_data_runs_hold_each_plan_over_its_cycle():
     blocks = u.reshape(4, 5, 2)
     assert np.all(blocks == blocks[:, :1])  # constant within each cycle
     assert np.any(np.diff(blocks[:, 0], axis=0) != 0)  # and new plans between cycles
+
+
+def test_excitation_dwell_holds_plans_over_several_cycles():
+    from toolbox.lattice import collect_data
+
+    def plans(**kw):
+        s = LatticeSettings(plant="mfd", data_runs=2, data_duration=90.0 * 60, progress=False, **kw)
+        return collect_data(s)[0][0].u[:, :2]
+
+    single, dwell = plans(), plans(excitation_cycles=4)
+    repeats = lambda u: np.mean(np.all(np.diff(u, axis=0) == 0, axis=1))  # noqa: E731
+    assert repeats(single) == 0.0  # a new plan every cycle
+    assert 0.4 < repeats(dwell) < 0.9  # dwells of 1..4 cycles: 60% repeats expected
+    runs = np.diff(np.flatnonzero(np.r_[True, np.any(np.diff(dwell, axis=0) != 0, axis=1), True]))
+    assert runs.max() <= 4
+    with pytest.raises(ValueError, match="excitation_cycles"):
+        LatticeSettings(excitation_cycles=0)

@@ -98,6 +98,10 @@ class LatticeSettings:
     """Number of excitation runs (the last is held out for validation)."""
     data_duration: float = 4500.0
     """Length of each excitation run (s)."""
+    excitation_cycles: int = 1
+    """Each random plan of the data runs is held for a number of cycles drawn uniformly from
+    ``1..excitation_cycles`` (1: a new plan every cycle). Longer dwells put more of the
+    excitation at the low frequencies where the densities respond."""
     Q: float = 1.0
     """Weight of the inner region's density error (per (veh/km)^2)."""
     Q_outer: float = 0.0
@@ -158,7 +162,7 @@ class LatticeSettings:
 
         check(self.plant in ("sumo", "mfd"), f"plant must be 'sumo' or 'mfd', got {self.plant!r}")
         check(is_int(self.seed), f"seed must be an integer, got {self.seed!r}")
-        for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order"):
+        for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order", "excitation_cycles"):
             v = getattr(self, name)
             check(is_int(v) and v >= 1, f"{name} must be a positive integer, got {v!r}")
         check(is_int(self.data_runs) and self.data_runs >= 2,
@@ -309,9 +313,14 @@ def collect_data(settings: LatticeSettings):
         try:
             plant.reset(seed)
             U, D, Y = [], [], []
+            left = 0  # cycles the current plan is still held for
             for k in range(steps):
-                if k % plant.hold == 0:  # a new plan each cycle, held over its samples
-                    u = rng.uniform(plant.u_min, plant.u_max)
+                if k % plant.hold == 0:  # plans change only at the start of a cycle
+                    if left == 0:
+                        u = rng.uniform(plant.u_min, plant.u_max)
+                        # (no extra draw for single-cycle plans: the default data stay as they were)
+                        left = int(rng.integers(1, settings.excitation_cycles + 1)) if settings.excitation_cycles > 1 else 1
+                    left -= 1
                 D.append(plant.exogenous())
                 Y.append(plant.step(u))
                 U.append(u)
@@ -331,7 +340,8 @@ def collect_data(settings: LatticeSettings):
                                 output_units=["veh/km"] * plant.n_outputs,
                                 extra={"road_density": rd, "road_flow": rf},
                                 metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
-                                          "plant": settings.plant, "excitation": "uniform per cycle"}))
+                                          "plant": settings.plant,
+                                          "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"}))
     return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": list(regions)}
 
 
