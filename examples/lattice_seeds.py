@@ -2,12 +2,15 @@
 
 Each case is a whole :func:`toolbox.lattice.run_lattice` (own data, MFD fit,
 controllers and evaluation runs), two at a time on the machine's two cores.
-Prints the mean and spread (min..max) over the seeds, and the robustness table
+Prints the mean and spread (min..max) over the seeds, a paired comparison (the
+per-seed difference of travel times, DeePC minus each other controller, with a
+t-based 95% confidence interval of its mean), and the robustness table
 (seed 0 with 20% of the road sensors failing, and with the demand forecast off
 by -20% and +20%); writes ``seeds.json`` into ``--out``.
 
 Run: ``python examples/lattice_seeds.py --plant sumo --seeds 0 1 2 3 4 --out out/seeds``
-(``--set horizon=6 --set R=20`` overrides any :class:`toolbox.lattice.LatticeSettings` field).
+(``--set horizon=6 --set R=20`` overrides any :class:`toolbox.lattice.LatticeSettings` field;
+``--controllers deepc,mpc,none,gating`` adds the feedback-gating baseline).
 """
 from __future__ import annotations
 
@@ -18,16 +21,27 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
-from toolbox.lattice import LatticeSettings, parse_overrides, run_lattice, save_json
+from toolbox.lattice import CONTROLLER_KEYS, TABLE_ORDER, LatticeSettings, parse_overrides, run_lattice, save_json
 
 KEYS = ("travel_time_min", "travel_time_with_delay_min", "co2_kg", "vehicles", "unfinished", "solver_failures")
 
 
 def _run(args):
-    settings, out = args
+    settings, out, controllers = args
     logging.basicConfig(level=logging.ERROR)
-    return run_lattice(settings, out)
+    return run_lattice(settings, out, controllers=controllers)
+
+
+def paired(a, b, level: float = 0.95):
+    """Mean of ``a - b`` over the seeds and its t-based confidence interval ``(mean, lo, hi)``."""
+    diff = np.asarray(a, float) - np.asarray(b, float)
+    mean = float(diff.mean())
+    if diff.size < 2:
+        return mean, np.nan, np.nan
+    half = float(stats.t.ppf(0.5 + level / 2, diff.size - 1) * diff.std(ddof=1) / np.sqrt(diff.size))
+    return mean, mean - half, mean + half
 
 
 def _gain(s, scen, ctrl, key="travel_time_min"):
@@ -44,7 +58,14 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
+    ap.add_argument("--controllers", default="deepc,mpc,none",
+                    help="comma-separated from deepc, mpc, none, gating (deepc and none are required)")
     args = ap.parse_args(argv)
+    controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+    if set(controllers) - set(CONTROLLER_KEYS) or not {"deepc", "none"} <= set(controllers):
+        ap.error(f"--controllers: choose from {', '.join(CONTROLLER_KEYS)}, with deepc and none; got {args.controllers!r}")
+    keys = [k for k in TABLE_ORDER if k in {CONTROLLER_KEYS[c] for c in controllers}]
+    others = [k for k in keys if k not in ("deepc", "no_control")]
     out = Path(args.out)
     try:
         over = {"tracking": args.tracking, **parse_overrides(args.set)}
@@ -57,13 +78,17 @@ def main(argv=None):
         cases["sensors20"] = dataclasses.replace(base, sensor_failure=0.2)
         cases["forecast-20"] = dataclasses.replace(base, forecast_bias=0.8)
         cases["forecast+20"] = dataclasses.replace(base, forecast_bias=1.2)
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        res = dict(zip(cases, pool.map(_run, [(s, out / name) for name, s in cases.items()])))
+    jobs = [(s, out / name, controllers) for name, s in cases.items()]
+    if args.jobs > 1:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            res = dict(zip(cases, pool.map(_run, jobs)))
+    else:  # in this process (also when the script is imported rather than run)
+        res = dict(zip(cases, map(_run, jobs)))
     summary = {}
     for scen in ("uncongested", "congested"):
         print(f"\n{scen}: mean [min..max] over seeds {args.seeds}")
         summary[scen] = {}
-        for ctrl in ("deepc", "mpc", "no_control"):
+        for ctrl in keys:
             row = {}
             for key in KEYS:
                 vals = np.array([res[f"seed{s}"]["scenarios"][scen][ctrl][key] for s in args.seeds], float)
@@ -71,16 +96,21 @@ def main(argv=None):
             summary[scen][ctrl] = row
             print(f"  {ctrl:11s} " + "  ".join(f"{k}={row[k]['mean']:.2f} [{row[k]['min']:.2f}..{row[k]['max']:.2f}]"
                                                 for k in KEYS[:3]))
-        for ctrl in ("deepc", "mpc"):
+        for ctrl in keys[:-1]:
             g = [_gain(res[f"seed{s}"], scen, ctrl) for s in args.seeds]
             gd = [_gain(res[f"seed{s}"], scen, ctrl, "travel_time_with_delay_min") for s in args.seeds]
-            wins = {k: sum(res[f"seed{s}"]["scenarios"][scen]["deepc"][k]
-                           <= res[f"seed{s}"]["scenarios"][scen]["mpc"][k] for s in args.seeds)
-                    for k in ("travel_time_min", "co2_kg")}
             print(f"  {ctrl} gain vs no control: travel time {np.mean(g):+.1f}% [{min(g):+.1f}..{max(g):+.1f}], "
-                  f"with insertion delay {np.mean(gd):+.1f}%"
-                  + (f"; DeePC <= MPC in {wins['travel_time_min']}/{len(args.seeds)} seeds on travel time, "
-                     f"{wins['co2_kg']}/{len(args.seeds)} on CO2" if ctrl == "mpc" else ""))
+                  f"with insertion delay {np.mean(gd):+.1f}%")
+        tt = {k: summary[scen][k]["travel_time_min"]["values"] for k in keys}
+        co2 = {k: summary[scen][k]["co2_kg"]["values"] for k in keys}
+        for other in others + ["no_control"]:
+            mean, lo, hi = paired(tt["deepc"], tt[other])
+            wins = {name: sum(a <= b for a, b in zip(v["deepc"], v[other])) for name, v in (("tt", tt), ("co2", co2))}
+            summary[scen][f"deepc_minus_{other}"] = {"travel_time_min": {"mean": mean, "ci95": [lo, hi]},
+                                                     "deepc_at_or_below": wins}
+            print(f"  DeePC - {other}: travel time {mean:+.2f} min (95% CI {lo:+.2f}..{hi:+.2f}); "
+                  f"DeePC <= {other} in {wins['tt']}/{len(args.seeds)} seeds on travel time, "
+                  f"{wins['co2']}/{len(args.seeds)} on CO2")
     if not args.no_robustness:
         print("\nrobustness (seed %d): DeePC travel-time gain vs no control" % args.seeds[0])
         for name in ("seed%d" % args.seeds[0], "sensors20", "forecast-20", "forecast+20"):

@@ -69,6 +69,24 @@ def test_sumo_lattice_example(tmp_path, capsys):
         assert (tmp_path / name).is_file()
 
 
+def test_lattice_seeds_example_pairs_the_seeds(tmp_path, capsys):
+    summary = load_example("lattice_seeds").main(["--plant", "mfd", "--seeds", "0", "1", "--no-robustness", "--jobs", "1",
+                                                  "--controllers", "deepc,mpc,none,gating", "--out", str(tmp_path)])
+    text = capsys.readouterr().out
+    assert "DeePC - gating" in text and "DeePC - mpc" in text and "95% CI" in text
+    for scen in ("uncongested", "congested"):
+        tt = {k: summary[scen][k]["travel_time_min"]["values"] for k in ("deepc", "mpc", "gating", "no_control")}
+        pair = summary[scen]["deepc_minus_gating"]
+        mean = pair["travel_time_min"]["mean"]
+        assert math.isclose(mean, sum(a - b for a, b in zip(tt["deepc"], tt["gating"])) / 2, rel_tol=1e-12)
+        lo, hi = pair["travel_time_min"]["ci95"]
+        assert lo <= mean <= hi
+        assert pair["deepc_at_or_below"]["tt"] == sum(a <= b for a, b in zip(tt["deepc"], tt["gating"]))
+    assert (tmp_path / "seeds.json").is_file()
+    with pytest.raises(SystemExit):
+        load_example("lattice_seeds").main(["--controllers", "mpc,none"])  # DeePC is what is compared
+
+
 def test_sphinx_docs_build_without_warnings(tmp_path):
     for mod in ("sphinx", "numpydoc"):
         if importlib.util.find_spec(mod) is None:

@@ -1,9 +1,11 @@
 """DeePC, regularised DeePC and linear MPC as CasADi problem builders, and the receding-horizon loop."""
 from .deepc import DeePC, DeePCOptions
+from .gating import FeedbackGating
 from .loop import ClosedLoopResult, ConstantController, closed_loop
 from .mpc import LinearMPC
 from .predictive import PredictiveOptions, PredictiveResult
 from .solvers import SOLVERS, available_solvers
 
 __all__ = ["DeePC", "DeePCOptions", "LinearMPC", "PredictiveOptions", "PredictiveResult", "SOLVERS",
-           "available_solvers", "closed_loop", "ClosedLoopResult", "ConstantController"]
+           "available_solvers", "closed_loop", "ClosedLoopResult", "ConstantController",
+           "FeedbackGating"]

@@ -14,7 +14,8 @@ def _parser():
     lat = sub.add_parser("lattice", help="DeePC vs linear MPC vs no control on the lattice (Tables I and II)")
     lat.add_argument("--scenario", choices=["uncongested", "congested", "both"], default="both")
     lat.add_argument("--controllers", default="deepc,mpc,none",
-                     help="comma-separated from deepc, mpc, none (default: all)")
+                     help="comma-separated from deepc, mpc, none, gating (PI feedback gating; "
+                          "default: deepc,mpc,none, the paper's three)")
     lat.add_argument("--seed", type=int, default=0)
     lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h); default the calibrated 146.25 (uncongested) / 877.5 (congested)")
     lat.add_argument("--duration", type=float, default=3600.0, help="controlled duration of each run (s)")
@@ -40,9 +41,9 @@ def main(argv=None) -> int:
     from .lattice import LatticeSettings, format_table, parse_overrides, run_lattice
 
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    bad = sorted(set(ctrls) - {"deepc", "mpc", "none"})
+    bad = sorted(set(ctrls) - {"deepc", "mpc", "none", "gating"})
     if bad or not ctrls:
-        print(f"deepc-traffic: unknown controller(s) {bad}; choose from deepc, mpc, none", file=sys.stderr)
+        print(f"deepc-traffic: unknown controller(s) {bad}; choose from deepc, mpc, none, gating", file=sys.stderr)
         return 2
     scenarios = ("uncongested", "congested") if args.scenario == "both" else (args.scenario,)
     try:

@@ -47,6 +47,7 @@ from models.demand import SCENARIOS as PAPER_PEAK  # the paper's peak per origin
 from models.networks import LATTICE_CYCLE
 
 from .deepc import DeePC
+from .gating import FeedbackGating
 from .loop import ConstantController, closed_loop
 from .mpc import LinearMPC
 
@@ -67,7 +68,8 @@ PAPER = {  # Tables I and II (per vehicle; minutes and kg)
 METRIC_KEYS = ("travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min", "co_kg", "co2_kg",
                "hc_kg", "pmx_kg", "nox_kg", "vehicles", "unfinished")
 JAM_DENSITY = 1000.0 / 7.5  # veh/km per lane
-CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc"}
+CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc", "gating": "gating"}
+TABLE_ORDER = ("deepc", "mpc", "gating", "no_control")  # result keys, in the table's column order
 BOUNDARY = ("n2_3", "n2_4", "n5_3", "n5_4", "n3_2", "n4_2", "n3_5", "n4_5")
 INTERIOR = ("n3_3", "n4_3", "n3_4", "n4_4")
 
@@ -131,6 +133,10 @@ class LatticeSettings:
     """DeePC weight of the slack on y_ini (squared l2)."""
     arx_order: int = 1
     """Lags of the ARX model identified for MPC."""
+    gating_kp: float = 0.0
+    """Proportional gain of the feedback-gating baseline (``"gating"``; green ratio per veh/km)."""
+    gating_ki: float = 0.01
+    """Integral gain of the feedback-gating baseline (green ratio per veh/km and cycle)."""
     mfd_degree: int = 2
     """Degree of the MFD polynomial (through the origin) whose maximum is the critical density.
     2 (a parabola, as Greenshields) gives a steadier critical density over the seeds than 3,
@@ -170,10 +176,10 @@ class LatticeSettings:
         check(is_int(self.mfd_degree) and self.mfd_degree >= 2, f"mfd_degree must be an integer >= 2, got {self.mfd_degree!r}")
         check(self.horizon >= self.samples_per_cycle,
               f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
-        for name in ("duration", "data_duration", "cap", "forecast_bias"):
+        for name in ("duration", "data_duration", "cap", "forecast_bias", "gating_ki"):
             v = getattr(self, name)
             check(is_num(v) and v > 0, f"{name} must be a positive number, got {v!r}")
-        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y"):
+        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y", "gating_kp"):
             v = getattr(self, name)
             check(is_num(v) and v >= 0, f"{name} must be a non-negative number, got {v!r}")
         for name in ("peak_flow", "y_soft"):
@@ -414,6 +420,11 @@ def build_controllers(settings, data, fits, plant, which):
             info["mpc_validation_nrmse"] = np.asarray(pe.nrmse).tolist()
         except ValueError as exc:
             info["mpc_validation_nrmse"] = str(exc)
+    if "gating" in which:
+        # the classical perimeter-control baseline: PI on the inner density, acting on the boundary lights
+        ctrls["gating"] = FeedbackGating(plant.n_inputs, plant.u_min, plant.u_max, K_P=settings.gating_kp,
+                                         K_I=settings.gating_ki, output=names.index("inner"),
+                                         input=list(plant.input_names).index("boundary"), horizon=settings.horizon)
     if "none" in which:
         ctrls["none"] = ConstantController(plant.u_nominal, horizon=settings.horizon, T_ini=settings.T_ini)
     return ctrls, rho_cr, info
@@ -559,7 +570,7 @@ def format_table(results_json) -> str:
             ("NOx (1e-4 kg)", "nox_kg"), ("Vehicles completed", "vehicles"), ("Unfinished", "unfinished"),
             ("Solve time median (ms)", "solve_time_median_ms"), ("Solver failures", "solver_failures")]
     for scen, ctrls in results_json["scenarios"].items():
-        keys = [k for k in ("deepc", "mpc", "no_control") if k in ctrls]
+        keys = [k for k in TABLE_ORDER if k in ctrls]
         lines.append(f"\n{scen.capitalize()} scenario (measured | paper)")
         lines.append(f"{'':28s}" + "".join(f"{k:>22s}" for k in keys))
         for label, key in rows:
@@ -592,6 +603,10 @@ def format_table(results_json) -> str:
 
 def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=("deepc", "mpc", "none")):
     """Run the whole comparison and write ``results.json``, ``trajectories.h5``, ``data.h5`` and PNGs into ``out``.
+
+    ``controllers`` are taken from ``"deepc"``, ``"mpc"``, ``"none"`` (the fixed-time plan)
+    and ``"gating"`` (PI feedback gating of the boundary lights on the inner density,
+    :class:`toolbox.gating.FeedbackGating`, the classical perimeter-control baseline).
 
     Returns
     -------

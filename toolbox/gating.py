@@ -1,0 +1,122 @@
+"""Feedback gating: the classical perimeter-control baseline (a PI regulator on one region's density).
+
+Keyvan-Ekbatani, Kouvelas, Papamichail & Papageorgiou (2012), "Exploiting the
+fundamental diagram of urban networks for feedback-based gating", Transportation
+Research Part B 46(10), regulate the vehicles in a protected region at the critical
+value of its MFD with a PI controller in velocity form. Here the regulated output is
+a region's density ``rho`` and the actuated input a green ratio ``lambda`` (e.g. the
+share of green given to the flows entering the region)::
+
+    lambda(k) = lambda(k-1) - K_P (rho(k) - rho(k-1)) + K_I (rho_ref - rho(k))
+
+clipped to ``[u_min, u_max]`` (the clipping is the anti-windup of the velocity form).
+It needs no model and no data, only the measured density and the reference: a
+feedback baseline against which the predictive controllers' use of data and forecasts
+can be judged. The other chosen inputs are held at their reference (the nominal plan).
+
+The class follows the controller protocol of :func:`toolbox.closed_loop`.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .predictive import PredictiveResult, _array
+
+__all__ = ["FeedbackGating"]
+
+
+class FeedbackGating:
+    """PI feedback gating of one chosen input on one output.
+
+    Parameters
+    ----------
+    n_inputs : int
+        Number of chosen inputs (the columns of ``u_ini`` before the exogenous ones).
+    u_min, u_max : array_like
+        Bounds of the chosen inputs, ``(n_inputs,)``.
+    K_P : float
+        Proportional gain (input units per output unit), ``>= 0``.
+    K_I : float
+        Integral gain (input units per output unit and sample), ``> 0``.
+    output : int
+        Index of the regulated output (e.g. the protected region's density).
+    input : int
+        Index of the actuated chosen input (e.g. the boundary green ratio).
+    horizon : int
+        Length of the returned plans (the loop applies the first row).
+
+    Attributes
+    ----------
+    T_ini : int
+        2: the last two outputs and the last applied input are used.
+    """
+
+    T_ini = 2
+
+    def __init__(self, n_inputs: int, u_min, u_max, K_P: float, K_I: float, output: int = 0, input: int = 0,
+                 horizon: int = 1):
+        if isinstance(n_inputs, bool) or not float(n_inputs).is_integer() or int(n_inputs) < 1:
+            raise ValueError(f"n_inputs must be a positive integer, got {n_inputs!r}")
+        self.m_c = int(n_inputs)
+        self.u_min = _array(np.broadcast_to(np.asarray(u_min, float), (self.m_c,)).reshape(1, -1),
+                            (1, self.m_c), "u_min")[0]
+        self.u_max = _array(np.broadcast_to(np.asarray(u_max, float), (self.m_c,)).reshape(1, -1),
+                            (1, self.m_c), "u_max")[0]
+        if np.any(self.u_min > self.u_max):
+            raise ValueError("inconsistent bounds: u_min above u_max")
+        for name, val, positive in (("K_P", K_P, False), ("K_I", K_I, True)):
+            if isinstance(val, bool) or not np.isfinite(val) or val < 0 or (positive and val == 0):
+                raise ValueError(f"{name} must be a finite number {'> 0' if positive else '>= 0'}, got {val!r}")
+        self.K_P, self.K_I = float(K_P), float(K_I)
+        if not (0 <= int(input) < self.m_c):
+            raise ValueError(f"input must index one of the {self.m_c} chosen inputs, got {input!r}")
+        self.output, self.input = int(output), int(input)
+        if isinstance(horizon, bool) or not float(horizon).is_integer() or int(horizon) < 1:
+            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        self.horizon = int(horizon)
+
+    def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None) -> PredictiveResult:
+        """One PI step from the last two outputs and the last applied input.
+
+        Parameters
+        ----------
+        u_ini : array_like
+            Last inputs ``(T, m)`` with ``T >= 1``, chosen inputs first.
+        y_ini : array_like
+            Last outputs ``(T, p)`` with ``T >= 2``.
+        y_ref : array_like
+            Output reference ``(p,)`` or ``(horizon, p)`` (its first row is used).
+        u_ref : array_like, optional
+            Values of the other chosen inputs (``(n_inputs,)`` or ``(horizon, n_inputs)``;
+            exogenous columns ignored); by default they keep their last values.
+        d : array_like, optional
+            Forecast of the exogenous inputs, appended to the plan as the other controllers do.
+
+        Returns
+        -------
+        PredictiveResult
+        """
+        ui, yi = np.asarray(u_ini, dtype=float), np.asarray(y_ini, dtype=float)
+        if ui.ndim != 2 or ui.shape[0] < 1 or ui.shape[1] < self.m_c:
+            raise ValueError(f"u_ini must have shape (T, >= {self.m_c}), got {np.shape(u_ini)}")
+        if yi.ndim != 2 or yi.shape[0] < 2 or yi.shape[1] <= self.output:
+            raise ValueError(f"y_ini must have shape (T >= 2, > {self.output}), got {np.shape(y_ini)}")
+        ui = _array(ui, ui.shape, "u_ini")
+        yi = _array(yi, yi.shape, "y_ini")
+        ref = np.asarray(y_ref, dtype=float)
+        ref = ref.reshape(-1, ref.shape[-1])[0] if ref.ndim else np.array([float(ref)])
+        if ref.size <= self.output or not np.isfinite(ref[self.output]):
+            raise ValueError(f"y_ref must give a finite reference for output {self.output}, got {y_ref!r}")
+        u = ui[-1, : self.m_c].copy()
+        if u_ref is not None:
+            ur = np.asarray(u_ref, dtype=float)
+            ur = ur.reshape(-1, ur.shape[-1])[0] if ur.ndim else np.full(self.m_c, float(ur))
+            u = ur[: self.m_c].copy()
+        rho, rho_prev = yi[-1, self.output], yi[-2, self.output]
+        u[self.input] = ui[-1, self.input] - self.K_P * (rho - rho_prev) + self.K_I * (ref[self.output] - rho)
+        u = np.clip(u, self.u_min, self.u_max)
+        plan = np.tile(u, (self.horizon, 1))
+        if d is not None and np.size(d):
+            plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(self.horizon, -1)])
+        return PredictiveResult(u=plan, y=np.full((self.horizon, 0), np.nan), cost=0.0, success=True,
+                                status="gating", solve_time=0.0)
