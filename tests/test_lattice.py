@@ -46,13 +46,16 @@ def test_outputs_written(mfd_run):
 
 
 def test_cli_runs_and_prints_table(tmp_path, capsys):
-    rc = main(["lattice", "--plant", "mfd", "--scenario", "uncongested", "--controllers", "none,deepc",
+    rc = main(["lattice", "--plant", "mfd", "--scenario", "uncongested", "--controllers", "none,deepc,gating",
                "--duration", "1800", "--data-runs", "4", "--out", str(tmp_path), "--quiet"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "Travel time (min)" in text and "9.330" in text  # the paper's value beside the measured one
+    assert "gating: travel time" in text  # the feedback baseline's gain line
     res = json.loads((tmp_path / "results.json").read_text())
-    assert set(res["scenarios"]["uncongested"]) == {"deepc", "no_control"}
+    assert set(res["scenarios"]["uncongested"]) == {"deepc", "gating", "no_control"}
+    gating = res["scenarios"]["uncongested"]["gating"]
+    assert gating["solver_failures"] == 0 and np.isfinite(gating["travel_time_min"])
 
 
 def test_cli_rejects_unknown_controller(capsys):
