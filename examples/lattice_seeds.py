@@ -3,8 +3,9 @@
 Each case is a whole :func:`toolbox.lattice.run_lattice` (own data, MFD fit,
 controllers and evaluation runs), two at a time on the machine's two cores.
 Prints the mean and spread (min..max) over the seeds, a paired comparison (the
-per-seed difference of travel times, DeePC minus each other controller, with a
-t-based 95% confidence interval of its mean), and the robustness table
+per-seed difference of travel times, DeePC minus each other controller and each
+controller minus no control, with a t-based 95% confidence interval of its mean),
+and the robustness table
 (seed 0 with 20% of the road sensors failing, and with the demand forecast off
 by -20% and +20%); writes ``seeds.json`` into ``--out``.
 
@@ -103,13 +104,14 @@ def main(argv=None):
                   f"with insertion delay {np.mean(gd):+.1f}%")
         tt = {k: summary[scen][k]["travel_time_min"]["values"] for k in keys}
         co2 = {k: summary[scen][k]["co2_kg"]["values"] for k in keys}
-        for other in others + ["no_control"]:
-            mean, lo, hi = paired(tt["deepc"], tt[other])
-            wins = {name: sum(a <= b for a, b in zip(v["deepc"], v[other])) for name, v in (("tt", tt), ("co2", co2))}
-            summary[scen][f"deepc_minus_{other}"] = {"travel_time_min": {"mean": mean, "ci95": [lo, hi]},
-                                                     "deepc_at_or_below": wins}
-            print(f"  DeePC - {other}: travel time {mean:+.2f} min (95% CI {lo:+.2f}..{hi:+.2f}); "
-                  f"DeePC <= {other} in {wins['tt']}/{len(args.seeds)} seeds on travel time, "
+        pairs = [("deepc", o) for o in others + ["no_control"]] + [(o, "no_control") for o in others]
+        for a, b in pairs:
+            mean, lo, hi = paired(tt[a], tt[b])
+            wins = {name: sum(x <= y for x, y in zip(v[a], v[b])) for name, v in (("tt", tt), ("co2", co2))}
+            summary[scen][f"{a}_minus_{b}"] = {"travel_time_min": {"mean": mean, "ci95": [lo, hi]},
+                                               f"{a}_at_or_below": wins}
+            print(f"  {a} - {b}: travel time {mean:+.2f} min (95% CI {lo:+.2f}..{hi:+.2f}); "
+                  f"{a} <= {b} in {wins['tt']}/{len(args.seeds)} seeds on travel time, "
                   f"{wins['co2']}/{len(args.seeds)} on CO2")
     if not args.no_robustness:
         print("\nrobustness (seed %d): DeePC travel-time gain vs no control" % args.seeds[0])

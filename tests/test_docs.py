@@ -73,7 +73,7 @@ def test_lattice_seeds_example_pairs_the_seeds(tmp_path, capsys):
     summary = load_example("lattice_seeds").main(["--plant", "mfd", "--seeds", "0", "1", "--no-robustness", "--jobs", "1",
                                                   "--controllers", "deepc,mpc,none,gating", "--out", str(tmp_path)])
     text = capsys.readouterr().out
-    assert "DeePC - gating" in text and "DeePC - mpc" in text and "95% CI" in text
+    assert "deepc - gating" in text and "deepc - mpc" in text and "mpc - no_control" in text and "95% CI" in text
     for scen in ("uncongested", "congested"):
         tt = {k: summary[scen][k]["travel_time_min"]["values"] for k in ("deepc", "mpc", "gating", "no_control")}
         pair = summary[scen]["deepc_minus_gating"]

@@ -37,7 +37,8 @@ def test_gating_regulates_an_integrating_plant():
 @pytest.mark.parametrize("kw, msg", [
     (dict(K_I=0.0), "K_I"), (dict(K_P=-1.0), "K_P"), (dict(K_I=np.nan), "K_I"), (dict(input=2), "input"),
     (dict(n_inputs=0), "n_inputs"), (dict(u_min=[0.9, 0.9], u_max=[0.1, 0.1]), "u_min above u_max"),
-    (dict(horizon=0), "horizon")])
+    (dict(horizon=0), "horizon"), (dict(u_min=[0.1, 0.1, 0.1]), "u_min must be a scalar or have 2"),
+    (dict(u_max=np.nan), "u_max contains NaN")])
 def test_bad_construction(kw, msg):
     base = dict(n_inputs=2, u_min=0.1, u_max=0.9, K_P=0.0, K_I=0.01)
     with pytest.raises(ValueError, match=msg):

@@ -58,10 +58,7 @@ class FeedbackGating:
         if isinstance(n_inputs, bool) or not float(n_inputs).is_integer() or int(n_inputs) < 1:
             raise ValueError(f"n_inputs must be a positive integer, got {n_inputs!r}")
         self.m_c = int(n_inputs)
-        self.u_min = _array(np.broadcast_to(np.asarray(u_min, float), (self.m_c,)).reshape(1, -1),
-                            (1, self.m_c), "u_min")[0]
-        self.u_max = _array(np.broadcast_to(np.asarray(u_max, float), (self.m_c,)).reshape(1, -1),
-                            (1, self.m_c), "u_max")[0]
+        self.u_min, self.u_max = (self._bounds(b, name) for b, name in ((u_min, "u_min"), (u_max, "u_max")))
         if np.any(self.u_min > self.u_max):
             raise ValueError("inconsistent bounds: u_min above u_max")
         for name, val, positive in (("K_P", K_P, False), ("K_I", K_I, True)):
@@ -74,6 +71,16 @@ class FeedbackGating:
         if isinstance(horizon, bool) or not float(horizon).is_integer() or int(horizon) < 1:
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
         self.horizon = int(horizon)
+
+    def _bounds(self, value, name: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim == 0:
+            arr = np.full(self.m_c, float(arr))
+        if arr.shape != (self.m_c,):
+            raise ValueError(f"{name} must be a scalar or have {self.m_c} entries, got shape {np.shape(value)}")
+        if np.isnan(arr).any():
+            raise ValueError(f"{name} contains NaN")
+        return arr
 
     def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None) -> PredictiveResult:
         """One PI step from the last two outputs and the last applied input.
