@@ -1,0 +1,66 @@
+"""The real-city case study's network (Bad Hersfeld, read in place from ../shared) and plant."""
+import numpy as np
+import pytest
+
+from models.city import BAD_HERSFELD_NET, bad_hersfeld, city_demand, city_network, city_plant, plot_regions
+
+
+@pytest.fixture(scope="module")
+def city():
+    return bad_hersfeld()
+
+
+def test_regions_and_lights(city):
+    inner, outer = city.regions["inner"], city.regions["outer"]
+    assert list(city.regions) == ["inner", "outer"] and len(inner) > 100 and len(outer) > len(inner)
+    centre, radius = np.array(city.meta["centre"]), city.meta["radius"]
+    net = city.net
+    for e in inner[:50]:
+        edge = net.getEdge(e)
+        mid = 0.5 * (np.array(edge.getFromNode().getCoord()) + np.array(edge.getToNode().getCoord()))
+        assert np.linalg.norm(mid - centre) <= radius
+        assert edge.allows("passenger")
+    # every road can reach every other: a forward search from one inner road finds them all
+    seen, todo = {inner[0]}, [inner[0]]
+    allowed = set(inner) | set(outer)
+    while todo:
+        for nxt in net.getEdge(todo.pop()).getOutgoing():
+            if nxt.getID() in allowed and nxt.getID() not in seen:
+                seen.add(nxt.getID())
+                todo.append(nxt.getID())
+    assert seen == allowed
+    assert 5 <= len(city.controlled_lights) <= 35
+
+
+def test_bad_input(city, tmp_path):
+    with pytest.raises(FileNotFoundError, match="not found"):
+        city_network(tmp_path / "missing.net.xml")
+    for kw, msg in ((dict(radius=0.0), "radius"), (dict(radius=1e6), "outer region empty"),
+                    (dict(cycle=-1.0), "cycle"), (dict(light_margin=np.nan), "light_margin")):
+        with pytest.raises(ValueError, match=msg):
+            city_network(BAD_HERSFELD_NET, **kw)
+    with pytest.raises(ValueError, match="peak_total"):
+        city_demand(city, 0.0)
+    with pytest.raises(ValueError, match="scenario"):
+        city_plant("rush", network=city)
+
+
+def test_plant_runs_and_counts_every_trip(city):
+    plant = city_plant("uncongested", seed=1, network=city, cap=1800.0)
+    try:
+        plant.reset(1)
+        assert plant.n_inputs == len(city.controlled_lights) and plant.dt == 90.0
+        assert np.all((plant.u_nominal >= plant.u_min) & (plant.u_nominal <= plant.u_max))
+        ys = np.array([plant.step(plant.u_nominal) for _ in range(18)])  # to 1,620 s: the peak is at 1,800 s
+        assert ys.shape == (18, 2) and np.isfinite(ys).all() and (ys >= 0).all()
+        assert ys[-1, 0] > 0  # vehicles have reached the centre
+        m = plant.finish()
+    finally:
+        plant.close()
+    assert m["vehicles"] > 0 and m["vehicles"] + m["unfinished"] == m["demand_due"]
+
+
+def test_region_map_is_plotted(city, tmp_path):
+    out = plot_regions(city, tmp_path / "regions.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10000
+    assert not list(tmp_path.glob("*.tmp"))
