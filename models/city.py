@@ -33,8 +33,8 @@ import numpy as np
 from .demand import TriangularDemand
 from .networks import Network
 
-__all__ = ["city_network", "bad_hersfeld", "city_demand", "city_plant", "plot_regions", "BAD_HERSFELD_NET",
-           "CITY_PEAK"]
+__all__ = ["city_network", "bad_hersfeld", "city_demand", "city_plant", "gate_lights", "plot_regions",
+           "BAD_HERSFELD_NET", "CITY_PEAK"]
 
 logger = logging.getLogger(__name__)
 
@@ -248,6 +248,30 @@ def city_plant(scenario: str = "uncongested", seed: int = 0, network: Network | 
     network = bad_hersfeld() if network is None else network
     return SumoPlant(network, city_demand(network, peak_total), seed=seed, lambda_min=lambda_min,
                      lambda_max=lambda_max, **kwargs)
+
+
+def gate_lights(network: Network) -> tuple:
+    """Split the controlled lights into gates (approaches from both regions) and the others.
+
+    Parameters
+    ----------
+    network : Network
+        A network with regions (e.g. from :func:`city_network`).
+
+    Returns
+    -------
+    tuple of (list of str, list of str)
+        ``(gates, others)``, each in the order of ``network.controlled_lights``. At a gate,
+        the plant's ratio is the share of the stage serving the approach from the other
+        region (``lambda_stage="inflow"`` of :class:`models.sumo.SumoPlant`).
+    """
+    region_of = network.region_of()
+    tls = {t.getID(): t for t in network.net.getTrafficLights()}
+    gates, others = [], []
+    for lid in network.controlled_lights:
+        regions = {region_of.get(conn[0].getEdge().getID()) for conn in tls[lid].getConnections()} - {None}
+        (gates if len(regions) > 1 else others).append(lid)
+    return gates, others
 
 
 def plot_regions(network: Network, path) -> Path:

@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from models.city import BAD_HERSFELD_NET, bad_hersfeld, city_demand, city_network, city_plant, plot_regions
+from models.city import (BAD_HERSFELD_NET, bad_hersfeld, city_demand, city_network, city_plant, gate_lights,
+                         plot_regions)
 
 
 @pytest.fixture(scope="module")
@@ -64,3 +65,12 @@ def test_region_map_is_plotted(city, tmp_path):
     out = plot_regions(city, tmp_path / "regions.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10000
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_gate_lights_partition_the_controlled_lights(city):
+    gates, others = gate_lights(city)
+    assert sorted(gates + others) == sorted(city.controlled_lights) and not set(gates) & set(others)
+    region_of = city.region_of()
+    tls = {t.getID(): t for t in city.net.getTrafficLights()}
+    for lid in gates:  # a gate has approaches from both regions
+        assert len({region_of.get(c[0].getEdge().getID()) for c in tls[lid].getConnections()} - {None}) == 2
