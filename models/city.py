@@ -7,8 +7,11 @@ SUMO network (:func:`city_network`) and given for the Bad Hersfeld network shipp
 * **Roads**: the edges open to passenger cars, restricted to the largest set in which every
   edge can reach every other (the strongly connected component of the centre), so that
   every trip can be routed.
-* **Regions**: ``inner``, the roads whose midpoint lies within ``radius`` of the centre, and
-  ``outer``, the rest; the centre defaults to the median position of the network's
+* **Regions**: ``inner`` and ``outer``. With ``inner_region="hull"`` (the default), the inner
+  region is the area enclosed by the controlled lights (the roads whose midpoint lies in
+  their convex hull), so the lights on the hull become gates with approaches from both
+  regions, as the lattice's 8 boundary lights are. With ``"circle"`` it is the roads within
+  ``radius`` of the centre. The centre defaults to the median position of the network's
   signalised junctions (the city centre, where most lights are).
 * **Controlled lights**: the traffic lights within ``radius + light_margin`` of the centre
   whose program in the network file has at least two green stages (a light with one stage,
@@ -82,7 +85,7 @@ def _green_stages(tls) -> int | None:
 
 
 def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: float = 100.0,
-                 cycle: float = 90.0, name: str | None = None) -> Network:
+                 cycle: float = 90.0, inner_region: str = "hull", name: str | None = None) -> Network:
     """A two-region :class:`~models.networks.Network` of a real city (see the module docstring).
 
     Parameters
@@ -90,7 +93,8 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
     net_file : str or pathlib.Path
         SUMO ``.net.xml`` or ``.net.xml.gz`` file.
     radius : float
-        Radius (m) of the inner region around the centre.
+        Lights within ``radius + light_margin`` of the centre are controlled; with
+        ``inner_region="circle"``, also the radius (m) of the inner region.
     centre : array_like, optional
         ``(x, y)`` of the centre in network coordinates (m); default the median position of
         the signalised junctions.
@@ -98,6 +102,8 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
         Lights up to ``radius + light_margin`` from the centre are controlled.
     cycle : float
         Duty cycle (s) every controlled light is re-timed to.
+    inner_region : {"hull", "circle"}
+        The inner region: the convex hull of the controlled lights, or the circle of ``radius``.
     name : str, optional
         Label; default the file's stem.
 
@@ -112,8 +118,8 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
     FileNotFoundError
         If the network file is missing.
     ValueError
-        For a non-positive radius or cycle, or when a region or the set of controlled lights
-        would be empty.
+        For a non-positive radius or cycle, an unknown ``inner_region``, or when a region or
+        the set of controlled lights would be empty (the hull needs three lights not on a line).
     """
     import sumolib
 
@@ -126,6 +132,8 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
         raise ValueError(f"cycle must be a positive number of seconds, got {cycle!r}")
     if not (np.isfinite(light_margin) and light_margin >= 0):
         raise ValueError(f"light_margin must be a non-negative number of metres, got {light_margin!r}")
+    if inner_region not in ("hull", "circle"):
+        raise ValueError(f"inner_region must be 'hull' or 'circle', got {inner_region!r}")
     net = sumolib.net.readNet(str(path), withPrograms=True)
     lights = [(t, _light_position(t)) for t in net.getTrafficLights()]
     lights = [(t, pos) for t, pos in lights if pos is not None]
@@ -152,16 +160,31 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
         if len(component) > 0.5 * len(cars):
             break
     ids = sorted(e.getID() for e in component)
-    dist = {e: float(np.linalg.norm(_midpoint(cars[e]) - centre)) for e in ids}
-    inner = [e for e in ids if dist[e] <= radius]
-    outer = [e for e in ids if dist[e] > radius]
-    if not inner or not outer:
-        raise ValueError(f"radius {radius} m leaves the {'inner' if not inner else 'outer'} region empty")
     controlled = sorted(t.getID() for t, pos in lights
                         if np.linalg.norm(pos - centre) <= radius + light_margin and (_green_stages(t) or 0) >= 2)
     if not controlled:
         raise ValueError(f"no traffic light within {radius + light_margin} m of the centre {centre.tolist()}")
+    mids = np.array([_midpoint(cars[e]) for e in ids])
+    if inner_region == "circle":
+        inside = np.linalg.norm(mids - centre, axis=1) <= radius
+    else:
+        from scipy.spatial import ConvexHull, Delaunay, QhullError
+
+        pts = np.array([pos for t, pos in lights if t.getID() in controlled])
+        try:
+            if len(pts) < 3:
+                raise ValueError
+            inside = Delaunay(pts[ConvexHull(pts).vertices]).find_simplex(mids) >= 0
+        except (QhullError, ValueError):
+            raise ValueError(f"the {len(pts)} controlled light(s) enclose no area (the hull needs three not on a "
+                             f"line): raise radius or use inner_region='circle'") from None
+    inner = [e for e, i in zip(ids, inside) if i]
+    outer = [e for e, i in zip(ids, inside) if not i]
+    if not inner or not outer:
+        what = f"radius {radius} m" if inner_region == "circle" else "the lights' hull"
+        raise ValueError(f"{what} leaves the {'inner' if not inner else 'outer'} region empty")
     meta = {"centre": centre.tolist(), "radius": float(radius), "cycle": float(cycle), "light_margin": float(light_margin),
+            "inner_region": inner_region,
             "car_edges": len(cars), "connected_edges": len(ids), "source": str(path)}
     logger.info("%s: %d of %d car edges connected, %d inner, %d outer, %d controlled lights", path.name, len(ids),
                 len(cars), len(inner), len(outer), len(controlled))
@@ -304,14 +327,18 @@ def plot_regions(network: Network, path) -> Path:
     tls = {t.getID(): t for t in net.getTrafficLights()}
     pts = np.array([_light_position(tls[t]) for t in network.controlled_lights])
     ax.plot(pts[:, 0], pts[:, 1], "ko", ms=4, label=f"controlled lights ({len(pts)})")
-    if "centre" in network.meta:
-        c, r = network.meta["centre"], network.meta["radius"]
-        ax.add_patch(plt.Circle(c, r, fill=False, ls="--", color="k", lw=0.8))
+    if network.meta.get("inner_region") == "circle":
+        ax.add_patch(plt.Circle(network.meta["centre"], network.meta["radius"], fill=False, ls="--", color="k", lw=0.8))
+    elif len(pts) >= 3:
+        from scipy.spatial import ConvexHull
+
+        ring = pts[ConvexHull(pts).vertices]
+        ax.add_patch(plt.Polygon(ring, closed=True, fill=False, ls="--", color="k", lw=0.8))
     ax.autoscale()
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{network.name}: regions and controlled lights")
+    ax.set_title(f"{network.name}: regions and controlled lights (dashed: the inner region's edge)")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     path = Path(path)

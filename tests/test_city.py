@@ -1,6 +1,7 @@
 """The real-city case study's network (Bad Hersfeld, read in place from ../shared) and plant."""
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull, Delaunay
 
 from models.city import (BAD_HERSFELD_NET, bad_hersfeld, city_demand, city_network, city_plant, gate_lights,
                          plot_regions)
@@ -11,16 +12,23 @@ def city():
     return bad_hersfeld()
 
 
+def _mid(net, e):
+    edge = net.getEdge(e)
+    return 0.5 * (np.array(edge.getFromNode().getCoord()) + np.array(edge.getToNode().getCoord()))
+
+
 def test_regions_and_lights(city):
     inner, outer = city.regions["inner"], city.regions["outer"]
     assert list(city.regions) == ["inner", "outer"] and len(inner) > 100 and len(outer) > len(inner)
-    centre, radius = np.array(city.meta["centre"]), city.meta["radius"]
     net = city.net
-    for e in inner[:50]:
-        edge = net.getEdge(e)
-        mid = 0.5 * (np.array(edge.getFromNode().getCoord()) + np.array(edge.getToNode().getCoord()))
-        assert np.linalg.norm(mid - centre) <= radius
-        assert edge.allows("passenger")
+    # the default inner region is the area the controlled lights enclose
+    tls = {t.getID(): t for t in net.getTrafficLights()}
+    pts = np.array([np.mean([c[0].getEdge().getToNode().getCoord() for c in tls[t].getConnections()], axis=0)
+                    for t in city.controlled_lights])
+    hull = Delaunay(pts[ConvexHull(pts).vertices])
+    assert (hull.find_simplex(np.array([_mid(net, e) for e in inner])) >= 0).all()
+    assert (hull.find_simplex(np.array([_mid(net, e) for e in outer[::10]])) < 0).all()
+    assert all(net.getEdge(e).allows("passenger") for e in inner[:50] + outer[:50])
     # every road can reach every other: a forward search from one inner road finds them all
     seen, todo = {inner[0]}, [inner[0]]
     allowed = set(inner) | set(outer)
@@ -36,8 +44,10 @@ def test_regions_and_lights(city):
 def test_bad_input(city, tmp_path):
     with pytest.raises(FileNotFoundError, match="not found"):
         city_network(tmp_path / "missing.net.xml")
-    for kw, msg in ((dict(radius=0.0), "radius"), (dict(radius=1e6), "outer region empty"),
-                    (dict(cycle=-1.0), "cycle"), (dict(light_margin=np.nan), "light_margin")):
+    for kw, msg in ((dict(radius=0.0), "radius"), (dict(radius=1e6, inner_region="circle"), "outer region empty"),
+                    (dict(cycle=-1.0), "cycle"), (dict(light_margin=np.nan), "light_margin"),
+                    (dict(inner_region="square"), "inner_region"), (dict(radius=50.0), "enclose no area"),
+                    (dict(radius=1.0, light_margin=0.0), "no traffic light within")):
         with pytest.raises(ValueError, match=msg):
             city_network(BAD_HERSFELD_NET, **kw)
     with pytest.raises(ValueError, match="peak_total"):
@@ -67,10 +77,31 @@ def test_region_map_is_plotted(city, tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+def test_circle_regions(city):
+    circ = bad_hersfeld(inner_region="circle")
+    centre, radius = np.array(circ.meta["centre"]), circ.meta["radius"]
+    assert all(np.linalg.norm(_mid(circ.net, e) - centre) <= radius for e in circ.regions["inner"])
+    assert all(np.linalg.norm(_mid(circ.net, e) - centre) > radius for e in circ.regions["outer"][::10])
+    assert circ.controlled_lights == city.controlled_lights
+
+
 def test_gate_lights_partition_the_controlled_lights(city):
     gates, others = gate_lights(city)
+    assert len(gates) >= 3  # the lights on the hull: approaches from inside and outside
     assert sorted(gates + others) == sorted(city.controlled_lights) and not set(gates) & set(others)
     region_of = city.region_of()
     tls = {t.getID(): t for t in city.net.getTrafficLights()}
     for lid in gates:  # a gate has approaches from both regions
         assert len({region_of.get(c[0].getEdge().getID()) for c in tls[lid].getConnections()} - {None}) == 2
+
+
+def test_pipeline_plant_for_the_city():
+    from toolbox.lattice import LatticeSettings, make_plant, region_names
+
+    plant = make_plant(LatticeSettings(plant="city", progress=False), "congested", 0)
+    try:
+        assert plant.input_names == ("boundary", "interior") and plant.exogenous_names == ("d_outer_inner",)
+        assert region_names(plant) == ["inner", "outer"] and plant.dt == 90.0
+        assert np.all(plant.u_min < plant.u_nominal) and np.all(plant.u_nominal < plant.u_max)
+    finally:
+        plant.close()

@@ -20,7 +20,9 @@ def _parser():
     lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h); default the calibrated 146.25 (uncongested) / 877.5 (congested)")
     lat.add_argument("--duration", type=float, default=3600.0, help="controlled duration of each run (s)")
     lat.add_argument("--out", default="out/lattice", help="output folder")
-    lat.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
+    lat.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo",
+                     help="the lattice in SUMO, the MFD model of the lattice, or the Bad Hersfeld city in SUMO "
+                          "(first steps, docs/city.rst)")
     lat.add_argument("--data-runs", type=int, default=6, help="excitation runs for the data")
     lat.add_argument("--sensor-failure", type=float, default=0.0, help="fraction of failed road sensors")
     lat.add_argument("--forecast-bias", type=float, default=1.0, help="multiplier of the demand forecast")

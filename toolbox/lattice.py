@@ -30,6 +30,7 @@ excitation); the exogenous input is the one non-zero demand entry ``d_outer_inne
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import time
@@ -79,13 +80,16 @@ class LatticeSettings:
     """Settings of the lattice comparison."""
 
     plant: str = "sumo"
-    """``"sumo"`` (SUMO mesoscopic through libsumo) or ``"mfd"`` (the synthetic MFD model)."""
+    """``"sumo"`` (the lattice in SUMO mesoscopic, through libsumo), ``"mfd"`` (the synthetic MFD
+    model) or ``"city"`` (Bad Hersfeld in SUMO, :mod:`models.city`: its 7 gates and 11 interior
+    lights in two groups; first steps, not calibrated: ``docs/city.rst``)."""
     seed: int = 0
     """Seed of the evaluation runs (data runs use seeds derived from it)."""
     peak_flow: float | None = None
     """Peak demand per origin road (veh/h) for every scenario; None: the calibrated 146.25 / 877.5
     (0.8125 x the paper's 180 / 1080, ``docs/calibration.md``). The MFD plant scales its own
-    preset by the same ratio to these defaults."""
+    preset by the same ratio to these defaults. For the city it is the network-wide peak
+    (default :data:`models.city.CITY_PEAK`)."""
     duration: float = 3600.0
     """Controlled part of each run (s); the plant then runs on until empty or the cap."""
     samples_per_cycle: int = 1
@@ -166,7 +170,7 @@ class LatticeSettings:
         def is_num(v):
             return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
 
-        check(self.plant in ("sumo", "mfd"), f"plant must be 'sumo' or 'mfd', got {self.plant!r}")
+        check(self.plant in ("sumo", "mfd", "city"), f"plant must be 'sumo', 'mfd' or 'city', got {self.plant!r}")
         check(is_int(self.seed), f"seed must be an integer, got {self.seed!r}")
         for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order", "excitation_cycles"):
             v = getattr(self, name)
@@ -221,8 +225,20 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
     """
     from models.wrappers import GroupedPlant
 
-    peak_scale = 1.0 if settings.peak_flow is None else settings.peak_flow / DEFAULT_PEAK[scenario]
     failures = settings.sensor_failure if (sensors and settings.sensor_failure > 0) else None
+    if settings.plant == "city":
+        from models.city import CITY_PEAK, city_plant, gate_lights
+
+        network = _city_network()
+        gates, others = gate_lights(network)
+        peak = (CITY_PEAK[scenario] if settings.peak_flow is None else settings.peak_flow) * scale
+        dt = _plant_dt(settings)
+        plant = city_plant(scenario, seed=seed, network=network, peak_total=peak, cap=settings.cap,
+                           sensor_failures=failures, sensor_seed=seed, forecast_bias=settings.forecast_bias, dt=dt,
+                           sample_interval=5.0 if float(dt / 5.0).is_integer() else dt)
+        groups = {"boundary": gates, "interior": others} if others else {"boundary": gates}
+        return GroupedPlant(plant, groups, exogenous=["d_outer_inner"])
+    peak_scale = 1.0 if settings.peak_flow is None else settings.peak_flow / DEFAULT_PEAK[scenario]
     if settings.plant == "sumo":
         from models.sumo import SumoPlant
 
@@ -364,9 +380,19 @@ def region_names(plant):
     return [n.replace("density_", "").replace("rho_", "") for n in plant.output_names]
 
 
+@functools.lru_cache(maxsize=1)
+def _city_network():
+    """The city's network, read once per process (parsing it takes seconds)."""
+    from models.city import bad_hersfeld
+
+    return bad_hersfeld()
+
+
 def _plant_dt(settings):
-    if settings.plant != "sumo":
+    if settings.plant == "mfd":
         return MFD_DT
+    if settings.plant == "city":
+        return _city_network().meta["cycle"] / settings.samples_per_cycle
     return LATTICE_CYCLE / settings.samples_per_cycle  # validated by LatticeSettings
 
 
@@ -569,9 +595,10 @@ def format_table(results_json) -> str:
             ("CO (kg)", "co_kg"), ("CO2 (kg)", "co2_kg"), ("HC (1e-4 kg)", "hc_kg"), ("PMx (1e-4 kg)", "pmx_kg"),
             ("NOx (1e-4 kg)", "nox_kg"), ("Vehicles completed", "vehicles"), ("Unfinished", "unfinished"),
             ("Solve time median (ms)", "solve_time_median_ms"), ("Solver failures", "solver_failures")]
+    paper = PAPER if results_json.get("settings", {}).get("plant", "sumo") != "city" else {}
     for scen, ctrls in results_json["scenarios"].items():
         keys = [k for k in TABLE_ORDER if k in ctrls]
-        lines.append(f"\n{scen.capitalize()} scenario (measured | paper)")
+        lines.append(f"\n{scen.capitalize()} scenario (measured | paper)" if paper else f"\n{scen.capitalize()} scenario")
         lines.append(f"{'':28s}" + "".join(f"{k:>22s}" for k in keys))
         for label, key in rows:
             cells = []
@@ -579,7 +606,7 @@ def format_table(results_json) -> str:
                 v = ctrls[k].get(key, np.nan)
                 if key in ("hc_kg", "pmx_kg", "nox_kg"):
                     v = v * 1e4
-                pv = PAPER.get(scen, {}).get(k, {}).get(key)
+                pv = paper.get(scen, {}).get(k, {}).get(key)
                 cell = f"{v:10.3f}" if isinstance(v, float) else f"{v:10}"
                 cell += f" | {pv:7.3f}" if pv is not None else " |        "
                 cells.append(f"{cell:>22s}")
