@@ -109,3 +109,22 @@ def test_loop_rejects_bad_arguments():
         closed_loop(plant, ConstantController([0.0], horizon=3), 10, [0.0], apply=5, progress=False)
     with pytest.raises(ValueError, match="y_ref"):
         closed_loop(plant, ConstantController([0.0], horizon=3), 10, [0.0, 1.0], progress=False)
+
+
+def test_nominal_reference_is_read_after_the_reset():
+    """A SUMO plant learns its lights' own plans at reset: u_ref='nominal' and ConstantController(None) follow them."""
+
+    class LearnsNominal(LTIPlant):
+        def reset(self, seed=None):
+            out = super().reset(seed)
+            self.u_nominal = np.array([0.3])  # e.g. the programs' own green ratio
+            return out
+
+    sys_ = (np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.0]]))
+    plant = LearnsNominal(sys_, u_nominal=0.5)
+    rec = closed_loop(plant, ConstantController(None, horizon=2, T_ini=1), 6, [0.0], u_ref="nominal", progress=False)
+    assert_allclose(rec.u[:, 0], 0.3)  # warm-up and controlled samples alike
+    with pytest.raises(ValueError, match="u_ref"):
+        ConstantController(None).solve(np.zeros((1, 1)), np.zeros((1, 1)), [0.0])
+    with pytest.raises(ValueError, match="'nominal'"):
+        closed_loop(plant, ConstantController([0.1]), 4, [0.0], u_ref="fixed", progress=False)

@@ -452,7 +452,8 @@ def build_controllers(settings, data, fits, plant, which):
                                          K_I=settings.gating_ki, output=names.index("inner"),
                                          input=list(plant.input_names).index("boundary"), horizon=settings.horizon)
     if "none" in which:
-        ctrls["none"] = ConstantController(plant.u_nominal, horizon=settings.horizon, T_ini=settings.T_ini)
+        # the network's own fixed-time plan: the loop reads it from the plant after the reset
+        ctrls["none"] = ConstantController(None, horizon=settings.horizon, T_ini=settings.T_ini)
     return ctrls, rho_cr, info
 
 
@@ -493,7 +494,7 @@ def run_scenario(settings, scenario, ctrls, rho_cr):
         steps = int(round(settings.duration / plant.dt))
         t0 = time.perf_counter()
         try:
-            rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref=plant.u_nominal, apply=1, seed=settings.seed,
+            rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref="nominal", apply=1, seed=settings.seed,
                               progress=settings.progress)
             metrics = _finish(plant, settings.cap)
             road = plant.road_data()

@@ -31,8 +31,9 @@ class ConstantController:
 
     Parameters
     ----------
-    u : array_like
-        Chosen input, ``(m_c,)``.
+    u : array_like or None
+        Chosen input, ``(m_c,)``; None applies the ``u_ref`` each solve is given (with
+        ``closed_loop(..., u_ref="nominal")``: the plant's own nominal plan, read after its reset).
     horizon : int
         Horizon of the returned plans.
     T_ini : int
@@ -40,12 +41,18 @@ class ConstantController:
     """
 
     def __init__(self, u, horizon: int = 1, T_ini: int = 1):
-        self.u = np.asarray(u, dtype=float).reshape(-1)
+        self.u = None if u is None else np.asarray(u, dtype=float).reshape(-1)
         self.horizon, self.T_ini = int(horizon), int(T_ini)
 
     def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None):
         """Return the constant plan (exogenous columns appended from ``d``)."""
-        plan = np.tile(self.u, (self.horizon, 1))
+        u = self.u
+        if u is None:
+            if u_ref is None:
+                raise ValueError("ConstantController(None) applies u_ref: give u_ref (e.g. closed_loop(..., u_ref='nominal'))")
+            u = np.asarray(u_ref, dtype=float)
+            u = u.reshape(-1, u.shape[-1])[0] if u.ndim else u.reshape(1)
+        plan = np.tile(u, (self.horizon, 1))
         if d is not None and np.size(d):
             plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(self.horizon, -1)])
         return PredictiveResult(u=plan, y=np.full((self.horizon, 0), np.nan), cost=0.0, success=True,
@@ -131,8 +138,10 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
     y_ref : array_like or callable
         Output reference: ``(p,)``, ``(T, p)`` indexed by sample, or a function of
         time in seconds returning ``(p,)``.
-    u_ref : array_like, optional
+    u_ref : array_like or "nominal", optional
         Input reference passed to the controller (``(m_c,)`` or ``(horizon, m_c)``).
+        ``"nominal"``: the plant's ``u_nominal`` read after the reset (a SUMO plant learns
+        its lights' own plans when the simulation starts).
     apply : int, optional
         Inputs applied per solve (``j`` in Algorithm 1); default ``plant.hold``.
     seed : int, optional
@@ -161,6 +170,10 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
         plant.reset(seed)
         if hasattr(controller, "reset"):
             controller.reset()
+    if isinstance(u_ref, str):
+        if u_ref != "nominal":
+            raise ValueError(f"u_ref must be an array or 'nominal', got {u_ref!r}")
+        u_ref = np.asarray(plant.u_nominal, dtype=float).copy()
     U = np.zeros((steps, mc))
     Dx = np.zeros((steps, ne))
     Y = np.zeros((steps, p))
