@@ -35,6 +35,7 @@ import numpy as np
 
 from .demand import TriangularDemand
 from .networks import Network
+from .sumo_tls import classify_phases
 
 __all__ = ["city_network", "bad_hersfeld", "city_demand", "city_plant", "gate_lights", "plot_regions",
            "BAD_HERSFELD_NET", "CITY_PEAK"]
@@ -75,13 +76,8 @@ def _green_stages(tls) -> int | None:
     progs = list(tls.getPrograms().values())
     if not progs:
         return None
-    stages, seen_green = 0, False
-    for ph in progs[0].getPhases():
-        fixed = ("y" in ph.state.lower()) or not any(c in "Gg" for c in ph.state)
-        if not fixed and not seen_green:
-            stages += 1
-        seen_green = not fixed
-    return stages
+    fixed, stage = classify_phases([ph.state for ph in progs[0].getPhases()])
+    return len(set(stage[~fixed].tolist()))
 
 
 def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: float = 100.0,

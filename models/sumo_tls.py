@@ -28,7 +28,7 @@ import numpy as np
 
 from models.base import PlantError
 
-__all__ = ["network_cycle", "read_plan", "plan_durations", "apply_durations"]
+__all__ = ["network_cycle", "classify_phases", "read_plan", "plan_durations", "apply_durations"]
 
 
 def network_cycle(network) -> float:
@@ -51,6 +51,36 @@ def network_cycle(network) -> float:
     tls = {t.getID(): t for t in network.net.getTrafficLights()}
     progs = list(tls[network.controlled_lights[0]].getPrograms().values())
     return float(sum(float(p.duration) for p in progs[0].getPhases()))
+
+
+def classify_phases(states) -> tuple:
+    """Fixed phases and green stages of a program, from its phase states.
+
+    A phase is *fixed* when it shows yellow or no green; green phases between two fixed
+    phases form one stage.
+
+    Parameters
+    ----------
+    states : sequence of str
+        The phases' signal states (e.g. ``"GGrr"``).
+
+    Returns
+    -------
+    tuple of (numpy.ndarray, numpy.ndarray)
+        ``fixed`` (bool per phase) and ``stage`` (the stage index of each green phase, -1 for
+        fixed phases).
+    """
+    fixed = np.array([("y" in s.lower()) or not any(c in "Gg" for c in s) for s in states], dtype=bool)
+    stage = np.zeros(len(states), dtype=int)
+    k, seen_green = 0, False
+    for i, f in enumerate(fixed):
+        if f and seen_green:
+            k += 1
+            seen_green = False
+        elif not f:
+            seen_green = True
+        stage[i] = k if not f else -1
+    return fixed, stage
 
 
 def read_plan(tl, light: str, region_of: dict, cycle: float, lambda_stage: str) -> dict:
@@ -89,18 +119,9 @@ def read_plan(tl, light: str, region_of: dict, cycle: float, lambda_stage: str) 
     logic = tl.getAllProgramLogics(light)[0]
     states = [p.state for p in logic.phases]
     durs = np.array([float(p.duration) for p in logic.phases])
-    fixed = np.array([("y" in s.lower()) or not any(c in "Gg" for c in s) for s in states])
+    fixed, stage = classify_phases(states)
     if fixed.all():
         raise PlantError(f"traffic light {light} has no green phase")
-    stage = np.zeros(len(states), dtype=int)
-    k, seen_green = 0, False
-    for i, f in enumerate(fixed):
-        if f and seen_green:
-            k += 1
-            seen_green = False
-        elif not f:
-            seen_green = True
-        stage[i] = k if not f else -1
     # primary stage
     first = int(stage[np.flatnonzero(~fixed)[0]])
     primary = first
