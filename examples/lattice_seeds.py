@@ -52,7 +52,8 @@ def _gain(s, scen, ctrl, key="travel_time_min"):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
+    ap.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo",
+                    help="the SUMO lattice, its MFD model, or the Bad Hersfeld city (models.city)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--no-robustness", action="store_true")
     ap.add_argument("--out", default="out/seeds")

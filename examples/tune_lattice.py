@@ -48,7 +48,8 @@ def _prepare(base):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plant", choices=["sumo", "mfd"], default="sumo")
+    ap.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo",
+                    help="the SUMO lattice, its MFD model, or the Bad Hersfeld city (models.city)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101],
                     help="tuning seeds (not among the reported seeds 0-4)")
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
