@@ -122,9 +122,9 @@ class LatticeSettings:
     """Tracking mode of the outer region alone (None: ``tracking``); e.g. ``"upper"`` with
     ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
     rewarding vehicles held in it."""
-    R: float = 80.0
-    """DeePC's weight of the green-ratio deviation from the nominal plan (tuned on seeds 100
-    and 101: ``examples/tune_lattice.py``)."""
+    R: float = 20.0
+    """DeePC's weight of the green-ratio deviation from the nominal plan (tuned on seeds 100-103:
+    ``examples/tune_lattice.py --seeds 100 101 102 103``)."""
     R_mpc: float | None = 300.0
     """MPC's weight of the green-ratio deviation (tuned on the same grid and seeds as ``R``);
     None: the same as ``R``."""
