@@ -149,7 +149,8 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
         return (i for i in e.getIncoming() if i.getID() in cars)
 
     # the strongly connected component of the edge nearest the centre (forward and backward reachable)
-    by_distance = sorted(cars.values(), key=lambda e: float(np.linalg.norm(_midpoint(e) - centre)))
+    mid = {i: _midpoint(e) for i, e in cars.items()}
+    by_distance = sorted(cars.values(), key=lambda e: float(np.linalg.norm(mid[e.getID()] - centre)))
     component = set()
     for seed in by_distance[:50]:
         component = _reach(seed, forward) & _reach(seed, backward)
@@ -160,7 +161,7 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
                         if np.linalg.norm(pos - centre) <= radius + light_margin and (_green_stages(t) or 0) >= 2)
     if not controlled:
         raise ValueError(f"no traffic light within {radius + light_margin} m of the centre {centre.tolist()}")
-    mids = np.array([_midpoint(cars[e]) for e in ids])
+    mids = np.array([mid[e] for e in ids])
     if inner_region == "circle":
         inside = np.linalg.norm(mids - centre, axis=1) <= radius
     else:

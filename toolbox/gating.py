@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .predictive import PredictiveResult, _array
+from .predictive import PredictiveResult, _array, _bound, _check_int
 
 __all__ = ["FeedbackGating"]
 
@@ -55,10 +55,9 @@ class FeedbackGating:
 
     def __init__(self, n_inputs: int, u_min, u_max, K_P: float, K_I: float, output: int = 0, input: int = 0,
                  horizon: int = 1):
-        if isinstance(n_inputs, bool) or not float(n_inputs).is_integer() or int(n_inputs) < 1:
-            raise ValueError(f"n_inputs must be a positive integer, got {n_inputs!r}")
-        self.m_c = int(n_inputs)
-        self.u_min, self.u_max = (self._bounds(b, name) for b, name in ((u_min, "u_min"), (u_max, "u_max")))
+        self.m_c = m = _check_int(n_inputs, "n_inputs")
+        self.u_min = _bound(u_min, m, m, list(range(m)), "u_min")
+        self.u_max = _bound(u_max, m, m, list(range(m)), "u_max")
         if np.any(self.u_min > self.u_max):
             raise ValueError("inconsistent bounds: u_min above u_max")
         for name, val, positive in (("K_P", K_P, False), ("K_I", K_I, True)):
@@ -68,19 +67,7 @@ class FeedbackGating:
         if not (0 <= int(input) < self.m_c):
             raise ValueError(f"input must index one of the {self.m_c} chosen inputs, got {input!r}")
         self.output, self.input = int(output), int(input)
-        if isinstance(horizon, bool) or not float(horizon).is_integer() or int(horizon) < 1:
-            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
-        self.horizon = int(horizon)
-
-    def _bounds(self, value, name: str) -> np.ndarray:
-        arr = np.asarray(value, dtype=float)
-        if arr.ndim == 0:
-            arr = np.full(self.m_c, float(arr))
-        if arr.shape != (self.m_c,):
-            raise ValueError(f"{name} must be a scalar or have {self.m_c} entries, got shape {np.shape(value)}")
-        if np.isnan(arr).any():
-            raise ValueError(f"{name} contains NaN")
-        return arr
+        self.horizon = _check_int(horizon, "horizon")
 
     def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None) -> PredictiveResult:
         """One PI step from the last two outputs and the last applied input.

@@ -226,34 +226,33 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
     from models.wrappers import GroupedPlant
 
     failures = settings.sensor_failure if (sensors and settings.sensor_failure > 0) else None
+    groups = {"boundary": BOUNDARY, "interior": INTERIOR}
+    peak_scale = 1.0 if settings.peak_flow is None else settings.peak_flow / DEFAULT_PEAK[scenario]  # lattice plants
+    if settings.plant in ("sumo", "city"):
+        dt = _plant_dt(settings)
+        sumo = dict(seed=seed, cap=settings.cap, sensor_failures=failures, sensor_seed=seed,
+                    forecast_bias=settings.forecast_bias, dt=dt,
+                    sample_interval=5.0 if float(dt / 5.0).is_integer() else dt)
     if settings.plant == "city":
         from models.city import CITY_PEAK, city_plant, gate_lights
 
         network = _city_network()
-        gates, others = gate_lights(network)
         peak = (CITY_PEAK[scenario] if settings.peak_flow is None else settings.peak_flow) * scale
-        dt = _plant_dt(settings)
-        plant = city_plant(scenario, seed=seed, network=network, peak_total=peak, cap=settings.cap,
-                           sensor_failures=failures, sensor_seed=seed, forecast_bias=settings.forecast_bias, dt=dt,
-                           sample_interval=5.0 if float(dt / 5.0).is_integer() else dt)
+        plant = city_plant(scenario, network=network, peak_total=peak, **sumo)
+        gates, others = gate_lights(network)
         groups = {"boundary": gates, "interior": others} if others else {"boundary": gates}
-        return GroupedPlant(plant, groups, exogenous=["d_outer_inner"])
-    peak_scale = 1.0 if settings.peak_flow is None else settings.peak_flow / DEFAULT_PEAK[scenario]
-    if settings.plant == "sumo":
+    elif settings.plant == "sumo":
         from models.sumo import SumoPlant
 
-        dt = _plant_dt(settings)
-        plant = SumoPlant.lattice(scenario, seed=seed, demand_scale=LATTICE_DEMAND_SCALE * scale * peak_scale, cap=settings.cap,
-                                  sensor_failures=failures, sensor_seed=seed, forecast_bias=settings.forecast_bias,
-                                  dt=dt, sample_interval=5.0 if float(dt / 5.0).is_integer() else dt)
+        plant = SumoPlant.lattice(scenario, demand_scale=LATTICE_DEMAND_SCALE * scale * peak_scale, **sumo)
     elif settings.plant == "mfd":
         from models.mfd import MFDRegionPlant
 
         plant = MFDRegionPlant.lattice(scenario, seed=seed, peak=MFD_PEAK[scenario] * scale * peak_scale,
                                        forecast_bias=settings.forecast_bias, dt=MFD_DT, cycle=MFD_DT)
     else:
-        raise ValueError(f"plant must be 'sumo' or 'mfd', got {settings.plant!r}")
-    return GroupedPlant(plant, {"boundary": BOUNDARY, "interior": INTERIOR}, exogenous=["d_outer_inner"])
+        raise ValueError(f"plant must be 'sumo', 'mfd' or 'city', got {settings.plant!r}")
+    return GroupedPlant(plant, groups, exogenous=["d_outer_inner"])
 
 
 def _finish(plant, cap):
