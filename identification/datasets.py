@@ -4,24 +4,48 @@ A :class:`Dataset` holds several :class:`Trajectory` objects (time-major
 ``u (T, m)``, ``y (T, p)``, optional extra ``(T, ...)`` arrays such as per-road
 densities) plus file-level metadata. File layout::
 
-    /                       attrs: format, format_version, n_trajectories, metadata (JSON)
-    /traj_000/u             (T, m) dataset, dtype kept
-    /traj_000/y             (T, p) dataset
-    /traj_000/extra/<name>  (T, ...) datasets
+    /                       attrs: format, format_version, n_trajectories, metadata (JSON), sha256
+    /traj_000/u             (T, m) dataset, dtype kept; attrs: sha256
+    /traj_000/y             (T, p) dataset; attrs: sha256
+    /traj_000/extra/<name>  (T, ...) datasets; attrs: sha256
     /traj_000               attrs: dt, input_names, output_names, input_units,
-                            output_units, extra_names, metadata (all JSON)
+                            output_units, extra_names, metadata (all JSON), sha256
 
 Arrays round-trip bit-exactly (dtype and NaN payloads included). Metadata must
 be JSON-serialisable; it comes back as JSON gives it (tuples become lists,
 non-string dict keys are rejected). Writes are atomic: the file is written to
 a temporary file in the same directory, flushed and fsynced, then moved over
 the target with :func:`os.replace`; on failure the target is untouched and the
-temporary file is removed.
+temporary file is removed. The file gets the mode the umask gives
+(:func:`identification.atomic.atomic_path`).
+
+Integrity (format version 2). Every array is checked twice on loading:
+
+* by HDF5 itself: each non-empty array is stored chunked with the Fletcher-32
+  filter, so a damaged chunk fails to read (empty arrays have no chunks to
+  filter; HDF5 cannot chunk them in every version);
+* end to end: its ``sha256`` attribute is the SHA-256 of its name, dtype,
+  shape and bytes, recomputed from the array read back (this covers empty
+  arrays, and chunk indices that point at the wrong, intact, chunk).
+
+Each group's ``sha256`` attribute is the SHA-256 of its other attributes
+(``dt``, names, units, metadata, ``n_trajectories``...), which the HDF5 object
+headers of the default file format do not checksum. :func:`load_dataset`
+raises :class:`CorruptDatasetError` (a :class:`ValueError`) naming the file
+and the dataset, group or attribute for a truncated file, a checksum that
+fails, or a missing group, array or attribute.
+
+Files of format version 1 (written before checksums existed) still load, but
+unverified: a warning is logged, and ``load_dataset(path,
+require_checksums=True)`` refuses them.
 """
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
 import logging
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,12 +54,22 @@ import numpy as np
 
 from .atomic import atomic_path
 
-__all__ = ["Trajectory", "Dataset", "save_dataset", "load_dataset", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["Trajectory", "Dataset", "save_dataset", "load_dataset", "CorruptDatasetError",
+           "FORMAT_NAME", "FORMAT_VERSION"]
 
 logger = logging.getLogger(__name__)
 
 FORMAT_NAME = "deepc-traffic-dataset"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+CHECKSUM_VERSION = 2
+"""First format version whose files carry checksums (earlier ones load unverified)."""
+CHECKSUM_ATTR = "sha256"
+_TRAJ_ATTRS = ("dt", "input_names", "output_names", "input_units", "output_units", "extra_names", "metadata")
+_ROOT_ATTRS = ("n_trajectories", "metadata")
+
+
+class CorruptDatasetError(ValueError):
+    """A data set file is truncated, damaged or incomplete (the message names the file and the part)."""
 
 
 def _to_json(value, what: str) -> str:
@@ -216,17 +250,55 @@ class Dataset:
         return save_dataset(path, self, compression=compression)
 
     @classmethod
-    def load(cls, path) -> "Dataset":
+    def load(cls, path, require_checksums: bool = False) -> "Dataset":
         """Read from ``path``; see :func:`load_dataset`."""
-        return load_dataset(path)
+        return load_dataset(path, require_checksums=require_checksums)
 
 
-def _write_array(group, name, arr, compression):
-    kwargs = {"compression": compression} if compression and arr.size else {}
-    group.create_dataset(name, data=arr, **kwargs)
+def _digest(parts: Iterable[bytes]) -> str:
+    """SHA-256 (hex) of length-prefixed byte strings (no two sequences collide by concatenation)."""
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(len(part).to_bytes(8, "little"))
+        h.update(part)
+    return h.hexdigest()
 
 
-def _write_trajectory(group, traj: Trajectory, compression=None) -> None:
+def _array_digest(name: str, arr: np.ndarray) -> str:
+    """Checksum of an array's name, dtype, shape and bytes."""
+    return _digest([name.encode(), arr.dtype.str.encode(), repr(tuple(arr.shape)).encode(),
+                    np.ascontiguousarray(arr).tobytes()])
+
+
+def _attrs_digest(node: h5py.Group) -> str:
+    """Checksum of a group's attributes (all but the checksum itself), as h5py reads them back."""
+    parts = []
+    for key in sorted(k for k in node.attrs if k != CHECKSUM_ATTR):
+        value = node.attrs[key]
+        parts.append(key.encode())
+        if isinstance(value, str):
+            parts += [b"str", value.encode("utf-8", "surrogatepass")]
+        elif isinstance(value, bytes):
+            parts += [b"bytes", value]
+        else:
+            arr = np.asarray(value)
+            parts += [arr.dtype.str.encode(), repr(arr.shape).encode(), arr.tobytes()]
+    return _digest(parts)
+
+
+def _write_array(group: h5py.Group, name: str, arr: np.ndarray, compression: str | None) -> None:
+    """Write one array: chunked with Fletcher-32 (and ``compression``) when non-empty, plus its SHA-256."""
+    if arr.size and arr.ndim:
+        kwargs = {"chunks": True, "fletcher32": True}
+        if compression:
+            kwargs["compression"] = compression
+    else:  # HDF5 cannot chunk a scalar, nor (in every version) an empty array: the SHA-256 alone checks it
+        kwargs = {}
+    ds = group.create_dataset(name, data=arr, **kwargs)
+    ds.attrs[CHECKSUM_ATTR] = _array_digest(name, arr)
+
+
+def _write_trajectory(group: h5py.Group, traj: Trajectory, compression: str | None = None) -> None:
     """Write one trajectory into an (empty) HDF5 group."""
     _write_array(group, "u", traj.u, compression)
     _write_array(group, "y", traj.y, compression)
@@ -238,10 +310,11 @@ def _write_trajectory(group, traj: Trajectory, compression=None) -> None:
         group.attrs[attr] = json.dumps(getattr(traj, attr))
     group.attrs["extra_names"] = json.dumps(list(traj.extra))
     group.attrs["metadata"] = _to_json(traj.metadata, "trajectory metadata")
+    group.attrs[CHECKSUM_ATTR] = _attrs_digest(group)
 
 
 def save_dataset(path, dataset: Dataset, compression: str | None = None) -> Path:
-    """Write a data set to an HDF5 file atomically.
+    """Write a data set to an HDF5 file atomically, with checksums.
 
     Parameters
     ----------
@@ -252,6 +325,7 @@ def save_dataset(path, dataset: Dataset, compression: str | None = None) -> Path
         What to store.
     compression : str, optional
         h5py lossless filter for the arrays (e.g. ``"gzip"``); none by default.
+        The Fletcher-32 checksum filter is always applied (see the module notes).
 
     Returns
     -------
@@ -278,26 +352,139 @@ def save_dataset(path, dataset: Dataset, compression: str | None = None) -> Path
             f.attrs["metadata"] = _to_json(dataset.metadata, "dataset metadata")
             for i, traj in enumerate(dataset):
                 _write_trajectory(f.create_group(f"traj_{i:03d}"), traj, compression)
+            f.attrs[CHECKSUM_ATTR] = _attrs_digest(f)
     logger.info("wrote data set with %d trajectories to %s", len(dataset), path)
     return path
 
 
-def _json_attr(node, name, where):
-    if name not in node.attrs:
-        raise ValueError(f"{where} lacks the attribute {name!r}; the file is corrupt or not a data set")
-    value = node.attrs[name]
-    if isinstance(value, bytes):
-        value = value.decode()
-    return json.loads(value)
+class _Reader:
+    """Reads one open data set file; every failure becomes a :class:`CorruptDatasetError` naming the part."""
+
+    def __init__(self, path: Path, f: h5py.File, verify: bool):
+        self.path, self.f, self.verify = path, f, verify
+
+    def error(self, where: str, problem: str) -> CorruptDatasetError:
+        """The error for ``problem`` of the part ``where`` of this file."""
+        return CorruptDatasetError(f"{self.path}: {where} {problem}")
+
+    @contextlib.contextmanager
+    def reading(self, where: str) -> Iterator[None]:
+        """Turn what h5py, JSON or the data classes raise while reading ``where`` into a named error."""
+        try:
+            yield
+        except CorruptDatasetError:
+            raise
+        except (OSError, KeyError, RuntimeError, TypeError, ValueError) as exc:
+            raise self.error(where, f"cannot be read, the file is corrupt or incomplete "
+                                    f"({type(exc).__name__}: {exc})") from exc
+
+    def group(self, name: str, attrs: tuple) -> h5py.Group:
+        """The group ``name`` with its required attributes present and (if verifying) its checksum checked."""
+        where = "the root group" if name == "/" else f"group /{name}"
+        with self.reading(where):
+            if name != "/" and name not in self.f:
+                raise self.error(where, "is missing")
+            g = self.f[name]
+            if not isinstance(g, h5py.Group):
+                raise self.error(where, f"is a {type(g).__name__}, not a group")
+            missing = [a for a in attrs if a not in g.attrs]
+            if missing:
+                raise self.error(where, f"lacks the attribute(s) {', '.join(map(repr, missing))}; "
+                                        f"the file is incomplete or corrupt")
+            if self.verify:
+                if CHECKSUM_ATTR not in g.attrs:
+                    raise self.error(where, f"lacks its {CHECKSUM_ATTR!r} checksum attribute")
+                if self.text(g.attrs[CHECKSUM_ATTR]) != _attrs_digest(g):
+                    raise self.error(where, "fails its checksum: its attributes "
+                                            f"({', '.join(sorted(k for k in g.attrs if k != CHECKSUM_ATTR))}) "
+                                            "are damaged")
+        return g
+
+    @staticmethod
+    def text(value: object) -> str:
+        """An attribute read as text (h5py gives ``str`` or, for fixed-length strings, ``bytes``)."""
+        return value.decode() if isinstance(value, bytes) else str(value)
+
+    def json_attr(self, g: h5py.Group, name: str, where: str) -> object:
+        """The JSON value of the attribute ``name`` of ``g``."""
+        with self.reading(f"attribute {name!r} of {where}"):
+            return json.loads(self.text(g.attrs[name]))
+
+    def array(self, g: h5py.Group, name: str) -> np.ndarray:
+        """Read ``g[name]`` and check its checksums (Fletcher-32 by HDF5 while reading, then SHA-256)."""
+        where = f"dataset {g.name.rstrip('/')}/{name}"
+        with self.reading(where):
+            if name not in g:
+                raise self.error(where, "is missing")
+            ds = g[name]
+            if not isinstance(ds, h5py.Dataset):
+                raise self.error(where, f"is a {type(ds).__name__}, not a dataset")
+            try:
+                arr = ds[()]
+            except OSError as exc:
+                raise self.error(where, f"cannot be read: its data are damaged (a Fletcher-32 checksum "
+                                        f"failed or the storage is unreadable; {exc})") from exc
+            arr = np.asarray(arr)
+            if self.verify:
+                if CHECKSUM_ATTR not in ds.attrs:
+                    raise self.error(where, f"lacks its {CHECKSUM_ATTR!r} checksum attribute")
+                if self.text(ds.attrs[CHECKSUM_ATTR]) != _array_digest(name, arr):
+                    raise self.error(where, f"fails its SHA-256 checksum: its data (dtype {arr.dtype}, "
+                                            f"shape {arr.shape}) are not those written")
+        return arr
+
+    def trajectory(self, index: int) -> Trajectory:
+        """Read and check the trajectory group ``traj_<index>``."""
+        name = f"traj_{index:03d}"
+        where = f"group /{name}"
+        g = self.group(name, _TRAJ_ATTRS)
+        extra_names = self.json_attr(g, "extra_names", where)
+        with self.reading(f"group /{name}/extra"):
+            if "extra" not in g:
+                raise self.error(f"group /{name}/extra", "is missing")
+            ex = g["extra"]
+            unexpected = sorted(set(ex) - set(extra_names))
+            if unexpected:
+                raise self.error(f"group /{name}/extra", f"holds {unexpected} beyond the declared "
+                                                          f"extra_names {extra_names}")
+        u, y = self.array(g, "u"), self.array(g, "y")
+        extra = {k: self.array(ex, k) for k in extra_names}
+        with self.reading(where):
+            return Trajectory(
+                u=u, y=y, dt=float(g.attrs["dt"]),
+                input_names=self.json_attr(g, "input_names", where),
+                output_names=self.json_attr(g, "output_names", where),
+                input_units=self.json_attr(g, "input_units", where),
+                output_units=self.json_attr(g, "output_units", where),
+                extra=extra, metadata=self.json_attr(g, "metadata", where))
+
+    def dataset(self) -> Dataset:
+        """Read and check the whole file."""
+        root = self.group("/", _ROOT_ATTRS)
+        with self.reading("attribute 'n_trajectories' of the root group"):
+            n = int(root.attrs["n_trajectories"])
+            if n < 0:
+                raise ValueError(f"negative count {n}")
+        with self.reading("the root group"):
+            declared = {f"traj_{i:03d}" for i in range(n)}
+            unexpected = sorted(set(self.f) - declared)
+        if unexpected:
+            raise self.error("the root group", f"holds {unexpected} beyond the {n} declared trajectories")
+        trajs = [self.trajectory(i) for i in range(n)]
+        with self.reading("the root group"):
+            return Dataset(trajs, self.json_attr(root, "metadata", "the root group"))
 
 
-def load_dataset(path) -> Dataset:
-    """Read a data set written by :func:`save_dataset`.
+def load_dataset(path, require_checksums: bool = False) -> Dataset:
+    """Read a data set written by :func:`save_dataset`, verifying its checksums.
 
     Parameters
     ----------
     path : str or os.PathLike
         HDF5 file.
+    require_checksums : bool
+        Refuse files of format version 1, which carry no checksums. By default
+        they load unverified, with a logged warning.
 
     Returns
     -------
@@ -307,37 +494,41 @@ def load_dataset(path) -> Dataset:
     ------
     FileNotFoundError
         If the file does not exist.
+    CorruptDatasetError
+        A :class:`ValueError`: if the file is truncated, a checksum fails, or
+        a group, array or attribute is missing; the message names the file and
+        the part.
     ValueError
-        If the file is not HDF5, not a data set of this format, or corrupt.
+        If the file is not HDF5, not a data set of this format, of a newer
+        format version, or (with ``require_checksums``) of version 1.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"data set file {path} does not exist")
     if not h5py.is_hdf5(path):
         raise ValueError(f"{path} is not an HDF5 file")
-    with h5py.File(path, "r") as f:
-        fmt = f.attrs.get("format")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise CorruptDatasetError(f"{path} cannot be opened: the file is truncated or corrupt ({exc})") from exc
+    with f:
+        try:
+            fmt = f.attrs.get("format")
+            version = int(f.attrs.get("format_version", -1))
+        except (OSError, TypeError, ValueError) as exc:
+            raise CorruptDatasetError(f"{path}: the root group's attributes format/format_version cannot be "
+                                      f"read, the file is corrupt ({type(exc).__name__}: {exc})") from exc
         if isinstance(fmt, bytes):
-            fmt = fmt.decode()
+            fmt = fmt.decode(errors="replace")
         if fmt != FORMAT_NAME:
             raise ValueError(f"{path} is not a {FORMAT_NAME} file (format attribute is {fmt!r})")
-        version = int(f.attrs.get("format_version", -1))
         if version > FORMAT_VERSION:
             raise ValueError(f"{path} has format version {version}; this code reads up to {FORMAT_VERSION}")
-        n = int(f.attrs["n_trajectories"])
-        trajs = []
-        for i in range(n):
-            name = f"traj_{i:03d}"
-            if name not in f:
-                raise ValueError(f"{path} is corrupt: group {name} is missing ({n} trajectories declared)")
-            g = f[name]
-            extra_names = _json_attr(g, "extra_names", name)
-            trajs.append(Trajectory(
-                u=g["u"][()], y=g["y"][()], dt=float(g.attrs["dt"]),
-                input_names=_json_attr(g, "input_names", name),
-                output_names=_json_attr(g, "output_names", name),
-                input_units=_json_attr(g, "input_units", name),
-                output_units=_json_attr(g, "output_units", name),
-                extra={k: g["extra"][k][()] for k in extra_names},
-                metadata=_json_attr(g, "metadata", name)))
-        return Dataset(trajs, _json_attr(f, "metadata", "the file"))
+        # a damaged version number must not switch verification off: checksums present are checked
+        verify = version >= CHECKSUM_VERSION or CHECKSUM_ATTR in f.attrs
+        if not verify:
+            if require_checksums:
+                raise ValueError(f"{path} has format version {version}, written without checksums; "
+                                 f"refused (require_checksums=True). Re-save it with this version to add them")
+            logger.warning("%s has format version %d, written without checksums: loaded unverified", path, version)
+        return _Reader(path, f, verify).dataset()
