@@ -1,16 +1,20 @@
-"""Tune DeePC and MPC on the lattice the same way, on tuning seeds kept apart from the reported ones.
+"""Tune every controller of the lattice comparison by one procedure, on tuning seeds kept apart.
 
-For each controller a small grid is run in closed loop on both scenarios and on
-every tuning seed (each seed with its own data, MFD fit and controllers, as a
-reported run): the input weight (the same grid for both: ``R`` for DeePC,
-``R_mpc`` for MPC) and each controller's own knob (DeePC: the regulariser weight
-``lambda_g``; MPC: the ARX order of its model); each controller then takes its
-own best pair. The feedback-gating baseline gets its own grid of its two gains
-(``K_P``, ``K_I``). The score is the mean, over the scenarios and seeds, of the travel
-time plus the insertion delay relative to no control (lower is better): a
-controller gains nothing by holding vehicles out of the network.
+One procedure for every controller: the same tuning seeds (100 and up, never the reported
+0-9), the same budget (a 3 x 3 grid, nine points each), run in closed loop on both
+scenarios and every seed (each seed with its own data, MFD fit and controllers, as a
+reported run). Each grid reaches no control at one end: the input weight's grid ends at a
+weight so large that the plan barely moves (DeePC's ``R``, MPC's ``R_mpc``: the same grid),
+and the gating's gains start at zero (``K_P = K_I = 0`` is the fixed plan). Second knobs:
+DeePC's regulariser weight ``lambda_g``, MPC's ARX order, the gating's ``K_P``.
 
-Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101``
+The score is the mean, over the scenarios and seeds, of the travel time plus the insertion
+delay relative to no control (lower is better): a controller gains nothing by holding
+vehicles out of the network. Each controller takes its best point; ``--write`` stores them
+for the plant in ``toolbox/tuned.json``, which the settings read
+(:func:`toolbox.lattice.tuned_values`): re-tune for each plant.
+
+Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101 --write``
 (``--only deepc`` / ``--only mpc`` / ``--only gating`` runs one controller's grid, e.g. one per core).
 """
 from __future__ import annotations
@@ -18,21 +22,26 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+import json
 import logging
+from pathlib import Path
 
 import numpy as np
 
-from toolbox.lattice import (SCENARIOS, LatticeSettings, build_controllers, collect_data, fit_lattice_mfd,
-                             make_plant, parse_overrides, region_names, run_scenario)
+from identification.atomic import write_text_atomic
+from toolbox.lattice import (SCENARIOS, TUNED_FILE, LatticeSettings, build_controllers, collect_data,
+                             fit_lattice_mfd, make_plant, parse_overrides, region_names, run_scenario)
 
 log = logging.getLogger("tune_lattice")
 
-GRID_R = (20.0, 80.0, 300.0)
+GRID_R = (20.0, 300.0, 1e5)  # 1e5: the plan barely leaves the fixed one (no control inside the grid)
 GRID_LAMBDA_G = (30.0, 300.0, 1000.0)
 GRID_ARX = (1, 2, 3)
-GRID_GATING_KP = (0.0, 0.02)  # the feedback-gating baseline: (K_P, K_I) in green ratio per veh/km
-GRID_GATING_KI = (0.005, 0.01, 0.02, 0.05)
-KNOBS = {"deepc": ("R", "lambda_g"), "mpc": ("R_mpc", "arx_order"), "gating": ("gating_kp", "gating_ki")}
+GRID_GATING_KI = (0.0, 0.01, 0.05)  # the feedback-gating baseline, green ratio per veh/km (and cycle)
+GRID_GATING_KP = (0.0, 0.02, 0.05)  # K_P = K_I = 0: the fixed plan
+KNOBS = {"deepc": ("R", "lambda_g"), "mpc": ("R_mpc", "arx_order"), "gating": ("gating_ki", "gating_kp")}
+GRIDS = {"deepc": (GRID_R, GRID_LAMBDA_G), "mpc": (GRID_R, GRID_ARX), "gating": (GRID_GATING_KI, GRID_GATING_KP)}
+assert len({len(a) * len(b) for a, b in GRIDS.values()}) == 1, "every controller gets the same budget"
 
 
 def _prepare(base):
@@ -40,7 +49,7 @@ def _prepare(base):
     data, road = collect_data(base)
     probe = make_plant(base, "uncongested", base.seed)
     regions = region_names(probe)
-    fits = fit_lattice_mfd(road, regions, base.mfd_degree)
+    fits = fit_lattice_mfd(road, regions, base.mfd_degree, base.mfd_method, base.mfd_plateau_share)
     ctrls, rho_cr, _ = build_controllers(base, data, fits, probe, ("none",))
     ref = {s: run_scenario(base, s, ctrls, rho_cr)["no_control"][0] for s in SCENARIOS}
     return data, fits, probe, ref
@@ -55,7 +64,11 @@ def main(argv=None):
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
     ap.add_argument("--only", choices=["deepc", "mpc", "gating"], default=None, help="tune one controller only")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
+    ap.add_argument("--write", action="store_true",
+                    help="store each tuned controller's best point for the plant in toolbox/tuned.json")
     args = ap.parse_args(argv)
+    if any(s < 100 for s in args.seeds):
+        ap.error("tuning seeds must be 100 or more (seeds 0-9 are kept for reporting)")
     logging.basicConfig(level=logging.WARNING)
     try:
         over = {"tracking": args.tracking, **parse_overrides(args.set)}
@@ -68,8 +81,7 @@ def main(argv=None):
               + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc]['travel_time_with_delay_min']:.2f}"
                           for sc in SCENARIOS), flush=True)
     rows = []
-    grids = {"deepc": itertools.product(GRID_R, GRID_LAMBDA_G), "mpc": itertools.product(GRID_R, GRID_ARX),
-             "gating": itertools.product(GRID_GATING_KP, GRID_GATING_KI)}
+    grids = {k: itertools.product(*g) for k, g in GRIDS.items()}
     for kind, R, knob in ((k,) + x for k, grid in grids.items() for x in grid):
         if args.only and kind != args.only:
             continue
@@ -86,12 +98,28 @@ def main(argv=None):
         print(f"{kind:6s} {KNOBS[kind][0]}={R:<6g} {KNOBS[kind][1]}={knob:<5g} score={np.mean(rel):.3f}  "
               + "  ".join(cells) + f"  (seed x scenario: {', '.join(f'{b.seed}/{sc[:3]}' for b in bases for sc in SCENARIOS)})",
               flush=True)
+    tuned = {}
     for kind in KNOBS if not args.only else (args.only,):
         best = min((r for r in rows if r[0] == kind), key=lambda r: r[3])
         print(f"best {kind}: {KNOBS[kind][0]}={best[1]:g}, {KNOBS[kind][1]}={best[2]:g}, score {best[3]:.3f}")
+        tuned.update({KNOBS[kind][0]: best[1], KNOBS[kind][1]: best[2]})
+    if args.write:
+        write_tuned(args.plant, tuned, f"examples/tune_lattice.py --seeds {' '.join(map(str, args.seeds))}"
+                    + (f" --set {' --set '.join(args.set)}" if args.set else ""))
     for _, _, probe, _ in prepared:
         probe.close()
     return rows
+
+
+def write_tuned(plant, values, source, path=TUNED_FILE):
+    """Store tuned values for a plant in ``toolbox/tuned.json`` (atomically; other plants kept)."""
+    table = json.loads(Path(path).read_text())
+    entry = dict(table.get(plant, {}))
+    entry.update({k: (int(v) if k == "arx_order" else float(v)) for k, v in values.items()})
+    entry["source"] = source
+    table[plant] = entry
+    write_text_atomic(path, json.dumps(table, indent=2) + "\n")
+    print(f"wrote the tuned {', '.join(sorted(values))} for plant {plant!r} to {path}")
 
 
 if __name__ == "__main__":

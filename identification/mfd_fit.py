@@ -9,6 +9,10 @@ i.e. missing sensors, are ignored), then fitted by
 * ``"trapezoidal"`` (alias ``"piecewise"``) -- ``f = min(v rho, q_cap,
   w (rho_max - rho))`` clipped at 0: free-flow slope, capacity, congested branch;
 * ``"triangular"`` -- the same without a capacity plateau;
+* ``"binned"`` -- the mean flow in density bins; the capacity ``q_max`` is the largest bin
+  mean, the *plateau* the run of adjacent bins within ``plateau_share`` of it, and the
+  critical density the middle of the plateau (real MFDs are often flat over a range of
+  densities: the argmax of a smooth fit then sits at an arbitrary point of that range);
 
 the piecewise-affine fits by bounded nonlinear least squares
 (:func:`scipy.optimize.least_squares`, several starts).
@@ -35,7 +39,7 @@ __all__ = ["MFDFit", "aggregate_region", "fit_mfd", "fit_regions", "save_mfd_plo
 
 logger = logging.getLogger(__name__)
 
-_METHODS = ("polynomial", "trapezoidal", "triangular", "piecewise")
+_METHODS = ("polynomial", "trapezoidal", "triangular", "piecewise", "binned")
 
 
 def _pairs(density, flow):
@@ -158,6 +162,13 @@ class MFDFit:
         rho = np.asarray(density, dtype=float)
         if self.method == "polynomial":
             out = Polynomial(self.params["coefficients"])(rho)
+        elif self.method == "binned":
+            p = self.params
+            xs = np.concatenate([[0.0], p["bin_centres"]])
+            qs = np.concatenate([[0.0], p["bin_flow"]])
+            if np.isfinite(self.jam_density) and self.jam_density > xs[-1]:
+                xs, qs = np.append(xs, self.jam_density), np.append(qs, 0.0)
+            out = np.interp(rho, xs, qs)
         else:
             p = self.params
             out = _trapezoid((p["free_flow_speed"], p["critical_density"],
@@ -200,6 +211,9 @@ class MFDFit:
         ax.plot(grid, self(grid), color=color, lw=2, label=label or f"MFD fit ({self.method})", zorder=3)
         ymax = max(np.max(self.scatter_flow), self.capacity) * 1.05
         ax.axvline(self.critical_density, color="0.25", ls="--", lw=1, zorder=2)
+        if self.method == "binned":
+            ax.axvspan(self.params["critical_density_low"], self.params["critical_density_high"],
+                       color=color, alpha=0.12, lw=0, label="plateau", zorder=0)
         ax.text(self.critical_density, ymax, r"$\rho_{\mathrm{cr}}$" + f" = {self.critical_density:.1f} ",
                 va="top", ha="right", rotation=90, fontsize=8,
                 bbox={"fc": "white", "ec": "none", "alpha": 0.7, "pad": 1})
@@ -283,9 +297,48 @@ def _fit_piecewise(rho, phi, triangular):
     return params, float(a), float(q), float(a + b + c), _trapezoid((v, a, b, c), rho)
 
 
+def _fit_binned(rho, phi, bin_width, min_bin, share):
+    """Binned MFD: bin means, capacity, plateau and its middle (see the module docstring)."""
+    rmax = float(np.max(rho))
+    width = rmax / 25.0 if bin_width is None else float(bin_width)
+    if not np.isfinite(width) or width <= 0:
+        raise ValueError(f"bin_width must be a positive number, got {bin_width!r}")
+    if not 0 < share <= 1:
+        raise ValueError(f"plateau_share must be in (0, 1], got {share!r}")
+    idx = np.floor(rho / width).astype(int)
+    counts = np.bincount(idx)
+    sums = np.bincount(idx, weights=phi)
+    keep = np.flatnonzero(counts >= min_bin)
+    if keep.size < 3:
+        raise ValueError(f"too few density bins with at least {min_bin} points for a binned MFD "
+                         f"({keep.size} < 3; bin width {width:.3g})")
+    q = sums[keep] / counts[keep]
+    centres = (keep + 0.5) * width
+    top = int(np.argmax(q))
+    qmax = float(q[top])
+    lo = hi = top
+    while lo > 0 and keep[lo - 1] == keep[lo] - 1 and q[lo - 1] >= share * qmax:
+        lo -= 1
+    while hi < keep.size - 1 and keep[hi + 1] == keep[hi] + 1 and q[hi + 1] >= share * qmax:
+        hi += 1
+    low, high = float(keep[lo] * width), float((keep[hi] + 1) * width)
+    rc = 0.5 * (low + high)
+    # gridlock: a bin past the plateau whose flow has fallen to 5 % of capacity
+    jam = np.nan
+    past = np.flatnonzero((np.arange(keep.size) > hi) & (q <= 0.05 * qmax))
+    if past.size:
+        jam = float(centres[past[0]])
+    params = {"bin_width": width, "bin_centres": centres.tolist(), "bin_flow": q.tolist(),
+              "bin_counts": counts[keep].tolist(), "plateau_share": float(share),
+              "critical_density_low": low, "critical_density_high": high}
+    fitted = np.interp(rho, np.concatenate([[0.0], centres]), np.concatenate([[0.0], q]))
+    return params, rc, qmax, jam, fitted
+
+
 def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_origin: bool = True,
             aggregate: bool = True, weights=None, min_points: int | None = None, name: str = "",
-            density_unit: str = "veh/km", flow_unit: str = "veh/h") -> MFDFit:
+            density_unit: str = "veh/km", flow_unit: str = "veh/h", bin_width: float | None = None,
+            min_bin: int = 5, plateau_share: float = 0.95) -> MFDFit:
     """Fit one region's MFD.
 
     Parameters
@@ -295,7 +348,7 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
         NaN entries are ignored.
     flow : array_like
         Flows of the same shape [veh/h].
-    method : {"polynomial", "trapezoidal", "triangular", "piecewise"}
+    method : {"polynomial", "trapezoidal", "triangular", "piecewise", "binned"}
         Model family (``"piecewise"`` = ``"trapezoidal"``).
     degree : int
         Polynomial degree (``>= 2``).
@@ -313,6 +366,13 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
         Region label (plot title).
     density_unit, flow_unit : str
         Units for the plot labels.
+    bin_width : float, optional
+        ``"binned"``: width of the density bins; default a 25th of the largest density.
+    min_bin : int
+        ``"binned"``: bins with fewer points are left out.
+    plateau_share : float
+        ``"binned"``: bins whose mean flow is at least this share of the capacity, adjacent
+        to the best bin, make the plateau; the critical density is its middle.
 
     Returns
     -------
@@ -335,13 +395,16 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
         rho, phi = aggregate_region(d, f, weights)
     else:
         rho, phi = sd, sf
-    need = (degree + 2 if method == "polynomial" else 6) if min_points is None else int(min_points)
+    need = ({"polynomial": degree + 2, "binned": 3 * min_bin}.get(method, 6) if min_points is None
+            else int(min_points))
     if rho.size < need:
         raise ValueError(f"too few valid density/flow points to fit the MFD ({method}): {rho.size} < {need}")
     if np.max(rho) <= 0:
         raise ValueError("all valid densities are <= 0; cannot fit an MFD")
     if method == "polynomial":
         params, rc, cap, jam, fitted = _fit_polynomial(rho, phi, int(degree), through_origin)
+    elif method == "binned":
+        params, rc, cap, jam, fitted = _fit_binned(rho, phi, bin_width, int(min_bin), float(plateau_share))
     else:
         params, rc, cap, jam, fitted = _fit_piecewise(rho, phi, method == "triangular")
     extrap = bool(not np.isfinite(jam) or jam > np.max(rho))

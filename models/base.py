@@ -15,18 +15,35 @@ The life cycle is::
     d = plant.exogenous()             # exogenous inputs over the coming step
     dhat = plant.forecast(horizon)    # forecast of them, (horizon, n_exogenous)
     y = plant.step(u_chosen)          # apply chosen inputs for one step
+    dm = plant.measured_exogenous()   # exogenous inputs that acted over that step
+    q = plant.backlog()               # vehicles waiting to enter, per exogenous input
     ...
+    plant.done()                      # True once the demand is released and the network empty
     m = plant.metrics()               # run metrics (dict), after or during a run
     plant.close()                     # release resources (also a context manager)
+
+Outputs are never NaN: a region without a working sensor returns its last
+valid value (0 before any), see :meth:`Plant._fill_missing`.
 """
 from __future__ import annotations
 
 import abc
+import logging
 from typing import Sequence
 
 import numpy as np
 
-__all__ = ["Plant", "PlantError", "as_vector"]
+__all__ = ["Plant", "PlantError", "as_vector", "EXOGENOUS_MODES", "check_exogenous_mode",
+           "draw_failed_sensors", "inflow_forecast"]
+
+logger = logging.getLogger(__name__)
+
+#: What :meth:`Plant.measured_exogenous` reports for the traffic plants: ``"inflow"`` (the
+#: flow that actually entered the network) or ``"schedule"`` (the scheduled demand).
+EXOGENOUS_MODES = ("inflow", "schedule")
+
+#: Backlog (vehicles) above which an exogenous input counts as queued in :func:`inflow_forecast`.
+BACKLOG_TOL = 1e-9
 
 
 class PlantError(RuntimeError):
@@ -64,6 +81,89 @@ def as_vector(value, size: int, name: str) -> np.ndarray:
     if np.isnan(arr).any():
         raise ValueError(f"{name} contains NaN")
     return arr
+
+
+def check_exogenous_mode(mode: str) -> str:
+    """Validate an ``exogenous_mode`` option.
+
+    Parameters
+    ----------
+    mode : str
+        One of :data:`EXOGENOUS_MODES`.
+
+    Returns
+    -------
+    str
+        ``mode``.
+
+    Raises
+    ------
+    ValueError
+        If ``mode`` is not one of :data:`EXOGENOUS_MODES`.
+    """
+    if mode not in EXOGENOUS_MODES:
+        raise ValueError(f"exogenous_mode must be one of {EXOGENOUS_MODES}, got {mode!r}")
+    return mode
+
+
+def draw_failed_sensors(n_sensors: int, fraction: float, seed: int | None) -> np.ndarray:
+    """Indices of the sensors that fail for a whole run: a fraction drawn from a seed.
+
+    Parameters
+    ----------
+    n_sensors : int
+        Number of sensors.
+    fraction : float
+        Share of them that fails, in ``[0, 1)``; ``round(fraction * n_sensors)`` fail.
+    seed : int or None
+        Seed of ``numpy.random.default_rng`` (the same seed fails the same sensors).
+
+    Returns
+    -------
+    numpy.ndarray
+        Indices of the failed sensors, drawn without replacement (int, unsorted).
+
+    Raises
+    ------
+    ValueError
+        If ``fraction`` is outside ``[0, 1)``.
+    """
+    frac = float(fraction)
+    if not 0.0 <= frac < 1.0:
+        raise ValueError(f"sensor failure fraction must be in [0, 1), got {frac}")
+    rng = np.random.default_rng(seed)
+    return rng.choice(int(n_sensors), int(round(frac * n_sensors)), replace=False)
+
+
+def inflow_forecast(schedule: np.ndarray, backlog: np.ndarray, inflow: np.ndarray,
+                    bias) -> np.ndarray:
+    """Exogenous forecast of the ``"inflow"`` mode: the schedule, raised where a queue waits.
+
+    For an input with a backlog (vehicles due but not yet entered, above
+    :data:`BACKLOG_TOL`) every sample of the forecast is
+    ``max(schedule, last measured inflow)``: the queue keeps entering at the
+    rate it did. Other inputs keep the schedule. The result is multiplied by
+    ``bias``.
+
+    Parameters
+    ----------
+    schedule : numpy.ndarray
+        Scheduled inputs, ``(horizon, n)``.
+    backlog : numpy.ndarray
+        Vehicles waiting per input, ``(n,)``.
+    inflow : numpy.ndarray
+        Last measured inflow per input, ``(n,)``, same unit as ``schedule``.
+    bias : float or numpy.ndarray
+        Multiplicative forecast bias (scalar or ``(n,)``).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(horizon, n)``.
+    """
+    queued = np.asarray(backlog, dtype=float) > BACKLOG_TOL
+    raised = np.where(queued, np.maximum(schedule, np.asarray(inflow, dtype=float)), schedule)
+    return raised * bias
 
 
 class Plant(abc.ABC):
@@ -143,6 +243,44 @@ class Plant(abc.ABC):
         """
         return np.zeros((int(horizon), self.n_exogenous))
 
+    def measured_exogenous(self) -> np.ndarray:
+        """Exogenous inputs that acted over the last completed sample, as the plant observes them.
+
+        Default: what :meth:`exogenous` returned before that sample (recorded by
+        :meth:`_record_exogenous` in ``step``); zeros before any step. The traffic
+        plants measure the flow that entered instead (their ``exogenous_mode``).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(n_exogenous,)``.
+        """
+        last = getattr(self, "_measured_d", None)
+        return np.zeros(self.n_exogenous) if last is None else np.array(last, dtype=float)
+
+    def backlog(self) -> np.ndarray:
+        """Vehicles (or units of input) due but not yet entered, per exogenous input.
+
+        Default: zeros (the exogenous inputs act as scheduled).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(n_exogenous,)``.
+        """
+        return np.zeros(self.n_exogenous)
+
+    def done(self) -> bool:
+        """Whether the run can end: the demand is all released and nothing is left in the system.
+
+        Default: False (e.g. an LTI plant never ends by itself).
+
+        Returns
+        -------
+        bool
+        """
+        return False
+
     def metrics(self) -> dict:
         """Metrics of the current or last run (backend-specific keys)."""
         return {}
@@ -151,6 +289,58 @@ class Plant(abc.ABC):
         """Release resources held by the plant (idempotent)."""
 
     # -- helpers -------------------------------------------------------
+    def _record_exogenous(self, d) -> None:
+        """Store the exogenous inputs of the sample being stepped (for :meth:`measured_exogenous`).
+
+        Parameters
+        ----------
+        d : array_like or None
+            ``(n_exogenous,)``; None forgets them (at a reset).
+        """
+        self._measured_d = None if d is None else np.array(d, dtype=float)
+
+    def _reset_missing(self) -> None:
+        """Forget the last valid outputs and the regions reported missing (at a reset)."""
+        self._last_valid = np.zeros(self.n_outputs)
+        self._missing = []
+
+    @property
+    def regions_without_sensors(self) -> list:
+        """Regions (``region_names``, else output names) without a valid value during the run."""
+        return list(getattr(self, "_missing", []))
+
+    def _fill_missing(self, y: np.ndarray) -> np.ndarray:
+        """Replace non-finite outputs by their last valid value (0 before any).
+
+        The first time an output is missing in a run it is logged (one warning
+        naming its region: ``region_names`` when the plant has them, else the
+        output name) and recorded in :attr:`regions_without_sensors`.
+
+        Parameters
+        ----------
+        y : numpy.ndarray
+            Measured outputs, ``(n_outputs,)``; changed in place.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``y``, finite.
+        """
+        if getattr(self, "_last_valid", None) is None:
+            self._reset_missing()
+        bad = ~np.isfinite(y)
+        if bad.any():
+            names = getattr(self, "region_names", None) or self.output_names
+            for r in np.flatnonzero(bad):
+                name = names[r]
+                if name not in self._missing:
+                    self._missing.append(name)
+                    logger.warning("region %r has no working sensor: its output holds its last valid "
+                                   "value (%g) while it has none", name, self._last_valid[r])
+            y[bad] = self._last_valid[bad]
+        self._last_valid = y.copy()
+        return y
+
     def full_input(self, u, d=None) -> np.ndarray:
         """Concatenate chosen inputs and exogenous inputs into ``(m,)``."""
         u = as_vector(u, self.n_inputs, "u")

@@ -89,6 +89,7 @@ class LTIPlant(Plant):
         self._rng = np.random.default_rng(self._seed if seed is None else seed)
         self.x = self._x0.copy()
         self.k = 0
+        self._record_exogenous(None)
         return self._output(np.concatenate([self.u_nominal, self.exogenous()]))
 
     def _exo_at(self, k):
@@ -119,9 +120,14 @@ class LTIPlant(Plant):
 
         The output is measured with the input applied, so that ``(u(k), y(k))``
         pairs follow the usual DeePC convention ``y(k) = C x(k) + D u(k)``.
+        The exogenous inputs of the sample are kept for
+        :meth:`~models.base.Plant.measured_exogenous` (exact: an LTI plant has
+        no backlog and is never :meth:`~models.base.Plant.done`).
         """
         u = self.check_input(u)
-        u_full = np.concatenate([u, self.exogenous()])
+        d = self.exogenous()
+        self._record_exogenous(d)
+        u_full = np.concatenate([u, d])
         y = self._output(u_full)
         self.x = self.A @ self.x + self.B @ u_full
         if self.process_noise:

@@ -42,6 +42,38 @@ number of vehicles is conserved to float precision:
 ``generated = completed + n.sum() + w.sum()``. Amounts are clipped to the stock
 they leave, so accumulations never go negative.
 
+Measured exogenous input
+------------------------
+:meth:`MFDRegionPlant.exogenous` is the demand of the coming sample (what is
+known in advance). :meth:`MFDRegionPlant.measured_exogenous` after a step
+depends on ``exogenous_mode``: ``"inflow"`` (default) gives the flow that
+entered the network from the origin queues ``w`` during the last sample
+(the entries ``en`` of every sub-step summed, per stock ``(i, j)``, over
+``dt`` in hours, veh/h); ``"schedule"`` gives the demand of that sample. In
+``"inflow"`` mode :meth:`MFDRegionPlant.forecast` raises the forecast of a
+stock with a backlog (``w > 0``, :meth:`MFDRegionPlant.backlog`) to
+``max(schedule, last measured inflow)`` in every sample
+(:func:`models.base.inflow_forecast`).
+
+Sensors
+-------
+Each region is watched by ``n_sensors`` virtual road sensors (default: one
+per 0.1 lane-km, i.e. one per 100 m single-lane road, so 48 inner and 160
+outer for the lattice, as the SUMO lattice's roads). Sensor ``s`` of region
+``i`` reads ``rho_i * c_s`` with a fixed factor ``c_s`` (the heterogeneity
+of road densities within a region), drawn once from ``sensor_seed``:
+log-normal with coefficient of variation ``sensor_spread`` (default 0.6, the
+spread of the time-mean road densities measured on the SUMO lattice: 0.62 /
+0.72 outer / inner uncongested), rescaled to mean exactly 1 over each
+region. ``sensor_failures`` fails a fraction of all sensors for the whole run
+(drawn from ``sensor_seed`` as :class:`models.sumo.SumoPlant` does); the
+region output is the mean of its working sensors, ``rho_i * mean(c_s)``
+over them. A region whose sensors all work returns ``rho_i`` itself
+(bit-identical to the model without sensors); one without a working sensor
+returns its last valid value (0 before any), with one warning per run, and
+is listed in ``metrics()["regions_without_sensors"]``. Measurement noise
+applies on top.
+
 Metrics
 -------
 Trip times, depart delay, waiting time, time loss and emissions per
@@ -64,7 +96,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .base import Plant, as_vector
+from .base import Plant, as_vector, check_exogenous_mode, draw_failed_sensors, inflow_forecast
 from .mfd_config import POLLUTANTS, EmissionFactors, Light, MFDSettings, Region  # noqa: F401 (re-exported)
 from .mfd_functions import MFD, CallableMFD, CubicMFD
 from .mfd_graph import free_flow_trip_time, light_incidence, region_adjacency, shortest_next_hop
@@ -84,6 +116,9 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+#: Lane-km watched by one virtual road sensor by default (a 100 m single-lane road).
+SENSOR_LANE_KM = 0.1
 
 
 # ---------------------------------------------------------------------------
@@ -115,22 +150,46 @@ class MFDRegionPlant(Plant):
         Default seed of :meth:`reset` (demand and measurement noise).
     name : str
         Label used in logs.
+    exogenous_mode : {"inflow", "schedule"}
+        What :meth:`measured_exogenous` reports and whether :meth:`forecast`
+        accounts for the origin queues (module docstring).
+    sensor_failures : float, optional
+        Fraction in ``[0, 1)`` of the virtual road sensors that fails for the
+        whole run (module docstring, "Sensors"); None or 0: none.
+    sensor_seed : int
+        Seed of the failed sensors and of the sensor factors.
+    n_sensors : int or sequence of int, optional
+        Virtual sensors per region (a scalar: every region); default
+        ``max(1, round(lane_km / 0.1))`` per region.
+    sensor_spread : float
+        Coefficient of variation of the per-sensor factors (>= 0).
+    demand_end : float, optional
+        Time (s) after which the demand is zero, for :meth:`done`; default the
+        demand's ``duration`` when it has one, otherwise the demand counts as
+        released once its rate is zero after some vehicles were generated.
 
     Raises
     ------
     ValueError
         On bad sizes, duplicate or unknown names, bad bounds, a disconnected
-        region graph or a demand of the wrong shape.
+        region graph, a demand of the wrong shape, an unknown
+        ``exogenous_mode`` or bad sensor settings.
+    TypeError
+        If ``sensor_failures`` is not a number (the MFD plant has no named roads).
     """
 
     def __init__(self, regions: Sequence[Region], lights: Sequence[Light], demand,
                  neighbours: Sequence[tuple] | None = None,
                  settings: MFDSettings | None = None, seed: int | None = None,
-                 name: str = "mfd"):
+                 name: str = "mfd", exogenous_mode: str = "inflow",
+                 sensor_failures: float | None = None, sensor_seed: int = 0,
+                 n_sensors: int | Sequence[int] | None = None, sensor_spread: float = 0.6,
+                 demand_end: float | None = None):
         s = settings if settings is not None else MFDSettings()
         self.settings = s
         self.name = name
         self.default_seed = seed
+        self.exogenous_mode = check_exogenous_mode(exogenous_mode)
         regions = list(regions)
         lights = list(lights)
         if not regions:
@@ -254,6 +313,11 @@ class MFDRegionPlant(Plant):
         if r0.shape != (p, p):
             raise ValueError(f"demand rate must have shape ({p}, {p}), got {r0.shape}")
         self._set_bias(s.forecast_bias)
+        end = getattr(demand, "duration", None) if demand_end is None else demand_end
+        if end is not None and not np.isfinite(float(end)):
+            raise ValueError(f"demand_end must be a finite time in s, got {end!r}")
+        self.demand_end = None if end is None else float(end)
+        self._setup_sensors(sensor_failures, sensor_seed, n_sensors, sensor_spread)
 
         self._nsub = max(1, int(math.ceil(self.dt / s.max_substep - 1e-9)))
         self._h = self.dt / self._nsub
@@ -261,6 +325,46 @@ class MFDRegionPlant(Plant):
         self.reset(seed)
 
     # ------------------------------------------------------------------
+    def _setup_sensors(self, failures, seed, n_sensors, spread) -> None:
+        """Draw the virtual road sensors: per-sensor factors and the failed ones."""
+        p = self.p
+        if n_sensors is None:
+            counts = np.maximum(1, np.round(self.lane_km / SENSOR_LANE_KM)).astype(int)
+        else:
+            try:
+                raw = np.broadcast_to(np.asarray(n_sensors, dtype=float), (p,))
+            except ValueError:
+                raw = np.zeros(p)
+            if np.any(raw < 1) or np.any(raw != np.round(raw)):
+                raise ValueError(f"n_sensors must be integers >= 1 (a scalar or {p} values), got {n_sensors!r}")
+            counts = raw.astype(int)
+        if not (np.isfinite(spread) and spread >= 0):
+            raise ValueError(f"sensor_spread must be >= 0, got {spread!r}")
+        if failures is not None and (isinstance(failures, bool) or not np.isscalar(failures)):
+            raise TypeError(f"sensor_failures of the MFD plant must be a fraction in [0, 1), got {failures!r}")
+        self.n_sensors = counts
+        self.sensor_spread = float(spread)
+        self.sensor_seed = int(seed)
+        region = np.repeat(np.arange(p), counts)
+        sigma = math.sqrt(math.log1p(self.sensor_spread ** 2))
+        c = np.random.default_rng([self.sensor_seed, 1]).lognormal(-0.5 * sigma ** 2, sigma, region.size)
+        c /= (np.bincount(region, weights=c) / counts)[region]  # mean exactly 1 per region
+        self.sensor_factors = c
+        self.sensor_region = region
+        ok = np.ones(region.size, dtype=bool)
+        if failures:
+            ok[draw_failed_sensors(region.size, failures, self.sensor_seed)] = False
+        self.failed_sensors = frozenset(f"{self.region_names[r]}:{k - int(np.sum(counts[:r]))}"
+                                        for k, r in enumerate(region) if not ok[k])
+        working = np.bincount(region, weights=ok, minlength=p)
+        self._sensor_partial = (working > 0) & (working < counts)
+        self._sensor_none = working == 0
+        self._sensor_gain = np.where(working > 0, np.bincount(region, weights=c * ok, minlength=p)
+                                     / np.maximum(working, 1), np.nan)
+        if self.failed_sensors:
+            logger.info("%s: %d of %d virtual sensors failed", self.name, len(self.failed_sensors),
+                        region.size)
+
     def _set_bias(self, bias) -> None:
         b = np.asarray(bias, dtype=float)
         if b.ndim == 0:
@@ -282,7 +386,8 @@ class MFDRegionPlant(Plant):
     # presets
     @classmethod
     def lattice(cls, scenario: str = "uncongested", seed: int | None = None,
-                **overrides) -> "MFDRegionPlant":
+                exogenous_mode: str = "inflow", sensor_failures: float | None = None,
+                sensor_seed: int = 0, **overrides) -> "MFDRegionPlant":
         """Two-region stand-in for the paper's lattice (``/work/shared/lattice.md``).
 
         Regions (in the order of ``models.networks``): ``"inner"`` (48 core
@@ -324,6 +429,13 @@ class MFDRegionPlant(Plant):
             Sets the default peak demand (network-wide, veh/h): 6000 and 22000.
         seed : int, optional
             Default seed of :meth:`reset`.
+        exogenous_mode : {"inflow", "schedule"}
+            See :class:`MFDRegionPlant`.
+        sensor_failures : float, optional
+            Fraction of the 208 virtual road sensors (48 inner, 160 outer)
+            that fails; see :class:`MFDRegionPlant`.
+        sensor_seed : int
+            Seed of the failed sensors and sensor factors.
         **overrides
             Any :class:`MFDSettings` field, or preset parameters:
             ``peak`` (veh/h), ``peak_time`` (s), ``base`` (s), ``demand``
@@ -341,7 +453,8 @@ class MFDRegionPlant(Plant):
         ValueError
             On an unknown scenario; ``TypeError`` on an unknown override.
         """
-        return cls(**lattice_preset(scenario, **overrides), seed=seed)
+        return cls(**lattice_preset(scenario, **overrides), seed=seed, exogenous_mode=exogenous_mode,
+                   sensor_failures=sensor_failures, sensor_seed=sensor_seed)
 
     # ------------------------------------------------------------------
     # life cycle
@@ -384,16 +497,25 @@ class MFDRegionPlant(Plant):
         self._loss = 0.0
         self._stop = 0.0
         self._hist_y, self._hist_rho, self._hist_phi, self._hist_u, self._hist_d = [], [], [], [], []
+        self._hist_dm = []
+        self._entered_last = np.zeros(p * p)
+        self._inflow = np.zeros(p * p)
+        self._record_exogenous(None)
+        self._reset_missing()
         self._started = True
         return self._measure(self.n.sum(1) / self.lane_km)
 
     def _measure(self, rho: np.ndarray) -> np.ndarray:
         s = self.settings
         y = rho.copy()
+        if self._sensor_partial.any():  # mean of the working sensors' readings rho * c
+            y = np.where(self._sensor_partial, rho * self._sensor_gain, y)
+        if self._sensor_none.any():
+            y[self._sensor_none] = np.nan
         if s.measurement_noise > 0 or s.measurement_noise_abs > 0:
             e = self._meas_rng.standard_normal((2, self.p))
             y = np.maximum(y * (1.0 + s.measurement_noise * e[0]) + s.measurement_noise_abs * e[1], 0.0)
-        return y
+        return self._fill_missing(y)
 
     def _eps(self, k0: int, k1: int) -> np.ndarray:
         """Demand fluctuation factors of samples ``k0 .. k1-1``, drawn in order."""
@@ -419,14 +541,66 @@ class MFDRegionPlant(Plant):
         return rates
 
     def exogenous(self) -> np.ndarray:
-        """Actual mean demand over the coming sample (veh/h), row-major ``(p*p,)``."""
+        """Actual mean demand over the coming sample (veh/h), row-major ``(p*p,)``.
+
+        The demand generated into the origin queues (with its fluctuation), in
+        either ``exogenous_mode``; what entered is :meth:`measured_exogenous`.
+        """
         return self._sub_rates().mean(0)
+
+    def measured_exogenous(self) -> np.ndarray:
+        """Exogenous input that acted over the last completed sample, ``(p*p,)`` veh/h.
+
+        ``exogenous_mode="inflow"``: the vehicles that entered the network from
+        the origin queues during the sample, per stock ``(i, j)``, over ``dt``
+        in hours (their sum over the run times ``dt / 3600`` is
+        :attr:`entered`); ``"schedule"``: :meth:`exogenous` of that sample.
+        Zeros before any step.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return super().measured_exogenous()
+
+    def backlog(self) -> np.ndarray:
+        """Vehicles waiting in the origin queues ``w``, row-major ``(p*p,)``.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return self._w.copy()
+
+    def _empty(self) -> bool:
+        """Fewer than ``settings.empty_tol`` vehicles in the network and origin queues."""
+        return self.n.sum() + self.w.sum() < self.settings.empty_tol
+
+    def done(self) -> bool:
+        """Whether the run can end: the demand is all released and the network empty.
+
+        Released: ``t >= demand_end``, or without a ``demand_end`` the rate is
+        zero now and some vehicles were generated. Empty: the test of
+        :meth:`finish` (fewer than ``settings.empty_tol`` vehicles in the
+        network and the origin queues).
+
+        Returns
+        -------
+        bool
+        """
+        if not self._empty():
+            return False
+        if self.demand_end is not None:
+            return self.t >= self.demand_end - 1e-9
+        return self.generated.sum() > 0 and float(np.sum(self._rate(self.t))) == 0.0
 
     def forecast(self, horizon: int) -> np.ndarray:
         """Forecast of the demand from the coming sample on, ``(horizon, p*p)`` (veh/h).
 
         The nominal demand (no fluctuation) averaged over each sample, times
-        the forecast bias.
+        the forecast bias. With ``exogenous_mode="inflow"`` a stock with a
+        :meth:`backlog` gets ``max(schedule, last measured inflow)`` in every
+        sample instead, times the bias (:func:`models.base.inflow_forecast`).
 
         Parameters
         ----------
@@ -448,6 +622,8 @@ class MFDRegionPlant(Plant):
             for q in range(nsub):
                 acc = acc + np.asarray(self._rate(t0 + (q + 0.5) * h), dtype=float).reshape(-1)
             out[r] = acc / nsub
+        if self.exogenous_mode == "inflow":
+            return inflow_forecast(out, self._w, self._inflow, self._bias)
         return out * self._bias
 
     def step(self, u: Sequence[float]) -> np.ndarray:
@@ -464,7 +640,8 @@ class MFDRegionPlant(Plant):
         Returns
         -------
         numpy.ndarray
-            Region densities (veh/km) at the end of the sample, ``(p,)``.
+            Region densities (veh/km) at the end of the sample, ``(p,)``, as
+            the sensors read them (module docstring); never NaN.
 
         Raises
         ------
@@ -477,6 +654,9 @@ class MFDRegionPlant(Plant):
         self._hist_u.append(u.copy())
         self._hist_d.append(d)
         rho_sum, phi_sum = self._advance(u, rates)
+        self._inflow = self._entered_last * (3600.0 / self.dt)
+        self._record_exogenous(self._inflow if self.exogenous_mode == "inflow" else d)
+        self._hist_dm.append(self.measured_exogenous())
         self._u_last = u
         self.k += 1
         self._cache = None
@@ -560,6 +740,7 @@ class MFDRegionPlant(Plant):
         P_s *= f_int
         en_s = en_a.sum(1)
         cp_s = cp_a.sum(1)
+        self._entered_last = en_a.sum(0)
         comp_tot = cp_a.sum(0)
         self.generated += g_all.sum(0).reshape(p, p)
         self.completed += comp_tot.reshape(p, p).diagonal()
@@ -603,10 +784,8 @@ class MFDRegionPlant(Plant):
             :meth:`metrics` at the end.
         """
         u = self._u_last if u is None else self.check_input(u)
-        tol = self.settings.empty_tol
         while self.t < cap - 1e-9:
-            if self.t >= 0 and self.n.sum() + self.w.sum() < tol and \
-                    float(np.sum(self._rate(self.t))) == 0.0:
+            if self.t >= 0 and self._empty() and float(np.sum(self._rate(self.t))) == 0.0:
                 break
             self.step(u)
         return self.metrics()
@@ -645,11 +824,14 @@ class MFDRegionPlant(Plant):
         Returns
         -------
         dict
-            ``"u"`` (T, n_inputs), ``"d"`` (T, n_exogenous), ``"y"`` (T, p).
+            ``"u"`` (T, n_inputs), ``"d"`` (T, n_exogenous) demand,
+            ``"d_measured"`` (T, n_exogenous) :meth:`measured_exogenous` after
+            each sample, ``"y"`` (T, p).
         """
         T = len(self._hist_y)
         return {"u": np.array(self._hist_u).reshape(T, self.n_inputs),
                 "d": np.array(self._hist_d).reshape(T, self.n_exogenous),
+                "d_measured": np.array(self._hist_dm).reshape(T, self.n_exogenous),
                 "y": np.array(self._hist_y).reshape(T, self.p)}
 
     def conservation_error(self) -> float:
@@ -670,10 +852,11 @@ class MFDRegionPlant(Plant):
             ``unfinished`` (= running + never_inserted), ``teleports`` (0),
             ``generated``, ``vehicle_hours``, ``vehicle_km``,
             ``queue_vehicle_hours``, ``mean_speed_kmh``, ``free_flow_time_min``,
-            ``time_s``, ``conservation_error``. Vehicle counts are fluid
-            (fractional).
+            ``time_s``, ``conservation_error``, ``failed_sensors`` (count of
+            failed virtual sensors), ``regions_without_sensors`` (region names
+            that had no working sensor). Vehicle counts are fluid (fractional).
         """
-        return run_metrics(
+        out = run_metrics(
             cum_generated=np.concatenate(self._cG + [[self._G_run]]),
             cum_entered=np.concatenate(self._cA + [[self._A_run]]),
             cum_completed=np.concatenate(self._cD + [[self._D_run]]),
@@ -682,6 +865,9 @@ class MFDRegionPlant(Plant):
             running=float(self.n.sum()), queued=float(self.w.sum()), emission_factors=self._ef,
             generated=self.generated, free_flow_time=self._tff, v_free=self.v_free,
             time_s=self.t, conservation_error=self.conservation_error())
+        out.update(failed_sensors=len(self.failed_sensors),
+                   regions_without_sensors=self.regions_without_sensors)
+        return out
 
     def __repr__(self) -> str:
         return (f"MFDRegionPlant({self.name!r}, regions={self.region_names}, "

@@ -27,19 +27,45 @@ Mean density (veh/km per lane) of each region. Every road (edge) has one
 sampled every ``sample_interval`` s within the sample and averaged; the
 region value aggregates the roads with ``aggregate``. Roads whose sensor
 failed (``sensor_failures``) return nothing and are left out, never counted
-as zero; :attr:`SumoPlant.failed_sensors` lists them. Note: the meso edge
+as zero; :attr:`SumoPlant.failed_sensors` lists them. A region with no working
+sensor returns its last valid value (0 before any; never NaN), with one warning
+per run, and is listed in ``metrics()["regions_without_sensors"]``. Note: the meso edge
 getter ``getLastStepMeanSpeed`` changes the simulation's outcome in SUMO 1.28,
 so it is never called; road flows come from an ``edgeData`` output instead.
 
 Exogenous inputs
 ----------------
 The demand matrix ``d_ij`` (veh/h) from region ``i`` to region ``j``,
-flattened row-major (names ``d_<i>_<j>``).
+flattened row-major (names ``d_<i>_<j>``). :meth:`SumoPlant.exogenous` and
+the schedule part of :meth:`SumoPlant.forecast` are the scheduled demand (what
+is known in advance). What :meth:`SumoPlant.measured_exogenous` reports after a
+step depends on ``exogenous_mode``:
+
+* ``"inflow"`` (default): the flow that actually entered the network over the
+  last sample, per OD pair: the vehicles SUMO inserted
+  (``simulation.getDepartedIDList()`` after every SUMO step, mapped to their
+  origin and destination regions through the trips the plant wrote, ids
+  ``t<index>``), divided by ``dt`` in hours. :meth:`SumoPlant.forecast` then
+  raises the schedule of an OD pair with a backlog (vehicles due by the
+  schedule but not yet inserted, :meth:`SumoPlant.backlog`) to the last
+  measured inflow of that pair, for every sample (the queue keeps entering at
+  the rate it did; :func:`models.base.inflow_forecast`).
+* ``"schedule"``: the scheduled demand everywhere (the behaviour before the
+  option existed).
+
+One simulation per process
+--------------------------
+libsumo runs one simulation per process. The plant whose libsumo run is open
+is recorded in this module; :meth:`SumoPlant.reset` of another plant while it
+runs raises :class:`~models.base.PlantError` (close the first, or use separate
+processes, or ``mode="traci"``, which is not restricted). A plant whose run was
+closed behind its back (e.g. ``libsumo.close()``) raises ``PlantError`` on
+``step``, ``done`` and ``metrics``. Temporary run folders are removed at
+:meth:`SumoPlant.close`, at exit and on SIGTERM (:mod:`models.sumo_run`).
 """
 from __future__ import annotations
 
 import logging
-import shutil
 import tempfile
 import time
 import weakref
@@ -48,18 +74,36 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from models.base import Plant, PlantError, as_vector  # noqa: F401 (as_vector re-exported)
+from models.base import (Plant, PlantError, as_vector,  # noqa: F401 (as_vector re-exported)
+                         check_exogenous_mode, draw_failed_sensors, inflow_forecast)
 from models.demand import LATTICE_DEMAND_SCALE, TriangularDemand
 from models.networks import LATTICE_CYCLE, Network, lattice
 from models.sumo_metrics import parse_statistics, parse_tripinfo
-from models.sumo_run import read_edgedata, run_command
+from models.sumo_run import (make_temp_run_dir, read_edgedata, register_exit_hook,
+                             remove_temp_run_dir, run_command)
 from models.sumo_tls import apply_durations, network_cycle, plan_durations, read_plan
 
 __all__ = ["SumoPlant", "AGGREGATES"]
 
 logger = logging.getLogger(__name__)
 
-_LIBSUMO_OWNER = None  # weakref to the plant holding the libsumo singleton
+_LIBSUMO_OWNER = None  # weakref to the SumoPlant whose libsumo run is open (one per process)
+
+
+def _libsumo_owner() -> "SumoPlant | None":
+    """The SumoPlant whose libsumo run is open, or None."""
+    owner = _LIBSUMO_OWNER() if _LIBSUMO_OWNER is not None else None
+    return owner if owner is not None and owner._running else None
+
+
+def _close_libsumo_owner() -> None:
+    """Close the open libsumo run (at exit, before its temporary folder is removed)."""
+    owner = _libsumo_owner()
+    if owner is not None:
+        owner._abort()
+
+
+register_exit_hook(_close_libsumo_owner)
 
 
 def _agg_mean(density: np.ndarray, lane_km: np.ndarray) -> float:
@@ -124,6 +168,10 @@ class SumoPlant(Plant):
         SUMO ``--time-to-teleport`` (s); ``-1`` disables teleports.
     forecast_bias : float
         Default factor applied by :meth:`forecast`.
+    exogenous_mode : {"inflow", "schedule"}
+        What :meth:`measured_exogenous` reports and whether :meth:`forecast`
+        accounts for the backlog (module docstring): the inserted flow
+        (``"inflow"``) or the scheduled demand (``"schedule"``).
     vtype_attrs : dict, optional
         Extra attributes of the car ``vType`` (e.g. ``{"length": "5"}``).
     sumo_args : sequence of str
@@ -140,7 +188,8 @@ class SumoPlant(Plant):
                  sensor_seed: int = 0, lambda_stage: str = "inflow",
                  lambda_nominal: float | None = None, time_to_teleport: float = 300.0,
                  forecast_bias: float = 1.0, vtype_attrs: dict | None = None,
-                 sumo_args: Sequence[str] = (), step_length: float = 1.0):
+                 sumo_args: Sequence[str] = (), step_length: float = 1.0,
+                 exogenous_mode: str = "inflow"):
         if not isinstance(network, Network):
             raise TypeError(f"network must be a models.networks.Network, got {type(network).__name__}")
         if mode not in ("libsumo", "traci"):
@@ -171,6 +220,7 @@ class SumoPlant(Plant):
         self.lambda_stage = lambda_stage
         self.time_to_teleport = float(time_to_teleport)
         self.forecast_bias = float(forecast_bias)
+        self.exogenous_mode = check_exogenous_mode(exogenous_mode)
         self.vtype_attrs = dict(vtype_attrs or {})
         self.sumo_args = list(sumo_args)
         self.step_length = float(step_length)
@@ -199,6 +249,7 @@ class SumoPlant(Plant):
         self.u_min = np.full(len(lights), float(lambda_min))
         self.u_max = np.full(len(lights), float(lambda_max))
         regions = network.region_names
+        self.region_names = tuple(regions)
         self.output_names = tuple(f"density_{r}" for r in regions)
         self.output_units = ("veh/km",) * len(regions)
         self.exogenous_names = tuple(f"d_{a}_{b}" for a in regions for b in regions)
@@ -218,7 +269,8 @@ class SumoPlant(Plant):
         self._read_edges = [self.edges[i] for i in self._read_idx]
         for r, name in enumerate(regions):
             if not np.any(self._ok & (self._region_idx == r)):
-                logger.warning("every sensor of region %r failed: its density will be NaN", name)
+                logger.warning("every sensor of region %r failed: it will return its last valid "
+                               "density (0)", name)
         if self.failed_sensors:
             logger.info("%d failed sensor(s) left out of the aggregates", len(self.failed_sensors))
 
@@ -232,7 +284,12 @@ class SumoPlant(Plant):
         self._t = 0.0
         self._k = 0
         self._metrics = {}
+        self._lost = False
+        self._finished = False
+        self._trips = []
         self._clear_records()
+        self._clear_inflow()
+        self._reset_missing()
 
     # -- presets -------------------------------------------------------------
     @classmethod
@@ -272,12 +329,7 @@ class SumoPlant(Plant):
         if failures is None:
             return frozenset()
         if isinstance(failures, (float, int)) and not isinstance(failures, bool):
-            frac = float(failures)
-            if not 0.0 <= frac < 1.0:
-                raise ValueError(f"sensor failure fraction must be in [0, 1), got {frac}")
-            rng = np.random.default_rng(seed)
-            n = int(round(frac * len(self.edges)))
-            return frozenset(self.edges[i] for i in rng.choice(len(self.edges), n, replace=False))
+            return frozenset(self.edges[i] for i in draw_failed_sensors(len(self.edges), failures, seed))
         failures = frozenset(str(e) for e in failures)
         unknown = sorted(failures - set(self.edges))
         if unknown:
@@ -285,7 +337,35 @@ class SumoPlant(Plant):
         return failures
 
     def _clear_records(self):
-        self._times, self._y, self._u, self._d, self._dens = [], [], [], [], []
+        self._times, self._y, self._u, self._d, self._dens, self._dm = [], [], [], [], [], []
+
+    def _clear_inflow(self):
+        """Forget the trips' OD pairs and the insertion counts (before a run)."""
+        n = self.n_exogenous
+        self._pair_of_id = {}
+        self._trip_pair = np.zeros(0, dtype=int)
+        self._due_departs = np.zeros(0)
+        self._inserted = np.zeros(n)
+        self._inflow = np.zeros(n)
+        self._record_exogenous(None)
+
+    def _index_trips(self):
+        """OD pair (row-major ``d_ij`` index) of every trip of the run, by vehicle id."""
+        names = list(self.region_names)
+        region_of = self.network.region_of()
+        p = len(names)
+
+        def region(edge):
+            try:
+                return names.index(region_of[edge])
+            except KeyError:
+                raise PlantError(f"trip edge {edge!r} is in no region of the network") from None
+
+        self._trip_pair = np.array([region(o) * p + region(d) for _, o, d in self._trips], dtype=int)
+        # vehicle ids as models.demand.TriangularDemand.write_trips writes them
+        self._pair_of_id = {f"t{i}": int(k) for i, k in enumerate(self._trip_pair)}
+        # SUMO reads the departures as written (2 decimals)
+        self._due_departs = np.round(np.array([t for t, _, _ in self._trips], dtype=float), 2)
 
     @property
     def time(self) -> float:
@@ -296,6 +376,10 @@ class SumoPlant(Plant):
     def running(self) -> bool:
         """Whether a simulation is open."""
         return self._running
+
+    def __repr__(self) -> str:
+        return (f"SumoPlant({self.network.name!r}, seed={getattr(self, '_seed', self.seed)}, "
+                f"run {self._run_count}, id 0x{id(self):x})")
 
     # -- SUMO process --------------------------------------------------------
     def _command(self, run_dir: Path, routes: Path) -> list:
@@ -312,10 +396,6 @@ class SumoPlant(Plant):
                 import libsumo
             except ImportError as exc:  # pragma: no cover - install issue
                 raise PlantError("libsumo is not installed (pip install libsumo)") from exc
-            owner = _LIBSUMO_OWNER() if _LIBSUMO_OWNER is not None else None
-            if owner is not None and owner is not self and owner._running:
-                logger.warning("libsumo is a singleton: closing the run of another SumoPlant")
-                owner._abort()
             if libsumo.simulation.isLoaded():
                 logger.warning("libsumo had an open simulation; closing it")
                 libsumo.close()
@@ -329,10 +409,43 @@ class SumoPlant(Plant):
             self._sim = traci.getConnection(label)
         self._running = True
 
-    def _abort(self):
-        """Close the simulation without parsing (after an error)."""
+    def _check_libsumo_free(self):
+        """Raise PlantError if another SumoPlant's libsumo run is open (libsumo mode only)."""
+        owner = _libsumo_owner()
+        if self.mode == "libsumo" and owner is not None and owner is not self:
+            try:
+                owner._check_alive()
+            except PlantError:  # its run was closed behind its back: libsumo is free
+                return
+            raise PlantError(f"libsumo runs one simulation per process: plant {owner!r} is still "
+                             "running; close() it first, or run plants in separate processes "
+                             "(or with mode='traci')")
+
+    def _check_alive(self):
+        """Notice a libsumo run closed by something else; raise PlantError for a lost run."""
+        if self._running and self.mode == "libsumo":
+            owner = _LIBSUMO_OWNER() if _LIBSUMO_OWNER is not None else None
+            if owner is not self or not self._sim.simulation.isLoaded():
+                self._sim = None
+                self._running = False
+                self._lost = True
+        if self._lost:
+            raise PlantError(f"the libsumo simulation of {self!r} was closed by something else in "
+                             "this process (libsumo runs one simulation per process) at "
+                             f"t={self._t:g} s: its run and metrics are lost; reset() it")
+
+    def _detach(self):
+        """Mark the run closed and release the process's libsumo record; return the simulation."""
+        global _LIBSUMO_OWNER
         sim, self._sim = self._sim, None
         self._running = False
+        if _LIBSUMO_OWNER is not None and _LIBSUMO_OWNER() is self:
+            _LIBSUMO_OWNER = None
+        return sim
+
+    def _abort(self):
+        """Close the simulation without parsing (after an error)."""
+        sim = self._detach()
         if sim is not None:
             try:
                 sim.close()
@@ -401,28 +514,35 @@ class SumoPlant(Plant):
         Raises
         ------
         PlantError
-            If SUMO cannot start (its message is included).
+            If SUMO cannot start (its message is included), or (libsumo mode)
+            another SumoPlant's run is open in this process.
         """
+        self._check_libsumo_free()
         self.close()
         self._seed = self.seed if seed is None else int(seed)
         self._run_count += 1
         self._t = 0.0
         self._k = 0
         self._metrics = {}
+        self._lost = False
+        self._finished = False
         self._clear_records()
+        self._reset_missing()
         self._edge_flow = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._run_dir = Path(tempfile.mkdtemp(prefix=f"run-{self._seed}-", dir=str(self.out_dir)))
             self._own_dir = False
         else:
-            self._run_dir = Path(tempfile.mkdtemp(prefix="sumoplant-"))
+            self._run_dir = make_temp_run_dir("sumoplant-")
             self._own_dir = True
         routes = self._run_dir / "trips.rou.xml"
         self._trips = self.demand.sample_trips(self.network, self._seed)
         attrs = {"vClass": "passenger", "emissionClass": self.emission_class, **self.vtype_attrs}
         self.demand.write_trips(self.network, routes, trips=self._trips, vtype_attrs=attrs)
         self._departs = np.array([t for t, _, _ in self._trips])
+        self._clear_inflow()
+        self._index_trips()
         cmd = self._command(self._run_dir, routes)
         logger.debug("starting SUMO: %s", " ".join(cmd))
         self._wall = time.perf_counter()
@@ -451,6 +571,7 @@ class SumoPlant(Plant):
         return np.zeros(self.n_outputs)
 
     def _require_running(self):
+        self._check_alive()
         if not self._running:
             raise PlantError("no simulation running: call reset() first")
 
@@ -467,14 +588,16 @@ class SumoPlant(Plant):
         -------
         numpy.ndarray
             Mean density (veh/km per lane) of each region over the sample;
-            NaN for a region without a working sensor.
+            a region without a working sensor gives its last valid value (0
+            before any), never NaN.
 
         Raises
         ------
         ValueError
             If ``u`` is out of bounds or malformed.
         PlantError
-            If no run is open or SUMO fails (the run is then closed).
+            If no run is open, the run was closed by something else, or SUMO
+            fails (the run is then closed).
         """
         u = self.check_input(u)
         self._require_running()
@@ -492,26 +615,38 @@ class SumoPlant(Plant):
         # less time for the ~200 reads per sample); TraCI goes through its connection
         edge_num = getattr(getattr(sim, "_libsumo", None), "edge_getLastStepVehicleNumber",
                            sim.edge.getLastStepVehicleNumber)
+        departed = getattr(getattr(sim, "_libsumo", None), "simulation_getDepartedIDList",
+                           sim.simulation.getDepartedIDList)
+        pair_of = self._pair_of_id
         read = self._read_edges
         acc = np.zeros(len(read))
         n_samples = 0
+        entered = []
         try:
             for s in range(1, self._n_sub + 1):
                 sim.simulationStep()
+                entered += [pair_of.get(v, -1) for v in departed()]
                 if s % self._sample_every == 0:
                     acc += [edge_num(e) for e in read]
                     n_samples += 1
         except Exception as exc:  # noqa: BLE001
             self._fail(exc, "simulating")
+        counts = np.bincount(np.array(entered, dtype=int) + 1, minlength=self.n_exogenous + 1)
+        if counts[0]:
+            logger.debug("%d inserted vehicle(s) not among the plant's trips", counts[0])
+        self._inserted += counts[1:]
+        self._inflow = counts[1:] * (3600.0 / self.dt)
+        self._record_exogenous(self._inflow if self.exogenous_mode == "inflow" else d)
         self._k += 1
         self._t = self._k * self.dt
         dens = np.full(len(self.edges), np.nan)
         dens[self._read_idx] = acc / n_samples / self._lane_km[self._read_idx]
-        y = self._aggregate_regions(dens)
+        y = self._fill_missing(self._aggregate_regions(dens))
         self._times.append(self._t)
         self._y.append(y)
         self._u.append(self._applied.copy())
         self._d.append(d)
+        self._dm.append(self.measured_exogenous())
         self._dens.append(dens)
         self._last_u = u
         return y
@@ -525,7 +660,10 @@ class SumoPlant(Plant):
         return y
 
     def exogenous(self) -> np.ndarray:
-        """Actual demand (veh/h) over the coming sample, flattened row-major ``(p*p,)``.
+        """Scheduled demand (veh/h) over the coming sample, flattened row-major ``(p*p,)``.
+
+        What is known in advance, in either ``exogenous_mode``; what entered is
+        :meth:`measured_exogenous` after the step.
 
         Returns
         -------
@@ -535,8 +673,67 @@ class SumoPlant(Plant):
         t = getattr(self, "_t", 0.0)
         return self.demand.mean_rate(t, t + self.dt).reshape(-1)
 
+    def backlog(self) -> np.ndarray:
+        """Vehicles due by the schedule but not yet inserted, per OD pair.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(p*p,)`` vehicles, row-major ``d_ij``: trips whose departure time
+            is at most the current time minus those SUMO has inserted (0 before
+            a run).
+        """
+        due = np.bincount(self._trip_pair[self._due_departs <= self._t + 1e-9],
+                          minlength=self.n_exogenous).astype(float)
+        return np.maximum(due - self._inserted, 0.0)
+
+    def measured_exogenous(self) -> np.ndarray:
+        """Exogenous input that acted over the last completed sample, ``(p*p,)`` veh/h.
+
+        ``exogenous_mode="inflow"``: the vehicles SUMO inserted during the
+        sample per OD pair, divided by ``dt`` in hours; ``"schedule"``: the
+        scheduled demand of the sample (:meth:`exogenous` before it). Zeros
+        before any step.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return super().measured_exogenous()
+
+    def done(self) -> bool:
+        """Whether the run can end: ``t >= demand.duration`` and no vehicle is left.
+
+        Nothing left means SUMO's ``simulation.getMinExpectedNumber() == 0``
+        (no vehicle running, waiting to be inserted or yet to depart).
+
+        Returns
+        -------
+        bool
+            True also after :meth:`finish` ended the run.
+
+        Raises
+        ------
+        PlantError
+            If no run was started, the run was closed by something else, or
+            SUMO fails.
+        """
+        if not self._running and self._finished and not self._lost:
+            return True
+        self._require_running()
+        try:
+            left = self._sim.simulation.getMinExpectedNumber()
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc, "querying the vehicle count")
+        return left == 0 and self._t >= self.demand.duration
+
     def forecast(self, horizon: int, bias: float | None = None) -> np.ndarray:
         """Forecast of the demand over the next ``horizon`` samples.
+
+        The scheduled demand of each sample; with ``exogenous_mode="inflow"``,
+        an OD pair with a :meth:`backlog` gets ``max(schedule, last measured
+        inflow)`` in every sample instead (:func:`models.base.inflow_forecast`).
+        Either way times ``bias``.
 
         Parameters
         ----------
@@ -555,7 +752,10 @@ class SumoPlant(Plant):
         t = getattr(self, "_t", 0.0)
         rows = [self.demand.mean_rate(t + k * self.dt, t + (k + 1) * self.dt).reshape(-1)
                 for k in range(int(horizon))]
-        return bias * np.array(rows).reshape(int(horizon), self.n_exogenous)
+        rows = np.array(rows).reshape(int(horizon), self.n_exogenous)
+        if self.exogenous_mode == "inflow":
+            return inflow_forecast(rows, self.backlog(), self._inflow, bias)
+        return bias * rows
 
     def finish(self, until_empty: bool = True) -> dict:
         """End the run: simulate on with the last inputs, close SUMO, parse metrics.
@@ -575,23 +775,21 @@ class SumoPlant(Plant):
         Raises
         ------
         PlantError
-            If SUMO fails or its output cannot be parsed.
+            If the run was closed by something else, SUMO fails or its output
+            cannot be parsed.
         """
+        self._check_alive()
         if not self._running:
             return dict(self._metrics)
         u = np.clip(self._last_u, self.u_min, self.u_max)
         if until_empty:
             while self._t + self.dt <= self.cap + 1e-9:
-                try:
-                    left = self._sim.simulation.getMinExpectedNumber()
-                except Exception as exc:  # noqa: BLE001
-                    self._fail(exc, "querying the vehicle count")
-                if left == 0 and self._t >= self.demand.duration:
+                if self.done():
                     break
                 self.step(u)
         end = self._t
-        sim, self._sim = self._sim, None
-        self._running = False
+        sim = self._detach()
+        self._finished = True
         try:
             sim.close()
         except Exception as exc:  # noqa: BLE001
@@ -605,7 +803,9 @@ class SumoPlant(Plant):
         m["teleports"] = int(stats.get("teleports", 0))
         due = int(np.sum(self._departs <= end))
         m.update(demand=len(self._trips), demand_due=due, end_time_s=end, wall_s=wall,
-                 seed=self._seed, failed_sensors=len(self.failed_sensors))
+                 seed=self._seed, failed_sensors=len(self.failed_sensors),
+                 inserted=int(self._inserted.sum()),
+                 regions_without_sensors=self.regions_without_sensors)
         self._metrics = m
         self._edge_flow = self._read_edgedata()
         return dict(m)
@@ -621,8 +821,17 @@ class SumoPlant(Plant):
             ``co_kg`` ... ``nox_kg``, ``co_total_kg`` ... ``nox_total_kg``,
             ``vehicles``, ``running``, ``never_inserted``, ``unfinished``,
             ``teleports``) plus ``demand``, ``demand_due``, ``end_time_s``,
-            ``wall_s``, ``seed``.
+            ``wall_s``, ``seed``, ``failed_sensors`` (count), ``inserted``
+            (vehicles SUMO inserted, counted by the plant) and
+            ``regions_without_sensors`` (list of region names that had no
+            working sensor). Empty before any run.
+
+        Raises
+        ------
+        PlantError
+            If the run was closed by something else (its metrics are lost).
         """
+        self._check_alive()
         if self._running:
             return self.finish()
         return dict(self._metrics)
@@ -668,19 +877,22 @@ class SumoPlant(Plant):
         -------
         dict
             ``time`` (T,), ``u`` (T, n_inputs) ratios in force,
-            ``d`` (T, n_exogenous) demand, ``y`` (T, n_outputs) densities.
+            ``d`` (T, n_exogenous) scheduled demand, ``d_measured``
+            (T, n_exogenous) :meth:`measured_exogenous` after each sample,
+            ``y`` (T, n_outputs) densities.
         """
         T = len(self._times)
         return {"time": np.array(self._times),
                 "u": np.array(self._u).reshape(T, self.n_inputs),
                 "d": np.array(self._d).reshape(T, self.n_exogenous),
+                "d_measured": np.array(self._dm).reshape(T, self.n_exogenous),
                 "y": np.array(self._y).reshape(T, self.n_outputs)}
 
     def close(self) -> None:
         """Close any open simulation (without finishing it) and delete temp files."""
         self._abort()
         if getattr(self, "_run_dir", None) is not None and getattr(self, "_own_dir", False):
-            shutil.rmtree(self._run_dir, ignore_errors=True)
+            remove_temp_run_dir(self._run_dir)
             self._run_dir = None
 
     def __del__(self):  # best effort: never leave libsumo open

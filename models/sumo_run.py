@@ -5,21 +5,135 @@ folder and returns the SUMO command line (mesoscopic, junction control,
 tripinfo, statistics and log outputs in the run folder);
 :func:`read_edgedata` reads the per-road flows back from the ``edgeData``
 output after the run.
+
+Temporary run folders: :func:`make_temp_run_dir` creates one and records it;
+:func:`remove_temp_run_dir` deletes it. Whatever is still recorded is deleted
+at interpreter exit (``atexit``), and the first temporary folder installs a
+SIGTERM handler (see :func:`install_sigterm_exit`) so that ``kill <pid>``
+unwinds the program like Ctrl-C does instead of ending it on the spot: the
+folders go on SIGTERM too.
 """
 from __future__ import annotations
 
+import atexit
 import logging
+import os
+import shutil
+import signal
+import tempfile
+import threading
 import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from models.networks import sumo_home
 
-__all__ = ["run_command", "read_edgedata"]
+__all__ = ["run_command", "read_edgedata", "make_temp_run_dir", "remove_temp_run_dir",
+           "install_sigterm_exit", "register_exit_hook"]
 
 logger = logging.getLogger(__name__)
+
+_TEMP_DIRS: dict = {}     # temporary run folders still on disk -> pid of the process that made them
+_EXIT_HOOKS: list = []    # callables run at exit before the folders are removed
+_SIGTERM_INSTALLED = False
+
+
+def _sigterm_exit(signum, frame):  # noqa: ARG001 - signal handler signature
+    raise SystemExit(128 + signum)
+
+
+def install_sigterm_exit() -> bool:
+    """Make SIGTERM raise ``SystemExit(143)`` in the main thread, once, if nothing else handles it.
+
+    The handler is installed only when called from the main thread and the
+    current SIGTERM handler is the default one (a program's own handler is
+    left alone). ``SystemExit`` unwinds the stack (``finally`` blocks, context
+    managers) and runs the ``atexit`` hooks, which remove the temporary run
+    folders; the exit status is 143 (128 + SIGTERM), as for the default action.
+
+    Returns
+    -------
+    bool
+        Whether the handler is (now or already) installed.
+    """
+    global _SIGTERM_INSTALLED
+    if _SIGTERM_INSTALLED:
+        return True
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    try:
+        if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+            return False
+        signal.signal(signal.SIGTERM, _sigterm_exit)
+    except (ValueError, OSError, AttributeError):  # no SIGTERM on this platform / not allowed
+        logger.debug("cannot install the SIGTERM handler", exc_info=True)
+        return False
+    _SIGTERM_INSTALLED = True
+    return True
+
+
+def register_exit_hook(hook: Callable[[], None]) -> None:
+    """Run ``hook()`` at interpreter exit, before the temporary run folders are removed.
+
+    Parameters
+    ----------
+    hook : callable
+        Called without arguments (e.g. closing an open simulation so that it
+        stops writing into its folder); its exceptions are logged, not raised.
+    """
+    if hook not in _EXIT_HOOKS:
+        _EXIT_HOOKS.append(hook)
+
+
+def make_temp_run_dir(prefix: str = "sumoplant-") -> Path:
+    """Create a temporary run folder, removed by :func:`remove_temp_run_dir` or at exit.
+
+    At exit only the folders made by the exiting process are removed (a forked
+    child leaves its parent's alone).
+
+    Also installs the SIGTERM handler (:func:`install_sigterm_exit`).
+
+    Parameters
+    ----------
+    prefix : str
+        Prefix of the folder name (in ``tempfile.gettempdir()``, i.e. ``$TMPDIR``).
+
+    Returns
+    -------
+    pathlib.Path
+        The new folder.
+    """
+    install_sigterm_exit()
+    path = Path(tempfile.mkdtemp(prefix=prefix))
+    _TEMP_DIRS[path] = os.getpid()
+    return path
+
+
+def remove_temp_run_dir(path) -> None:
+    """Delete a folder made by :func:`make_temp_run_dir` (errors ignored) and forget it.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The folder.
+    """
+    path = Path(path)
+    shutil.rmtree(path, ignore_errors=True)
+    _TEMP_DIRS.pop(path, None)
+
+
+@atexit.register
+def _cleanup_at_exit() -> None:
+    for hook in list(_EXIT_HOOKS):
+        try:
+            hook()
+        except Exception:  # noqa: BLE001 - exiting: log and go on
+            logger.debug("exit hook %r raised", hook, exc_info=True)
+    for path, pid in list(_TEMP_DIRS.items()):
+        if pid == os.getpid():  # a forked child leaves its parent's folders alone
+            remove_temp_run_dir(path)
 
 
 def run_command(run_dir: Path, routes: Path, *, net_file, period: float, seed: int,

@@ -18,7 +18,11 @@ class GroupedPlant(Plant):
     the group's nominal mean, clipped to its bounds, so that the group's nominal
     input gives every member exactly its own nominal value. Inputs in no group are
     held at their nominal value. Only the exogenous inputs listed in ``exogenous``
-    are passed on (e.g. the demand entries that are not identically zero).
+    are passed on (e.g. the demand entries that are not identically zero); the
+    same selection applies to :meth:`measured_exogenous`, :meth:`backlog` and
+    :meth:`forecast`. The life-cycle methods (``reset``, ``step``, ``done``,
+    ``metrics``, ``close``) delegate to the wrapped plant explicitly; other
+    attributes (``finish``, ``road_data``, ``history`` ...) through ``__getattr__``.
 
     Parameters
     ----------
@@ -76,22 +80,45 @@ class GroupedPlant(Plant):
             full[g] = val + (nom[g] - nom[g].mean())
         return np.clip(full, self.plant.u_min, self.plant.u_max)
 
-    def reset(self, seed=None):
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Reset the wrapped plant; see its ``reset``."""
         return self.plant.reset(seed)
 
-    def step(self, u):
+    def step(self, u: Sequence[float]) -> np.ndarray:
+        """Step the wrapped plant with the group inputs ``u`` expanded (:meth:`expand`)."""
         return self.plant.step(self.expand(self.check_input(u)))
 
-    def exogenous(self):
+    def exogenous(self) -> np.ndarray:
+        """The wrapped plant's exogenous inputs of the coming sample, the kept ones only."""
         return np.asarray(self.plant.exogenous(), dtype=float)[self._exo]
 
-    def forecast(self, horizon):
+    def measured_exogenous(self) -> np.ndarray:
+        """The wrapped plant's measured exogenous inputs of the last sample, the kept ones only."""
+        return np.asarray(self.plant.measured_exogenous(), dtype=float)[self._exo]
+
+    def backlog(self) -> np.ndarray:
+        """The wrapped plant's backlog per exogenous input, the kept ones only."""
+        return np.asarray(self.plant.backlog(), dtype=float)[self._exo]
+
+    def forecast(self, horizon: int) -> np.ndarray:
+        """The wrapped plant's forecast, ``(horizon, n_exogenous)``, the kept inputs only."""
         return np.asarray(self.plant.forecast(horizon), dtype=float)[:, self._exo]
 
-    def metrics(self):
+    def done(self) -> bool:
+        """Whether the wrapped plant's run can end (its ``done()``)."""
+        return bool(self.plant.done())
+
+    @property
+    def regions_without_sensors(self) -> list:
+        """The wrapped plant's regions without a working sensor during the run."""
+        return list(getattr(self.plant, "regions_without_sensors", []))
+
+    def metrics(self) -> dict:
+        """The wrapped plant's metrics."""
         return self.plant.metrics()
 
-    def close(self):
+    def close(self) -> None:
+        """Close the wrapped plant."""
         self.plant.close()
 
     def __getattr__(self, name):

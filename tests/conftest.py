@@ -33,6 +33,20 @@ def lti_data():
 
 SOLVER_NAMES = available_solvers()
 
+# Test tiers: ``pytest -m "not slow"`` is the fast tier (no SUMO, no city, no docs build);
+# ``make test`` runs everything. Whole modules that simulate in SUMO or build the docs are slow,
+# and so is any test whose id names a SUMO or city backend.
+SLOW_MODULES = {"test_sumo.py", "test_city.py", "test_docs.py", "test_networks.py", "test_plant_protocol.py"}
+SLOW_WORDS = ("sumo", "city", "libsumo", "traci")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark the slow tier (see ``SLOW_MODULES``); a test can also be marked ``slow`` by hand."""
+    for item in items:
+        name = item.nodeid.lower()
+        if item.path.name in SLOW_MODULES or any(w in name for w in SLOW_WORDS):
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(params=SOLVER_NAMES)
 def solver(request):

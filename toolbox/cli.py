@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 
 __all__ = ["main"]
@@ -18,7 +19,9 @@ def _parser():
                           "default: deepc,mpc,none, the paper's three)")
     lat.add_argument("--seed", type=int, default=0)
     lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h); default the calibrated 146.25 (uncongested) / 877.5 (congested)")
-    lat.add_argument("--duration", type=float, default=3600.0, help="controlled duration of each run (s)")
+    lat.add_argument("--duration", type=float, default=None,
+                     help="controlled duration of each run (s), then the last input is held to the end; "
+                          "default: every controller stays in the loop until the network is empty or the cap")
     lat.add_argument("--out", default="out/lattice", help="output folder")
     lat.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo",
                      help="the lattice in SUMO, the MFD model of the lattice, or the Bad Hersfeld city in SUMO "
@@ -42,10 +45,12 @@ def main(argv=None) -> int:
                         format="%(levelname)s %(name)s: %(message)s")
     from .lattice import LatticeSettings, format_table, parse_overrides, run_lattice
 
+    from .lattice import CONTROLLERS, check_run
+
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    bad = sorted(set(ctrls) - {"deepc", "mpc", "none", "gating"})
+    bad = sorted(set(ctrls) - set(CONTROLLERS))
     if bad or not ctrls:
-        print(f"deepc-traffic: unknown controller(s) {bad}; choose from deepc, mpc, none, gating", file=sys.stderr)
+        print(f"deepc-traffic: unknown controller(s) {bad}; choose from {', '.join(CONTROLLERS)}", file=sys.stderr)
         return 2
     scenarios = ("uncongested", "congested") if args.scenario == "both" else (args.scenario,)
     try:
@@ -54,14 +59,28 @@ def main(argv=None) -> int:
                                              duration=args.duration, data_runs=args.data_runs,
                                              sensor_failure=args.sensor_failure, forecast_bias=args.forecast_bias,
                                              tracking=args.tracking, progress=not args.quiet), **over})
-    except ValueError as exc:
+        check_run(settings, args.out, scenarios, ctrls)
+    except (ValueError, TypeError) as exc:
+        if args.verbose:
+            logging.getLogger(__name__).exception("invalid settings")
         print(f"deepc-traffic: {exc}", file=sys.stderr)
         return 2
+    _exit_on_sigterm()
     summary = run_lattice(settings, args.out, scenarios=scenarios, controllers=ctrls)
     print(format_table(summary))
     print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, fig3.png, mfd.png "
           f"in {summary['wall_s']:.0f} s")
     return 0
+
+
+def _exit_on_sigterm() -> None:
+    """Turn SIGTERM into ``SystemExit`` (as SIGINT raises ``KeyboardInterrupt``), so that every
+    ``finally`` runs: temporary folders are removed and nothing half-written is left."""
+    def handler(signum, frame):
+        raise SystemExit(128 + signum)
+
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, handler)
 
 
 if __name__ == "__main__":

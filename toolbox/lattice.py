@@ -7,9 +7,12 @@ Pipeline (:func:`run_lattice`):
    levels and seeds; ``u = (lambda, d)``, ``y`` = mean region densities, one sample
    per cycle. Kept as HDF5 (``data.h5``); the last run is held out for validation.
 2. **MFD.** Each region's MFD fitted to the region means of the per-road density
-   and flow of the data runs (a parabola through the origin by default,
-   ``mfd_degree``): critical density ``rho_cr`` (the reference) and gridlock
-   density ``rho_max`` (the output bound).
+   and flow of the data runs. By default (``mfd_method="binned"``) the mean flow in
+   density bins: the capacity ``q_max`` is the best bin, the plateau the adjacent bins
+   within ``mfd_plateau_share`` of it, and the critical density ``rho_cr`` (the
+   reference) the middle of the plateau; ``"polynomial"`` takes the argmax of a
+   polynomial through the origin (``mfd_degree``). The gridlock density ``rho_max``
+   (the output bound) is the physical jam density unless the data reach gridlock.
 3. **Controllers.** The same cost, constraints and horizon for both:
    ``Q`` on the density error, ``R`` on the deviation of the green ratios from the
    nominal plan, ``lambda`` in its box, ``y in [0, rho_max]``, the demand fixed to
@@ -17,10 +20,14 @@ Pipeline (:func:`run_lattice`):
    ``y_ini``); MPC uses an ARX model identified by least squares from the same data
    and realised as state space (a linear model of the regional densities, like the
    linear MPC baseline of the paper). No control runs the fixed-time plan.
-4. **Runs.** Each controller closes the loop for ``duration`` seconds (one input per
-   cycle, ``j = 1`` cycle applied per solve), then the plant simulates on with the
-   last inputs until the network is empty or the cap, so every controller is
-   judged on the same vehicles.
+4. **Runs.** Each controller closes the loop (one input per cycle, ``j = 1`` cycle
+   applied per solve) until the network is empty or the cap (``duration=None``, the
+   default): it stays in the loop to the end, so every controller is judged on the
+   same vehicles and no input is frozen for a run-out. A number ``duration`` gives the
+   earlier protocol (control for that long, then the last input held to the end).
+   The exogenous input in the controllers' window is what the plant measured
+   (``exogenous="inflow"``: the flow that actually entered the network); over the
+   horizon, the schedule (while vehicles wait to enter, at least the last inflow).
 
 Choices (documented, not from the paper): the 12 lights are driven by two shared
 green ratios, one for the 8 lights on the outer/inner boundary and one for the
@@ -29,11 +36,17 @@ excitation); the exogenous input is the one non-zero demand entry ``d_outer_inne
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import hashlib
 import json
 import logging
+import os
+import shlex
+import shutil
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,8 +103,16 @@ class LatticeSettings:
     (0.8125 x the paper's 180 / 1080, ``docs/calibration.md``). The MFD plant scales its own
     preset by the same ratio to these defaults. For the city it is the network-wide peak
     (default :data:`models.city.CITY_PEAK`)."""
-    duration: float = 3600.0
-    """Controlled part of each run (s); the plant then runs on until empty or the cap."""
+    duration: float | None = None
+    """None (default): every controller stays in the loop until the network is empty or the
+    ``cap``. A number: the controlled part of each run (s), after which the plant runs on
+    with the last input held until empty or the cap (the earlier protocol, kept to compare:
+    which input happens to be frozen then decides much of the result)."""
+    exogenous: str = "inflow"
+    """What the controllers see as the exogenous input: ``"inflow"`` (default), the flow that
+    actually entered the network over each past sample, with the schedule (at least the last
+    inflow while vehicles wait to enter) as the forecast; ``"schedule"``, the scheduled demand
+    (the earlier protocol: in congestion it is 0 while thousands of vehicles still enter)."""
     samples_per_cycle: int = 1
     """Samples per light cycle (SUMO plant): the sampling time is ``cycle / samples_per_cycle``
     and the green ratios are held over the cycle (the paper's duty cycle: ``hold`` in the
@@ -122,29 +143,39 @@ class LatticeSettings:
     """Tracking mode of the outer region alone (None: ``tracking``); e.g. ``"upper"`` with
     ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
     rewarding vehicles held in it."""
-    R: float = 20.0
-    """DeePC's weight of the green-ratio deviation from the nominal plan (tuned on seeds 100-103:
-    ``examples/tune_lattice.py --seeds 100 101 102 103``)."""
-    R_mpc: float | None = 300.0
+    R: float | None = None
+    """DeePC's weight of the green-ratio deviation from the nominal plan. None: the value tuned
+    for the plant (:data:`TUNED`, written by ``examples/tune_lattice.py --write``)."""
+    R_mpc: float | None = None
     """MPC's weight of the green-ratio deviation (tuned on the same grid and seeds as ``R``);
-    None: the same as ``R``."""
+    None: the value tuned for the plant."""
     R_delta: float = 0.0
     """Weight of the green-ratio increments from one cycle to the next (both controllers;
     :class:`~toolbox.predictive.PredictiveOptions`); 0 leaves the term out, as in the paper."""
-    lambda_g: float = 300.0
-    """DeePC regulariser weight (projection form)."""
+    lambda_g: float | None = None
+    """DeePC regulariser weight (projection form); None: the value tuned for the plant."""
     lambda_y: float = 1e3
     """DeePC weight of the slack on y_ini (squared l2)."""
-    arx_order: int = 1
-    """Lags of the ARX model identified for MPC."""
-    gating_kp: float = 0.0
-    """Proportional gain of the feedback-gating baseline (``"gating"``; green ratio per veh/km)."""
-    gating_ki: float = 0.01
-    """Integral gain of the feedback-gating baseline (green ratio per veh/km and cycle)."""
+    arx_order: int | None = None
+    """Lags of the ARX model identified for MPC; None: the value tuned for the plant."""
+    gating_kp: float | None = None
+    """Proportional gain of the feedback-gating baseline (``"gating"``; green ratio per veh/km);
+    None: the value tuned for the plant."""
+    gating_ki: float | None = None
+    """Integral gain of the feedback-gating baseline (green ratio per veh/km and cycle); None:
+    the value tuned for the plant."""
+    mfd_method: str = "binned"
+    """How the critical density is found: ``"binned"`` (default), the middle of the plateau of
+    the binned MFD (:func:`identification.mfd_fit.fit_mfd`); ``"polynomial"``, the maximum of
+    a polynomial through the origin of degree ``mfd_degree`` (the earlier default: on the
+    lattice it sits at the low edge of a flat top, ``docs/lattice.rst``)."""
+    mfd_plateau_share: float = 0.95
+    """Binned MFD: bins whose mean flow is at least this share of the capacity, next to the
+    best bin, make the plateau."""
     mfd_degree: int = 2
-    """Degree of the MFD polynomial (through the origin) whose maximum is the critical density.
-    2 (a parabola, as Greenshields) gives a steadier critical density over the seeds than 3,
-    whose maximum wanders along the flat top of the inner region's MFD (``docs/lattice.rst``)."""
+    """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
+    density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
+    than 3, whose maximum wanders along the flat top of the inner region's MFD."""
     y_soft: float | None = 1e3
     """Weight of the soft density bounds ``[0, rho_max]`` of both controllers (None: hard bounds,
     as in the paper; a prediction that cannot meet them is then an infeasible QP, and the loop
@@ -153,16 +184,28 @@ class LatticeSettings:
     """Fraction of road sensors returning no data (robustness study)."""
     forecast_bias: float = 1.0
     """Multiplier of the demand forecast given to the controllers (robustness study)."""
+    sumo_options: str = ""
+    """Extra SUMO command-line options of the SUMO plants, as one string split like a shell
+    does (e.g. ``"--meso-jam-threshold 0.6"``); options the plant sets itself are refused by
+    SUMO when the first run starts."""
     cap: float = 7200.0
     """Simulation time at which a run is stopped at the latest (s)."""
     progress: bool = True
     """Show progress bars."""
 
     def __post_init__(self):
-        """Check every field before anything runs (a bad value fails here, not after the data runs)."""
+        """Check every field before anything runs (a bad value fails here, not after the data runs).
+
+        Tuned fields left at None take the values tuned for the plant (:data:`TUNED`).
+        """
         def check(ok, msg):
             if not ok:
                 raise ValueError(f"LatticeSettings: {msg}")
+
+        check(self.plant in ("sumo", "mfd", "city"), f"plant must be 'sumo', 'mfd' or 'city', got {self.plant!r}")
+        for name, value in tuned_values(self.plant).items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
 
         def is_int(v):
             return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
@@ -170,8 +213,6 @@ class LatticeSettings:
         def is_num(v):
             return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
 
-        check(self.plant in ("sumo", "mfd", "city"), f"plant must be 'sumo', 'mfd' or 'city', got {self.plant!r}")
-        check(is_int(self.seed), f"seed must be an integer, got {self.seed!r}")
         for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order", "excitation_cycles"):
             v = getattr(self, name)
             check(is_int(v) and v >= 1, f"{name} must be a positive integer, got {v!r}")
@@ -180,23 +221,82 @@ class LatticeSettings:
         check(is_int(self.mfd_degree) and self.mfd_degree >= 2, f"mfd_degree must be an integer >= 2, got {self.mfd_degree!r}")
         check(self.horizon >= self.samples_per_cycle,
               f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
-        for name in ("duration", "data_duration", "cap", "forecast_bias", "gating_ki"):
+        check(is_int(self.seed) and self.seed >= 0, f"seed must be a non-negative integer, got {self.seed!r}")
+        check(self.exogenous in ("inflow", "schedule"), f"exogenous must be 'inflow' or 'schedule', got {self.exogenous!r}")
+        check(self.mfd_method in ("binned", "polynomial"),
+              f"mfd_method must be 'binned' or 'polynomial', got {self.mfd_method!r}")
+        check(is_num(self.mfd_plateau_share) and 0 < self.mfd_plateau_share <= 1,
+              f"mfd_plateau_share must be in (0, 1], got {self.mfd_plateau_share!r}")
+        check(self.duration is None or (is_num(self.duration) and self.duration > 0),
+              f"duration must be None (control until the network is empty) or a positive number, got {self.duration!r}")
+        for name in ("data_duration", "cap", "forecast_bias"):
             v = getattr(self, name)
             check(is_num(v) and v > 0, f"{name} must be a positive number, got {v!r}")
-        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y", "gating_kp"):
+        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y", "gating_kp", "gating_ki"):
             v = getattr(self, name)
             check(is_num(v) and v >= 0, f"{name} must be a non-negative number, got {v!r}")
         for name in ("peak_flow", "y_soft"):
             v = getattr(self, name)
             check(v is None or (is_num(v) and v > 0), f"{name} must be None or a positive number, got {v!r}")
-        check(self.R_mpc is None or (is_num(self.R_mpc) and self.R_mpc >= 0),
-              f"R_mpc must be None or a non-negative number, got {self.R_mpc!r}")
+        check(is_num(self.R_mpc) and self.R_mpc >= 0, f"R_mpc must be a non-negative number, got {self.R_mpc!r}")
         check(is_num(self.sensor_failure) and 0 <= self.sensor_failure < 1,
               f"sensor_failure must be in [0, 1), got {self.sensor_failure!r}")
         check(self.tracking in ("two_sided", "upper"), f"tracking must be 'two_sided' or 'upper', got {self.tracking!r}")
         check(self.tracking_outer in (None, "two_sided", "upper"),
               f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
         check(isinstance(self.progress, bool), f"progress must be True or False, got {self.progress!r}")
+        try:
+            opts = shlex.split(self.sumo_options) if isinstance(self.sumo_options, str) else None
+        except ValueError as exc:
+            opts, why = None, str(exc)
+        else:
+            why = "expected a string of options"
+        check(opts is not None, f"sumo_options {self.sumo_options!r}: {why}")
+        check(not opts or self.plant != "mfd", "sumo_options apply to the SUMO plants, not plant='mfd'")
+        dt = _plant_dt(self)
+        window = self.T_ini + self.horizon
+        steps = int(round(self.data_duration / dt))
+        check(steps > window, f"data_duration ({self.data_duration:g} s = {steps} samples of {dt:g} s) must exceed "
+                              f"T_ini + horizon ({window} samples)")
+        check(self.cap > (self.T_ini + 1) * dt,
+              f"cap ({self.cap:g} s) must leave room for the warm-up of T_ini = {self.T_ini} samples of {dt:g} s")
+        if self.duration is not None:
+            check(self.duration <= self.cap, f"the controlled period (duration {self.duration:g} s) is longer than the "
+                                             f"cap ({self.cap:g} s)")
+            check(self.duration > (self.T_ini + 1) * dt,
+                  f"duration ({self.duration:g} s) must exceed the warm-up of T_ini = {self.T_ini} samples of {dt:g} s")
+
+
+TUNED_FILE = Path(__file__).with_name("tuned.json")
+TUNED_FIELDS = ("R", "R_mpc", "lambda_g", "arx_order", "gating_kp", "gating_ki")
+
+
+def tuned_values(plant: str, path=None) -> dict:
+    """The controller settings tuned for a plant (``examples/tune_lattice.py --write`` writes them).
+
+    Parameters
+    ----------
+    plant : {"sumo", "mfd", "city"}
+        The plant.
+    path : str or os.PathLike, optional
+        The file; default :data:`TUNED_FILE` (``toolbox/tuned.json``).
+
+    Returns
+    -------
+    dict
+        Field name -> value, for the fields of :data:`TUNED_FIELDS`.
+
+    Raises
+    ------
+    ValueError
+        If the file lacks the plant or a field.
+    """
+    table = json.loads(Path(TUNED_FILE if path is None else path).read_text())
+    entry = table.get(plant)
+    missing = [f for f in TUNED_FIELDS if entry is None or f not in entry]
+    if missing:
+        raise ValueError(f"{TUNED_FILE.name}: no tuned {', '.join(missing)} for plant {plant!r}")
+    return {f: (int(entry[f]) if f == "arx_order" else float(entry[f])) for f in TUNED_FIELDS}
 
 
 MFD_DT = 90.0  # the MFD plant samples once per 90 s cycle
@@ -231,7 +331,8 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
     if settings.plant in ("sumo", "city"):
         dt = _plant_dt(settings)
         sumo = dict(seed=seed, cap=settings.cap, sensor_failures=failures, sensor_seed=seed,
-                    forecast_bias=settings.forecast_bias, dt=dt,
+                    forecast_bias=settings.forecast_bias, dt=dt, exogenous_mode=settings.exogenous,
+                    sumo_args=tuple(shlex.split(settings.sumo_options)),
                     sample_interval=5.0 if float(dt / 5.0).is_integer() else dt)
     if settings.plant == "city":
         from models.city import CITY_PEAK, city_plant, gate_lights
@@ -249,7 +350,9 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
         from models.mfd import MFDRegionPlant
 
         plant = MFDRegionPlant.lattice(scenario, seed=seed, peak=MFD_PEAK[scenario] * scale * peak_scale,
-                                       forecast_bias=settings.forecast_bias, dt=MFD_DT, cycle=MFD_DT)
+                                       forecast_bias=settings.forecast_bias, dt=MFD_DT, cycle=MFD_DT,
+                                       sensor_failures=failures, sensor_seed=seed,
+                                       exogenous_mode=settings.exogenous)
     else:
         raise ValueError(f"plant must be 'sumo', 'mfd' or 'city', got {settings.plant!r}")
     return GroupedPlant(plant, groups, exogenous=["d_outer_inner"])
@@ -342,8 +445,8 @@ def collect_data(settings: LatticeSettings):
                         # (no extra draw for single-cycle plans: the default data stay as they were)
                         left = int(rng.integers(1, settings.excitation_cycles + 1)) if settings.excitation_cycles > 1 else 1
                     left -= 1
-                D.append(plant.exogenous())
                 Y.append(plant.step(u))
+                D.append(plant.measured_exogenous())  # what entered over the sample (or the schedule)
                 U.append(u)
             _finish_data(plant)
             road = plant.road_data()
@@ -396,10 +499,11 @@ def _plant_dt(settings):
 
 
 # -- 2. MFD ----------------------------------------------------------------------
-def fit_lattice_mfd(road, region_names, degree: int = 2):
+def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomial", plateau_share: float = 0.95):
     """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``.
 
-    ``degree`` is that of the polynomial through the origin fitted to the region means
+    ``method`` ``"polynomial"`` (of degree ``degree`` through the origin) or ``"binned"``
+    (plateau of the binned MFD, ``plateau_share``), fitted to the region means
     (:func:`identification.mfd_fit.fit_mfd`).
     """
     names = road["regions"]
@@ -407,6 +511,8 @@ def fit_lattice_mfd(road, region_names, degree: int = 2):
         cols = {r: [i] for i, r in enumerate(region_names)}  # region-level data (MFD plant)
     else:
         cols = {r: [i for i, n in enumerate(names) if n == r] for r in region_names}
+    if method == "binned":
+        return fit_regions(road["density"], road["flow"], cols, method="binned", plateau_share=plateau_share)
     return fit_regions(road["density"], road["flow"], cols, degree=degree)
 
 
@@ -425,7 +531,8 @@ def build_controllers(settings, data, fits, plant, which):
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
                   exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft,
                   R_delta=settings.R_delta)
-    info = {"rho_cr": rho_cr.tolist(), "rho_max": rho_max.tolist()}
+    info = {"regions": names, "rho_cr": rho_cr.tolist(), "q_max": [float(fits[r].capacity) for r in names],
+            "rho_max": rho_max.tolist(), "mfd_method": settings.mfd_method}
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}
     if "deepc" in which:
@@ -436,8 +543,7 @@ def build_controllers(settings, data, fits, plant, which):
     if "mpc" in which:
         model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
         sys = model.to_state_space(minimal=True)
-        R_mpc = settings.R if settings.R_mpc is None else settings.R_mpc
-        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=Q, R=R_mpc,
+        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=Q, R=settings.R_mpc,
                                  T_ini=max(settings.T_ini, sys.nstates // plant.n_outputs + 1), **common)
         val = data[-1]
         try:
@@ -490,11 +596,12 @@ def run_scenario(settings, scenario, ctrls, rho_cr):
     out = {}
     for name, ctrl in ctrls.items():
         plant = make_plant(settings, scenario, settings.seed)
-        steps = int(round(settings.duration / plant.dt))
+        until_done = settings.duration is None
+        steps = int(round((settings.cap if until_done else settings.duration) / plant.dt))
         t0 = time.perf_counter()
         try:
             rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref="nominal", apply=1, seed=settings.seed,
-                              progress=settings.progress)
+                              progress=settings.progress, until_done=until_done)
             metrics = _finish(plant, settings.cap)
             road = plant.road_data()
         finally:
@@ -507,10 +614,39 @@ def run_scenario(settings, scenario, ctrls, rho_cr):
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
             "depart_delay_min", 0.0)
+        metrics.update(regime_figures(rec, road, region_names(plant)))
+        metrics["controlled_until_s"] = float(len(rec.t) * plant.dt)
         log.info("%s / %s: travel time %.2f min, %d vehicles, %d unfinished", scenario, name,
                  metrics.get("travel_time_min", np.nan), metrics.get("vehicles", -1), metrics.get("unfinished", -1))
         out[CONTROLLER_KEYS[name]] = (metrics, rec, road)
     return out
+
+
+def regime_figures(rec, road, names, region: str = "inner") -> dict:
+    """Peak density of a region over a run and its mean flow at that sample.
+
+    Parameters
+    ----------
+    rec : ClosedLoopResult
+        The run (its outputs ``y`` are the region densities, in the order of ``names``).
+    road : dict
+        The plant's ``road_data()`` (per-road or per-region flows, time-major).
+    names : sequence of str
+        Region names in output order.
+    region : str
+        The region.
+
+    Returns
+    -------
+    dict
+        ``inner_density_peak_veh_km`` and ``inner_flow_at_peak_veh_h`` (NaN where the flow of
+        that sample is not known), for ``region="inner"``.
+    """
+    y = np.asarray(rec.y, float)[:, list(names).index(region)]
+    k = int(np.nanargmax(y)) if np.isfinite(y).any() else 0
+    flow = _inner_flow(road, region)
+    q = float(flow[k]) if k < len(flow) and np.isfinite(flow[k]) else float("nan")
+    return {f"{region}_density_peak_veh_km": float(y[k]), f"{region}_flow_at_peak_veh_h": q}
 
 
 def _inner_flow(road, region="inner"):
@@ -628,6 +764,54 @@ def format_table(results_json) -> str:
     return "\n".join(lines)
 
 
+CONTROLLERS = ("deepc", "mpc", "none", "gating")
+
+
+def check_run(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=("deepc", "mpc", "none")) -> None:
+    """Check a run before any simulation: what would only fail after the data collection.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings (validated on construction already).
+    out : str or os.PathLike
+        Output folder: it must be a folder (or not exist yet) under a writable parent.
+    scenarios : sequence of str
+        Scenarios to run.
+    controllers : sequence of str
+        Controllers to run.
+
+    Raises
+    ------
+    ValueError
+        Naming the problem: an unknown scenario or controller, an empty list, an output path
+        that is a file or not writable, or data too short for the controllers' window.
+    """
+    if not scenarios or any(s not in SCENARIOS for s in scenarios):
+        raise ValueError(f"scenarios must be taken from {', '.join(SCENARIOS)}, got {list(scenarios)}")
+    if not controllers or any(c not in CONTROLLERS for c in controllers):
+        raise ValueError(f"controllers must be taken from {', '.join(CONTROLLERS)}, got {list(controllers)}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output folder {out} exists and is not a folder")
+    parent = out if out.exists() else next((q for q in out.absolute().parents if q.exists()), Path("/"))
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"output folder {out}: {parent} is not writable")
+    probe = make_plant(settings, scenarios[0], settings.seed)
+    try:
+        m, p = probe.n_inputs + probe.n_exogenous, probe.n_outputs
+    finally:
+        probe.close()
+    L = settings.T_ini + settings.horizon
+    steps = int(round(settings.data_duration / _plant_dt(settings)))
+    columns = (settings.data_runs - 1) * (steps - L + 1)
+    need = m * L + 1
+    if {"deepc", "mpc"} & set(controllers) and columns < need:
+        raise ValueError(f"too little data: {settings.data_runs - 1} training runs of {steps} samples give {columns} "
+                         f"data-matrix columns for a window of T_ini + horizon = {L}, and {m} inputs need at least "
+                         f"{need}; lengthen data_duration or add data_runs")
+
+
 def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=("deepc", "mpc", "none")):
     """Run the whole comparison and write ``results.json``, ``trajectories.h5``, ``data.h5`` and PNGs into ``out``.
 
@@ -635,20 +819,31 @@ def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers
     and ``"gating"`` (PI feedback gating of the boundary lights on the inner density,
     :class:`toolbox.gating.FeedbackGating`, the classical perimeter-control baseline).
 
+    Everything is checked first (:func:`check_run`), then written into a temporary folder
+    beside ``out`` that replaces ``out`` only when the run is complete, with a
+    ``manifest.json`` (run id, files, SHA-256) written last: an interrupted run leaves the
+    earlier ``out`` as it was, and a folder never mixes two runs.
+
     Returns
     -------
     dict
         The content of ``results.json``.
     """
+    check_run(settings, out, scenarios, controllers)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with run_folder(out) as work:
+        summary = _run_lattice(settings, work, scenarios, controllers)
+    return summary
+
+
+def _run_lattice(settings, out, scenarios, controllers):
     t0 = time.perf_counter()
     data, road = collect_data(settings)
     t_data = time.perf_counter() - t0
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = make_plant(settings, "uncongested", settings.seed)
     regions = region_names(probe)
-    fits = fit_lattice_mfd(road, regions, settings.mfd_degree)
+    fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers)
     probe.close()
@@ -674,3 +869,43 @@ def run_lattice(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers
     summary["wall_data_s"] = t_data
     save_json(summary, out / "results.json")
     return summary
+
+
+@contextlib.contextmanager
+def run_folder(out: Path):
+    """Yield a fresh temporary folder beside ``out``; on success it replaces ``out`` whole.
+
+    A ``manifest.json`` (run id, time, every file with its size and SHA-256) is written
+    into it last. On any exception (SIGINT, SIGTERM turned into ``SystemExit`` by the CLI)
+    the temporary folder is removed and ``out`` is left as it was.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    run_id = uuid.uuid4().hex[:12]
+    work = out.parent / f".{out.name}.partial-{run_id}"
+    work.mkdir()
+    try:
+        yield work
+        files = sorted(q for q in work.rglob("*") if q.is_file())
+        manifest = {"run_id": run_id, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "files": {str(q.relative_to(work)): {"bytes": q.stat().st_size, "sha256": _sha256(q)}
+                              for q in files}}
+        save_json(manifest, work / "manifest.json")
+        old = None
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{run_id}"
+            os.replace(out, old)
+        os.replace(work, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

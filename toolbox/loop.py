@@ -5,10 +5,21 @@ returning an object with ``u`` (``(horizon, m)``), ``success``, ``status`` and
 ``solve_time``, and attributes ``T_ini`` and ``horizon``: :class:`~toolbox.DeePC`,
 :class:`~toolbox.LinearMPC` and :class:`ConstantController` all are.
 
-Fallback: when a solve fails (``success`` False, or an exception inside the
-solver), the loop applies the previously applied chosen input (the plant's
-``u_nominal`` before the first success), counts the failure in
-``ClosedLoopResult.failures`` and logs a warning. It never stops the run.
+Fallback: when a solve fails (``success`` False, any exception raised by the
+controller, or an answer that is not finite), the loop applies the previously
+applied chosen input (the plant's ``u_nominal`` before the first success), counts
+the failure in ``ClosedLoopResult.failures``, keeps the message in
+``ClosedLoopResult.statuses`` and logs a warning. A controller never stops the run
+(``KeyboardInterrupt`` and ``SystemExit`` still do).
+
+Exogenous inputs: the window handed to the controller holds the exogenous inputs as
+the plant *measured* them over each past sample (``plant.measured_exogenous()``,
+e.g. the flow that actually entered the network), the horizon their forecast
+(``plant.forecast``).
+
+Run length: ``steps`` samples, or with ``until_done=True`` until the plant reports
+``done()`` (the network is empty after the demand), at most ``steps``: every
+controller stays in the loop to the end, no input is frozen for a run-out.
 """
 from __future__ import annotations
 
@@ -118,9 +129,31 @@ def _reference(y_ref, k: int, n: int, p: int, dt: float) -> np.ndarray:
     return arr[idx]
 
 
+def _measured_exogenous(plant, before: np.ndarray) -> np.ndarray:
+    """What the plant measured of its exogenous inputs over the last sample (else ``before``)."""
+    read = getattr(plant, "measured_exogenous", None)
+    if read is None:
+        return before
+    d = np.asarray(read(), dtype=float).reshape(-1)
+    return d if d.shape == before.shape and np.all(np.isfinite(d)) else before
+
+
+def _answer(controller, res, mc: int, horizon: int, lo: np.ndarray, hi: np.ndarray):
+    """Check a controller's answer: ``(plan, None)`` when usable, else ``(None, reason)``."""
+    if not bool(getattr(res, "success", False)):
+        return None, str(getattr(res, "status", "failed"))
+    u = np.asarray(getattr(res, "u", None), dtype=float)
+    if u.ndim != 2 or u.shape[0] < 1 or u.shape[1] < mc:
+        return None, f"{type(controller).__name__} returned u of shape {u.shape}, expected ({horizon}, >= {mc})"
+    u = u[:, :mc]
+    if not np.all(np.isfinite(u)):
+        return None, f"{type(controller).__name__} reported success with a non-finite input"
+    return np.clip(u, lo, hi), None
+
+
 def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | None = None,
                 seed: int | None = None, reset: bool = True, progress: bool = True,
-                on_step=None) -> ClosedLoopResult:
+                on_step=None, until_done: bool = False) -> ClosedLoopResult:
     """Run Algorithm 1: solve, apply the first ``apply`` inputs, shift the window, repeat.
 
     The first ``controller.T_ini`` samples are a warm-up with the plant's nominal
@@ -134,7 +167,7 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
         See the module docstring. Its inputs are ``(chosen, exogenous)`` in the
         plant's order, i.e. exogenous indices ``plant.exogenous_indices``.
     steps : int
-        Total number of samples, warm-up included.
+        Total number of samples, warm-up included (with ``until_done``: the most).
     y_ref : array_like or callable
         Output reference: ``(p,)``, ``(T, p)`` indexed by sample, or a function of
         time in seconds returning ``(p,)``.
@@ -152,10 +185,18 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
         Show a tqdm progress bar.
     on_step : callable, optional
         Called as ``on_step(k, plant)`` after each sample (e.g. to record extra data).
+    until_done : bool
+        Stop as soon as ``plant.done()`` is True (after the warm-up): the controller stays
+        in the loop until the network is empty, with ``steps`` as the cap.
 
     Returns
     -------
     ClosedLoopResult
+
+    Raises
+    ------
+    ValueError
+        For bad ``apply``/``steps``, or a controller whose ``dt`` differs from the plant's.
     """
     steps = int(steps)
     T_ini = int(getattr(controller, "T_ini", 1))
@@ -166,6 +207,12 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
     if steps <= T_ini:
         raise ValueError(f"steps ({steps}) must exceed the warm-up length T_ini ({T_ini})")
     p, mc, ne = plant.n_outputs, plant.n_inputs, plant.n_exogenous
+    cdt = getattr(controller, "dt", None)
+    if cdt is not None and abs(float(cdt) - float(plant.dt)) > 1e-9 * max(1.0, abs(float(plant.dt))):
+        raise ValueError(f"{type(controller).__name__} has dt = {float(cdt):g} s but the plant samples every "
+                         f"{float(plant.dt):g} s")
+    if until_done and not callable(getattr(plant, "done", None)):
+        raise ValueError(f"until_done needs a plant with done(); {type(plant).__name__} has none")
     if reset:
         plant.reset(seed)
         if hasattr(controller, "reset"):
@@ -195,14 +242,18 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
                 t0 = time.perf_counter()
                 try:
                     res = controller.solve(u_ini, y_ini, ref, u_ref=u_ref, d=plant.forecast(horizon) if ne else None)
-                    ok, status = bool(res.success), str(res.status)
                     st = float(getattr(res, "solve_time", time.perf_counter() - t0))
-                except (RuntimeError, np.linalg.LinAlgError) as exc:
-                    res, ok, status, st = None, False, f"error: {exc}", time.perf_counter() - t0
+                    got, why = _answer(controller, res, mc, horizon, lo, hi)
+                    status = str(getattr(res, "status", "")) if why is None else why
+                except Exception as exc:  # noqa: BLE001 - any controller fault falls back (documented)
+                    got, st = None, time.perf_counter() - t0
+                    status = f"error: {type(exc).__name__}: {exc}"
                 solve_times.append(st)
                 statuses.append(status)
-                if ok:
-                    plan = np.clip(np.asarray(res.u)[:, :mc], lo, hi)
+                if got is not None:
+                    plan = got
+                    if plan.shape[0] < horizon:
+                        plan = np.vstack([plan, np.tile(plan[-1], (horizon - plan.shape[0], 1))])
                 else:
                     failures += 1
                     log.warning("solve failed at sample %d (%s): applying the previous input", k, status)
@@ -214,17 +265,22 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
                 ctrl_mask[k] = True
             else:
                 u = np.asarray(plant.u_nominal, dtype=float)
-            Dx[k] = plant.exogenous() if ne else 0.0
+            before = np.asarray(plant.exogenous(), dtype=float).reshape(-1) if ne else np.zeros(0)
             Y[k] = plant.step(u)
+            Dx[k] = _measured_exogenous(plant, before) if ne else 0.0
             U[k] = u
             last_u = u
             if on_step is not None:
                 on_step(k, plant)
             bar.update(1)
+            if until_done and k >= T_ini and plant.done():
+                steps = k + 1
+                break
     finally:
         bar.close()
     if failures:
         log.warning("%d of %d solves failed and fell back to the previous input", failures, len(statuses))
+    U, Dx, Y, Yref, ctrl_mask = U[:steps], Dx[:steps], Y[:steps], Yref[:steps], ctrl_mask[:steps]
     return ClosedLoopResult(t=np.arange(steps) * plant.dt, u=U, d=Dx, y=Y, y_ref=Yref, controlled=ctrl_mask,
                             solve_times=np.array(solve_times), statuses=statuses, failures=failures,
                             metrics=plant.metrics())

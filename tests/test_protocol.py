@@ -1,0 +1,166 @@
+"""The evaluation protocol: control until the network is empty, measured exogenous input, a loop
+that survives any controller fault, the plateau critical density, checks before any simulation,
+output folders written as a unit."""
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from conftest import random_system
+from identification.mfd_fit import fit_mfd
+from models import LTIPlant
+from toolbox import ConstantController, closed_loop
+from toolbox.cli import main
+from toolbox.lattice import LatticeSettings, check_run, make_plant, run_folder
+from toolbox.predictive import PredictiveResult
+
+
+def _mfd_plant(scenario="congested", **kw):
+    return make_plant(LatticeSettings(plant="mfd", **kw), scenario, seed=3)
+
+
+# -- control until empty -------------------------------------------------------------------
+def test_until_done_keeps_the_controller_in_the_loop_to_the_empty_network():
+    plant = _mfd_plant("uncongested")
+    cap_steps = int(7200 / plant.dt)
+    rec = closed_loop(plant, ConstantController(None, horizon=2, T_ini=2), cap_steps, [30.0, 30.0],
+                      u_ref="nominal", apply=1, progress=False, until_done=True)
+    assert plant.done()
+    assert len(rec.t) < cap_steps  # it stopped when the network emptied, before the cap
+    assert rec.controlled[2:].all()  # the controller's input acted to the very end
+    assert len(rec.y) == len(rec.u) == len(rec.d) == len(rec.t)
+    # without until_done it runs every step it is given
+    rec2 = closed_loop(plant, ConstantController(None, horizon=2, T_ini=2), 20, [30.0, 30.0], u_ref="nominal",
+                       apply=1, progress=False)
+    assert len(rec2.t) == 20
+
+
+def test_until_done_needs_a_plant_that_can_end():
+    class NoDone:
+        dt, n_outputs, n_inputs, n_exogenous, hold = 1.0, 1, 1, 0, 1
+        u_nominal, u_min, u_max = np.zeros(1), -np.ones(1), np.ones(1)
+        done = None
+
+    with pytest.raises(ValueError, match="done"):
+        closed_loop(NoDone(), ConstantController([0.0]), 5, [0.0], until_done=True, progress=False)
+
+
+def test_window_holds_the_measured_inflow_not_the_schedule():
+    """The loop records the flow that entered the network, not the schedule."""
+    plant = _mfd_plant("congested")
+    rec = closed_loop(plant, ConstantController(None, horizon=2, T_ini=2), 60, [30.0, 30.0], u_ref="nominal",
+                      apply=1, progress=False)
+    entered = rec.d[:, 0].sum() * plant.dt / 3600.0
+    assert_allclose(entered, plant.plant.entered, rtol=1e-9)
+    sched = plant.plant.history()["d"][:, 2]  # the schedule of d_outer_inner (row-major p x p, inner first)
+    # at the peak the origin queue holds vehicles back, then lets them in after the schedule's peak
+    assert np.max(np.abs(rec.d[:, 0] - sched)) > 0.05 * sched.max()
+    assert_allclose(rec.d[:, 0].sum(), sched.sum(), rtol=0.02)  # the same vehicles, entered later
+
+
+# -- the loop survives any controller fault --------------------------------------------------
+class Faulty:
+    """Raises ValueError every third solve, returns NaN with success=True every third, else zeros."""
+
+    T_ini, horizon, dt = 2, 3, None
+
+    def __init__(self):
+        self.calls = 0
+
+    def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None):
+        self.calls += 1
+        if self.calls % 3 == 1:
+            raise ValueError("injected fault")
+        u = np.full((3, 1), np.nan if self.calls % 3 == 2 else 0.25)
+        return PredictiveResult(u=u, y=np.zeros((3, 1)), cost=0.0, success=True, status="ok", solve_time=0.0)
+
+
+def test_loop_survives_exceptions_and_non_finite_answers():
+    plant = LTIPlant(random_system(2, 1, 1, seed=2), u_min=-1, u_max=1)
+    rec = closed_loop(plant, Faulty(), 20, [0.0], apply=1, progress=False)
+    assert rec.failures == 12  # 18 solves, two of every three faulty
+    assert any("ValueError: injected fault" in s for s in rec.statuses)
+    assert any("non-finite" in s for s in rec.statuses)
+    assert np.all(np.isfinite(rec.u)) and np.all(np.abs(rec.u) <= 1)
+    # the fallback is the previous input: after a good solve (0.25) the faults keep 0.25
+    good = [k for k, s in enumerate(rec.statuses) if s == "ok"]
+    assert good and np.all(rec.u[2 + good[0]:][:, 0] == pytest.approx(0.25))
+
+
+def test_controller_dt_must_match_the_plant():
+    plant = LTIPlant(random_system(2, 1, 1, seed=2), dt=2.0)
+    ctrl = ConstantController([0.0], horizon=2, T_ini=1)
+    ctrl.dt = 5.0
+    with pytest.raises(ValueError, match="dt = 5 s but the plant samples every 2 s"):
+        closed_loop(plant, ctrl, 5, [0.0], progress=False)
+
+
+# -- the plateau critical density ------------------------------------------------------------
+def test_binned_mfd_takes_the_middle_of_the_plateau():
+    rng = np.random.default_rng(0)
+    rho = rng.uniform(0, 80, 4000)
+    flow = np.minimum(np.minimum(20 * rho, 400.0), 400.0 - 10 * np.clip(rho - 45, 0, None))
+    fit = fit_mfd(rho, flow + rng.normal(0, 5, rho.size), method="binned", bin_width=2.0)
+    # the flat top runs from 20 to 45 veh/km: its middle, not its low edge
+    assert fit.params["critical_density_low"] == pytest.approx(20, abs=2.5)
+    assert fit.params["critical_density_high"] == pytest.approx(46, abs=2.5)
+    assert fit.critical_density == pytest.approx(33, abs=2.5)
+    assert fit.capacity == pytest.approx(400, rel=0.02)
+    # a parabola's argmax on the same data is elsewhere
+    assert abs(fit_mfd(rho, flow, degree=2).critical_density - fit.critical_density) > 3
+    assert fit(10.0) == pytest.approx(200, rel=0.05)
+    with pytest.raises(ValueError, match="too few density bins"):
+        fit_mfd(rho[:40], flow[:40], method="binned", bin_width=40.0, min_bin=5, min_points=1)
+
+
+# -- checks before any simulation --------------------------------------------------------------
+@pytest.mark.parametrize("args, message", [
+    (["--seed", "-1"], "seed must be a non-negative integer"),
+    (["--duration", "100"], "must exceed the warm-up"),
+    (["--duration", "9000"], "longer than the cap"),
+    (["--set", "T_ini=500"], "must exceed T_ini + horizon"),
+    (["--set", "horizon=300"], "must exceed T_ini + horizon"),
+    (["--set", "data_duration=100"], "data_duration"),
+    (["--set", "sumo_options=--meso-jam-threshold 0.6"], "not plant='mfd'"),
+    (["--set", "data_duration=1350", "--data-runs", "2"], "too little data"),
+])
+def test_cli_user_errors_stop_before_any_simulation(args, message, capsys, tmp_path):
+    rc = main(["lattice", "--plant", "mfd", "--out", str(tmp_path / "o"), "--quiet"] + args)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_output_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(ValueError, match="not a folder"):
+        check_run(LatticeSettings(plant="mfd"), f)
+    with pytest.raises(ValueError, match="not writable"):
+        check_run(LatticeSettings(plant="mfd"), f / "below")
+
+
+# -- output folders as a unit ------------------------------------------------------------------
+def test_run_folder_replaces_the_output_whole_or_not_at_all(tmp_path):
+    out = tmp_path / "run"
+    with run_folder(out) as work:
+        (work / "results.json").write_text(json.dumps({"seed": 1}))
+        (work / "data.h5").write_bytes(b"one")
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert set(manifest["files"]) == {"results.json", "data.h5"}
+    first = manifest["run_id"]
+    # an interrupted second run leaves the first as it was, and no partial folder
+    with pytest.raises(KeyboardInterrupt):
+        with run_folder(out) as work:
+            (work / "data.h5").write_bytes(b"two")
+            raise KeyboardInterrupt
+    assert (out / "data.h5").read_bytes() == b"one"
+    assert json.loads((out / "manifest.json").read_text())["run_id"] == first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+    # a complete second run replaces every file: nothing of the first is left
+    with run_folder(out) as work:
+        (work / "results.json").write_text("{}")
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "results.json"]
