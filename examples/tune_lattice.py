@@ -5,7 +5,7 @@ One procedure for every controller: the same tuning seeds (100 and up, never the
 scenarios and every seed (each seed with its own data, MFD fit and controllers, as a
 reported run). Each grid reaches no control at one end: the input weight's grid ends at a
 weight so large that the plan barely moves (DeePC's ``R``, MPC's ``R_mpc``: the same grid),
-and the gating's gains start at zero (``K_P = K_I = 0`` is the fixed plan). Second knobs:
+and the gating's gains start next to zero (``K_P = 0``, ``K_I = 1e-5``: nearly the fixed plan). Second knobs:
 DeePC's regulariser weight ``lambda_g``, MPC's ARX order, the gating's ``K_P``.
 
 The score is the mean, over the scenarios and seeds, of the travel time plus the insertion
@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from identification.atomic import write_text_atomic
-from toolbox.lattice import (SCENARIOS, TUNED_FILE, LatticeSettings, build_controllers, collect_data,
+from toolbox.lattice import (INT_FIELDS, SCENARIOS, TUNED_FILE, LatticeSettings, build_controllers, collect_data,
                              fit_lattice_mfd, make_plant, parse_overrides, region_names, run_scenario)
 
 log = logging.getLogger("tune_lattice")
@@ -37,10 +37,15 @@ log = logging.getLogger("tune_lattice")
 GRID_R = (20.0, 300.0, 1e5)  # 1e5: the plan barely leaves the fixed one (no control inside the grid)
 GRID_LAMBDA_G = (30.0, 300.0, 1000.0)
 GRID_ARX = (1, 2, 3)
-GRID_GATING_KI = (0.0, 0.01, 0.05)  # the feedback-gating baseline, green ratio per veh/km (and cycle)
-GRID_GATING_KP = (0.0, 0.02, 0.05)  # K_P = K_I = 0: the fixed plan
-KNOBS = {"deepc": ("R", "lambda_g"), "mpc": ("R_mpc", "arx_order"), "gating": ("gating_ki", "gating_kp")}
-GRIDS = {"deepc": (GRID_R, GRID_LAMBDA_G), "mpc": (GRID_R, GRID_ARX), "gating": (GRID_GATING_KI, GRID_GATING_KP)}
+GRID_GATING_KI = (1e-5, 0.01, 0.05)  # the feedback-gating baseline, green ratio per veh/km (and cycle)
+GRID_GATING_KP = (0.0, 0.02, 0.05)  # K_P = 0, K_I = 1e-5: the fixed plan, nearly
+GRID_MFD_DENSITY = (0.8, 1.0, 1.2)  # mpc_mfd: where the MFD model is linearised, in rho_cr
+GRID_R_NMPC = (0.1, 1.0, 1e5)  # nmpc (total time spent, veh h): 1e5 keeps the fixed plan
+GRID_NMPC_HORIZON = (6, 10, 20)
+KNOBS = {"deepc": ("R", "lambda_g"), "mpc": ("R_mpc", "arx_order"), "gating": ("gating_ki", "gating_kp"),
+         "mpc_mfd": ("R_mpc_mfd", "mpc_mfd_density"), "nmpc": ("R_nmpc", "nmpc_horizon")}
+GRIDS = {"deepc": (GRID_R, GRID_LAMBDA_G), "mpc": (GRID_R, GRID_ARX), "gating": (GRID_GATING_KI, GRID_GATING_KP),
+         "mpc_mfd": (GRID_R, GRID_MFD_DENSITY), "nmpc": (GRID_R_NMPC, GRID_NMPC_HORIZON)}
 assert len({len(a) * len(b) for a, b in GRIDS.values()}) == 1, "every controller gets the same budget"
 
 
@@ -52,7 +57,7 @@ def _prepare(base):
     fits = fit_lattice_mfd(road, regions, base.mfd_degree, base.mfd_method, base.mfd_plateau_share)
     ctrls, rho_cr, _ = build_controllers(base, data, fits, probe, ("none",))
     ref = {s: run_scenario(base, s, ctrls, rho_cr)["no_control"][0] for s in SCENARIOS}
-    return data, fits, probe, ref
+    return data, fits, probe, ref, road
 
 
 def main(argv=None):
@@ -62,7 +67,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101],
                     help="tuning seeds (not among the reported seeds 0-4)")
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
-    ap.add_argument("--only", choices=["deepc", "mpc", "gating"], default=None, help="tune one controller only")
+    ap.add_argument("--only", choices=sorted(KNOBS), default=None, help="tune one controller only")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
     ap.add_argument("--write", action="store_true",
                     help="store each tuned controller's best point for the plant in toolbox/tuned.json")
@@ -76,7 +81,7 @@ def main(argv=None):
     except ValueError as exc:
         ap.error(str(exc))
     prepared = [_prepare(b) for b in bases]
-    for b, (_, _, _, ref) in zip(bases, prepared):
+    for b, (_, _, _, ref, _) in zip(bases, prepared):
         print(f"seed {b.seed} no control (travel time / with insertion delay, min): "
               + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc]['travel_time_with_delay_min']:.2f}"
                           for sc in SCENARIOS), flush=True)
@@ -86,10 +91,10 @@ def main(argv=None):
         if args.only and kind != args.only:
             continue
         rel, cells = [], []
-        for base, (data, fits, probe, ref) in zip(bases, prepared):
+        for base, (data, fits, probe, ref, road) in zip(bases, prepared):
             first, second = KNOBS[kind]
-            s = dataclasses.replace(base, **{first: R, second: int(knob) if second == "arx_order" else knob})
-            c, rc, _ = build_controllers(s, data, fits, probe, (kind,))
+            s = dataclasses.replace(base, **{first: R, second: int(knob) if second in INT_FIELDS else knob})
+            c, rc, _ = build_controllers(s, data, fits, probe, (kind,), road=road)
             for scen in SCENARIOS:
                 m = run_scenario(s, scen, c, rc)[kind][0]
                 rel.append(m["travel_time_with_delay_min"] / ref[scen]["travel_time_with_delay_min"])
@@ -98,25 +103,26 @@ def main(argv=None):
         print(f"{kind:6s} {KNOBS[kind][0]}={R:<6g} {KNOBS[kind][1]}={knob:<5g} score={np.mean(rel):.3f}  "
               + "  ".join(cells) + f"  (seed x scenario: {', '.join(f'{b.seed}/{sc[:3]}' for b in bases for sc in SCENARIOS)})",
               flush=True)
-    tuned = {}
-    for kind in KNOBS if not args.only else (args.only,):
+    tuned, kinds = {}, KNOBS if not args.only else (args.only,)
+    for kind in kinds:
         best = min((r for r in rows if r[0] == kind), key=lambda r: r[3])
         print(f"best {kind}: {KNOBS[kind][0]}={best[1]:g}, {KNOBS[kind][1]}={best[2]:g}, score {best[3]:.3f}")
         tuned.update({KNOBS[kind][0]: best[1], KNOBS[kind][1]: best[2]})
     if args.write:
-        write_tuned(args.plant, tuned, f"examples/tune_lattice.py --seeds {' '.join(map(str, args.seeds))}"
+        write_tuned(args.plant, tuned, kinds, f"examples/tune_lattice.py --seeds {' '.join(map(str, args.seeds))}"
                     + (f" --set {' --set '.join(args.set)}" if args.set else ""))
-    for _, _, probe, _ in prepared:
+    for _, _, probe, _, _ in prepared:
         probe.close()
     return rows
 
 
-def write_tuned(plant, values, source, path=TUNED_FILE):
-    """Store tuned values for a plant in ``toolbox/tuned.json`` (atomically; other plants kept)."""
+def write_tuned(plant, values, kinds, source, path=TUNED_FILE):
+    """Store tuned values for a plant in ``toolbox/tuned.json`` (atomically; other plants kept),
+    with the command that tuned each controller under ``sources``."""
     table = json.loads(Path(path).read_text())
     entry = dict(table.get(plant, {}))
-    entry.update({k: (int(v) if k == "arx_order" else float(v)) for k, v in values.items()})
-    entry["source"] = source
+    entry.update({k: (int(v) if k in INT_FIELDS else float(v)) for k, v in values.items()})
+    entry["sources"] = {**entry.get("sources", {}), **{k: source for k in kinds}}
     table[plant] = entry
     write_text_atomic(path, json.dumps(table, indent=2) + "\n")
     print(f"wrote the tuned {', '.join(sorted(values))} for plant {plant!r} to {path}")

@@ -73,13 +73,35 @@ def _check_plant(plant) -> MFDRegionPlant:
 
 
 def mfd_state(plant: MFDRegionPlant) -> np.ndarray:
-    """The plant's exact current state ``(n.ravel(), w.ravel())``, ``(2 p^2,)``."""
+    """The plant's exact current state, the state of :func:`mfd_casadi_step`.
+
+    Parameters
+    ----------
+    plant : MFDRegionPlant
+        The plant.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n.ravel(), w.ravel())``, ``(2 p^2,)`` (veh).
+    """
     plant = _check_plant(plant)
     return np.concatenate([plant.n.reshape(-1), plant.w.reshape(-1)])
 
 
 def mfd_casadi_output(plant: MFDRegionPlant) -> ca.Function:
-    """The noise-free output ``x -> rho = n.sum(1) / lane_km`` as a ``casadi.Function``."""
+    """The noise-free output ``x -> rho = n.sum(1) / lane_km`` as a ``casadi.Function``.
+
+    Parameters
+    ----------
+    plant : MFDRegionPlant
+        The plant.
+
+    Returns
+    -------
+    casadi.Function
+        ``x (2 p^2) -> y (p)``, region densities (veh/km per lane).
+    """
     plant = _check_plant(plant)
     p = plant.p
     x = ca.SX.sym("x", 2 * p * p)
@@ -88,7 +110,7 @@ def mfd_casadi_output(plant: MFDRegionPlant) -> ca.Function:
 
 
 def mfd_casadi_step(plant: MFDRegionPlant, smoothing: float = 0.01, demand: str = "substep",
-                    input_map: tuple | None = None) -> ca.Function:
+                    input_map: tuple | None = None, input_box: tuple | None = None) -> ca.Function:
     """One sample of the plant's dynamics as a ``casadi.Function`` ``(x, u, r) -> x_next``.
 
     Parameters
@@ -102,6 +124,9 @@ def mfd_casadi_step(plant: MFDRegionPlant, smoothing: float = 0.01, demand: str 
     input_map : tuple (M, b), optional
         Light green ratios ``= clip(M u + b, plant.u_min, plant.u_max)`` for chosen inputs ``u``
         (e.g. the group values of a GroupedPlant); default the lights themselves.
+    input_box : tuple (lo, hi), optional
+        Bounds of the chosen inputs ``u``: the clipping of the mapped lights is left out
+        when it cannot bind inside them (as for the groups of the lattice).
 
     Returns
     -------
@@ -131,7 +156,18 @@ def mfd_casadi_step(plant: MFDRegionPlant, smoothing: float = 0.01, demand: str 
     x = ca.SX.sym("x", 2 * pp)
     uc = ca.SX.sym("u", m)
     r = ca.SX.sym("r", nsub * pp if demand == "substep" else pp)
-    u = ca.fmin(ca.fmax(ca.mtimes(ca.DM(M), uc) + ca.DM(b), ca.DM(plant.u_min)), ca.DM(plant.u_max))
+    u = ca.mtimes(ca.DM(M), uc) + ca.DM(b)
+    if input_map is not None:
+        lo, hi = (np.asarray(v, dtype=float) for v in input_box) if input_box is not None else \
+            (np.full(m, -np.inf), np.full(m, np.inf))
+        Mp, Mn = np.maximum(M, 0.0), np.minimum(M, 0.0)
+        with np.errstate(invalid="ignore"):
+            u_lo = np.nan_to_num(Mp @ lo + Mn @ hi, nan=-np.inf) + b
+            u_hi = np.nan_to_num(Mp @ hi + Mn @ lo, nan=np.inf) + b
+        if (u_lo < plant.u_min - 1e-12).any() or (u_hi > plant.u_max + 1e-12).any():
+            # the plant clips the lights to their bounds; left out when it cannot bind on the
+            # box of the chosen inputs (a kink exactly at a bound stalls IPOPT)
+            u = ca.fmin(ca.fmax(u, ca.DM(plant.u_min)), ca.DM(plant.u_max))
     # light factors (MFDRegionPlant._factors)
     unom = plant.u_nominal
     ratio = u / ca.DM(unom)
@@ -217,9 +253,12 @@ class OracleController:
         See :func:`mfd_casadi_step`.
     use_noise : bool
         Include the plant's demand fluctuation in the demand the oracle sees.
+    shooting : {"multiple", "single"}
+        NLP form (:class:`toolbox.nmpc.NonlinearMPC`); both solve every lattice sample
+        (measured), multiple shooting about 1.5 times faster.
     **options
         Passed to :class:`toolbox.nmpc.NonlinearMPC` (``R_delta``, ``y_min``, ``y_max``,
-        ``y_soft``, ``solver``, ``solver_options``).
+        ``y_soft``, ``solver``, ``solver_options``; IPOPT's ``max_iter`` defaults to 300 here).
 
     Attributes
     ----------
@@ -236,7 +275,7 @@ class OracleController:
     T_ini = 1
 
     def __init__(self, plant, horizon: int, Q=0.0, R=1.0, *, objective: str = "tts", hold: int | None = None,
-                 smoothing: float = 0.01, use_noise: bool = True, shooting: str = "single", **options):
+                 smoothing: float = 0.01, use_noise: bool = True, shooting: str = "multiple", **options):
         from toolbox.nmpc import NonlinearMPC
 
         if isinstance(plant, GroupedPlant):
@@ -265,9 +304,11 @@ class OracleController:
         self.n_exo = plant.n_exogenous
         self.m = self.m_c + self.n_exo
         self._nsub, self._pp = inner._nsub, inner.p * inner.p
-        step = mfd_casadi_step(inner, smoothing=smoothing, demand="substep", input_map=imap)
+        step = mfd_casadi_step(inner, smoothing=smoothing, demand="substep", input_map=imap,
+                               input_box=(plant.u_min, plant.u_max))
         ne = self._nsub * self._pp
         self.hold = int(plant.hold if hold is None else hold)
+        options.setdefault("solver_options", {"ipopt.max_iter": 300})
         self.nmpc = NonlinearMPC(step, mfd_casadi_output(inner), 2 * self._pp, horizon, Q, R, dt=self.dt,
                                  u_min=plant.u_min, u_max=plant.u_max, hold=self.hold,
                                  exogenous=tuple(range(self.m_c, self.m_c + ne)), objective=objective,
@@ -277,6 +318,13 @@ class OracleController:
     def reset(self) -> None:
         """Forget the warm start."""
         self.nmpc.reset()
+
+    def _last_chosen(self) -> np.ndarray:
+        """The last applied chosen input (group means of the lights for a GroupedPlant)."""
+        last = np.asarray(self._mfd._u_last, dtype=float)
+        if isinstance(self.plant, GroupedPlant):
+            return np.array([last[g].mean() for g in self.plant._groups])
+        return last
 
     def demand(self, horizon: int | None = None) -> np.ndarray:
         """The demand the plant will see at each sub-step, ``(horizon, nsub * p * p)`` (veh/h)."""
@@ -316,7 +364,7 @@ class OracleController:
         if u_ref is None:
             u_ref = np.asarray(self.plant.u_nominal, dtype=float)
         res = self.nmpc.solve(y_ref=y_ref, u_ref=u_ref, d=self.demand(N), x0=mfd_state(self._mfd),
-                              u_prev=getattr(self._mfd, "_u_last", None) if self.nmpc._use_delta else None)
+                              u_prev=self._last_chosen() if self.nmpc._use_delta else None)
         if self.n_exo:
             dd = np.asarray(self.plant.forecast(N) if d is None else d, dtype=float).reshape(N, self.n_exo)
         else:

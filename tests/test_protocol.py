@@ -164,3 +164,30 @@ def test_run_folder_replaces_the_output_whole_or_not_at_all(tmp_path):
     with run_folder(out) as work:
         (work / "results.json").write_text("{}")
     assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "results.json"]
+
+
+# -- stronger baselines and the bound, on the MFD plant ------------------------------------------
+def test_mfd_plant_comparison_with_model_based_baselines_and_the_oracle(tmp_path):
+    from toolbox.lattice import run_lattice
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False)
+    res = run_lattice(s, tmp_path / "run", scenarios=("congested",),
+                      controllers=("deepc", "mpc_mfd", "nmpc", "oracle", "none"))
+    c = res["scenarios"]["congested"]
+    base = c["no_control"]["travel_time_with_delay_min"]
+    for k in ("deepc", "mpc_mfd", "nmpc", "oracle"):
+        assert c[k]["unfinished"] <= c["no_control"]["unfinished"] + 1.0, k  # no vehicles held out
+    # the oracle (the plant's own equations, the exact demand) is the best
+    assert c["oracle"]["travel_time_with_delay_min"] == min(v["travel_time_with_delay_min"] for v in c.values())
+    assert c["oracle"]["travel_time_with_delay_min"] < 0.6 * base
+    assert c["oracle"]["solver_failures"] == 0
+    info = res["info"]
+    assert info["regions"][0] == "inner" and len(info["q_max"]) == len(info["rho_cr"]) == 2
+    assert 0 < info["rho_cr"][0] < info["rho_max"][0]
+    for k in c:  # the regime figures of every controller
+        assert c[k]["inner_density_peak_veh_km"] > 0 and np.isfinite(c[k]["inner_flow_at_peak_veh_h"])
+
+
+def test_oracle_on_a_sumo_plant_is_refused_before_any_simulation(tmp_path):
+    with pytest.raises(ValueError, match="oracle .* needs plant='mfd'"):
+        check_run(LatticeSettings(plant="sumo"), tmp_path / "o", controllers=("oracle", "none"))

@@ -1,11 +1,12 @@
-"""DeePC, regularised DeePC and linear MPC as CasADi problem builders, and the receding-horizon loop."""
+"""DeePC, regularised DeePC, linear and nonlinear MPC as CasADi problem builders, and the receding-horizon loop."""
 from .deepc import DeePC, DeePCOptions
 from .gating import FeedbackGating
 from .loop import ClosedLoopResult, ConstantController, closed_loop
 from .mpc import LinearMPC
+from .nmpc import NonlinearMPC, region_nmpc
 from .predictive import PredictiveOptions, PredictiveResult
 from .solvers import SOLVERS, available_solvers
 
 __all__ = ["DeePC", "DeePCOptions", "LinearMPC", "PredictiveOptions", "PredictiveResult", "SOLVERS",
            "available_solvers", "closed_loop", "ClosedLoopResult", "ConstantController",
-           "FeedbackGating"]
+           "FeedbackGating", "NonlinearMPC", "region_nmpc"]

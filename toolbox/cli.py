@@ -15,8 +15,10 @@ def _parser():
     lat = sub.add_parser("lattice", help="DeePC vs linear MPC vs no control on the lattice (Tables I and II)")
     lat.add_argument("--scenario", choices=["uncongested", "congested", "both"], default="both")
     lat.add_argument("--controllers", default="deepc,mpc,none",
-                     help="comma-separated from deepc, mpc, none, gating (PI feedback gating; "
-                          "default: deepc,mpc,none, the paper's three)")
+                     help="comma-separated from deepc, mpc (ARX), mpc_mfd (the paper's MPC: the MFD model "
+                          "linearised), nmpc (nonlinear MPC on the fitted MFD model), gating (PI feedback "
+                          "gating), oracle (MFD plant only: nonlinear MPC on the plant's own equations), "
+                          "none (the fixed plan); default: deepc,mpc,none, the paper's three")
     lat.add_argument("--seed", type=int, default=0)
     lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h); default the calibrated 146.25 (uncongested) / 877.5 (congested)")
     lat.add_argument("--duration", type=float, default=None,

@@ -64,6 +64,7 @@ from .deepc import DeePC
 from .gating import FeedbackGating
 from .loop import ConstantController, closed_loop
 from .mpc import LinearMPC
+from .nmpc import region_nmpc
 
 __all__ = ["LatticeSettings", "run_lattice", "make_plant", "parse_overrides", "PAPER", "SCENARIOS", "METRIC_KEYS"]
 
@@ -82,8 +83,9 @@ PAPER = {  # Tables I and II (per vehicle; minutes and kg)
 METRIC_KEYS = ("travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min", "co_kg", "co2_kg",
                "hc_kg", "pmx_kg", "nox_kg", "vehicles", "unfinished")
 JAM_DENSITY = 1000.0 / 7.5  # veh/km per lane
-CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc", "gating": "gating"}
-TABLE_ORDER = ("deepc", "mpc", "gating", "no_control")  # result keys, in the table's column order
+CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc", "gating": "gating", "mpc_mfd": "mpc_mfd",
+                   "nmpc": "nmpc", "oracle": "oracle"}
+TABLE_ORDER = ("deepc", "mpc", "mpc_mfd", "nmpc", "gating", "oracle", "no_control")  # the table's column order
 BOUNDARY = ("n2_3", "n2_4", "n5_3", "n5_4", "n3_2", "n4_2", "n3_5", "n4_5")
 INTERIOR = ("n3_3", "n4_3", "n3_4", "n4_4")
 
@@ -164,6 +166,22 @@ class LatticeSettings:
     gating_ki: float | None = None
     """Integral gain of the feedback-gating baseline (green ratio per veh/km and cycle); None:
     the value tuned for the plant."""
+    R_mpc_mfd: float | None = None
+    """Input weight of the paper's linear MPC (``"mpc_mfd"``: the MFD region model linearised,
+    :func:`identification.mfd_model.fit_region_model`); None: the value tuned for the plant."""
+    mpc_mfd_density: float | None = None
+    """Where ``"mpc_mfd"`` linearises its model: this multiple of each region's critical density
+    (1: at ``rho_cr``, as the paper's MPC); None: the value tuned for the plant."""
+    R_nmpc: float | None = None
+    """Input weight of the nonlinear MPC on the fitted MFD region model (``"nmpc"``, total time
+    spent objective, Geroliminis et al. 2013); None: the value tuned for the plant."""
+    nmpc_horizon: int | None = None
+    """Horizon of ``"nmpc"`` (samples); None: the value tuned for the plant."""
+    oracle_horizon: int = 20
+    """Horizon of ``"oracle"`` (MFD plant only: nonlinear MPC on the plant's own equations with
+    the exact demand, total time spent; the bound a controller could reach)."""
+    oracle_R: float = 0.1
+    """Input weight of the oracle (per unit of green ratio squared, against veh h)."""
     mfd_method: str = "binned"
     """How the critical density is found: ``"binned"`` (default), the middle of the plateau of
     the binned MFD (:func:`identification.mfd_fit.fit_mfd`); ``"polynomial"``, the maximum of
@@ -213,7 +231,8 @@ class LatticeSettings:
         def is_num(v):
             return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
 
-        for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order", "excitation_cycles"):
+        for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order", "excitation_cycles", "nmpc_horizon",
+                     "oracle_horizon"):
             v = getattr(self, name)
             check(is_int(v) and v >= 1, f"{name} must be a positive integer, got {v!r}")
         check(is_int(self.data_runs) and self.data_runs >= 2,
@@ -232,13 +251,16 @@ class LatticeSettings:
         for name in ("data_duration", "cap", "forecast_bias"):
             v = getattr(self, name)
             check(is_num(v) and v > 0, f"{name} must be a positive number, got {v!r}")
-        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y", "gating_kp", "gating_ki"):
+        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y", "gating_kp", "gating_ki", "R_mpc_mfd",
+                     "R_nmpc", "oracle_R"):
             v = getattr(self, name)
             check(is_num(v) and v >= 0, f"{name} must be a non-negative number, got {v!r}")
         for name in ("peak_flow", "y_soft"):
             v = getattr(self, name)
             check(v is None or (is_num(v) and v > 0), f"{name} must be None or a positive number, got {v!r}")
         check(is_num(self.R_mpc) and self.R_mpc >= 0, f"R_mpc must be a non-negative number, got {self.R_mpc!r}")
+        check(is_num(self.mpc_mfd_density) and self.mpc_mfd_density > 0,
+              f"mpc_mfd_density must be a positive number, got {self.mpc_mfd_density!r}")
         check(is_num(self.sensor_failure) and 0 <= self.sensor_failure < 1,
               f"sensor_failure must be in [0, 1), got {self.sensor_failure!r}")
         check(self.tracking in ("two_sided", "upper"), f"tracking must be 'two_sided' or 'upper', got {self.tracking!r}")
@@ -268,7 +290,9 @@ class LatticeSettings:
 
 
 TUNED_FILE = Path(__file__).with_name("tuned.json")
-TUNED_FIELDS = ("R", "R_mpc", "lambda_g", "arx_order", "gating_kp", "gating_ki")
+TUNED_FIELDS = ("R", "R_mpc", "lambda_g", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density",
+                "R_nmpc", "nmpc_horizon")
+INT_FIELDS = ("arx_order", "nmpc_horizon")
 
 
 def tuned_values(plant: str, path=None) -> dict:
@@ -296,7 +320,7 @@ def tuned_values(plant: str, path=None) -> dict:
     missing = [f for f in TUNED_FIELDS if entry is None or f not in entry]
     if missing:
         raise ValueError(f"{TUNED_FILE.name}: no tuned {', '.join(missing)} for plant {plant!r}")
-    return {f: (int(entry[f]) if f == "arx_order" else float(entry[f])) for f in TUNED_FIELDS}
+    return {f: (int(entry[f]) if f in INT_FIELDS else float(entry[f])) for f in TUNED_FIELDS}
 
 
 MFD_DT = 90.0  # the MFD plant samples once per 90 s cycle
@@ -455,6 +479,7 @@ def collect_data(settings: LatticeSettings):
         U, D, Y = np.array(U), np.array(D), np.array(Y)
         rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
         regions = road.get("region", road.get("regions"))
+        lane_km = _region_lane_km(plant, road)
         dens.append(rd[:steps])
         flow.append(rf[:steps])
         trajs.append(Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
@@ -466,7 +491,17 @@ def collect_data(settings: LatticeSettings):
                                 metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
                                           "plant": settings.plant,
                                           "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"}))
-    return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": list(regions)}
+    return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": list(regions),
+                   "region_lane_km": lane_km}
+
+
+def _region_lane_km(plant, road) -> dict:
+    """Lane-kilometres of each region (from the roads, or the MFD plant's own regions)."""
+    names = road.get("region", road.get("regions"))
+    if "lane_km" in road:
+        lane = np.asarray(road["lane_km"], float)
+        return {r: float(lane[[i for i, n in enumerate(names) if n == r]].sum()) for r in dict.fromkeys(names)}
+    return {r: float(v) for r, v in zip(names, plant.plant.lane_km)}
 
 
 def _finish_data(plant):
@@ -517,8 +552,12 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
 
 
 # -- 3. controllers ---------------------------------------------------------------
-def build_controllers(settings, data, fits, plant, which):
-    """The controllers to compare, all with the same cost, constraints and horizon."""
+def build_controllers(settings, data, fits, plant, which, road=None):
+    """The controllers to compare, all with the same cost, constraints and horizon.
+
+    ``road`` (the data runs' road data of :func:`collect_data`) is needed by the controllers
+    built on the MFD region model (``mpc_mfd``, ``nmpc``).
+    """
     us, ys = [t.u for t in data[:-1]], [t.y for t in data[:-1]]
     names = region_names(plant)
     rho_cr = np.array([fits[r].critical_density for r in names])
@@ -551,6 +590,25 @@ def build_controllers(settings, data, fits, plant, which):
             info["mpc_validation_nrmse"] = np.asarray(pe.nrmse).tolist()
         except ValueError as exc:
             info["mpc_validation_nrmse"] = str(exc)
+    if {"mpc_mfd", "nmpc"} & set(which):
+        if road is None:
+            raise ValueError("mpc_mfd and nmpc need the data runs' road data: build_controllers(..., road=road)")
+        model = _region_model(settings, data, road, plant, names)
+        info["region_model_trip_length_km"] = np.asarray(model.trip_length).tolist()
+        if "mpc_mfd" in which:
+            # the paper's MPC: the MFD region model linearised at (a multiple of) the critical density
+            x0 = model.state_from_output(settings.mpc_mfd_density * rho_cr)
+            d0 = np.mean(np.vstack([t.u[:, plant.n_inputs:] for t in data[:-1]]), axis=0)
+            lin = model.linearize(x0, np.asarray(plant.u_nominal, float), d0)
+            ctrls["mpc_mfd"] = LinearMPC(lin, settings.horizon, Q=Q, R=settings.R_mpc_mfd,
+                                         T_ini=max(settings.T_ini, lin.nstates // plant.n_outputs + 1), **common)
+        if "nmpc" in which:
+            ctrls["nmpc"] = region_nmpc(model, settings.nmpc_horizon, Q=Q, R=settings.R_nmpc, objective="tts",
+                                        u_min=plant.u_min, u_max=plant.u_max, hold=plant.hold,
+                                        exogenous=plant.exogenous_indices, T_ini=settings.T_ini, dt=plant.dt)
+    if "oracle" in which:
+        # built per run: it reads the exact state and demand of the plant it controls
+        ctrls["oracle"] = functools.partial(_oracle, settings=settings)
     if "gating" in which:
         # the classical perimeter-control baseline: PI on the inner density, acting on the boundary lights
         ctrls["gating"] = FeedbackGating(plant.n_inputs, plant.u_min, plant.u_max, K_P=settings.gating_kp,
@@ -560,6 +618,28 @@ def build_controllers(settings, data, fits, plant, which):
         # the network's own fixed-time plan: the loop reads it from the plant after the reset
         ctrls["none"] = ConstantController(None, horizon=settings.horizon, T_ini=settings.T_ini)
     return ctrls, rho_cr, info
+
+
+def _region_model(settings, data, road, plant, names):
+    """The MFD region model of the lattice fitted to the training runs (``mpc_mfd``, ``nmpc``).
+
+    Its production uses a polynomial fit of each region's MFD (degree ``mfd_degree``), smooth
+    for the solvers, whatever method gives the critical density.
+    """
+    from identification.mfd_model import fit_region_model, lattice_structure
+
+    poly = fit_lattice_mfd(road, names, settings.mfd_degree, "polynomial")
+    mi = plant.n_inputs
+    lane = [road["region_lane_km"][r] for r in names]
+    return fit_region_model([t.u[:, :mi] for t in data[:-1]], [t.u[:, mi:] for t in data[:-1]],
+                            [t.y for t in data[:-1]], [poly[r] for r in names], lane, plant.dt,
+                            lattice_structure(), np.asarray(plant.u_nominal, float))
+
+
+def _oracle(plant, settings):
+    from models.mfd_symbolic import OracleController
+
+    return OracleController(plant, settings.oracle_horizon, R=settings.oracle_R, objective="tts")
 
 
 def deepc_validation_error(ctrl: DeePC, traj, horizon):
@@ -596,8 +676,10 @@ def run_scenario(settings, scenario, ctrls, rho_cr):
     out = {}
     for name, ctrl in ctrls.items():
         plant = make_plant(settings, scenario, settings.seed)
+        if not hasattr(ctrl, "solve"):  # a factory of a controller that needs its own plant (the oracle)
+            ctrl = ctrl(plant)
         until_done = settings.duration is None
-        steps = int(round((settings.cap if until_done else settings.duration) / plant.dt))
+        steps = int(np.floor((settings.cap if until_done else settings.duration) / plant.dt + 1e-9))
         t0 = time.perf_counter()
         try:
             rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref="nominal", apply=1, seed=settings.seed,
@@ -764,7 +846,7 @@ def format_table(results_json) -> str:
     return "\n".join(lines)
 
 
-CONTROLLERS = ("deepc", "mpc", "none", "gating")
+CONTROLLERS = ("deepc", "mpc", "none", "gating", "mpc_mfd", "nmpc", "oracle")
 
 
 def check_run(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=("deepc", "mpc", "none")) -> None:
@@ -791,6 +873,8 @@ def check_run(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=(
         raise ValueError(f"scenarios must be taken from {', '.join(SCENARIOS)}, got {list(scenarios)}")
     if not controllers or any(c not in CONTROLLERS for c in controllers):
         raise ValueError(f"controllers must be taken from {', '.join(CONTROLLERS)}, got {list(controllers)}")
+    if "oracle" in controllers and settings.plant != "mfd":
+        raise ValueError(f"the oracle uses the plant's own equations: it needs plant='mfd', not {settings.plant!r}")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"output folder {out} exists and is not a folder")
@@ -806,7 +890,7 @@ def check_run(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=(
     steps = int(round(settings.data_duration / _plant_dt(settings)))
     columns = (settings.data_runs - 1) * (steps - L + 1)
     need = m * L + 1
-    if {"deepc", "mpc"} & set(controllers) and columns < need:
+    if {"deepc", "mpc", "mpc_mfd", "nmpc"} & set(controllers) and columns < need:
         raise ValueError(f"too little data: {settings.data_runs - 1} training runs of {steps} samples give {columns} "
                          f"data-matrix columns for a window of T_ini + horizon = {L}, and {m} inputs need at least "
                          f"{need}; lengthen data_duration or add data_runs")
@@ -845,7 +929,7 @@ def _run_lattice(settings, out, scenarios, controllers):
     regions = region_names(probe)
     fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
-    ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers)
+    ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road)
     probe.close()
     if "deepc" in ctrls:
         info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)
