@@ -408,7 +408,7 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
     else:
         params, rc, cap, jam, fitted = _fit_piecewise(rho, phi, method == "triangular")
     extrap = bool(not np.isfinite(jam) or jam > np.max(rho))
-    if not np.isfinite(jam):
+    if not np.isfinite(jam) and method != "binned":  # bins rarely reach gridlock: expected there
         logger.warning("MFD fit %s: the fitted flow never returns to zero; jam density unknown", name or method)
     elif extrap:
         logger.info("MFD fit %s: jam density %.3g extrapolated beyond the data (max %.3g)", name or method,

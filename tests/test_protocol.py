@@ -191,3 +191,21 @@ def test_mfd_plant_comparison_with_model_based_baselines_and_the_oracle(tmp_path
 def test_oracle_on_a_sumo_plant_is_refused_before_any_simulation(tmp_path):
     with pytest.raises(ValueError, match="oracle .* needs plant='mfd'"):
         check_run(LatticeSettings(plant="sumo"), tmp_path / "o", controllers=("oracle", "none"))
+
+
+def test_scenarios_in_parallel_processes_give_the_serial_results():
+    from toolbox.lattice import build_controllers, collect_data, fit_lattice_mfd, region_names, run_scenarios
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False)
+    data, road = collect_data(s)
+    probe = make_plant(s, "uncongested", 0)
+    fits = fit_lattice_mfd(road, region_names(probe), method="binned")
+    ctrls, rho_cr, _ = build_controllers(s, data, fits, probe, ("deepc", "none"))
+    par = run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False), ("uncongested", "congested"), ctrls,
+                        rho_cr)
+    ser = run_scenarios(LatticeSettings(plant="mfd", jobs=1, progress=False), ("uncongested", "congested"), ctrls,
+                        rho_cr)
+    for scen in ser:
+        for k in ser[scen]:
+            assert_allclose(par[scen][k][1].y, ser[scen][k][1].y)
+            assert par[scen][k][0]["travel_time_min"] == ser[scen][k][0]["travel_time_min"]

@@ -202,14 +202,21 @@ class LatticeSettings:
     """Fraction of road sensors returning no data (robustness study)."""
     forecast_bias: float = 1.0
     """Multiplier of the demand forecast given to the controllers (robustness study)."""
-    sumo_options: str = ""
+    sumo_options: str | None = None
     """Extra SUMO command-line options of the SUMO plants, as one string split like a shell
     does (e.g. ``"--meso-jam-threshold 0.6"``); options the plant sets itself are refused by
-    SUMO when the first run starts."""
+    SUMO when the first run starts. None: the plant's calibrated options
+    (:data:`SUMO_OPTIONS`: the lattice runs with ``--meso-jam-threshold 0.6``, the regime in
+    which no control drives the inner region into the congested branch of its MFD,
+    ``docs/lattice.rst``; the city with none)."""
     cap: float = 7200.0
     """Simulation time at which a run is stopped at the latest (s)."""
     progress: bool = True
     """Show progress bars."""
+    jobs: int = 0
+    """Processes that run the scenarios side by side (libsumo runs one simulation per process);
+    0: one per scenario, at most the number of CPU cores; 1: in this process. The results are the
+    same either way."""
 
     def __post_init__(self):
         """Check every field before anything runs (a bad value fails here, not after the data runs).
@@ -221,6 +228,8 @@ class LatticeSettings:
                 raise ValueError(f"LatticeSettings: {msg}")
 
         check(self.plant in ("sumo", "mfd", "city"), f"plant must be 'sumo', 'mfd' or 'city', got {self.plant!r}")
+        if self.sumo_options is None:
+            self.sumo_options = SUMO_OPTIONS[self.plant]
         for name, value in tuned_values(self.plant).items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
@@ -267,6 +276,7 @@ class LatticeSettings:
         check(self.tracking_outer in (None, "two_sided", "upper"),
               f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
         check(isinstance(self.progress, bool), f"progress must be True or False, got {self.progress!r}")
+        check(is_int(self.jobs) and self.jobs >= 0, f"jobs must be a non-negative integer, got {self.jobs!r}")
         try:
             opts = shlex.split(self.sumo_options) if isinstance(self.sumo_options, str) else None
         except ValueError as exc:
@@ -289,6 +299,8 @@ class LatticeSettings:
                   f"duration ({self.duration:g} s) must exceed the warm-up of T_ini = {self.T_ini} samples of {dt:g} s")
 
 
+SUMO_OPTIONS = {"sumo": "--meso-jam-threshold 0.6", "city": "", "mfd": ""}
+"""Calibrated extra SUMO options per plant (``LatticeSettings.sumo_options=None``)."""
 TUNED_FILE = Path(__file__).with_name("tuned.json")
 TUNED_FIELDS = ("R", "R_mpc", "lambda_g", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density",
                 "R_nmpc", "nmpc_horizon")
@@ -704,6 +716,41 @@ def run_scenario(settings, scenario, ctrls, rho_cr):
     return out
 
 
+_FORKED = {}  # what the scenario processes inherit (controllers are not pickled)
+
+
+def _scenario_job(scenario):
+    settings, ctrls, rho_cr = _FORKED["state"]
+    return run_scenario(settings, scenario, ctrls, rho_cr)
+
+
+def run_scenarios(settings, scenarios, ctrls, rho_cr) -> dict:
+    """Run every controller on every scenario, the scenarios in parallel processes.
+
+    ``settings.jobs`` processes (0: one per scenario, at most the CPU count) are forked
+    after the controllers are built, so each inherits them; each process runs its scenario's
+    simulations one after another (libsumo: one simulation per process). Where ``fork`` is
+    not available, or with one job, everything runs in this process.
+
+    Returns
+    -------
+    dict
+        ``{scenario: {key: (metrics, record, road)}}`` as :func:`run_scenario` gives them.
+    """
+    import multiprocessing
+
+    jobs = settings.jobs or min(len(scenarios), os.cpu_count() or 1)
+    jobs = min(jobs, len(scenarios))
+    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return {scen: run_scenario(settings, scen, ctrls, rho_cr) for scen in scenarios}
+    _FORKED["state"] = (settings, ctrls, rho_cr)
+    try:
+        with multiprocessing.get_context("fork").Pool(jobs) as pool:
+            return dict(zip(scenarios, pool.map(_scenario_job, scenarios)))
+    finally:
+        _FORKED.clear()
+
+
 def regime_figures(rec, road, names, region: str = "inner") -> dict:
     """Peak density of a region over a run and its mean flow at that sample.
 
@@ -936,8 +983,8 @@ def _run_lattice(settings, out, scenarios, controllers):
     log.info("MFD: rho_cr %s, rho_max %s (veh/km)", info["rho_cr"], info["rho_max"])
     results, summary = {}, {"scenarios": {}, "settings": dataclasses.asdict(settings), "info": info}
     trajs = []
+    results = run_scenarios(settings, scenarios, ctrls, rho_cr)
     for scen in scenarios:
-        results[scen] = run_scenario(settings, scen, ctrls, rho_cr)
         summary["scenarios"][scen] = {k: {kk: _json_default(vv) if isinstance(vv, (np.generic, np.ndarray)) else vv
                                           for kk, vv in m.items()} for k, (m, _, _) in results[scen].items()}
         for k, (m, rec, rd) in results[scen].items():
