@@ -15,7 +15,7 @@ from toolbox.lattice import METRIC_KEYS, LatticeSettings, run_lattice
 @pytest.fixture(scope="module")
 def mfd_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("lat")
-    s = LatticeSettings(plant="mfd", duration=2700.0, data_runs=4, progress=False)
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False)
     return out, run_lattice(s, out)
 
 
@@ -47,7 +47,7 @@ def test_outputs_written(mfd_run):
 
 def test_cli_runs_and_prints_table(tmp_path, capsys):
     rc = main(["lattice", "--plant", "mfd", "--scenario", "uncongested", "--controllers", "none,deepc,gating",
-               "--duration", "1800", "--data-runs", "4", "--out", str(tmp_path), "--quiet"])
+               "--data-runs", "4", "--out", str(tmp_path), "--quiet"])
     assert rc == 0
     text = capsys.readouterr().out
     assert "Travel time (min)" in text and "9.330" in text  # the paper's value beside the measured one

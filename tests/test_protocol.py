@@ -209,3 +209,62 @@ def test_scenarios_in_parallel_processes_give_the_serial_results():
         for k in ser[scen]:
             assert_allclose(par[scen][k][1].y, ser[scen][k][1].y)
             assert par[scen][k][0]["travel_time_min"] == ser[scen][k][0]["travel_time_min"]
+
+
+def test_a_controlled_period_that_ends_before_the_demand_is_refused(tmp_path):
+    # the lattice's trips depart from 1,400 s to 2,200 s: a period of 900 s would only freeze an input
+    with pytest.raises(ValueError, match="ends before the last departures"):
+        check_run(LatticeSettings(plant="sumo", duration=900.0), tmp_path / "o")
+    check_run(LatticeSettings(plant="sumo", duration=3600.0), tmp_path / "o")  # the earlier protocol, allowed
+
+
+def test_options_a_plant_cannot_honour_are_refused():
+    with pytest.raises(ValueError, match="samples_per_cycle applies to the SUMO plants"):
+        LatticeSettings(plant="mfd", samples_per_cycle=2, horizon=6)
+
+
+# -- fault injection ------------------------------------------------------------------------------
+def test_fault_injection_controller_exceptions_and_half_the_sensors_failed(tmp_path, monkeypatch):
+    """Exceptions at random solves and 50% failed sensors: the run finishes and counts the failures."""
+    from toolbox import DeePC
+    from toolbox.lattice import run_lattice
+
+    rng = np.random.default_rng(5)
+    real = DeePC.solve
+
+    def flaky(self, *a, **k):
+        if rng.random() < 0.3:
+            raise RuntimeError("injected solver crash") if rng.random() < 0.5 else ValueError("injected bad value")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(DeePC, "solve", flaky)
+    s = LatticeSettings(plant="mfd", data_runs=4, sensor_failure=0.5, progress=False, jobs=1)
+    res = run_lattice(s, tmp_path / "run", scenarios=("congested",), controllers=("deepc", "none"))
+    d = res["scenarios"]["congested"]["deepc"]
+    assert d["solver_failures"] > 5 and np.isfinite(d["travel_time_min"])
+    assert res["scenarios"]["congested"]["no_control"]["failed_sensors"] > 0
+    assert (tmp_path / "run" / "manifest.json").exists()
+
+
+def test_sigterm_in_the_middle_leaves_nothing_half_written(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "results.json").write_text('{"earlier": true}')
+    proc = subprocess.Popen([sys.executable, "-m", "toolbox.cli", "lattice", "--plant", "mfd", "--out", str(out),
+                             "--controllers", "deepc,nmpc,none", "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(tmp_path.glob(".run.partial-*")):
+        time.sleep(0.05)
+    assert list(tmp_path.glob(".run.partial-*")), "the run never started writing"
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no partial folder left
+    assert sorted(p.name for p in out.iterdir()) == ["results.json"]  # the earlier output untouched
+    assert json.loads((out / "results.json").read_text()) == {"earlier": True}

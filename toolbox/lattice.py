@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from identification.atomic import atomic_path, write_text_atomic
 from identification.datasets import Dataset, Trajectory, save_dataset
@@ -247,6 +248,8 @@ class LatticeSettings:
         check(is_int(self.data_runs) and self.data_runs >= 2,
               f"data_runs must be an integer >= 2 (one run is held out), got {self.data_runs!r}")
         check(is_int(self.mfd_degree) and self.mfd_degree >= 2, f"mfd_degree must be an integer >= 2, got {self.mfd_degree!r}")
+        check(self.samples_per_cycle == 1 or self.plant != "mfd",
+              "samples_per_cycle applies to the SUMO plants; the MFD plant samples once per 90 s cycle")
         check(self.horizon >= self.samples_per_cycle,
               f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
         check(is_int(self.seed) and self.seed >= 0, f"seed must be a non-negative integer, got {self.seed!r}")
@@ -465,6 +468,8 @@ def collect_data(settings: LatticeSettings):
     """Excitation runs; returns ``(trajectories, road)`` with road = per-road density/flow arrays."""
     trajs, dens, flow, regions = [], [], [], None
     steps = int(round(settings.data_duration / _plant_dt(settings)))
+    bar = tqdm(total=settings.data_runs * steps, desc="data runs", unit="sample", disable=not settings.progress,
+               leave=False)
     for i in range(settings.data_runs):
         scenario, scale = DATA_LEVELS[i % len(DATA_LEVELS)]
         seed = 1000 + 17 * settings.seed + i
@@ -484,6 +489,7 @@ def collect_data(settings: LatticeSettings):
                 Y.append(plant.step(u))
                 D.append(plant.measured_exogenous())  # what entered over the sample (or the schedule)
                 U.append(u)
+                bar.update(1)
             _finish_data(plant)
             road = plant.road_data()
         finally:
@@ -503,6 +509,8 @@ def collect_data(settings: LatticeSettings):
                                 metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
                                           "plant": settings.plant,
                                           "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"}))
+    bar.close()
+    log.info("data: %d runs of %d samples", settings.data_runs, steps)
     return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": list(regions),
                    "region_lane_km": lane_km}
 
@@ -931,8 +939,15 @@ def check_run(settings: LatticeSettings, out, scenarios=SCENARIOS, controllers=(
     probe = make_plant(settings, scenarios[0], settings.seed)
     try:
         m, p = probe.n_inputs + probe.n_exogenous, probe.n_outputs
+        demand = getattr(probe.plant, "demand", None)
     finally:
         probe.close()
+    if settings.duration is not None and hasattr(demand, "peak_time") and hasattr(demand, "base"):
+        last = float(demand.peak_time + demand.base / 2)
+        if settings.duration < last:
+            raise ValueError(f"the controlled period (duration {settings.duration:g} s) ends before the last departures "
+                             f"of the demand ({demand.peak_time - demand.base / 2:g}-{last:g} s): the input frozen then "
+                             "would decide the result; leave duration unset to control until the network is empty")
     L = settings.T_ini + settings.horizon
     steps = int(round(settings.data_duration / _plant_dt(settings)))
     columns = (settings.data_runs - 1) * (steps - L + 1)
