@@ -1,0 +1,203 @@
+"""Sweeps of the lattice comparison on Dask (toolbox.sweep, ``deepc-traffic sweep``), on the fast MFD plant."""
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("distributed")
+
+from toolbox.cli import main  # noqa: E402
+from toolbox.sweep import (FIXED_COLUMNS, format_paired, paired_differences, read_table, run_sweep,  # noqa: E402
+                           t_interval, write_table)
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEP = dict(plant="mfd", seeds=(0, 1), scenarios=("uncongested",), controllers=("deepc", "none"),
+             grid={"R": ["20", "300"], "T_ini": ["0", "6"]}, fixed={"data_runs": 4})
+CLI = ["sweep", "--plant", "mfd", "--scenario", "uncongested", "--seeds", "0", "1", "--controllers", "deepc,none",
+       "--grid", "R=20,300", "T_ini=0,6", "--set", "data_runs=4", "--quiet"]
+TIMING = ("wall_s", "solve_time_median_ms", "solve_time_max_ms")  # measured times differ from run to run
+
+
+@pytest.fixture(scope="module")
+def local(tmp_path_factory):
+    """The sweep on a LocalCluster of 2 workers; also its wall time."""
+    out = tmp_path_factory.mktemp("sweep")
+    t0 = time.perf_counter()
+    sweep = run_sweep(out, **SWEEP, workers=2, progress=False)
+    return out, sweep, time.perf_counter() - t0
+
+
+def _comparable(table):
+    return [{k: ("nan" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items() if k not in TIMING}
+            for row in table]
+
+
+def test_table_rows_and_columns(local):
+    out, sweep, wall = local
+    print(f"local sweep of 4 runs on 2 workers: {wall:.1f} s")
+    table = read_table(out / "sweep.csv")
+    assert table == sweep.table
+    header = list(table[0])
+    assert header[:2] == ["R", "T_ini"] and header[2:8] == list(FIXED_COLUMNS)
+    for m in ("travel_time_min", "travel_time_with_delay_min", "unfinished", "vehicles", "solver_failures",
+              "inner_density_peak_veh_km"):
+        assert m in header
+    assert len(table) == 2 * 2 * 2 * 2  # grid points x seeds x controllers (one scenario)
+    assert {(r["R"], r["T_ini"], r["seed"], r["controller"]) for r in table} == {
+        (R, T, s, c) for R in ("20", "300") for T in ("0", "6") for s in (0, 1) for c in ("deepc", "no_control")}
+    assert (sweep.computed, sweep.reused, sweep.failed) == (4, 0, 4)
+    for row in table:
+        if row["T_ini"] == "6":
+            assert row["status"] == "ok" and row["error"] == "" and row["travel_time_min"] > 0
+            assert (out / "runs" / row["run"] / "results.json").is_file()
+        else:
+            assert row["status"] == "error" and "T_ini must be a positive integer, got 0" in row["error"]
+            assert row["travel_time_min"] is None
+    ok = [r for r in table if r["status"] == "ok"]
+    assert len({r["run"] for r in ok}) == 4  # one run per R and seed
+    no_control = {r["travel_time_min"] for r in ok if r["controller"] == "no_control" and r["seed"] == 0}
+    assert len(no_control) == 1  # R does not touch the fixed plan
+
+
+def test_rerun_recomputes_nothing(local):
+    out, sweep, _ = local
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/results.json")}
+    assert len(stamps) == 4
+    again = run_sweep(out, **SWEEP, workers=2, progress=False)
+    assert (again.computed, again.reused, again.failed) == (0, 4, 4)
+    assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/results.json")} == stamps
+    assert again.table == sweep.table
+
+
+def test_paired_differences_by_hand():
+    rows = []
+    for seed, (d, n) in enumerate([(11.0, 10.0), (12.0, 10.0), (14.0, 10.0)]):
+        for ctrl, v in (("deepc", d), ("no_control", n)):
+            rows.append({"R": "20", "seed": seed, "scenario": "congested", "controller": ctrl, "status": "ok",
+                         "error": "", "run": "x", "travel_time_with_delay_min": v})
+    rows.append({**rows[-1], "seed": 3, "status": "error", "travel_time_with_delay_min": None})  # not paired
+    (p,) = paired_differences(rows, "deepc", "none")
+    mean, sd, t975 = 7 / 3, math.sqrt(7 / 3), 4.302652729911275  # diffs 1, 2, 4; t(0.975, 2 dof)
+    assert p["n"] == 3 and p["seeds"] == [0, 1, 2] and p["R"] == "20" and p["a_at_or_below"] == 0
+    assert p["mean"] == pytest.approx(mean)
+    assert p["ci_low"] == pytest.approx(mean - t975 * sd / math.sqrt(3))
+    assert p["ci_high"] == pytest.approx(mean + t975 * sd / math.sqrt(3))
+    assert math.isnan(t_interval([1.0])[1]) and "fewer than 2" in format_paired([{**p, "ci_low": math.nan}])
+    with pytest.raises(ValueError, match="no controller 'mpc'"):
+        paired_differences(rows, "deepc", "mpc")
+
+
+def test_paired_differences_of_the_sweep(local, tmp_path):
+    out, sweep, _ = local
+    res = paired_differences(out / "sweep.csv", "deepc", "no_control")
+    assert [(p["R"], p["T_ini"]) for p in res] == [("20", "0"), ("20", "6"), ("300", "0"), ("300", "6")]
+    for p in res:
+        if p["T_ini"] == "0":
+            assert p["n"] == 0
+            continue
+        v = {(r["seed"], r["controller"]): r["travel_time_with_delay_min"] for r in sweep.table
+             if r["R"] == p["R"] and r["T_ini"] == "6"}
+        diff = [v[s, "deepc"] - v[s, "no_control"] for s in (0, 1)]
+        assert p["n"] == 2 and p["mean"] == pytest.approx(sum(diff) / 2)
+        assert (p["ci_low"], p["ci_high"]) == pytest.approx(t_interval(diff)[1:])
+    write_table(sweep.table, tmp_path / "copy.csv")  # the table survives a round trip
+    assert read_table(tmp_path / "copy.csv") == sweep.table
+
+
+def test_cli_reads_the_finished_runs_and_reports(local, capsys):
+    out, sweep, _ = local
+    assert main(CLI + ["--out", str(out)]) == 1  # the T_ini=0 point failed
+    text = capsys.readouterr().out
+    assert "0 computed, 4 read back, 4 failed" in text
+    assert "uncongested R=20 T_ini=6: deepc - no_control: travel_time_with_delay_min" in text
+    assert main(["sweep", "--report", "--out", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "paired by seed" in report and "95% CI" in report and "no seed where both ran" in report
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--grid", "R="], "empty list of values for R"),
+    (["--grid", "Rx=1,2"], "Rx: unknown setting"),
+    (["--set", "Rx=1"], "'Rx=1': expected FIELD=VALUE"),
+    (["--grid", "seed=1,2"], "seed is set by the sweep's seeds"),
+    (["--controllers", "deepc,foo"], "unknown controller(s) ['foo']"),
+    (["--scheduler", "tcp://127.0.0.1:1", "--timeout", "1"], "cannot reach the Dask scheduler"),
+    (["--grid", "T_ini=0"], "no run has valid settings"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+    ([], "no seeds"),
+])
+def test_cli_bad_input(tmp_path, capsys, args, message):
+    seeds = [] if not args else ["--seeds", "0"]
+    out = tmp_path / "never"
+    assert main(["sweep", "--plant", "mfd", "--out", str(out)] + seeds + args) == 2
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err.count("\n") == 1 and message in cap.err, cap.err
+    assert not out.exists()  # nothing ran
+
+
+def test_cli_report_needs_a_table(tmp_path, capsys):
+    assert main(["sweep", "--report", "--out", str(tmp_path)]) == 2
+    assert "no sweep table" in capsys.readouterr().err
+    assert main(["sweep", "--report", "--out", str(tmp_path), "--seeds", "0"]) == 2
+    assert "--report takes only --out DIR" in capsys.readouterr().err
+
+
+def _wait(predicate, seconds, what):
+    end = time.monotonic() + seconds
+    while not predicate():
+        if time.monotonic() > end:
+            raise TimeoutError(f"{what} not up within {seconds} s")
+        time.sleep(0.2)
+
+
+@pytest.fixture()
+def scheduler(tmp_path):
+    """A Dask scheduler and 2 workers started by hand (subprocesses on 127.0.0.1), stopped after the test."""
+    from distributed import Client
+
+    file = tmp_path / "scheduler.json"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    common = dict(cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(file)], **common)]
+    try:
+        _wait(file.exists, 30, "the scheduler")
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file",
+                                       str(file), "--host", "127.0.0.1", "--nworkers", "2", "--nthreads", "1",
+                                       "--no-dashboard", "--death-timeout", "20"], **common))
+        address = json.loads(file.read_text())["address"]
+        client = Client(address, timeout=10)
+        try:
+            client.wait_for_workers(2, timeout=30)
+            yield address, client
+        finally:
+            client.shutdown()  # the scheduler and its workers stop
+    finally:
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def test_scheduler_started_by_hand_gives_the_same_table(local, scheduler, tmp_path):
+    out, sweep, _ = local
+    address, client = scheduler
+    assert address.startswith("tcp://127.0.0.1:")
+    remote = run_sweep(tmp_path / "remote", **SWEEP, client=client, progress=False)
+    assert (remote.computed, remote.failed) == (4, 4)
+    assert _comparable(remote.table) == _comparable(sweep.table)
+    # a run that fails on the worker (too little data for the window) gives error rows, the others go on
+    failing = run_sweep(tmp_path / "failing", plant="mfd", seeds=(0,), scenarios=("uncongested",),
+                        controllers=("deepc", "none"), grid=[{"data_duration": 1800}, {}],
+                        fixed={"data_runs": 4}, client=client, progress=False)
+    status = {(r["data_duration"], r["controller"]): (r["status"], r["error"]) for r in failing.table}
+    assert status["1800", "deepc"][0] == "error" and "too little data" in status["1800", "deepc"][1]
+    assert status["", "deepc"] == ("ok", "")
+    assert (failing.computed, failing.reused, failing.failed) == (2, 0, 1)
