@@ -9,8 +9,9 @@ and the gating's gains start next to zero (``K_P = 0``, ``K_I = 1e-5``: nearly t
 DeePC's regulariser weight ``lambda_g``, MPC's ARX order, the gating's ``K_P``.
 
 The score is the mean, over the scenarios and seeds, of the travel time plus the insertion
-delay relative to no control (lower is better): a controller gains nothing by holding
-vehicles out of the network. Each controller takes its best point; ``--write`` stores them
+delay relative to no control (lower is better); a point that leaves more vehicles unfinished
+than no control in any run (beyond 1% of the demand) scores infinity: a controller gains
+nothing by holding vehicles out of the network. Each controller takes its best point; ``--write`` stores them
 for the plant in ``toolbox/tuned.json``, which the settings read
 (:func:`toolbox.lattice.tuned_values`): re-tune for each plant.
 
@@ -30,7 +31,8 @@ import numpy as np
 
 from identification.atomic import write_text_atomic
 from toolbox.lattice import (INT_FIELDS, SCENARIOS, TUNED_FILE, LatticeSettings, build_controllers, collect_data,
-                             fit_lattice_mfd, make_plant, parse_overrides, region_names, run_scenario)
+                             fit_lattice_mfd, make_plant, parse_overrides, region_names, run_scenario,
+                             unfinished_excess)
 
 log = logging.getLogger("tune_lattice")
 
@@ -97,8 +99,10 @@ def main(argv=None):
             c, rc, _ = build_controllers(s, data, fits, probe, (kind,), road=road)
             for scen in SCENARIOS:
                 m = run_scenario(s, scen, c, rc)[kind][0]
-                rel.append(m["travel_time_with_delay_min"] / ref[scen]["travel_time_with_delay_min"])
-                cells.append(f"{m['travel_time_min']:.2f}/{m['travel_time_with_delay_min']:.2f}")
+                held = unfinished_excess(m, ref[scen])  # vehicles held out beyond no control's
+                rel.append(np.inf if held else m["travel_time_with_delay_min"] / ref[scen]["travel_time_with_delay_min"])
+                cells.append(f"{m['travel_time_min']:.2f}/{m['travel_time_with_delay_min']:.2f}"
+                             + (f" (+{held:.0f} unfinished)" if held else ""))
         rows.append((kind, R, knob, float(np.mean(rel)), cells))
         print(f"{kind:6s} {KNOBS[kind][0]}={R:<6g} {KNOBS[kind][1]}={knob:<5g} score={np.mean(rel):.3f}  "
               + "  ".join(cells) + f"  (seed x scenario: {', '.join(f'{b.seed}/{sc[:3]}' for b in bases for sc in SCENARIOS)})",
@@ -109,8 +113,10 @@ def main(argv=None):
         print(f"best {kind}: {KNOBS[kind][0]}={best[1]:g}, {KNOBS[kind][1]}={best[2]:g}, score {best[3]:.3f}")
         tuned.update({KNOBS[kind][0]: best[1], KNOBS[kind][1]: best[2]})
     if args.write:
-        write_tuned(args.plant, tuned, kinds, f"examples/tune_lattice.py --seeds {' '.join(map(str, args.seeds))}"
-                    + (f" --set {' --set '.join(args.set)}" if args.set else ""))
+        command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
+                   + (f" --only {args.only}" if args.only else "")
+                   + (f" --set {' --set '.join(args.set)}" if args.set else ""))
+        write_tuned(args.plant, tuned, kinds, command)
     for _, _, probe, _, _ in prepared:
         probe.close()
     return rows

@@ -853,7 +853,7 @@ def _change(gain_percent: float) -> str:
     return f"{abs(gain_percent):.1f}% {'lower' if gain_percent >= 0 else 'higher'}"
 
 
-def _unfinished_excess(m, base, share: float = 0.01) -> float:
+def unfinished_excess(m, base, share: float = 0.01) -> float:
     """Vehicles left unfinished beyond no control's, when above ``share`` of the demand (else 0)."""
     total = float(base.get("vehicles", 0)) + float(base.get("unfinished", 0))
     extra = float(m.get("unfinished", 0)) - float(base.get("unfinished", 0))
@@ -893,7 +893,7 @@ def format_table(results_json) -> str:
                     gd = 100 * (1 - ctrls[k]["travel_time_with_delay_min"] / bd)
                     line = (f"  {k}: travel time {_change(gain)} than no control "
                             f"(with the insertion delay added: {_change(gd)})")
-                    extra = _unfinished_excess(ctrls[k], ctrls["no_control"])
+                    extra = unfinished_excess(ctrls[k], ctrls["no_control"])
                     if extra:
                         line += (f"; NOT COMPARABLE: {extra:.0f} more vehicles than with no control never "
                                  "finished (these averages leave them out)")
