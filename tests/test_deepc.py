@@ -128,7 +128,7 @@ def test_reduced_equals_full_with_regularisers(noisy, g_norm, slack):
 def test_l1_regulariser_uses_full_formulation(noisy):
     sys, u, y = noisy
     ctrl = DeePC(u, y, T_INI, N, Q=1, R=0.1, lambda_g=0.1, g_norm="l1", lambda_y=100.0, u_min=-1, u_max=1)
-    assert ctrl.formulation == "full" and ctrl.solver == "osqp"
+    assert ctrl.formulation == "full" and ctrl.solver == "ipm"
     res = ctrl.solve(u[-T_INI:], y[-T_INI:], [1, -1])
     assert res.success
     # l1 promotes sparsity: many g entries are (numerically) zero

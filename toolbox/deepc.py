@@ -20,7 +20,11 @@ both minimised by that ``g`` for a given ``w``, they become quadratic forms in
 data enter through matrices computed once.
 
 ``"full"`` keeps ``g`` as a variable (one per data column); it is required for
-the l1 regulariser and serves as a reference to cross-check the reduced one.
+the l1 regulariser and serves as a reference to cross-check the reduced one. With
+the l1 regulariser ``g`` is split, ``g = g+ - g-`` with ``g+, g- >= 0`` and
+``||g||_1 = 1'(g+ + g-)``: bounds instead of ``2 * n_columns`` inequality rows, which
+the default solver ``"ipm"`` (:class:`toolbox.native.InteriorPointWorkspace`) solves in
+about 20 iterations of one ``rows x rows`` system whatever the number of columns.
 
 When the data matrix is rank deficient (noise-free data), constraints that
 involve only ``(u_ini, y_ini)`` are dropped after projecting onto the ones that
@@ -42,6 +46,7 @@ from dataclasses import dataclass
 from identification.excitation import numerical_rank, pe_report
 from identification.hankel import as_io_trajectories, mosaic_hankel, n_columns
 
+from .qp import LinearTerm
 from .predictive import PredictiveController, PredictiveOptions, PredictiveResult, _array, _check_int
 
 __all__ = ["DeePC", "DeePCOptions"]
@@ -139,7 +144,8 @@ class DeePC(PredictiveController):
         self.formulation = form
         self._lazy_outputs = form == "reduced"
         if opts.solver is None and form == "full":
-            self.solver = "osqp"
+            # l1: thousands of curvature-free variables and few rows, the interior point's case
+            self.solver = "ipm" if (opts.g_norm == "l1" and opts.lambda_g > 0) else "osqp"
         L = self.T_ini + self.horizon
         longest = max(t.shape[0] for t in us)
         if L > longest:
@@ -254,12 +260,21 @@ class DeePC(PredictiveController):
                 ub.append(np.zeros(self._E.shape[0]))
         else:
             ncol = self.H.shape[1]
-            g = ca.MX.sym("g", ncol)
-            blocks.append((g, -np.inf, np.inf))
+            split = lam > 0 and self.options.g_norm == "l1"
+            if split:
+                # l1: g = g+ - g-, g+ and g- >= 0, ||g||_1 = 1'(g+ + g-): bounds instead of 2 * ncol rows
+                gpm = ca.MX.sym("g_pm", 2 * ncol)
+                blocks.append((gpm, 0.0, np.inf))
+                gvar, widen = gpm, (lambda M: np.hstack([M, -M]))  # noqa: E731
+            else:
+                g = ca.MX.sym("g", ncol)
+                blocks.append((g, -np.inf, np.inf))
+                gvar, widen = g, (lambda M: M)  # noqa: E731
             npast = self._np_past
-            Hp = ca.DM(self._Qp @ self.H[:npast])
-            g_cons.append(ca.mtimes(Hp, g) - ca.mtimes(ca.DM(self._Qp), ca.vertcat(u_ini, y_past)))
-            g_cons.append(ca.mtimes(ca.DM(self.H[npast:]), g) - ca.vertcat(u, y))
+            # the data matrix enters as LinearTerm: its Jacobian is the matrix (no CasADi AD of a dense product)
+            g_cons.append(LinearTerm(widen(self._Qp @ self.H[:npast]), gvar,
+                                     -ca.mtimes(ca.DM(self._Qp), ca.vertcat(u_ini, y_past))))
+            g_cons.append(LinearTerm(widen(self.H[npast:]), gvar, -ca.vertcat(u, y)))
             neq = self._Qp.shape[0] + self.H.shape[0] - npast
             lb.append(np.zeros(neq))
             ub.append(np.zeros(neq))
@@ -271,17 +286,11 @@ class DeePC(PredictiveController):
                     squares.append((lam, None, g))
                     squares.append((-lam, self._Vz.T, g))
                 else:
-                    t = ca.MX.sym("t", ncol)
-                    blocks.append((t, 0.0, np.inf))
-                    linear.append((np.full(ncol, lam), t))
-                    g_cons.append(ca.vertcat(t - g, t + g))
-                    lb.append(np.zeros(2 * ncol))
-                    ub.append(np.full(2 * ncol, np.inf))
+                    linear.append((np.full(2 * ncol, lam), gpm))
         extra = ca.vertcat(*[b[0] for b in blocks]) if blocks else None
         lbe = np.concatenate([np.full(b[0].shape[0], b[1]) for b in blocks]) if blocks else np.zeros(0)
         ube = np.concatenate([np.full(b[0].shape[0], b[2]) for b in blocks]) if blocks else np.zeros(0)
-        gexpr = ca.vertcat(*g_cons) if g_cons else None
-        return (extra, gexpr, np.concatenate(lb) if lb else None, np.concatenate(ub) if ub else None,
+        return (extra, g_cons, np.concatenate(lb) if lb else None, np.concatenate(ub) if ub else None,
                 squares, linear, lbe, ube)
 
     # -- solving -----------------------------------------------------------------
@@ -327,6 +336,8 @@ class DeePC(PredictiveController):
         if self.formulation == "full":
             off = nv_y + (0 if sigma is None else (self.T_ini * self.p * (1 if self.options.slack_norm == "l2" else 2)))
             g = sol.x[off: off + self.H.shape[1]]
+            if self.options.lambda_g > 0 and self.options.g_norm == "l1":
+                g = g - sol.x[off + self.H.shape[1]: off + 2 * self.H.shape[1]]
         else:
             w = np.concatenate([ui.reshape(-1), (yi + (sigma if sigma is not None else 0)).reshape(-1),
                                 u.reshape(-1), y.reshape(-1)])

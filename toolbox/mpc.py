@@ -83,6 +83,12 @@ class LinearMPC(PredictiveController):
     T_ini : int, optional
         Number of past samples the closed loop passes for state estimation
         (default: the model order).
+    prediction : {"auto", "condensed", "sparse"}
+        ``"condensed"``: the outputs are ``y = O x0 + G u`` (a small dense QP);
+        ``"sparse"``: the states are variables, linked by ``x_{k+1} = A x_k + B u_k``
+        (well-posed for unstable models, whose condensed prediction grows like
+        ``|eig(A)|^horizon`` and overflows the QP's precision). ``"auto"`` (default):
+        sparse when the spectral radius of ``A`` exceeds 1.
     **options
         ``u_min``, ``u_max``, ``y_min``, ``y_max``, ``y_soft``, ``tracking``,
         ``R_delta``, ``hold``, ``exogenous``, ``solver``, ``solver_options`` (see
@@ -90,12 +96,20 @@ class LinearMPC(PredictiveController):
         TypeError.
     """
 
-    def __init__(self, model, horizon, Q, R, T_ini=None, **options):
+    def __init__(self, model, horizon, Q, R, T_ini=None, prediction="auto", **options):
         opts = PredictiveOptions.from_kwargs(options)
         self.A, self.B, self.C, self.D = _as_matrices(model)
         self.n = self.A.shape[0]
         self.T_ini = max(self.n, 1) if T_ini is None else _check_int(T_ini, "T_ini")
         self._init_common(self.B.shape[1], self.C.shape[0], horizon, Q, R, opts)
+        if prediction not in ("auto", "condensed", "sparse"):
+            raise ValueError(f"prediction must be 'auto', 'condensed' or 'sparse', got {prediction!r}")
+        radius = float(np.max(np.abs(np.linalg.eigvals(self.A)))) if self.n else 0.0
+        if prediction == "auto":
+            # an unstable model's condensed prediction grows like radius**horizon (5**40 ~ 1e28 overflows
+            # the QP's precision): keep the states as variables instead
+            prediction = "sparse" if radius > 1.0 + 1e-9 else "condensed"
+        self.prediction = prediction
         self._O, self._G = prediction_matrices(self.A, self.B, self.C, self.D, self.horizon)
         self._estimators = {}
 
@@ -103,9 +117,24 @@ class LinearMPC(PredictiveController):
         return self.n
 
     def _predictor(self, u, y, head):
-        g = y - ca.mtimes(ca.DM(self._O), head) - ca.mtimes(ca.DM(self._G), u)
-        z = np.zeros(self.horizon * self.p)
-        return None, g, z, z, [], [], np.zeros(0), np.zeros(0)
+        N, n, p = self.horizon, self.n, self.p
+        z = np.zeros(N * p)
+        if self.prediction == "condensed":
+            g = y - ca.mtimes(ca.DM(self._O), head) - ca.mtimes(ca.DM(self._G), u)
+            return None, g, z, z, [], [], np.zeros(0), np.zeros(0)
+        # sparse: states x_1 .. x_{N-1} are variables, x_{k+1} = A x_k + B u_k, y_k = C x_k + D u_k
+        xs = ca.MX.sym("x", (N - 1) * n)
+        X = ca.vertcat(head, xs)  # x_0 .. x_{N-1}
+        I_N = np.eye(N)
+        Cb, Db, Bb = np.kron(I_N, self.C), np.kron(I_N, self.D), np.kron(I_N[: N - 1], self.B)  # B u_0 .. u_{N-2}
+        Ab = np.kron(np.eye(N - 1, N), self.A)  # rows k: A x_k
+        g_out = y - ca.mtimes(ca.DM(Cb), X) - ca.mtimes(ca.DM(Db), u)
+        cons = [g_out]
+        if N > 1:
+            cons.append(xs - ca.mtimes(ca.DM(Ab), X) - ca.mtimes(ca.DM(Bb), u))
+        zz = np.zeros(N * p + (N - 1) * n)
+        return (xs if N > 1 else None, ca.vertcat(*cons), zz, zz, [], [],
+                np.full((N - 1) * n, -np.inf), np.full((N - 1) * n, np.inf))
 
     def state_estimator(self, T_ini: int):
         """Return ``(Ku, Ky)`` with ``x_now = Ku u_ini + Ky y_ini`` (stacked, time-major).

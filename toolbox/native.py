@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["DaqpWorkspace", "daqp_available", "as_vector"]
+__all__ = ["DaqpWorkspace", "InteriorPointWorkspace", "daqp_available", "as_vector"]
 
 _INF = 1e30  # DAQP's infinity
 _ACTIVE, _IMMUTABLE = 1, 4
@@ -164,3 +164,229 @@ class DaqpWorkspace:
         lam = np.asarray(info.get("lam", np.zeros(n + nc)), dtype=float)
         cost = 0.5 * float(x @ (self.H @ x)) + float(f @ x)
         return {"x": x, "cost": cost, "lam_x": lam[:n], "lam_a": lam[n:n + nc]}
+
+
+class InteriorPointWorkspace:
+    """A primal-dual interior-point QP solver for QPs with few constraint rows and many simple variables.
+
+    Solves::
+
+        min_x 0.5 x'Hx + g'x   s.t.  lba <= A x <= uba,  lbx <= x <= ubx
+
+    by Mehrotra's predictor-corrector method on the normal equations. Inequality rows
+    get a bounded slack, so every step solves one positive definite system of the size
+    of the constraint rows, ``S = Abar (H + D)^-1 Abar'``, where ``D`` is the diagonal
+    barrier term. ``H`` is expected to be non-zero on few variables (its inverse is a
+    small dense block and a diagonal): this is the shape of the full DeePC QP with the
+    l1 regulariser split into ``g = g+ - g-``, whose thousands of data columns enter
+    only through bounded, linear-cost variables. Each iteration then costs one product
+    of the (dense) constraint matrix with its scaled transpose, and the iterations do
+    not grow with the data. Equality rows that are linear combinations of others
+    (rank-deficient data) are dropped once at set-up; their consistency is checked
+    after each solve.
+
+    Parameters
+    ----------
+    H : array_like or scipy.sparse matrix, shape (n, n)
+        Hessian (symmetric positive semi-definite).
+    A : array_like or scipy.sparse matrix, shape (nc, n)
+        Constraint matrix (may have no rows).
+    options : dict, optional
+        ``tol`` (1e-9: relative primal, dual and complementarity tolerance),
+        ``max_iter`` (100), ``reg`` (1e-10: primal and dual regularisation, relative).
+        Unknown keys raise ValueError.
+
+    Raises
+    ------
+    ValueError
+        If an option is unknown or the matrices have inconsistent shapes.
+    """
+
+    _DEFAULTS = {"tol": 1e-9, "max_iter": 100, "reg": 1e-10}
+
+    def __init__(self, H, A, options=None):
+        from scipy import sparse
+
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(self._DEFAULTS))
+        if unknown:
+            raise ValueError(f"unknown ipm option(s) {unknown}; known: {sorted(self._DEFAULTS)}")
+        self.options = {**self._DEFAULTS, **options}
+        for key in ("tol", "reg"):
+            val = self.options[key]
+            if isinstance(val, bool) or not np.isfinite(float(val)) or float(val) <= 0:
+                raise ValueError(f"ipm option {key} must be a positive number, got {val!r}")
+        mi = self.options["max_iter"]
+        if isinstance(mi, bool) or int(mi) != mi or int(mi) < 1:
+            raise ValueError(f"ipm option max_iter must be an integer >= 1, got {mi!r}")
+        Hs = sparse.csr_matrix(H, dtype=float)
+        n = Hs.shape[0]
+        if Hs.shape != (n, n):
+            raise ValueError(f"H must be square, got shape {Hs.shape}")
+        As = sparse.csr_matrix(A, dtype=float) if np.size(A) or sparse.issparse(A) else sparse.csr_matrix((0, n))
+        if As.shape[1] != n:
+            raise ValueError(f"A must have {n} columns (one per variable), got shape {As.shape}")
+        self.n, self.nc = n, As.shape[0]
+        self.A = As.toarray()
+        curved = np.flatnonzero((abs(Hs).sum(axis=0).A1 + abs(Hs).sum(axis=1).A1) > 0)
+        self._K = curved  # variables with curvature: a small dense block
+        self._Z = np.setdiff1d(np.arange(n), curved)
+        self.H = Hs
+        self._HKK = Hs[curved][:, curved].toarray()
+        self._pattern = None
+        self._stats = {"return_status": "not solved", "success": False, "iter_count": 0}
+
+    def reset(self) -> None:
+        """Nothing to forget: every solve starts cold (kept for the workspace interface)."""
+
+    def stats(self) -> dict:
+        """``return_status``, ``success`` and ``iter_count`` of the last call."""
+        return dict(self._stats)
+
+    def _setup(self, eq, ineq):
+        """Standard form for a pattern of equality and inequality rows: ``Abar z = b``, bounds on ``z``."""
+        A, n = self.A, self.n
+        Ae, Ai = A[eq], A[ineq]
+        # drop equality rows that depend on others (kept: an independent set, found by pivoted QR)
+        keep = np.arange(Ae.shape[0])
+        if Ae.shape[0]:
+            from scipy import linalg
+
+            _, R, piv = linalg.qr(Ae.T, mode="economic", pivoting=True)
+            dr = np.abs(np.diag(R))
+            rank = int(np.sum(dr > 1e-10 * max(dr[0] if dr.size else 0.0, 1e-300))) if dr.size else 0
+            keep = np.sort(piv[:rank])
+        mi = Ai.shape[0]
+        Abar = np.zeros((keep.size + mi, n + mi))
+        Abar[: keep.size, :n] = Ae[keep]
+        Abar[keep.size:, :n] = Ai
+        Abar[keep.size:, n:] = -np.eye(mi)
+        self._pattern = (eq.tobytes(), ineq.tobytes())
+        self._keep, self._Abar = keep, Abar
+        self._Zbar = np.concatenate([self._Z, np.arange(n, n + mi)])
+        self._AK, self._AZ = Abar[:, self._K], Abar[:, self._Zbar]
+
+    def __call__(self, h=None, g=None, a=None, lbx=None, ubx=None, lba=None, uba=None, **_warm):
+        """Solve with the workspace's ``H`` and ``A`` (``h`` and ``a`` are ignored: fixed).
+
+        Returns a dict with ``x``, ``cost``, ``lam_x`` and ``lam_a`` (CasADi's sign
+        convention: the gradient of the objective equals ``-(lam_x + A' lam_a)``).
+        """
+        from scipy import linalg
+
+        n, nc = self.n, self.nc
+        f = as_vector(np.zeros(n) if g is None else g, n, "g")
+        lx = as_vector(-np.inf if lbx is None else lbx, n, "lbx")
+        ux = as_vector(np.inf if ubx is None else ubx, n, "ubx")
+        la = as_vector(-np.inf if lba is None else lba, nc, "lba")
+        ua = as_vector(np.inf if uba is None else uba, nc, "uba")
+        if np.any(lx > ux) or np.any(la > ua):
+            raise ValueError("inconsistent bounds: lower above upper")
+        eq = np.isfinite(la) & (la == ua)
+        ineq = ~eq & (np.isfinite(la) | np.isfinite(ua))
+        if self._pattern != (eq.tobytes(), ineq.tobytes()):
+            self._setup(eq, ineq)
+        Abar, K, Zb = self._Abar, self._K, self._Zbar
+        mi = int(ineq.sum())
+        N, m = n + mi, Abar.shape[0]
+        b = np.concatenate([la[eq][self._keep], np.zeros(mi)])
+        lo = np.concatenate([lx, la[ineq]])
+        hi = np.concatenate([ux, ua[ineq]])
+        q = np.concatenate([f, np.zeros(mi)])
+        hasl, hasu = np.isfinite(lo), np.isfinite(hi)
+        tol, reg = float(self.options["tol"]), float(self.options["reg"])
+        scale = max(1.0, np.abs(Abar).max() if Abar.size else 1.0, np.abs(self._HKK).max() if self._HKK.size else 1.0)
+        rho, delta = reg * scale, reg * scale
+        # starting point: inside the bounds, unit multipliers
+        z = np.zeros(N)
+        width = np.where(hasl & hasu, hi - lo, np.inf)
+        margin = np.minimum(1.0, 0.5 * width)
+        z = np.where(hasl, np.maximum(z, lo + margin), z)
+        z = np.where(hasu, np.minimum(z, hi - margin), z)
+        zl, zu = np.where(hasl, 1.0, 0.0), np.where(hasu, 1.0, 0.0)
+        y = np.zeros(m)
+        Hz = self.H
+        status, ok, it = "iteration limit", False, 0
+        nb = max(int(hasl.sum() + hasu.sum()), 1)
+        bnorm, qnorm = 1.0 + np.abs(b).max(initial=0.0), 1.0 + np.abs(q).max(initial=0.0)
+        for it in range(1, int(self.options["max_iter"]) + 1):
+            tl = np.where(hasl, z - lo, 1.0)
+            tu = np.where(hasu, hi - z, 1.0)
+            if np.any(tl <= 0) or np.any(tu <= 0):  # an iterate on its bounds: lost to rounding
+                status = "numerical failure (iterate left the interior)"
+                break
+            Pz = np.zeros(N)
+            Pz[:n] = Hz @ z[:n]
+            rd = Pz + q - Abar.T @ y - zl + zu
+            rp = Abar @ z - b
+            mu = (np.sum(np.where(hasl, tl * zl, 0.0)) + np.sum(np.where(hasu, tu * zu, 0.0))) / nb
+            obj = 0.5 * z[:n] @ Pz[:n] + q @ z
+            if (np.abs(rp).max(initial=0.0) <= tol * bnorm and np.abs(rd).max(initial=0.0) <= tol * qnorm
+                    and mu * nb <= tol * (1.0 + abs(obj))):
+                status, ok = "optimal", True
+                break
+            if not np.isfinite(mu) or np.abs(z).max(initial=0.0) > 1e15 or np.abs(y).max(initial=0.0) > 1e15:
+                status = "diverged (infeasible or unbounded)"
+                break
+            Dg = np.where(hasl, zl / tl, 0.0) + np.where(hasu, zu / tu, 0.0)
+            # M = P + D + rho I: a dense block on the curved variables, a diagonal elsewhere
+            MK = self._HKK + np.diag(Dg[K] + rho)
+            try:
+                cK = linalg.cho_factor(MK) if K.size else None
+                dZ = 1.0 / (Dg[Zb] + rho)
+                WK = linalg.solve_triangular(cK[0], self._AK.T, trans="T", lower=cK[1]) if K.size else np.zeros((0, m))
+                FZ = self._AZ * np.sqrt(dZ)
+                S = WK.T @ WK + FZ @ FZ.T + delta * np.eye(m)
+                cS = linalg.cho_factor(S)
+            except (linalg.LinAlgError, ValueError):
+                status = "singular Newton system"
+                break
+
+            def minv(r):
+                out = np.empty(N)
+                if K.size:
+                    out[K] = linalg.cho_solve(cK, r[K])
+                out[Zb] = dZ * r[Zb]
+                return out
+
+            def newton(rcl, rcu):
+                r1 = -rd + np.where(hasl, rcl / tl, 0.0) - np.where(hasu, rcu / tu, 0.0)
+                dy = linalg.cho_solve(cS, -rp - Abar @ minv(r1))
+                dz = minv(r1 + Abar.T @ dy)
+                dzl = np.where(hasl, (rcl - zl * dz) / tl, 0.0)
+                dzu = np.where(hasu, (rcu + zu * dz) / tu, 0.0)
+                return dz, dy, dzl, dzu
+
+            def step(dz, dzl, dzu):
+                ratios = [1.0]
+                for t, dt, mask in ((tl, dz, hasl), (tu, -dz, hasu), (zl, dzl, hasl), (zu, dzu, hasu)):
+                    neg = mask & (dt < 0)
+                    if neg.any():
+                        ratios.append(np.min(-t[neg] / dt[neg]))
+                return min(ratios)
+
+            dz, dy, dzl, dzu = newton(np.where(hasl, -tl * zl, 0.0), np.where(hasu, -tu * zu, 0.0))
+            alpha = step(dz, dzl, dzu)
+            mu_aff = (np.sum(np.where(hasl, (tl + alpha * dz) * (zl + alpha * dzl), 0.0))
+                      + np.sum(np.where(hasu, (tu - alpha * dz) * (zu + alpha * dzu), 0.0))) / nb
+            sigma = (mu_aff / mu) ** 3 if mu > 0 else 0.0
+            rcl = np.where(hasl, sigma * mu - tl * zl - dz * dzl, 0.0)
+            rcu = np.where(hasu, sigma * mu - tu * zu + dz * dzu, 0.0)
+            dz, dy, dzl, dzu = newton(rcl, rcu)
+            alpha = min(1.0, 0.995 * step(dz, dzl, dzu))
+            z, y, zl, zu = z + alpha * dz, y + alpha * dy, zl + alpha * dzl, zu + alpha * dzu
+        x = z[:n]
+        # rows dropped as dependent: an inconsistent right-hand side means an infeasible problem
+        Ax = self.A @ x
+        viol = np.maximum(np.where(np.isfinite(la), la - Ax, 0.0), np.where(np.isfinite(ua), Ax - ua, 0.0))
+        if ok and viol.max(initial=0.0) > 1e3 * tol * (1.0 + np.abs(np.where(np.isfinite(la), la, 0.0)).max(initial=0.0)):
+            ok, status = False, "infeasible (inconsistent equality constraints)"
+        self._stats = {"return_status": status, "success": ok, "iter_count": it}
+        # multipliers in CasADi's convention: grad f = -(lam_x + A' lam_a)
+        lam_x = -(zl - zu)[:n]
+        lam_a = np.zeros(nc)
+        rows_e = np.flatnonzero(eq)[self._keep]
+        lam_a[rows_e] = -y[: self._keep.size]
+        lam_a[np.flatnonzero(ineq)] = -(zl - zu)[n:]
+        cost = 0.5 * float(x @ (self.H @ x)) + float(f @ x)
+        return {"x": x, "cost": cost, "lam_x": lam_x, "lam_a": lam_a}

@@ -67,8 +67,9 @@ class PredictiveOptions:
     solver: str | None = None
     """QP solver: a CasADi conic plugin or ``"daqp-native"``; see :data:`toolbox.solvers.SOLVERS`.
     None picks :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp-native"``) for the small dense QPs of
-    linear MPC and reduced DeePC, and ``"osqp"`` (sparse, tight tolerances) for the
-    full DeePC formulation, whose QP grows with the data."""
+    linear MPC and reduced DeePC; for the full DeePC formulation, whose QP grows with the data,
+    ``"ipm"`` (the toolbox's interior point) with the l1 regulariser and ``"osqp"`` (sparse,
+    tight tolerances) otherwise."""
     solver_options: dict = field(default_factory=dict)
     """Plugin options, merged over the plugin's defaults."""
 
@@ -86,14 +87,19 @@ class PredictiveOptions:
 class PredictiveResult:
     """Solution of one predictive-control problem.
 
+    When the solve failed (``success`` False: infeasible, iteration limit, an error inside the
+    solver), ``u``, ``y``, ``g``, ``sigma_y`` and ``cost`` are all NaN: a failed solve's iterate
+    is never returned as if it were usable (it may lie outside the bounds). ``status`` says why.
+
     Attributes
     ----------
     u : numpy.ndarray
         Optimal inputs over the horizon, ``(horizon, m)``; exogenous columns equal ``d``.
+        NaN when ``success`` is False.
     y : numpy.ndarray
-        Predicted outputs, ``(horizon, p)``.
+        Predicted outputs, ``(horizon, p)`` (NaN when ``success`` is False).
     cost : float
-        Optimal objective value (tracking cost plus regularisers).
+        Optimal objective value (tracking cost plus regularisers); NaN when ``success`` is False.
     success : bool
         True when the solver reported an optimal solution.
     status : str
@@ -275,6 +281,8 @@ class PredictiveController:
     def _predictor(self, u, y, head):
         """Return ``(extra_vars, g, lbg, ubg, squares, linear, lbx_extra, ubx_extra)`` for the model.
 
+        ``g`` is None, an MX or a list of MX and :class:`~toolbox.qp.LinearTerm` (stacked in order).
+
         ``squares`` and ``linear`` are cost terms in the form of :class:`~toolbox.qp.ParametricQP`.
         """
         raise NotImplementedError
@@ -309,6 +317,7 @@ class PredictiveController:
             squares.append((1.0, _sqrt_psd(np.kron(np.eye(nb), self.R_delta)),
                             ca.mtimes(ca.DM(Dv), v) - ca.mtimes(ca.DM(E0), uprev)))
         extra, g, lbg, ubg, psq, plin, lbe, ube = self._predictor(u, y, head)
+        g = [] if g is None else (list(g) if isinstance(g, (list, tuple)) else [g])  # pieces, see ParametricQP
         soft = self.options.y_soft
         y_lo, y_hi = np.tile(self.y_min, N), np.tile(self.y_max, N)
         parts, lbx, ubx = [v, y], [np.tile(self.u_min, self.n_blocks), np.full(N * p, -np.inf) if soft else y_lo], \
@@ -329,7 +338,7 @@ class PredictiveController:
                 plin = list(plin) + [(np.full(rows.size, float(soft)), e)]
                 ysel = y[rows.tolist()]
                 gs = ca.vertcat(ysel - e, ysel + e)
-                g = ca.vertcat(g, gs) if g is not None else gs
+                g.append(gs)
                 lbg = np.concatenate([lbg if lbg is not None else np.zeros(0), np.full(rows.size, -np.inf), y_lo[rows]])
                 ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), y_hi[rows], np.full(rows.size, np.inf)])
         up = np.tile(self._upper, N)  # tracking mode of each stacked output
@@ -347,7 +356,7 @@ class PredictiveController:
             lbx.append(np.zeros(ru.size))
             ubx.append(np.full(ru.size, np.inf))
             squares.append((1.0, Wu, s_up))
-            g = ca.vertcat(g, err_u - s_up) if g is not None else err_u - s_up
+            g.append(err_u - s_up)
             lbg = np.concatenate([lbg if lbg is not None else np.zeros(0), np.full(ru.size, -np.inf)])
             ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), np.zeros(ru.size)])
         else:
@@ -409,8 +418,21 @@ class PredictiveController:
         v = sol.x[: self.nv]
         u = (self._Su @ v + self._Sd @ dd.reshape(-1)).reshape(N, self.m)
         y = sol.x[self.nv: self.nv + N * self.p].reshape(N, self.p)
+        if sol.success:
+            # a "successful" point far outside the input bounds is a solver failure (see SOLVERS' exact flag)
+            uc = v.reshape(self.n_blocks, self.m_c)
+            tol = 1e-6 * (1.0 + np.abs(np.where(np.isfinite(self.u_min), self.u_min, 0.0))
+                          + np.abs(np.where(np.isfinite(self.u_max), self.u_max, 0.0)))
+            excess = float(np.max(np.maximum(self.u_min - uc, uc - self.u_max) - tol, initial=-np.inf))
+            if excess > 0:
+                sol.success = False
+                sol.status = f"{sol.status}, but the inputs violate their bounds by {excess:.3g}"
         if not sol.success:
+            # never hand out a failed solve's iterate as if usable (see PredictiveResult)
             log.debug("QP solve failed: %s", sol.status)
+            sol.x = np.full_like(sol.x, np.nan)
+            sol.cost = np.nan
+            u, y = np.full_like(u, np.nan), np.full_like(y, np.nan)
         return sol, u, y
 
     def reset(self):

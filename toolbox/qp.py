@@ -24,10 +24,10 @@ import casadi as ca
 import numpy as np
 from scipy import linalg, sparse
 
-from .native import DaqpWorkspace, as_vector
+from .native import DaqpWorkspace, InteriorPointWorkspace, as_vector
 from .solvers import DEFAULT_SOLVER, merged_options, solver_info
 
-__all__ = ["ParametricQP", "QPSolution"]
+__all__ = ["ParametricQP", "QPSolution", "LinearTerm"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,40 @@ class QPSolution:
     iterations: int | None = None
 
 
+@dataclass(frozen=True)
+class LinearTerm:
+    """The affine expression ``M @ v + rest`` with a large constant matrix ``M``, for :class:`ParametricQP`.
+
+    Its Jacobian is taken from ``M`` directly: CasADi's AD of a large dense product is
+    slow (about 12 s for a 324 x 4,000 matrix, the full DeePC constraints at 2,000 data
+    columns), although the expression is linear.
+
+    Attributes
+    ----------
+    M : numpy.ndarray
+        Constant matrix, ``(k, n_v)``.
+    v : casadi.MX
+        Symbol (or vertical concatenation of symbols) that is part of the decision variable.
+    rest : casadi.MX or None
+        The remaining affine part, ``(k, 1)``, or None.
+    """
+
+    M: np.ndarray
+    v: ca.MX
+    rest: ca.MX | None = None
+
+    @property
+    def expr(self) -> ca.MX:
+        """The expression as CasADi MX (for the symbolic objective and constraints)."""
+        prod = ca.mtimes(ca.DM(self.M), self.v)
+        return prod if self.rest is None else prod + self.rest
+
+    @property
+    def shape(self) -> tuple:
+        """``(k, 1)``, like an MX column."""
+        return (self.M.shape[0], 1)
+
+
 class ParametricQP:
     """Parametric convex QP: built once, solved many times.
 
@@ -85,8 +119,8 @@ class ParametricQP:
         MX expression. ``w * M' M`` must be positive semi-definite.
     linear : list of tuple, optional
         ``(a, z)``: coefficient vector and affine MX expression.
-    g : casadi.MX, optional
-        Constraint expressions, affine in ``x`` and ``p``.
+    g : casadi.MX or list of casadi.MX and LinearTerm, optional
+        Constraint expressions, affine in ``x`` and ``p`` (a list is stacked in order).
     lbg, ubg : array_like, optional
         Constant bounds of ``g`` (may be infinite).
     lbx, ubx : array_like, optional
@@ -111,7 +145,8 @@ class ParametricQP:
                  solver=DEFAULT_SOLVER, solver_options=None, lazy=None):
         self.nx = nx = x.shape[0]
         self.np = npar = p.shape[0]
-        g = ca.MX(0, 1) if g is None else g
+        pieces = [] if g is None else (list(g) if isinstance(g, (list, tuple)) else [g])
+        g = ca.vertcat(*[z.expr if isinstance(z, LinearTerm) else z for z in pieces]) if pieces else ca.MX(0, 1)
         self.ng = g.shape[0]
         self._x, self._p = x, p
         affine = _AffineMaps(x, p)
@@ -145,7 +180,10 @@ class ParametricQP:
         """The symbolic objective (MX), equal to ``0.5 x'Hx + q(p)'x + c(p)``."""
         self.g = g
         """The symbolic constraints (MX)."""
-        Ax, Ap, b0 = affine(g)
+        maps = [affine(z) for z in pieces] or [affine(g)]
+        Ax = sparse.vstack([mp[0] for mp in maps], format="csc")
+        Ap = np.vstack([mp[1] for mp in maps])
+        b0 = np.concatenate([mp[2] for mp in maps])
         H = sparse.csc_matrix(0.5 * (H + H.T))
         Ax = sparse.csc_matrix(Ax)
         self._full = (H, q0, Qxp, c0, cp, Cpp)  # the objective before condensing (objective())
@@ -222,7 +260,7 @@ class ParametricQP:
         """Forget the previous solution (the next solve starts cold)."""
         for st in self._stages:
             st.warm = None
-            if isinstance(st.solver, DaqpWorkspace):
+            if isinstance(st.solver, (DaqpWorkspace, InteriorPointWorkspace)):
                 st.solver.reset()
 
     def solve(self, p) -> QPSolution:
@@ -256,17 +294,17 @@ class _Stage:
         self.recover = None
         if free.any() and not free.all():
             fi, ki = np.flatnonzero(free), np.flatnonzero(~free)
-            Hd = H.toarray()
+            H = sparse.csc_matrix(H)  # kept sparse: the full DeePC QP has thousands of variables
             try:
-                cf = linalg.cho_factor(Hd[np.ix_(fi, fi)])
+                cf = linalg.cho_factor(H[fi][:, fi].toarray())
             except linalg.LinAlgError:
                 cf = None
             if cf is not None:
-                Hkf = Hd[np.ix_(ki, fi)]
+                Hkf = H[ki][:, fi].toarray()
                 Kf = linalg.cho_solve(cf, Hkf.T)          # Hff^-1 Hfk
                 a0 = linalg.cho_solve(cf, q0[fi])         # Hff^-1 q0f
                 Ap_ = linalg.cho_solve(cf, Qxp[fi])       # Hff^-1 Qf
-                H = sparse.csc_matrix(Hd[np.ix_(ki, ki)] - Hkf @ Kf)
+                H = sparse.csc_matrix(H[ki][:, ki] - sparse.csc_matrix(Hkf) @ sparse.csc_matrix(Kf))
                 c0 = c0 - 0.5 * float(q0[fi] @ a0)
                 cp = cp - Qxp[fi].T @ a0
                 Cpp = Cpp - 0.5 * (Qxp[fi].T @ Ap_)
@@ -289,6 +327,8 @@ class _Stage:
         try:
             if self.info.backend == "daqp":
                 self.solver = DaqpWorkspace(np.array(self.H), np.array(self.A), opts)
+            elif self.info.backend == "ipm":
+                self.solver = InteriorPointWorkspace(sparse.csc_matrix(0.5 * (H + H.T)), Ax, opts)
             else:
                 self.solver = ca.conic("qp", name, {"h": self.H.sparsity(), "a": self.A.sparsity()}, opts)
         except (RuntimeError, ValueError) as exc:
@@ -323,7 +363,9 @@ class _Stage:
             status = str(stats.get("return_status", "unknown"))
             success = bool(stats.get("success", False))
             iters = stats.get("iter_count", stats.get("iterations"))
-        except RuntimeError as exc:
+        except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            # a solver that raises is a failed solve (reported, never an input to apply)
+            log.debug("QP solver %s raised: %s", self.info.name, exc)
             sol, status, success, iters = None, f"solver error: {_short(exc)}", False, None
         elapsed = time.perf_counter() - t0
         if sol is None:
@@ -345,6 +387,16 @@ class _AffineMaps:
         self.zx, self.zp = ca.DM.zeros(x.shape[0]), ca.DM.zeros(p.shape[0])
 
     def __call__(self, z):
+        if isinstance(z, LinearTerm):
+            sel = ca.jacobian(z.v, self.x)  # v is made of symbols of x: a constant selection
+            if ca.depends_on(sel, ca.vertcat(self.x, self.p)) or ca.depends_on(z.v, self.p):
+                raise ValueError("LinearTerm.v must be made of symbols of the decision variable")
+            S = sparse.csc_matrix(ca.DM(ca.Function("sel", [self.x], [sel])(self.zx)).sparse())
+            Jx = sparse.csc_matrix(S.T @ np.asarray(z.M, dtype=float).T).T
+            if z.rest is None:
+                return Jx, np.zeros((Jx.shape[0], self.p.shape[0])), np.zeros(Jx.shape[0])
+            Rx, Rp, r0 = self(z.rest)
+            return sparse.csc_matrix(Jx + Rx), Rp, r0
         n = z.shape[0]
         if n == 0:
             return sparse.csc_matrix((0, self.x.shape[0])), np.zeros((0, self.p.shape[0])), np.zeros(0)

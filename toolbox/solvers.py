@@ -2,11 +2,13 @@
 
 One table lists every solver, its default options (quiet, tight tolerances)
 and what it can do; the tests run against every solver in it that loads here.
-All but one are CasADi ``conic`` plugins; ``"daqp-native"`` is DAQP called
+All but two are CasADi ``conic`` plugins; ``"daqp-native"`` is DAQP called
 through its own Python package with a workspace kept between solves (see
 :mod:`toolbox.native`), the default because it is the fastest on the
 lattice-size benchmark; CasADi's ``"daqp"`` plugin solves the same QPs and is
-the reference it is tested against.
+the reference it is tested against. ``"ipm"`` is the toolbox's own interior-point
+method (:class:`toolbox.native.InteriorPointWorkspace`), the default of the l1-regularised
+DeePC, whose QP has one pair of variables per data column.
 """
 from __future__ import annotations
 
@@ -40,8 +42,9 @@ class SolverInfo:
         semi-definite (e.g. l1 terms, or no regularisation in the full DeePC
         formulation); None when it handles that case as it is.
     backend : str
-        ``"casadi"`` (a ``casadi.conic`` plugin) or ``"daqp"``
-        (:class:`toolbox.native.DaqpWorkspace`).
+        ``"casadi"`` (a ``casadi.conic`` plugin), ``"daqp"``
+        (:class:`toolbox.native.DaqpWorkspace`) or ``"ipm"``
+        (:class:`toolbox.native.InteriorPointWorkspace`).
     """
 
     name: str
@@ -70,6 +73,9 @@ SOLVERS = {
                                          "max_iter": 200000, "polishing": True}},
                        exact=False),
     "highs": SolverInfo("highs", {"error_on_fail": False, "highs": {"output_flag": False}}, warm_start=False),
+    # Interior point on the normal equations (toolbox.native.InteriorPointWorkspace): for QPs with few
+    # constraint rows and many variables without curvature (the full DeePC QP, l1 regulariser).
+    "ipm": SolverInfo("ipm", {}, warm_start=False, backend="ipm"),
 }
 """Supported plugins, by name."""
 
@@ -111,6 +117,9 @@ def available_solvers() -> list:
             if info.backend == "daqp":
                 if daqp_available():
                     found.append(name)
+                continue
+            if info.backend == "ipm":  # pure NumPy/SciPy: always there
+                found.append(name)
                 continue
             try:
                 ca.conic("probe", name, {"h": ca.Sparsity.dense(1, 1), "a": ca.Sparsity(0, 1)},
