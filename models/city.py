@@ -22,6 +22,34 @@ SUMO network (:func:`city_network`) and given for the Bad Hersfeld network shipp
 * **Demand**: as on the lattice, from every outer road to a random inner road, with a
   triangular profile (:class:`models.demand.TriangularDemand`).
 
+**Any city as its user has it** (:func:`scenario_network`, :func:`scenario_plant`): a SUMO
+scenario (:class:`models.scenario.SumoScenario`, e.g. from its ``.sumocfg``) run with its own
+routes and light programs:
+
+* **Roads**: every edge open to passenger cars, and every edge a route of the scenario uses
+  (so the roads where its trips start and end are kept, in a region).
+* **Inner region**, automatic (``inner=None``): the loaded centre. A short no-control run of
+  the scenario (``probe`` seconds from its begin, a ``sumo`` subprocess, meso) gives each
+  road's vehicle-km; the densest area is the road whose surroundings (midpoints within
+  ``kernel`` times the network's diagonal) carry the most vehicle-km; the inner region is the
+  disc around it, as small as possible, holding ``share`` of the network's vehicle-km (every
+  road whose midpoint is in the disc). It adapts to the network's size and to its load.
+  Override with ``inner=``: a list of edge ids, a file of edge ids (one per line, ``#``
+  comments), or a polygon in network coordinates (a ``.poly.xml`` / ``.xml`` file's first
+  ``<poly shape>``, a text file of ``x,y`` pairs, or an ``(n, 2)`` array): the roads whose
+  midpoint lies inside.
+* **Controlled lights**: the lights touching the inner region (a controlled link into or out
+  of one of its roads) whose program as loaded (the additional files' last ``tlLogic``, else
+  the net's) has two green stages or more; lights sumolib reads no program for are kept and
+  classified from SUMO's running program at reset. Lights further out run as they are.
+  **Gates** are those with a link from a road outside the inner region onto one inside it
+  (:func:`gate_lights` with ``inner="inner"``); the others are **interior**. An inner region
+  without gates is an error.
+* **Cycles**: each light keeps its own (the plant re-times it on its own cycle; its sampling
+  time is the longest one by default, see :mod:`models.sumo`).
+* **Demand**: the scenario's routes; the plant's exogenous input is the flow into each
+  region, ``d_into_inner`` for the centre.
+
 Not done yet (the next steps of the case study): a calibration of the demand against measured
 counts, and the DeePC / MPC comparison on this network.
 """
@@ -30,6 +58,7 @@ from __future__ import annotations
 import logging
 from collections import deque
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -38,7 +67,7 @@ from .networks import Network
 from .sumo_tls import classify_phases
 
 __all__ = ["city_network", "bad_hersfeld", "city_demand", "city_plant", "gate_lights", "plot_regions",
-           "BAD_HERSFELD_NET", "CITY_PEAK"]
+           "scenario_network", "scenario_plant", "read_inner", "road_load", "BAD_HERSFELD_NET", "CITY_PEAK"]
 
 logger = logging.getLogger(__name__)
 
@@ -270,13 +299,17 @@ def city_plant(scenario: str = "uncongested", seed: int = 0, network: Network | 
                      lambda_max=lambda_max, **kwargs)
 
 
-def gate_lights(network: Network) -> tuple:
-    """Split the controlled lights into gates (approaches from both regions) and the others.
+def gate_lights(network: Network, inner: str | None = None) -> tuple:
+    """Split the controlled lights into gates and the others.
 
     Parameters
     ----------
     network : Network
         A network with regions (e.g. from :func:`city_network`).
+    inner : str, optional
+        None (the generated-demand city): a gate has approaches from two regions or more.
+        A region name (the scenario networks: ``"inner"``): a gate has a controlled link from
+        a road outside that region (in another region or in none) onto a road of it.
 
     Returns
     -------
@@ -289,9 +322,337 @@ def gate_lights(network: Network) -> tuple:
     tls = {t.getID(): t for t in network.net.getTrafficLights()}
     gates, others = [], []
     for lid in network.controlled_lights:
-        regions = {region_of.get(conn[0].getEdge().getID()) for conn in tls[lid].getConnections()} - {None}
-        (gates if len(regions) > 1 else others).append(lid)
+        conns = tls[lid].getConnections()
+        if inner is None:
+            regions = {region_of.get(conn[0].getEdge().getID()) for conn in conns} - {None}
+            is_gate = len(regions) > 1
+        else:
+            is_gate = any(region_of.get(c[1].getEdge().getID()) == inner and
+                          region_of.get(c[0].getEdge().getID()) != inner for c in conns)
+        (gates if is_gate else others).append(lid)
     return gates, others
+
+
+def _loaded_stages(programs: dict, lid: str) -> int | None:
+    """Green stages of a light's program as loaded (None when no program is read for it)."""
+    entry = programs.get(lid)
+    if not entry or entry["loaded"] is None:
+        return None
+    fixed, stage = classify_phases(entry["programs"][entry["loaded"]]["states"])
+    return len(set(stage[~fixed].tolist()))
+
+
+def read_inner(inner, net, roads: Sequence[str]) -> tuple:
+    """The roads of an inner-region override: edge ids, or the roads inside a polygon.
+
+    Parameters
+    ----------
+    inner : str, pathlib.Path, sequence of str or array_like
+        A file of edge ids (one per line; blank lines and ``#`` comments skipped), a polygon
+        file (``.xml``: the first ``<poly shape="x,y x,y ...">``; text: one ``x,y`` or
+        ``x y`` pair per line), a sequence of edge ids, or an ``(n, 2)`` array of polygon
+        vertices (network coordinates, m).
+    net : sumolib.net.Net
+        The network.
+    roads : sequence of str
+        The region roads (the polygon selects among them by midpoint).
+
+    Returns
+    -------
+    tuple of (list of str, numpy.ndarray or None)
+        The inner roads and the polygon (None for edge ids).
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file is missing.
+    ValueError
+        If edge ids are not in the network, the polygon has fewer than 3 vertices, or the
+        file cannot be read.
+    """
+    poly, ids = None, None
+    if isinstance(inner, (str, Path)):
+        path = Path(inner)
+        if not path.is_file():
+            raise FileNotFoundError(f"inner-region file not found: {path}")
+        if path.suffix == ".xml" or path.name.endswith(".poly.xml"):
+            import xml.etree.ElementTree as ET
+
+            try:
+                el = next(ET.parse(str(path)).getroot().iter("poly"), None)
+            except ET.ParseError as exc:
+                raise ValueError(f"cannot read polygon file {path}: {exc}") from exc
+            if el is None or not el.get("shape"):
+                raise ValueError(f"polygon file {path} holds no <poly shape=...>")
+            poly = np.array([[float(v) for v in pt.split(",")[:2]] for pt in el.get("shape").split()])
+        else:
+            lines = [ln.split("#", 1)[0].strip() for ln in path.read_text(encoding="utf-8").splitlines()]
+            lines = [ln for ln in lines if ln]
+            pairs = []
+            for ln in lines:
+                parts = ln.replace(",", " ").split()
+                try:
+                    pairs.append([float(parts[0]), float(parts[1])] if len(parts) == 2 else None)
+                except ValueError:
+                    pairs.append(None)
+            if lines and all(p is not None for p in pairs):
+                poly = np.array(pairs)
+            else:
+                ids = lines
+    else:
+        arr = np.asarray(inner, dtype=object)
+        if arr.ndim == 2 and arr.shape[1] == 2 and not isinstance(arr.flat[0], str):
+            poly = np.asarray(inner, dtype=float)
+        else:
+            ids = [str(e) for e in inner]
+    if poly is not None:
+        from matplotlib.path import Path as MplPath
+
+        if len(poly) < 3:
+            raise ValueError(f"an inner-region polygon needs 3 vertices or more, got {len(poly)}")
+        mids = np.array([_midpoint(net.getEdge(e)) for e in roads])
+        inside = MplPath(poly).contains_points(mids)
+        return [e for e, i in zip(roads, inside) if i], poly
+    unknown = [e for e in ids if not net.hasEdge(e)]
+    if unknown:
+        raise ValueError(f"the inner region names {len(unknown)} edge(s) not in the network: "
+                         f"{', '.join(unknown[:10])}{' ...' if len(unknown) > 10 else ''}")
+    return list(dict.fromkeys(ids)), None
+
+
+def road_load(scenario, duration: float = 1800.0, seed: int = 0) -> dict:
+    """Vehicle-km of every road in a short no-control run of a scenario (a ``sumo`` subprocess, meso).
+
+    Parameters
+    ----------
+    scenario : models.scenario.SumoScenario
+        The scenario, run as the plant runs it (:func:`models.sumo_run.scenario_command`).
+    duration : float
+        Seconds simulated from the scenario's begin (at most to its end).
+    seed : int
+        SUMO ``--seed``.
+
+    Returns
+    -------
+    dict
+        Edge id -> vehicle-km (the ``edgeData`` ``distance``, km) over the run.
+
+    Raises
+    ------
+    RuntimeError
+        If SUMO fails (its log tail is included).
+    """
+    import subprocess
+    import xml.etree.ElementTree as ET
+
+    from .networks import sumo_home
+    from .sumo_run import make_temp_run_dir, remove_temp_run_dir, scenario_command
+
+    end = scenario.begin + float(duration)
+    if scenario.end is not None:
+        end = min(end, scenario.end)
+    run_dir = make_temp_run_dir("roadload-")
+    try:
+        cmd, out = scenario_command(scenario, run_dir, period=end - scenario.begin, seed=seed,
+                                    step_length=scenario.step_length or 1.0, time_to_teleport=300.0, mode="traci")
+        if "--end" in cmd:
+            cmd[cmd.index("--end") + 1] = f"{end:g}"
+        else:
+            cmd += ["--end", f"{end:g}"]
+        env = dict(__import__("os").environ, SUMO_HOME=str(sumo_home()))
+        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        if res.returncode != 0 or not Path(out).is_file():
+            log = run_dir / "sumo.log"
+            tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log.is_file() else []
+            raise RuntimeError(f"SUMO failed (exit {res.returncode}) in the no-control run of {scenario.name}: "
+                               f"{' | '.join(tail) or res.stderr.strip()[-500:]}")
+        load = {}
+        for _, el in ET.iterparse(str(out), events=("end",)):
+            if el.tag == "edge":
+                load[el.get("id")] = load.get(el.get("id"), 0.0) + float(el.get("distance", 0.0)) / 1000.0
+        return load
+    finally:
+        remove_temp_run_dir(run_dir)
+
+
+def _densest_disc(mids: np.ndarray, load: np.ndarray, share: float, kernel: float) -> tuple:
+    """Centre and radius of the smallest disc around the densest area holding ``share`` of the load."""
+    diag = float(np.linalg.norm(mids.max(axis=0) - mids.min(axis=0))) or 1.0
+    r0 = kernel * diag
+    score = np.zeros(len(mids))
+    for a in range(0, len(mids), 512):  # chunked: vehicle-km within r0 of each road
+        d = np.linalg.norm(mids[a:a + 512, None, :] - mids[None, :, :], axis=2)
+        score[a:a + 512] = (d <= r0).astype(float) @ load
+    centre = mids[int(np.argmax(score))]
+    dist = np.linalg.norm(mids - centre, axis=1)
+    order = np.argsort(dist, kind="stable")
+    cum = np.cumsum(load[order])
+    k = int(np.searchsorted(cum, share * cum[-1] - 1e-12))
+    return centre, float(dist[order[min(k, len(order) - 1)]])
+
+
+def scenario_network(scenario, inner=None, share: float = 0.4, probe: float = 1800.0, kernel: float = 0.1,
+                     seed: int = 0, name: str | None = None, load: dict | None = None) -> Network:
+    """The two-region network (``inner``, ``outer``) of a user's scenario (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : models.scenario.SumoScenario or str or pathlib.Path
+        The scenario, or its ``.sumocfg``.
+    inner : optional
+        Override of the automatic inner region: edge ids, a file of them, or a polygon
+        (:func:`read_inner`).
+    share : float
+        Automatic region: the share of the network's vehicle-km the inner disc holds, in (0, 1).
+    probe : float
+        Automatic region: seconds of the no-control run (:func:`road_load`).
+    kernel : float
+        Automatic region: radius of the neighbourhood that finds the densest area, as a share
+        of the network's diagonal.
+    seed : int
+        Seed of the no-control run.
+    name : str, optional
+        Label; default the scenario's name.
+    load : dict, optional
+        Vehicle-km per road to use instead of a run (e.g. measured counts).
+
+    Returns
+    -------
+    Network
+        ``meta`` holds ``inner_region`` (``"density"``, ``"edges"`` or ``"polygon"``),
+        ``centre`` / ``radius`` / ``share`` (automatic) or ``polygon``, ``gates``,
+        ``interior``, ``cycles`` (each light's program cycle as loaded, None when unknown),
+        ``uncertain_lights`` (no program read statically), ``scenario`` (its file).
+
+    Raises
+    ------
+    ScenarioError
+        If the network has no traffic lights.
+    ValueError
+        For a bad ``share`` / ``probe`` / ``kernel``, an empty region, a road-less load, no
+        controlled light, or an inner region without gates.
+    """
+    from .scenario import SumoScenario
+
+    if not isinstance(scenario, SumoScenario):
+        scenario = SumoScenario.from_sumocfg(scenario)
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"share must be in (0, 1), got {share!r}")
+    if not (np.isfinite(probe) and probe > 0) or not (np.isfinite(kernel) and kernel > 0):
+        raise ValueError(f"probe and kernel must be positive, got {probe!r}, {kernel!r}")
+    net = scenario.read_net()
+    scenario.check_lights(net)
+    used = {e for _, _, edges in scenario.departures(net) for e in edges if net.hasEdge(e)}
+    roads = sorted({e.getID() for e in net.getEdges() if e.getFunction() != "internal" and e.allows("passenger")}
+                   | used)
+    if not roads:
+        raise ValueError(f"{scenario.net_file.name} has no road open to passenger cars and no routed road")
+    meta = {"scenario": str(scenario.config_file or scenario.net_file), "roads": len(roads),
+            "routed_roads": len(used)}
+    if inner is None:
+        load = road_load(scenario, probe, seed) if load is None else dict(load)
+        vkm = np.array([float(load.get(e, 0.0)) for e in roads])
+        if not vkm.sum() > 0:
+            raise ValueError(f"the no-control run of {scenario.name} carries no vehicle-km: no load to find "
+                             "the centre by (give inner=)")
+        mids = np.array([_midpoint(net.getEdge(e)) for e in roads])
+        centre, radius = _densest_disc(mids, vkm, share, kernel)
+        inside = np.linalg.norm(mids - centre, axis=1) <= radius
+        inner_roads = [e for e, i in zip(roads, inside) if i]
+        meta.update(inner_region="density", centre=centre.tolist(), radius=radius, share=float(share),
+                    probe_s=float(probe), vehicle_km=float(vkm.sum()),
+                    inner_vehicle_km=float(vkm[inside].sum()))
+    else:
+        inner_roads, poly = read_inner(inner, net, roads)
+        if poly is None:
+            roads = sorted(set(roads) | set(inner_roads))
+            meta.update(inner_region="edges")
+        else:
+            meta.update(inner_region="polygon", polygon=poly.tolist())
+    inner_set = set(inner_roads)
+    outer_roads = [e for e in roads if e not in inner_set]
+    if not inner_roads or not outer_roads:
+        raise ValueError(f"the {'inner' if not inner_roads else 'outer'} region of {scenario.name} is empty")
+    programs = scenario.light_programs(net)
+    controlled, uncertain = [], []
+    for tls in net.getTrafficLights():
+        conns = tls.getConnections()
+        touches = any(c[0].getEdge().getID() in inner_set or c[1].getEdge().getID() in inner_set for c in conns)
+        stages = _loaded_stages(programs, tls.getID())
+        if touches and (stages is None or stages >= 2):
+            controlled.append(tls.getID())
+            if stages is None:
+                uncertain.append(tls.getID())
+    if not controlled:
+        raise ValueError(f"no traffic light with two green stages touches the inner region of {scenario.name} "
+                         f"({len(inner_roads)} roads)")
+    cycles = {}
+    for lid in controlled:
+        entry = programs.get(lid)
+        prog = entry["programs"].get(entry["loaded"]) if entry and entry["loaded"] is not None else None
+        cycles[lid] = float(sum(prog["durations"])) if prog else None
+    meta.update(cycles=cycles, uncertain_lights=uncertain, waut_lights=sorted(programs.get("waut", ())))
+    network = Network.from_files(scenario.net_file, {"inner": inner_roads, "outer": outer_roads}, controlled,
+                                 name=name or scenario.name, meta=meta)
+    network._net = net if network._net is None else network._net
+    gates, others = gate_lights(network, inner="inner")
+    if not gates:
+        raise ValueError(f"the inner region of {scenario.name} ({len(inner_roads)} roads) has no gates: no "
+                         "controlled light has a link from outside onto it")
+    network.meta.update(gates=gates, interior=others)
+    logger.info("%s: %d roads (%d routed), inner %d (%s), outer %d, %d controlled lights (%d gates)",
+                scenario.name, len(roads), len(used), len(inner_roads), meta["inner_region"], len(outer_roads),
+                len(controlled), len(gates))
+    return network
+
+
+def scenario_plant(scenario, inner=None, network: Network | None = None, demand_scale: float = 1.0,
+                   lambda_min: float = 0.05, lambda_max: float = 0.95, share: float = 0.4,
+                   probe: float = 1800.0, **kwargs):
+    """A SUMO plant running a user's scenario as given, on its two regions.
+
+    Parameters
+    ----------
+    scenario : models.scenario.SumoScenario or str or pathlib.Path
+        The scenario, or its ``.sumocfg``.
+    inner : optional
+        Inner-region override (:func:`scenario_network`).
+    network : Network, optional
+        A network from :func:`scenario_network` (then ``inner``, ``share``, ``probe`` are
+        not used).
+    demand_scale : float
+        SUMO's ``--scale`` on top of the scenario's own (> 0).
+    lambda_min, lambda_max : float
+        Bounds of the green ratios.
+    share, probe : float
+        Automatic inner region (:func:`scenario_network`).
+    **kwargs
+        Passed to :class:`models.sumo.SumoPlant` (``dt``, ``seed``, ``cap``, ``exogenous_mode``...).
+
+    Returns
+    -------
+    models.sumo.SumoPlant
+        Inputs: one ratio per controlled light; exogenous inputs ``d_into_inner``,
+        ``d_into_outer``; outputs ``density_inner``, ``density_outer``; ``dt`` the longest
+        cycle unless given.
+
+    Raises
+    ------
+    ScenarioError
+        If ``demand_scale`` is not positive or the network has no lights.
+    """
+    from .scenario import ScenarioError, SumoScenario
+    from .sumo import SumoPlant
+
+    if not (np.isfinite(demand_scale) and demand_scale > 0):
+        raise ScenarioError(f"demand scale must be a positive number (SUMO's --scale), got {demand_scale!r}")
+    if not isinstance(scenario, SumoScenario):
+        scenario = SumoScenario.from_sumocfg(scenario)
+    if network is None:
+        network = scenario_network(scenario, inner=inner, share=share, probe=probe,
+                                   seed=int(kwargs.get("seed", 0)))
+    return SumoPlant(network, scenario=scenario, demand_scale=demand_scale, lambda_min=lambda_min,
+                     lambda_max=lambda_max, **kwargs)
 
 
 def plot_regions(network: Network, path) -> Path:
@@ -323,9 +684,21 @@ def plot_regions(network: Network, path) -> Path:
         ax.add_collection(LineCollection(segs, colors=colour, linewidths=0.6, label=f"{region} ({len(segs)} roads)"))
     tls = {t.getID(): t for t in net.getTrafficLights()}
     pts = np.array([_light_position(tls[t]) for t in network.controlled_lights])
-    ax.plot(pts[:, 0], pts[:, 1], "ko", ms=4, label=f"controlled lights ({len(pts)})")
-    if network.meta.get("inner_region") == "circle":
+    gates = set(network.meta.get("gates", ()))
+    if gates:
+        is_gate = np.array([t in gates for t in network.controlled_lights])
+        ax.plot(pts[is_gate, 0], pts[is_gate, 1], "rs", ms=5, label=f"gates ({int(is_gate.sum())})")
+        ax.plot(pts[~is_gate, 0], pts[~is_gate, 1], "ko", ms=4, label=f"interior lights ({int((~is_gate).sum())})")
+    else:
+        ax.plot(pts[:, 0], pts[:, 1], "ko", ms=4, label=f"controlled lights ({len(pts)})")
+    kind = network.meta.get("inner_region")
+    if kind in ("circle", "density"):
         ax.add_patch(plt.Circle(network.meta["centre"], network.meta["radius"], fill=False, ls="--", color="k", lw=0.8))
+    elif kind == "polygon":
+        ax.add_patch(plt.Polygon(np.asarray(network.meta["polygon"]), closed=True, fill=False, ls="--", color="k",
+                                 lw=0.8))
+    elif kind == "edges":
+        pass  # an edge list has no outline: the colours show it
     elif len(pts) >= 3:
         from scipy.spatial import ConvexHull
 

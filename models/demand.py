@@ -1,4 +1,7 @@
-"""Travel demand: the paper's triangular outer -> inner morning peak.
+"""Travel demand: the paper's triangular outer -> inner morning peak, and a scenario's own routes.
+
+:class:`RouteDemand` is the demand of a SUMO scenario's route files (:mod:`models.scenario`):
+the flow entering each region, scheduled at free-flow travel times (see its docstring).
 
 The paper (case study 1) gives a triangular demand peaking at minute 30 with
 a base of 800 s and a peak flow of 180 veh/h (uncongested) or 1080 veh/h
@@ -17,7 +20,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-__all__ = ["TriangularDemand", "SCENARIOS", "LATTICE_DEMAND_SCALE", "triangle"]
+__all__ = ["TriangularDemand", "RouteDemand", "SCENARIOS", "LATTICE_DEMAND_SCALE", "triangle"]
 
 from identification.atomic import write_text_atomic
 
@@ -397,3 +400,159 @@ class TriangularDemand:
         write_text_atomic(path, "\n".join(lines))
         logger.debug("wrote %d trips to %s (seed %s)", len(trips), path, seed)
         return len(trips)
+
+
+class RouteDemand:
+    """The demand of a scenario's route files as flows entering each region, at free flow.
+
+    Each vehicle of the route files (:meth:`models.scenario.SumoScenario.departures`)
+    enters a region when it departs on one of its roads, and each time its route moves
+    from a road outside the region onto one inside (through traffic included). The time
+    of each entry is the departure time plus the free-flow travel time (length / speed
+    limit of each road, junction delays ignored) of the roads before it on the route.
+    Roads in no region are outside every region. The scheduled inflow of region ``r``
+    over ``[t0, t1]`` is the number of such entries, times ``scale`` (SUMO's
+    ``--scale``: the expected number of vehicles per route-file vehicle).
+
+    This is a schedule, not a prediction of congestion: a vehicle delayed on the way
+    enters later than scheduled (:meth:`models.sumo.SumoPlant.backlog` counts the
+    difference, and the ``"inflow"`` forecast raises the schedule where it is positive).
+
+    Parameters
+    ----------
+    departures : sequence of tuple (str, float, sequence of str)
+        ``(vehicle id, depart_s, route edges)``.
+    region_of : dict
+        Region name of each road (``Network.region_of()``).
+    region_names : sequence of str
+        Regions in output order.
+    free_flow : dict
+        Free-flow travel time (s) of each road of the routes (roads missing count 0).
+    scale : float
+        Demand scale (> 0).
+    name : str, optional
+        Label.
+
+    Raises
+    ------
+    ValueError
+        If ``scale`` is not positive.
+    """
+
+    def __init__(self, departures, region_of: dict, region_names: Sequence[str], free_flow: dict,
+                 scale: float = 1.0, name: str = "routes"):
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"demand scale must be a positive number, got {scale!r}")
+        self.region_names = tuple(region_names)
+        self.n_regions = len(self.region_names)
+        self.scale = float(scale)
+        self.name = name
+        index = {r: i for i, r in enumerate(self.region_names)}
+        times, regions = [], []
+        departs = []
+        for _, t0, edges in departures:
+            departs.append(float(t0))
+            t, prev = float(t0), None
+            for e in edges:
+                r = index.get(region_of.get(e), -1)
+                if r >= 0 and r != prev:
+                    times.append(t)
+                    regions.append(r)
+                prev = r
+                t += float(free_flow.get(e, 0.0))
+        order = np.argsort(times, kind="stable")
+        self.entry_times = np.asarray(times, dtype=float)[order]
+        self.entry_regions = np.asarray(regions, dtype=int)[order]
+        self.departs = np.sort(np.asarray(departs, dtype=float))
+        #: Last departure (s): no vehicle departs after it.
+        self.duration = float(self.departs[-1]) if len(self.departs) else 0.0
+
+    @classmethod
+    def from_scenario(cls, scenario, network, scale: float = 1.0) -> "RouteDemand":
+        """The demand of a scenario's route files on a network's regions.
+
+        Parameters
+        ----------
+        scenario : models.scenario.SumoScenario
+            The scenario (its route files; trips are routed at free flow).
+        network : models.networks.Network
+            Regions of the roads; its parsed net gives the roads' free-flow times.
+        scale : float
+            Demand scale on top of the scenario's own (``scenario.scale``).
+
+        Returns
+        -------
+        RouteDemand
+        """
+        net = network.net
+        deps = scenario.departures(net)
+        used = {e for _, _, edges in deps for e in edges}
+        free = {}
+        for e in used:
+            if net.hasEdge(e):
+                edge = net.getEdge(e)
+                free[e] = float(edge.getLength()) / max(float(edge.getSpeed()), 0.1)
+        return cls(deps, network.region_of(), network.region_names, free,
+                   scale=scale * scenario.scale, name=f"{scenario.name} routes")
+
+    def __repr__(self) -> str:
+        return (f"RouteDemand({self.name!r}, vehicles={len(self.departs)}, entries={len(self.entry_times)}, "
+                f"scale={self.scale:g})")
+
+    def entries_between(self, t0: float, t1: float) -> np.ndarray:
+        """Scheduled entries into each region with a time in ``[t0, t1)``, times ``scale``.
+
+        Parameters
+        ----------
+        t0, t1 : float
+            Interval bounds (s).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(p,)`` vehicles.
+        """
+        lo, hi = np.searchsorted(self.entry_times, [t0, t1], side="left")
+        return self.scale * np.bincount(self.entry_regions[lo:hi], minlength=self.n_regions).astype(float)
+
+    def entries_until(self, t: float) -> np.ndarray:
+        """Scheduled entries into each region up to and including ``t``, times ``scale``.
+
+        Parameters
+        ----------
+        t : float
+            Time (s).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(p,)`` vehicles.
+        """
+        hi = np.searchsorted(self.entry_times, t, side="right")
+        return self.scale * np.bincount(self.entry_regions[:hi], minlength=self.n_regions).astype(float)
+
+    def mean_rate(self, t0: float, t1: float) -> np.ndarray:
+        """Mean scheduled inflow (veh/h) into each region over ``[t0, t1)``.
+
+        Parameters
+        ----------
+        t0, t1 : float
+            Interval bounds (s), ``t0 < t1``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(p,)``.
+        """
+        if not t1 > t0:
+            raise ValueError(f"need t1 > t0, got {t0}, {t1}")
+        return self.entries_between(t0, t1) * 3600.0 / (t1 - t0)
+
+    def total(self) -> float:
+        """Expected number of vehicles (route-file vehicles times ``scale``).
+
+        Returns
+        -------
+        float
+        """
+        return self.scale * len(self.departs)

@@ -7,7 +7,9 @@ trip, and ``D_f = D(end)``, the ``D_f`` completed vehicles spent
 ``int (min(A, D_f) - D) dt`` in the network and
 ``int (min(G, D_f) - min(A, D_f)) dt`` in origin queues. ``travel_time_min``
 and ``depart_delay_min`` are these totals divided by ``D_f`` (SUMO's tripinfo
-``duration`` and ``departDelay``). Time loss is SUMO's definition in aggregate
+``duration`` and ``departDelay``); ``time_in_system_min`` is ``int (G - D) dt``, the time
+every generated vehicle spent in the network or its origin queue up to the end, divided by
+``G(end)``. Time loss is SUMO's definition in aggregate
 form, ``int (n_i - P_i / v_free,i) dt`` (time spent below the free-flow
 speed); waiting time is the stopped part of it after the two-fluid model of
 Herman & Prigogine (1979): the stopped fraction of the vehicles in a region is
@@ -88,6 +90,8 @@ def run_metrics(*, cum_generated: np.ndarray, cum_entered: np.ndarray,
     per = (lambda x: x / Df) if Df > 1e-9 else (lambda x: float("nan"))
     out["travel_time_min"] = per(tt_tot * 60.0)
     out["depart_delay_min"] = per(dd_tot * 60.0)
+    gen_tot = float(G[-1])
+    out["time_in_system_min"] = (vht + q_tot) * 60.0 / gen_tot if gen_tot > 1e-9 else float("nan")
     out["waiting_time_min"] = per(stopped_hours * share * 60.0)
     out["time_loss_min"] = per(loss_hours * share * 60.0)
     for k, e in zip(POLLUTANTS, em):

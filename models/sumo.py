@@ -53,6 +53,45 @@ step depends on ``exogenous_mode``:
 * ``"schedule"``: the scheduled demand everywhere (the behaviour before the
   option existed).
 
+A user's scenario
+-----------------
+``SumoPlant(network, scenario=SumoScenario.from_sumocfg(path))`` (or
+:func:`models.city.scenario_plant`, which also builds the regions) runs a scenario as
+its user has it (:mod:`models.scenario`): its net, route and additional files as the
+configuration names them, no generated trips, its time window (the plant's time starts
+at the scenario's ``begin``; ``cap`` is at most its ``end``), the demand scaled by
+``demand_scale`` through SUMO's ``--scale``, the plant's options added without clashing
+(:func:`models.sumo_run.scenario_command`). With the nominal (fixed) plan the plant
+changes nothing in the simulation: it equals plain SUMO run on the same files with the
+same seed and options (``tests/test_scenario.py``).
+
+Its lights are taken as they run (:mod:`models.sumo_tls`): each controlled light's running
+program (``trafficlight.getProgram``) is re-timed on **its own cycle**, with its own phase
+structure. The sampling time ``dt`` is common: by default the longest cycle of the
+controlled lights' programs (rounded up to a whole number of SUMO steps); ``hold`` is the
+longest cycle in samples (1 by default). A new ratio for a light is installed at that
+light's next cycle boundary (when its program next enters phase 0; the newest value given
+by then wins) and read back (:func:`models.sumo_tls.check_program`: the same program
+runs, with the durations set; else :class:`~models.base.PlantError`). A light whose
+running program has no two green stages (:func:`models.sumo_tls.classify_phases`) or is
+of a type the plant does not re-time (rail signals and crossings, NEMA) is left uncontrolled
+(actuated and delay-based programs are re-timed by scaling their phase bounds with the
+durations, :func:`models.sumo_tls.apply_durations`): its input is ignored, it is
+listed in :attr:`SumoPlant.uncontrolled_lights` and ``metrics()["uncontrolled_lights"]``,
+with a warning. If SUMO switches a light to another program during the run (a WAUT), the
+plant logs a warning, records it (``metrics()["program_switches"]``) and controls the new
+program from then on (or leaves the light uncontrolled if it cannot be split).
+
+Exogenous inputs of a scenario plant: ``d_into_<region>`` (veh/h), the flow entering each
+region: vehicles departing on its roads plus vehicles moving onto one of its roads from a
+road outside it (through traffic included). Measured every SUMO step (departures from
+``simulation.getDepartedIDList()``; crossings from the vehicles newly on the region's entry
+roads, those with a predecessor outside the region, whose previous route edge is outside
+it). :meth:`SumoPlant.exogenous` and the schedule of :meth:`SumoPlant.forecast` come from
+the route files at free-flow travel times (:class:`models.demand.RouteDemand`); the
+backlog is the scheduled entries so far minus the measured ones. For the two-region city,
+``d_into_inner`` is the input the controllers see.
+
 One simulation per process
 --------------------------
 libsumo runs one simulation per process. The plant whose libsumo run is open
@@ -76,12 +115,14 @@ import numpy as np
 
 from models.base import (Plant, PlantError, as_vector,  # noqa: F401 (as_vector re-exported)
                          check_exogenous_mode, draw_failed_sensors, inflow_forecast)
-from models.demand import LATTICE_DEMAND_SCALE, TriangularDemand
+from models.demand import LATTICE_DEMAND_SCALE, RouteDemand, TriangularDemand
 from models.networks import LATTICE_CYCLE, Network, lattice
+from models.scenario import ScenarioError, SumoScenario
 from models.sumo_metrics import parse_statistics, parse_tripinfo
 from models.sumo_run import (make_temp_run_dir, read_edgedata, register_exit_hook,
-                             remove_temp_run_dir, run_command)
-from models.sumo_tls import apply_durations, network_cycle, plan_durations, read_plan
+                             remove_temp_run_dir, run_command, scenario_command)
+from models.sumo_tls import (ACTUATED_TYPES, STATIC_TYPE, apply_durations, check_program,
+                             network_cycle, plan_durations, read_plan, running_logic)
 
 __all__ = ["SumoPlant", "AGGREGATES"]
 
@@ -125,13 +166,17 @@ class SumoPlant(Plant):
     ----------
     network : models.networks.Network
         Network, regions and controlled lights.
-    demand : models.demand.TriangularDemand
+    demand : models.demand.TriangularDemand, optional
         Demand; trips are drawn from it for every run with the run's seed.
+        Required without a ``scenario``; must be None with one.
     dt : float, optional
         Sampling time (s); must divide ``cycle``. Default: ``cycle`` (hold 1).
+        For a scenario: any multiple of the step length; default the longest
+        cycle of the controlled lights (module docstring).
     cycle : float, optional
         Cycle length (s) kept by the re-timing. Default: the network's
         program cycle (``network.meta["cycle"]`` or the first light's program).
+        Not used with a scenario (each light keeps its own cycle).
     lambda_min, lambda_max : float
         Bounds of the green ratios.
     seed : int
@@ -165,7 +210,8 @@ class SumoPlant(Plant):
         Nominal (no-control) ratio; default the programs' own split (0.5 for
         the lattice's 42/42 s programs).
     time_to_teleport : float
-        SUMO ``--time-to-teleport`` (s); ``-1`` disables teleports.
+        SUMO ``--time-to-teleport`` (s); ``-1`` disables teleports. A scenario
+        whose configuration sets ``time-to-teleport`` keeps its own value.
     forecast_bias : float
         Default factor applied by :meth:`forecast`.
     exogenous_mode : {"inflow", "schedule"}
@@ -177,10 +223,15 @@ class SumoPlant(Plant):
     sumo_args : sequence of str
         Extra SUMO command-line options.
     step_length : float
-        SUMO step length (s).
+        SUMO step length (s); a scenario's own ``step-length`` takes precedence.
+    scenario : models.scenario.SumoScenario, optional
+        Run this scenario as given instead of generated trips (module docstring).
+        Its net must be ``network``'s.
+    demand_scale : float
+        Scenario only: SUMO's ``--scale`` on top of the scenario's own (> 0).
     """
 
-    def __init__(self, network: Network, demand: TriangularDemand, dt: float | None = None,
+    def __init__(self, network: Network, demand: TriangularDemand | None = None, dt: float | None = None,
                  cycle: float | None = None, lambda_min: float = 0.1, lambda_max: float = 0.9,
                  seed: int = 0, cap: float = 7200.0, mode: str = "libsumo", gui: bool = False,
                  aggregate: str | Callable = "mean", emission_class: str = "HBEFA3/PC_G_EU4",
@@ -189,7 +240,8 @@ class SumoPlant(Plant):
                  lambda_nominal: float | None = None, time_to_teleport: float = 300.0,
                  forecast_bias: float = 1.0, vtype_attrs: dict | None = None,
                  sumo_args: Sequence[str] = (), step_length: float = 1.0,
-                 exogenous_mode: str = "inflow"):
+                 exogenous_mode: str = "inflow", scenario: SumoScenario | None = None,
+                 demand_scale: float = 1.0):
         if not isinstance(network, Network):
             raise TypeError(f"network must be a models.networks.Network, got {type(network).__name__}")
         if mode not in ("libsumo", "traci"):
@@ -210,6 +262,16 @@ class SumoPlant(Plant):
         else:
             raise TypeError("aggregate must be a name or a callable")
         self.network = network
+        self.scenario = self._check_scenario(scenario, demand, demand_scale)
+        self.demand_scale = float(demand_scale)
+        if scenario is not None:
+            demand = RouteDemand.from_scenario(scenario, network, demand_scale)
+            if scenario.step_length is not None and abs(scenario.step_length - step_length) > 1e-12:
+                logger.info("scenario %s: step length %g s (its configuration's)", scenario.name,
+                            scenario.step_length)
+                step_length = scenario.step_length
+            if scenario.end is not None and cap > scenario.end:
+                cap = scenario.end
         self.demand = demand
         self.mode = mode
         self.gui = bool(gui)
@@ -225,17 +287,34 @@ class SumoPlant(Plant):
         self.sumo_args = list(sumo_args)
         self.step_length = float(step_length)
 
-        self.cycle = float(cycle if cycle is not None else network_cycle(network))
-        self.dt = float(dt if dt is not None else self.cycle)
-        hold = self.cycle / self.dt
-        if self.dt <= 0 or abs(hold - round(hold)) > 1e-9 or round(hold) < 1:
-            raise ValueError(f"dt={self.dt} must divide cycle={self.cycle}")
-        self.hold = int(round(hold))
+        self._begin = self.scenario.begin if self.scenario is not None else 0.0
+        if self.scenario is None:
+            self.cycle = float(cycle if cycle is not None else network_cycle(network))
+            self.dt = float(dt if dt is not None else self.cycle)
+            hold = self.cycle / self.dt
+            if self.dt <= 0 or abs(hold - round(hold)) > 1e-9 or round(hold) < 1:
+                raise ValueError(f"dt={self.dt} must divide cycle={self.cycle}")
+            self.hold = int(round(hold))
+        else:
+            self.cycles = self._static_cycles()
+            known = [c for c in self.cycles.values() if c is not None]
+            self.cycle = float(max(known)) if known else 90.0
+            steps = np.ceil(self.cycle / self.step_length - 1e-9)
+            self.dt = float(dt) if dt is not None else float(steps * self.step_length)
+            if not self.dt > 0:
+                raise ValueError(f"dt must be a positive number of seconds, got {dt!r}")
+            self.hold = max(1, int(round(self.cycle / self.dt)))
         n_sub = self.dt / self.step_length
         if abs(n_sub - round(n_sub)) > 1e-9:
             raise ValueError(f"dt={self.dt} must be a multiple of step_length={self.step_length}")
         self._n_sub = int(round(n_sub))
         every = sample_interval / self.step_length
+        if self.scenario is not None and sample_interval > 0 and self._n_sub % max(int(round(every)), 1):
+            # a light's own cycle (e.g. 63 s) rarely is a multiple of 5 s: sample at the largest
+            # whole number of steps up to sample_interval that divides dt
+            every = max(k for k in range(1, max(int(round(every)), 1) + 1) if self._n_sub % k == 0)
+            sample_interval = every * self.step_length
+            logger.info("sample_interval %g s (it must divide dt=%g s)", sample_interval, self.dt)
         if sample_interval <= 0 or abs(every - round(every)) > 1e-9 or self._n_sub % int(round(every)):
             raise ValueError(f"sample_interval={sample_interval} must be a multiple of step_length "
                              f"dividing dt={self.dt}")
@@ -252,7 +331,10 @@ class SumoPlant(Plant):
         self.region_names = tuple(regions)
         self.output_names = tuple(f"density_{r}" for r in regions)
         self.output_units = ("veh/km",) * len(regions)
-        self.exogenous_names = tuple(f"d_{a}_{b}" for a in regions for b in regions)
+        if self.scenario is None:
+            self.exogenous_names = tuple(f"d_{a}_{b}" for a in regions for b in regions)
+        else:
+            self.exogenous_names = tuple(f"d_into_{r}" for r in regions)
         self.exogenous_units = ("veh/h",) * len(self.exogenous_names)
         if demand.n_regions != len(regions):
             raise ValueError(f"demand has {demand.n_regions} regions, network {len(regions)}")
@@ -274,9 +356,13 @@ class SumoPlant(Plant):
         if self.failed_sensors:
             logger.info("%d failed sensor(s) left out of the aggregates", len(self.failed_sensors))
 
+        if self.scenario is not None:
+            self._index_entries()
         self._nominal_arg = lambda_nominal
         self.u_nominal = np.full(len(lights), 0.5 if lambda_nominal is None else float(lambda_nominal))
         self._plans = None
+        self._uncontrolled = {}
+        self._switches = []
         self._sim = None
         self._running = False
         self._run_dir = None
@@ -324,7 +410,76 @@ class SumoPlant(Plant):
                                            scale=demand_scale)
         return cls(net, demand, cycle=cycle, seed=seed, **kw)
 
+    @classmethod
+    def from_scenario(cls, scenario, inner=None, **kw) -> "SumoPlant":
+        """Plant of a user's scenario with automatic (or given) regions: see :func:`models.city.scenario_plant`.
+
+        Parameters
+        ----------
+        scenario : models.scenario.SumoScenario or str or pathlib.Path
+            The scenario, or the path of its ``.sumocfg``.
+        inner : optional
+            Inner-region override (:func:`models.city.scenario_network`).
+        **kw
+            Passed to :func:`models.city.scenario_plant`.
+
+        Returns
+        -------
+        SumoPlant
+        """
+        from models.city import scenario_plant
+
+        return scenario_plant(scenario, inner=inner, **kw)
+
     # -- helpers -------------------------------------------------------------
+    def _check_scenario(self, scenario, demand, scale):
+        """Validate the scenario / demand combination before any run."""
+        if scenario is None:
+            if demand is None:
+                raise ValueError("SumoPlant needs a demand (models.demand.TriangularDemand) or a scenario")
+            return None
+        if not isinstance(scenario, SumoScenario):
+            raise TypeError(f"scenario must be a models.scenario.SumoScenario, got {type(scenario).__name__}")
+        if demand is not None:
+            raise ValueError("give either a generated demand or a scenario (its route files are the demand), "
+                             "not both")
+        if not (np.isfinite(scale) and scale > 0):
+            raise ScenarioError(f"demand scale must be a positive number (SUMO's --scale), got {scale!r}")
+        if Path(scenario.net_file).resolve() != Path(self.network.net_file).resolve():
+            raise ValueError(f"the network ({self.network.net_file}) is not the scenario's "
+                             f"({scenario.net_file})")
+        scenario.check_lights(self.network.net)
+        if not self.network.controlled_lights:
+            raise ScenarioError(f"network {self.network.name} controls no traffic light")
+        return scenario
+
+    def _static_cycles(self) -> dict:
+        """Cycle (s) of each controlled light's program as loaded (None when sumolib reads none)."""
+        cycles = self.network.meta.get("cycles")
+        if cycles is None:
+            progs = self.scenario.light_programs(self.network.net)
+            cycles = {}
+            for lid in self.network.controlled_lights:
+                entry = progs.get(lid, {"programs": {}, "loaded": None})
+                prog = entry["programs"].get(entry["loaded"])
+                cycles[lid] = float(sum(prog["durations"])) if prog else None
+        return {lid: (None if cycles.get(lid) is None else float(cycles[lid]))
+                for lid in self.network.controlled_lights}
+
+    def _index_entries(self):
+        """Region of every road and the entry roads of each region (scenario inflow measurement)."""
+        names = list(self.region_names)
+        region_of = self.network.region_of()
+        self._edge_region = {e: names.index(r) for e, r in region_of.items()}
+        net = self.network.net
+        entries = []
+        for e, r in self._edge_region.items():
+            preds = net.getEdge(e).getIncoming()
+            if not preds or any(self._edge_region.get(q.getID(), -1) != r for q in preds):
+                entries.append(e)
+        self._entry_edges = entries
+        self._entry_region = np.array([self._edge_region[e] for e in entries], dtype=int)
+
     def _draw_failures(self, failures, seed) -> frozenset:
         if failures is None:
             return frozenset()
@@ -347,6 +502,8 @@ class SumoPlant(Plant):
         self._due_departs = np.zeros(0)
         self._inserted = np.zeros(n)
         self._inflow = np.zeros(n)
+        self._n_departed = 0
+        self._on_entry = {}
         self._record_exogenous(None)
 
     def _index_trips(self):
@@ -376,6 +533,20 @@ class SumoPlant(Plant):
     def running(self) -> bool:
         """Whether a simulation is open."""
         return self._running
+
+    @property
+    def uncontrolled_lights(self) -> dict:
+        """Controlled lights left uncontrolled in the current run: light id -> reason.
+
+        Read at :meth:`reset` (a program with no two green stages, a non-static program,
+        no program SUMO lists) or after a program switch; their inputs are ignored.
+        """
+        return dict(self._uncontrolled)
+
+    @property
+    def program_switches(self) -> list:
+        """Program switches SUMO made during the run: ``(time_s, light, old_id, new_id)``."""
+        return list(self._switches)
 
     def __repr__(self) -> str:
         return (f"SumoPlant({self.network.name!r}, seed={getattr(self, '_seed', self.seed)}, "
@@ -463,11 +634,35 @@ class SumoPlant(Plant):
 
     # -- light programs --------------------------------------------------------
     def _build_plans(self):
-        """Read every controlled program and classify its phases (once per net)."""
+        """Read every controlled light's running program and classify its phases.
+
+        Once per net for the generated-demand plants (every run loads the same programs); at
+        every reset for a scenario. A light that cannot be split is left uncontrolled (listed,
+        with a warning).
+        """
         tl = self._sim.trafficlight
+        self._plans = {}
+        self._uncontrolled = {}
+        for lid in self.input_names:
+            self._read_light(tl, lid)
+
+    def _read_light(self, tl, lid: str) -> None:
+        """Read one light's running program into ``_plans`` or list it as uncontrolled."""
         region_of = self.network.region_of()
-        self._plans = {lid: read_plan(tl, lid, region_of, self.cycle, self.lambda_stage)
-                       for lid in self.input_names}
+        own = self.scenario is not None
+        try:
+            if own:
+                logic = running_logic(tl, lid)
+                if int(logic.type) not in (STATIC_TYPE,) + ACTUATED_TYPES:
+                    raise PlantError(f"traffic light {lid} runs program {logic.programID!r} of type {logic.type} "
+                                     "(rail signal or crossing, NEMA...): not re-timed")
+            self._plans[lid] = read_plan(tl, lid, region_of, None if own else self.cycle,
+                                         self.lambda_stage, into=own)
+            self._uncontrolled.pop(lid, None)
+        except PlantError as exc:
+            self._plans.pop(lid, None)
+            self._uncontrolled[lid] = str(exc)
+            logger.warning("light %s left uncontrolled (its input is ignored): %s", lid, exc)
 
     def phase_durations(self, light: str, lam: float) -> np.ndarray:
         """Phase durations (s) the re-timing gives ``light`` for ratio ``lam``.
@@ -486,16 +681,60 @@ class SumoPlant(Plant):
         """
         if self._plans is None:
             raise PlantError("phase plans are read at reset(); call reset() first")
+        if light in self._uncontrolled:
+            raise PlantError(f"light {light} is uncontrolled: {self._uncontrolled[light]}")
         return plan_durations(self._plans[light], lam)
 
     def _retime(self, u: np.ndarray):
         tl = self._sim.trafficlight
         for i, lid in enumerate(self.input_names):
             lam = float(u[i])
-            if abs(lam - self._applied[i]) < 1e-12:
+            if abs(lam - self._applied[i]) < 1e-12 or lid not in self._plans:
                 continue
             apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam))
             self._applied[i] = lam
+
+    def _retime_light(self, tl, i: int, lid: str, lam: float) -> None:
+        """Scenario plants: install ``lam`` at a light's cycle boundary and read it back."""
+        durs = self.phase_durations(lid, lam)
+        apply_durations(tl, lid, self._plans[lid], durs, keep_actuation=True)
+        check_program(tl, lid, self._plans[lid], durs)
+        self._applied[i] = lam
+
+    def _queue_changes(self, u: np.ndarray) -> None:
+        """Scenario plants: lights whose ratio changes wait for their next cycle boundary."""
+        tl = self._sim.trafficlight
+        for i, lid in enumerate(self.input_names):
+            if lid not in self._plans:
+                continue
+            if abs(float(u[i]) - self._applied[i]) < 1e-12:
+                self._waiting.pop(lid, None)
+            else:
+                if lid not in self._waiting:
+                    self._phase[lid] = tl.getPhase(lid)
+                self._waiting[lid] = (i, float(u[i]))
+
+    def _check_programs(self) -> None:
+        """Scenario plants: follow (loudly) a light SUMO switched to another program."""
+        tl = self._sim.trafficlight
+        for i, lid in enumerate(self.input_names):
+            old = self._plans[lid]["program"] if lid in self._plans else self._program.get(lid)
+            new = tl.getProgram(lid)
+            if old is None or new == old:
+                continue
+            self._switches.append((self._t, lid, old, new))
+            logger.warning("light %s: SUMO switched from program %r to %r at t=%g s (a WAUT?); the plant "
+                           "now re-times %r", lid, old, new, self._t, new)
+            self._read_light(tl, lid)
+            self._program[lid] = new
+            self._waiting.pop(lid, None)
+            if lid in self._plans:
+                self._applied[i] = self._plans[lid]["lambda0"]
+                if abs(self._pending[i] - self._applied[i]) > 1e-12:
+                    self._phase[lid] = tl.getPhase(lid)
+                    self._waiting[lid] = (i, float(self._pending[i]))
+            else:
+                self._applied[i] = np.nan
 
     # -- life cycle ------------------------------------------------------------
     def reset(self, seed: int | None = None) -> np.ndarray:
@@ -521,7 +760,7 @@ class SumoPlant(Plant):
         self.close()
         self._seed = self.seed if seed is None else int(seed)
         self._run_count += 1
-        self._t = 0.0
+        self._t = self._begin
         self._k = 0
         self._metrics = {}
         self._lost = False
@@ -536,14 +775,23 @@ class SumoPlant(Plant):
         else:
             self._run_dir = make_temp_run_dir("sumoplant-")
             self._own_dir = True
-        routes = self._run_dir / "trips.rou.xml"
-        self._trips = self.demand.sample_trips(self.network, self._seed)
-        attrs = {"vClass": "passenger", "emissionClass": self.emission_class, **self.vtype_attrs}
-        self.demand.write_trips(self.network, routes, trips=self._trips, vtype_attrs=attrs)
-        self._departs = np.array([t for t, _, _ in self._trips])
-        self._clear_inflow()
-        self._index_trips()
-        cmd = self._command(self._run_dir, routes)
+        if self.scenario is None:
+            routes = self._run_dir / "trips.rou.xml"
+            self._trips = self.demand.sample_trips(self.network, self._seed)
+            attrs = {"vClass": "passenger", "emissionClass": self.emission_class, **self.vtype_attrs}
+            self.demand.write_trips(self.network, routes, trips=self._trips, vtype_attrs=attrs)
+            self._departs = np.array([t for t, _, _ in self._trips])
+            self._clear_inflow()
+            self._index_trips()
+            cmd = self._command(self._run_dir, routes)
+        else:
+            self._trips = []
+            self._departs = self.demand.departs
+            self._clear_inflow()
+            cmd, self._edgedata_file = scenario_command(
+                self.scenario, self._run_dir, period=self.dt, seed=self._seed, step_length=self.step_length,
+                time_to_teleport=self.time_to_teleport, scale=self.demand_scale, mode=self.mode,
+                gui=self.gui, extra_args=self.sumo_args)
         logger.debug("starting SUMO: %s", " ".join(cmd))
         self._wall = time.perf_counter()
         try:
@@ -553,20 +801,29 @@ class SumoPlant(Plant):
         except Exception as exc:  # noqa: BLE001 - libsumo/traci raise their own types
             self._fail(exc, "starting")
         try:
-            if self._plans is None:
+            if self._plans is None or self.scenario is not None:
                 self._build_plans()
-            self._applied = np.array([self._plans[lid]["lambda0"] for lid in self.input_names])
+            mid = np.clip(0.5, self.u_min, self.u_max)
+            self._applied = np.array([self._plans[lid]["lambda0"] if lid in self._plans else np.nan
+                                      for lid in self.input_names])
             if self._nominal_arg is None:
-                self.u_nominal = self._applied.copy()
-            if abs(self.cycle - self._plans[self.input_names[0]]["cycle0"]) > 1e-9:
+                self.u_nominal = np.where(np.isnan(self._applied), mid, self._applied)
+            if not self._plans:
+                raise PlantError(f"none of the {self.n_inputs} controlled lights can be re-timed: "
+                                 f"{self._uncontrolled}")
+            first = next(iter(self._plans.values()))
+            if self.scenario is None and abs(self.cycle - first["cycle0"]) > 1e-9:
                 self._applied[:] = np.nan
                 self._retime(self.u_nominal)
+            tl = self._sim.trafficlight
+            self._program = {lid: tl.getProgram(lid) for lid in self.input_names}
+            self._waiting, self._phase = {}, {}
         except PlantError:
             self._abort()
             raise
         except Exception as exc:  # noqa: BLE001
             self._fail(exc, "reading the light programs")
-        self._pending = self._applied.copy()
+        self._pending = np.where(np.isnan(self._applied), self.u_nominal, self._applied)
         self._last_u = self.u_nominal.copy()
         return np.zeros(self.n_outputs)
 
@@ -602,6 +859,8 @@ class SumoPlant(Plant):
         u = self.check_input(u)
         self._require_running()
         self._pending = u.copy()
+        if self.scenario is not None:
+            return self._step_scenario(u)
         if self._k % self.hold == 0:
             try:
                 self._retime(self._pending)
@@ -638,7 +897,75 @@ class SumoPlant(Plant):
         self._inflow = counts[1:] * (3600.0 / self.dt)
         self._record_exogenous(self._inflow if self.exogenous_mode == "inflow" else d)
         self._k += 1
-        self._t = self._k * self.dt
+        self._t = self._begin + self._k * self.dt
+        return self._record_sample(u, d, acc, n_samples)
+
+    def _step_scenario(self, u: np.ndarray) -> np.ndarray:
+        """One sample of a scenario plant: own-cycle re-timing and the measured region inflow."""
+        try:
+            self._queue_changes(u)
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc, "reading the lights")
+        d = self.exogenous()
+        sim = self._sim
+        lib = getattr(sim, "_libsumo", None)
+        edge_num = getattr(lib, "edge_getLastStepVehicleNumber", sim.edge.getLastStepVehicleNumber)
+        edge_ids = getattr(lib, "edge_getLastStepVehicleIDs", sim.edge.getLastStepVehicleIDs)
+        departed = getattr(lib, "simulation_getDepartedIDList", sim.simulation.getDepartedIDList)
+        road_of = getattr(lib, "vehicle_getRoadID", sim.vehicle.getRoadID)
+        route_of = getattr(lib, "vehicle_getRoute", sim.vehicle.getRoute)
+        index_of = getattr(lib, "vehicle_getRouteIndex", sim.vehicle.getRouteIndex)
+        get_phase = getattr(lib, "trafficlight_getPhase", sim.trafficlight.getPhase)
+        tl = sim.trafficlight
+        region = self._edge_region
+        read = self._read_edges
+        acc = np.zeros(len(read))
+        n_samples = 0
+        into = np.zeros(self.n_exogenous)
+        on_entry = self._on_entry
+        try:
+            for s in range(1, self._n_sub + 1):
+                sim.simulationStep()
+                new = set(departed())
+                self._n_departed += len(new)
+                for v in new:
+                    r = region.get(road_of(v), -1)
+                    if r >= 0:
+                        into[r] += 1
+                for e, r in zip(self._entry_edges, self._entry_region):
+                    ids = edge_ids(e)
+                    before = on_entry.get(e, ())
+                    for v in ids:
+                        if v in before or v in new:
+                            continue
+                        k = index_of(v)
+                        if k > 0 and region.get(route_of(v)[k - 1], -1) != r:
+                            into[r] += 1
+                    on_entry[e] = frozenset(ids) if ids else ()
+                for lid, (i, lam) in list(self._waiting.items()):
+                    ph = get_phase(lid)
+                    if ph == 0 and self._phase.get(lid, 0) != 0:
+                        self._retime_light(tl, i, lid, lam)
+                        del self._waiting[lid]
+                    self._phase[lid] = ph
+                if s % self._sample_every == 0:
+                    acc += [edge_num(e) for e in read]
+                    n_samples += 1
+            self._check_programs()
+        except PlantError:
+            self._abort()
+            raise
+        except Exception as exc:  # noqa: BLE001
+            self._fail(exc, "simulating")
+        self._inserted += into
+        self._inflow = into * (3600.0 / self.dt)
+        self._record_exogenous(self._inflow if self.exogenous_mode == "inflow" else d)
+        self._k += 1
+        self._t = self._begin + self._k * self.dt
+        return self._record_sample(u, d, acc, n_samples)
+
+    def _record_sample(self, u, d, acc, n_samples) -> np.ndarray:
+        """Region densities of the sample just simulated, recorded in the history."""
         dens = np.full(len(self.edges), np.nan)
         dens[self._read_idx] = acc / n_samples / self._lane_km[self._read_idx]
         y = self._fill_missing(self._aggregate_regions(dens))
@@ -668,7 +995,8 @@ class SumoPlant(Plant):
         Returns
         -------
         numpy.ndarray
-            Mean of the demand profile over ``[t, t + dt]``.
+            Mean of the demand profile over ``[t, t + dt]``; for a scenario the
+            scheduled inflow into each region, ``(p,)`` (:class:`models.demand.RouteDemand`).
         """
         t = getattr(self, "_t", 0.0)
         return self.demand.mean_rate(t, t + self.dt).reshape(-1)
@@ -681,8 +1009,11 @@ class SumoPlant(Plant):
         numpy.ndarray
             ``(p*p,)`` vehicles, row-major ``d_ij``: trips whose departure time
             is at most the current time minus those SUMO has inserted (0 before
-            a run).
+            a run). For a scenario ``(p,)``: the entries into each region scheduled
+            so far (free flow, times the scale) minus those measured.
         """
+        if self.scenario is not None:  # scheduled entries into each region so far minus the measured ones
+            return np.maximum(self.demand.entries_until(self._t + 1e-9) - self._inserted, 0.0)
         due = np.bincount(self._trip_pair[self._due_departs <= self._t + 1e-9],
                           minlength=self.n_exogenous).astype(float)
         return np.maximum(due - self._inserted, 0.0)
@@ -702,7 +1033,7 @@ class SumoPlant(Plant):
         return super().measured_exogenous()
 
     def done(self) -> bool:
-        """Whether the run can end: ``t >= demand.duration`` and no vehicle is left.
+        """Whether the run can end: ``t >= demand.duration`` and no vehicle is left (or the scenario's end).
 
         Nothing left means SUMO's ``simulation.getMinExpectedNumber() == 0``
         (no vehicle running, waiting to be inserted or yet to depart).
@@ -721,6 +1052,8 @@ class SumoPlant(Plant):
         if not self._running and self._finished and not self._lost:
             return True
         self._require_running()
+        if self.scenario is not None and self.scenario.end is not None and self._t >= self.scenario.end - 1e-9:
+            return True
         try:
             left = self._sim.simulation.getMinExpectedNumber()
         except Exception as exc:  # noqa: BLE001
@@ -801,11 +1134,15 @@ class SumoPlant(Plant):
             raise PlantError(f"cannot read SUMO's trip output: {exc}") from exc
         stats = parse_statistics(self._run_dir / "statistics.xml")
         m["teleports"] = int(stats.get("teleports", 0))
-        due = int(np.sum(self._departs <= end))
-        m.update(demand=len(self._trips), demand_due=due, end_time_s=end, wall_s=wall,
-                 seed=self._seed, failed_sensors=len(self.failed_sensors),
-                 inserted=int(self._inserted.sum()),
-                 regions_without_sensors=self.regions_without_sensors)
+        if self.scenario is None:
+            due = int(np.sum(self._departs <= end))
+            m.update(demand=len(self._trips), demand_due=due, inserted=int(self._inserted.sum()))
+        else:  # SUMO's --scale draws the vehicles: count what its tripinfo lists
+            m.update(demand=int(round(self.demand.total())), demand_due=m["vehicles"] + m["unfinished"],
+                     inserted=int(self._n_departed), entered=self._inserted.tolist())
+        m.update(end_time_s=end, wall_s=wall, seed=self._seed, failed_sensors=len(self.failed_sensors),
+                 regions_without_sensors=self.regions_without_sensors,
+                 uncontrolled_lights=sorted(self._uncontrolled), program_switches=len(self._switches))
         self._metrics = m
         self._edge_flow = self._read_edgedata()
         return dict(m)
@@ -824,7 +1161,12 @@ class SumoPlant(Plant):
             ``wall_s``, ``seed``, ``failed_sensors`` (count), ``inserted``
             (vehicles SUMO inserted, counted by the plant) and
             ``regions_without_sensors`` (list of region names that had no
-            working sensor). Empty before any run.
+            working sensor), ``uncontrolled_lights`` (ids of controlled lights left
+            uncontrolled) and ``program_switches`` (programs SUMO switched during the
+            run). A scenario plant's ``demand`` is the route files' vehicles times the
+            scale, ``demand_due`` the vehicles SUMO's tripinfo lists (completed and
+            unfinished), ``entered`` the measured entries into each region. Empty
+            before any run.
 
         Raises
         ------
@@ -876,7 +1218,8 @@ class SumoPlant(Plant):
         Returns
         -------
         dict
-            ``time`` (T,), ``u`` (T, n_inputs) ratios in force,
+            ``time`` (T,), ``u`` (T, n_inputs) ratios in force at the end of
+            each sample (NaN for a light left uncontrolled),
             ``d`` (T, n_exogenous) scheduled demand, ``d_measured``
             (T, n_exogenous) :meth:`measured_exogenous` after each sample,
             ``y`` (T, n_outputs) densities.

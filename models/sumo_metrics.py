@@ -12,6 +12,10 @@ Definitions (all per vehicle figures are means):
   demand due by the end of the run: completed, still running, and never
   inserted (whose delay counts up to the end of the run), minutes.
 * ``travel_time_with_delay_min``: ``duration + departDelay`` of completed trips.
+* ``time_in_system_min``: ``departDelay + duration`` over every vehicle of the demand due by
+  the end of the run (running ones up to the end, never-inserted ones their delay so far):
+  the total time spent, network and origin queues, per vehicle of the demand. A controller
+  that holds vehicles out pays for their wait.
 * ``co_kg`` ... ``nox_kg``: emissions per completed vehicle (kg), from the
   emissions device (``CO_abs`` ... in mg).
 * ``co_total_kg`` ... ``nox_total_kg``: emissions of every vehicle that was
@@ -93,6 +97,7 @@ def parse_tripinfo(path) -> dict:
         "time_loss_min": _mean(r["loss"] for r in done) / 60.0,
         "depart_delay_min": _mean([r["delay"] for r in done + running] + never) / 60.0,
         "travel_time_with_delay_min": _mean(r["duration"] + r["delay"] for r in done) / 60.0,
+        "time_in_system_min": _mean([r["duration"] + r["delay"] for r in done + running] + never) / 60.0,
     }
     for attr, key in POLLUTANTS.items():
         out[f"{key}_kg"] = _mean(r[attr] for r in done) / 1e6

@@ -3,6 +3,8 @@
 :func:`run_command` writes the ``edgeData`` additional file into the run
 folder and returns the SUMO command line (mesoscopic, junction control,
 tripinfo, statistics and log outputs in the run folder);
+:func:`scenario_command` does the same for a user's scenario
+(:class:`models.scenario.SumoScenario`), run as given with the plant's options on top;
 :func:`read_edgedata` reads the per-road flows back from the ``edgeData``
 output after the run.
 
@@ -28,9 +30,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from identification.atomic import write_text_atomic
 from models.networks import sumo_home
 
-__all__ = ["run_command", "read_edgedata", "make_temp_run_dir", "remove_temp_run_dir",
+__all__ = ["run_command", "scenario_command", "write_edgedata_additional", "read_edgedata", "make_temp_run_dir", "remove_temp_run_dir",
            "install_sigterm_exit", "register_exit_hook"]
 
 logger = logging.getLogger(__name__)
@@ -136,6 +139,60 @@ def _cleanup_at_exit() -> None:
             remove_temp_run_dir(path)
 
 
+def write_edgedata_additional(run_dir: Path, period: float, begin: float | None = None) -> tuple:
+    """Write the plant's ``edgeData`` additional file into a run folder.
+
+    Parameters
+    ----------
+    run_dir : pathlib.Path
+        Folder of the run's files.
+    period : float
+        Aggregation period (s), the sampling time.
+    begin : float, optional
+        Start of the first interval (s), the simulation's begin; default SUMO's
+        (the simulation begin).
+
+    Returns
+    -------
+    add : pathlib.Path
+        The additional file.
+    edgedata : pathlib.Path
+        Where SUMO will write the output.
+    """
+    add = run_dir / "edgedata.add.xml"
+    out = run_dir / "edgedata.xml"
+    start = "" if begin is None else f' begin="{begin:g}"'
+    write_text_atomic(add, f'<additional>\n    <edgeData id="roads" period="{period:g}"{start} '
+                           f'file="{out}" excludeEmpty="false"/>\n</additional>\n')
+    return add, out
+
+
+def _binary(mode: str, gui: bool) -> str:
+    """The SUMO binary of a run: its name for libsumo, the eclipse-sumo path for TraCI."""
+    binary = "sumo-gui" if gui else "sumo"
+    if mode == "traci":
+        path = sumo_home() / "bin" / binary
+        if not path.is_file():
+            raise FileNotFoundError(f"SUMO binary not found: {path} (reinstall eclipse-sumo)")
+        binary = str(path)
+    return binary
+
+
+def _output_args(run_dir: Path) -> list:
+    """The plant's output and logging options (trip metrics, statistics, log)."""
+    return ["--tripinfo-output", str(run_dir / "tripinfo.xml"),
+            "--tripinfo-output.write-unfinished", "true",
+            "--tripinfo-output.write-undeparted", "true",
+            "--device.emissions.probability", "1",
+            "--statistic-output", str(run_dir / "statistics.xml"),
+            "--log", str(run_dir / "sumo.log"),
+            "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"]
+
+
+#: The mesoscopic options of every plant run (without junction control meso ignores the lights).
+MESO_ARGS = ("--mesosim", "true", "--meso-junction-control", "true")
+
+
 def run_command(run_dir: Path, routes: Path, *, net_file, period: float, seed: int,
                 step_length: float, time_to_teleport: float, mode: str = "libsumo",
                 gui: bool = False, extra_args: Sequence[str] = ()) -> tuple:
@@ -176,30 +233,95 @@ def run_command(run_dir: Path, routes: Path, *, net_file, period: float, seed: i
     FileNotFoundError
         If ``mode="traci"`` and the SUMO binary is missing.
     """
-    binary = "sumo-gui" if gui else "sumo"
-    if mode == "traci":
-        path = sumo_home() / "bin" / binary
-        if not path.is_file():
-            raise FileNotFoundError(f"SUMO binary not found: {path} (reinstall eclipse-sumo)")
-        binary = str(path)
-    add = run_dir / "edgedata.add.xml"
-    add.write_text(f'<additional>\n    <edgeData id="roads" period="{period:g}" '
-                   f'file="{run_dir / "edgedata.xml"}" excludeEmpty="false"/>\n</additional>\n',
-                   encoding="utf-8")
-    cmd = [binary, "-n", str(net_file), "-r", str(routes), "-a", str(add),
-           "--mesosim", "true", "--meso-junction-control", "true",
+    binary = _binary(mode, gui)
+    add, out = write_edgedata_additional(run_dir, period)
+    cmd = [binary, "-n", str(net_file), "-r", str(routes), "-a", str(add), *MESO_ARGS,
            "--step-length", f"{step_length:g}", "--seed", str(int(seed)),
-           "--time-to-teleport", f"{time_to_teleport:g}",
-           "--tripinfo-output", str(run_dir / "tripinfo.xml"),
-           "--tripinfo-output.write-unfinished", "true",
-           "--tripinfo-output.write-undeparted", "true",
-           "--device.emissions.probability", "1",
-           "--statistic-output", str(run_dir / "statistics.xml"),
-           "--log", str(run_dir / "sumo.log"),
-           "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true"]
+           "--time-to-teleport", f"{time_to_teleport:g}", *_output_args(run_dir)]
     if gui:
         cmd += ["--start", "true"]
-    return cmd + list(extra_args), run_dir / "edgedata.xml"
+    return cmd + list(extra_args), out
+
+
+def scenario_command(scenario, run_dir: Path, *, period: float, seed: int, step_length: float,
+                     time_to_teleport: float, scale: float = 1.0, mode: str = "libsumo",
+                     gui: bool = False, extra_args: Sequence[str] = ()) -> tuple:
+    """SUMO command line running a :class:`~models.scenario.SumoScenario` as given, with the plant's options.
+
+    A scenario read from a configuration runs with ``-c`` (every option of the
+    configuration holds, its relative paths resolved by SUMO); otherwise its net and
+    route files are given with ``-n`` / ``-r`` and its window with ``--begin`` /
+    ``--end``. The plant adds, without clashing: one ``-a`` with the scenario's
+    additional files (absolute, in order) and the plant's ``edgeData`` file after
+    them; the meso options; ``--seed``; ``--step-length``; ``--scale`` (the
+    configuration's scale times ``scale``, only when ``scale != 1``);
+    ``--time-to-teleport`` only when the configuration does not set it; the plant's
+    outputs (tripinfo with unfinished and undeparted vehicles, statistics, log), which
+    replace outputs of the same name in the configuration.
+
+    Parameters
+    ----------
+    scenario : models.scenario.SumoScenario
+        The scenario.
+    run_dir : pathlib.Path
+        Folder of the run's files.
+    period : float
+        ``edgeData`` aggregation period (s), the sampling time.
+    seed : int
+        SUMO ``--seed``.
+    step_length : float
+        SUMO step length (s).
+    time_to_teleport : float
+        SUMO ``--time-to-teleport`` (s), unless the configuration sets it.
+    scale : float
+        Demand scale on top of the configuration's own (> 0).
+    mode : {"libsumo", "traci"}
+        With ``"traci"`` the binary is the full path of the eclipse-sumo one.
+    gui : bool
+        Use ``sumo-gui``.
+    extra_args : sequence of str
+        Extra options appended to the command (they must not repeat the ones above).
+
+    Returns
+    -------
+    cmd : list of str
+        The command line.
+    edgedata : pathlib.Path
+        Where SUMO will write the ``edgeData`` output.
+
+    Raises
+    ------
+    ValueError
+        If ``scale`` is not positive, or ``extra_args`` repeats an option the command
+        already sets.
+    """
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"demand scale must be a positive number, got {scale!r}")
+    binary = _binary(mode, gui)
+    add, out = write_edgedata_additional(run_dir, period, begin=scenario.begin)
+    adds = ",".join([str(Path(a).resolve()) for a in scenario.additional_files] + [str(add)])
+    if scenario.config_file is not None:
+        cmd = [binary, "-c", str(scenario.config_file)]
+    else:
+        cmd = [binary, "-n", str(scenario.net_file), "--begin", f"{scenario.begin:g}"]
+        if scenario.route_files:
+            cmd += ["-r", ",".join(str(Path(r).resolve()) for r in scenario.route_files)]
+        if scenario.end is not None:
+            cmd += ["--end", f"{scenario.end:g}"]
+    cmd += ["-a", adds, *MESO_ARGS, "--step-length", f"{step_length:g}", "--seed", str(int(seed))]
+    if scale != 1.0:
+        cmd += ["--scale", f"{scenario.scale * scale:.12g}"]
+    if scenario.option("time-to-teleport") is None:
+        cmd += ["--time-to-teleport", f"{time_to_teleport:g}"]
+    cmd += _output_args(run_dir)
+    if gui:
+        cmd += ["--start", "true"]
+    given = {a.lstrip("-") for a in cmd[1:] if a.startswith("-")}
+    clash = sorted({a.lstrip("-") for a in extra_args if str(a).startswith("-")} & given)
+    if clash:
+        raise ValueError(f"extra SUMO options repeat options the scenario plant sets: {', '.join(clash)} "
+                         "(change them in the scenario's configuration instead)")
+    return cmd + list(extra_args), out
 
 
 def read_edgedata(path, edges: Sequence[str], lane_km: np.ndarray):

@@ -1,6 +1,8 @@
 """Re-timing of the controlled lights of :class:`models.sumo.SumoPlant`: green ratio to phase durations.
 
-Each light's program (``getAllProgramLogics(id)[0]``) has green stages
+The program re-timed is the one SUMO is running: ``trafficlight.getProgram(id)`` and the
+logic of that ``programID`` in ``getAllProgramLogics(id)`` (a program loaded from an
+additional file, not the net's first one). Each program has green stages
 separated by fixed phases (phases with a yellow signal, or without any green);
 the cycle length stays fixed and so do the fixed phases, so the green total is
 ``G = cycle - sum(fixed)``. ``lambda`` is the share of ``G`` given to the
@@ -17,6 +19,15 @@ a group, phases keep their original proportions. The primary stage is
   Raising every ``lambda`` lets more traffic into the inner region.
 * ``lambda_stage="first"``: always the first green stage of the program.
 
+With ``into=True`` (the scenario plants), a light whose approaches all come from one
+region but some of whose links lead into another region is a gate too: its primary stage
+is the one giving green to the most links into the other region.
+
+The cycle kept is a common one (``cycle``, the lattice: every light re-timed to it) or,
+with ``cycle=None``, each light's own (the scenario plants: the green ratio acts on that
+light's own cycle). :func:`check_program` reads a light back after a change: the
+program running is still the one re-timed and its phase durations are the ones set.
+
 :func:`read_plan` classifies a light's phases once per network (a *plan*),
 :func:`plan_durations` gives the phase durations for a ratio and
 :func:`apply_durations` installs them in the running simulation;
@@ -28,7 +39,13 @@ import numpy as np
 
 from models.base import PlantError
 
-__all__ = ["network_cycle", "classify_phases", "read_plan", "plan_durations", "apply_durations"]
+#: SUMO program types the scenario plants re-time: static (0); actuated (3) and delay-based (5),
+#: whose phase bounds are scaled with the durations (:func:`apply_durations`).
+STATIC_TYPE = 0
+ACTUATED_TYPES = (3, 5)
+
+__all__ = ["network_cycle", "classify_phases", "read_plan", "running_logic", "plan_durations",
+           "apply_durations", "check_program"]
 
 
 def network_cycle(network) -> float:
@@ -83,8 +100,37 @@ def classify_phases(states) -> tuple:
     return fixed, stage
 
 
-def read_plan(tl, light: str, region_of: dict, cycle: float, lambda_stage: str) -> dict:
-    """Read a light's program and classify its phases (see the module docstring).
+def running_logic(tl, light: str):
+    """The logic of the program a light is running (``getProgram`` in ``getAllProgramLogics``).
+
+    Parameters
+    ----------
+    tl : module or object
+        The ``trafficlight`` domain of the running simulation (libsumo or a TraCI connection).
+    light : str
+        Light id.
+
+    Returns
+    -------
+    object
+        The ``Logic`` whose ``programID`` is ``tl.getProgram(light)``.
+
+    Raises
+    ------
+    PlantError
+        If SUMO lists no logic of that id (e.g. the light is switched ``"off"``).
+    """
+    pid = tl.getProgram(light)
+    for logic in tl.getAllProgramLogics(light):
+        if logic.programID == pid:
+            return logic
+    raise PlantError(f"traffic light {light} runs program {pid!r}, which SUMO lists no logic for "
+                     "(switched off?)")
+
+
+def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage: str,
+              into: bool = False) -> dict:
+    """Read the program a light is running and classify its phases (see the module docstring).
 
     Parameters
     ----------
@@ -95,47 +141,57 @@ def read_plan(tl, light: str, region_of: dict, cycle: float, lambda_stage: str) 
         Controlled light id.
     region_of : dict
         Region name of each road (``Network.region_of()``).
-    cycle : float
-        Cycle length (s) the re-timing keeps.
+    cycle : float or None
+        Cycle length (s) the re-timing keeps; None: the program's own.
     lambda_stage : {"inflow", "first"}
         Which stage the ratio refers to.
+    into : bool
+        Also take as a gate a light whose approaches come from one region and whose
+        links lead into another (module docstring).
 
     Returns
     -------
     dict
-        The plan: ``logic`` (the program), ``states``, ``durs`` (original
-        durations), ``fixed``, ``is_p``, ``is_o`` (phase masks: fixed, primary
-        stage, other stages), ``share_p``, ``share_o`` (each phase's share of
-        its group), ``green`` (green total at ``cycle``), ``lambda0`` (the
-        program's own ratio) and ``cycle0`` (its cycle).
+        The plan: ``logic`` (the program), ``program`` (its id), ``states``,
+        ``durs`` (original durations), ``fixed``, ``is_p``, ``is_o`` (phase masks:
+        fixed, primary stage, other stages), ``share_p``, ``share_o`` (each phase's
+        share of its group), ``green`` (green total at the kept cycle), ``cycle``
+        (the kept cycle), ``lambda0`` (the program's own ratio) and ``cycle0`` (its
+        cycle).
 
     Raises
     ------
     PlantError
-        If the light has no green phase or a single green stage.
+        If the light runs no listed program, has no green phase or a single green stage.
     ValueError
         If ``cycle`` leaves no green time.
     """
-    logic = tl.getAllProgramLogics(light)[0]
+    logic = running_logic(tl, light)
     states = [p.state for p in logic.phases]
     durs = np.array([float(p.duration) for p in logic.phases])
     fixed, stage = classify_phases(states)
     if fixed.all():
-        raise PlantError(f"traffic light {light} has no green phase")
+        raise PlantError(f"traffic light {light} has no green phase in its program {logic.programID!r}")
     # primary stage
     first = int(stage[np.flatnonzero(~fixed)[0]])
     primary = first
     if lambda_stage == "inflow":
         links = tl.getControlledLinks(light)
-        in_edge = {}
+        in_edge, out_edge = {}, {}
         for idx, link in enumerate(links):
             if link:
                 in_edge[idx] = link[0][0].rsplit("_", 1)[0]
+                out_edge[idx] = link[0][1].rsplit("_", 1)[0]
         regs = [region_of.get(e) for e in set(in_edge.values())]
         regs = [r for r in regs if r is not None]
+        minor_links = set()
         if regs and len(set(regs)) > 1:
             major = max(set(regs), key=regs.count)
             minor_links = {i for i, e in in_edge.items() if region_of.get(e) not in (None, major)}
+        elif into and regs:
+            home = regs[0]
+            minor_links = {i for i, e in out_edge.items() if region_of.get(e) not in (None, home)}
+        if minor_links:
             score = {}
             for i, s in enumerate(states):
                 if not fixed[i]:
@@ -143,19 +199,23 @@ def read_plan(tl, light: str, region_of: dict, cycle: float, lambda_stage: str) 
                         1 for j in minor_links if j < len(s) and s[j] in "Gg")
             primary = max(score, key=lambda st: (score[st], -st))
     cyc = float(durs.sum())
-    green = cycle - float(durs[fixed].sum())
+    keep = cyc if cycle is None else float(cycle)
+    green = keep - float(durs[fixed].sum())
     if green <= 0:
-        raise ValueError(f"cycle={cycle} s leaves no green time at light {light}")
+        raise ValueError(f"cycle={keep} s leaves no green time at light {light}")
     is_p = (~fixed) & (stage == primary)
     is_o = (~fixed) & (stage != primary)
     if not is_o.any():
-        raise PlantError(f"traffic light {light} has a single green stage; cannot split it")
+        raise PlantError(f"traffic light {light} has a single green stage in its program "
+                         f"{logic.programID!r}; cannot split it")
     lam0 = float(durs[is_p].sum() / durs[~fixed].sum())
-    return {"logic": logic, "states": states, "durs": durs, "fixed": fixed,
+    return {"logic": logic, "program": logic.programID, "states": states, "durs": durs, "fixed": fixed,
+            "min_durs": np.array([float(p.minDur) for p in logic.phases]),
+            "max_durs": np.array([float(p.maxDur) for p in logic.phases]),
             "is_p": is_p, "is_o": is_o,
             "share_p": durs * is_p / durs[is_p].sum(),
             "share_o": durs * is_o / durs[is_o].sum(),
-            "green": green, "lambda0": lam0, "cycle0": cyc}
+            "green": green, "cycle": keep, "lambda0": lam0, "cycle0": cyc}
 
 
 def plan_durations(plan: dict, lam: float) -> np.ndarray:
@@ -180,8 +240,9 @@ def plan_durations(plan: dict, lam: float) -> np.ndarray:
                     lam * green * plan["share_p"] + (1 - lam) * green * plan["share_o"])
 
 
-def apply_durations(tl, light: str, plan: dict, durations: np.ndarray) -> None:
-    """Install a program with the given phase durations and restart it at phase 0.
+def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: bool = True,
+                    keep_actuation: bool = False) -> None:
+    """Install a program with the given phase durations (same program id, states and type).
 
     Parameters
     ----------
@@ -193,9 +254,57 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray) -> None:
         The light's plan from :func:`read_plan`.
     durations : numpy.ndarray
         One duration (s) per phase, e.g. from :func:`plan_durations`.
+    restart : bool
+        Restart the program at phase 0 now (at a cycle boundary); the lattice re-times every
+        light at ``t = k * cycle``, the scenario plants at each light's own boundary (when its
+        program has just entered phase 0), so either way the cycle is kept in phase.
+    keep_actuation : bool
+        For an actuated or delay-based program (``ACTUATED_TYPES``; the scenario plants):
+        scale each phase's minimum and maximum duration by the same factor as its duration,
+        so the ratio shifts the bounds the actuation works within. Otherwise (the lattice
+        and the generated-demand city, as before) every phase gets its minimum and maximum
+        equal to its duration, i.e. a re-timed actuated program runs as fixed-time.
     """
-    phases = [tl.Phase(float(d), s, float(d), float(d)) for d, s in zip(durations, plan["states"])]
     logic = plan["logic"]
+    if keep_actuation and int(logic.type) in ACTUATED_TYPES:
+        f = np.divide(durations, plan["durs"], out=np.ones(len(durations)), where=plan["durs"] > 0)
+        phases = [tl.Phase(float(d), s, float(lo * k), float(hi * k))
+                  for d, s, lo, hi, k in zip(durations, plan["states"], plan["min_durs"], plan["max_durs"], f)]
+    else:
+        phases = [tl.Phase(float(d), s, float(d), float(d)) for d, s in zip(durations, plan["states"])]
     tl.setProgramLogic(light, tl.Logic(logic.programID, logic.type, 0, phases))
-    tl.setPhase(light, 0)
-    tl.setPhaseDuration(light, float(durations[0]))
+    if restart:
+        tl.setPhase(light, 0)
+        tl.setPhaseDuration(light, float(durations[0]))
+
+
+def check_program(tl, light: str, plan: dict, durations: np.ndarray, tol: float = 1e-3) -> None:
+    """Read a light back after a change: the program running is the plan's and has ``durations``.
+
+    Parameters
+    ----------
+    tl : module or object
+        The ``trafficlight`` domain of the running simulation.
+    light : str
+        Light id.
+    plan : dict
+        The plan re-timed (:func:`read_plan`).
+    durations : numpy.ndarray
+        The phase durations set (s).
+    tol : float
+        Tolerance (s) on each duration (SUMO keeps times in milliseconds).
+
+    Raises
+    ------
+    PlantError
+        If SUMO runs another program, or that program's durations differ from those set: the
+        change would have no effect.
+    """
+    running = tl.getProgram(light)
+    if running != plan["program"]:
+        raise PlantError(f"traffic light {light} runs program {running!r} after the plant re-timed program "
+                         f"{plan['program']!r}: the change has no effect")
+    got = np.array([float(p.duration) for p in running_logic(tl, light).phases])
+    if got.shape != np.shape(durations) or np.any(np.abs(got - durations) > tol):
+        raise PlantError(f"traffic light {light}: program {running!r} reads back durations {got.tolist()} "
+                         f"after the plant set {np.round(durations, 3).tolist()}")
