@@ -8,10 +8,11 @@ weight so large that the plan barely moves (DeePC's ``R``, MPC's ``R_mpc``: the 
 and the gating's gains start next to zero (``K_P = 0``, ``K_I = 1e-5``: nearly the fixed plan). Second knobs:
 DeePC's regulariser weight ``lambda_g``, MPC's ARX order, the gating's ``K_P``.
 
-The score is the mean, over the scenarios and seeds, of the travel time plus the insertion
-delay relative to no control (lower is better); a point that leaves more vehicles unfinished
-than no control in any run (beyond 1% of the demand) scores infinity: a controller gains
-nothing by holding vehicles out of the network. Each controller takes its best point; ``--write`` stores them
+The score is the mean, over the scenarios and seeds, of the time in the system of every
+vehicle of the demand (``time_in_system_min``: insertion delay plus travel time, vehicles
+still running or never inserted counted up to the end) relative to no control (lower is
+better): a controller gains nothing by holding vehicles out of the network, their wait
+counts. Each controller takes its best point; ``--write`` stores them
 for the plant in ``toolbox/tuned.json``, which the settings read
 (:func:`toolbox.lattice.tuned_values`): re-tune for each plant.
 
@@ -35,6 +36,8 @@ from toolbox.lattice import (INT_FIELDS, SCENARIOS, TUNED_FILE, LatticeSettings,
                              unfinished_excess)
 
 log = logging.getLogger("tune_lattice")
+
+SCORE = "time_in_system_min"
 
 GRID_R = (20.0, 300.0, 1e5)  # 1e5: the plan barely leaves the fixed one (no control inside the grid)
 GRID_LAMBDA_G = (30.0, 300.0, 1000.0)
@@ -84,8 +87,8 @@ def main(argv=None):
         ap.error(str(exc))
     prepared = [_prepare(b) for b in bases]
     for b, (_, _, _, ref, _) in zip(bases, prepared):
-        print(f"seed {b.seed} no control (travel time / with insertion delay, min): "
-              + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc]['travel_time_with_delay_min']:.2f}"
+        print(f"seed {b.seed} no control (travel time / time in system, min): "
+              + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc][SCORE]:.2f}"
                           for sc in SCENARIOS), flush=True)
     rows = []
     grids = {k: itertools.product(*g) for k, g in GRIDS.items()}
@@ -100,9 +103,8 @@ def main(argv=None):
             for scen in SCENARIOS:
                 m = run_scenario(s, scen, c, rc)[kind][0]
                 held = unfinished_excess(m, ref[scen])  # vehicles held out beyond no control's
-                rel.append(np.inf if held else m["travel_time_with_delay_min"] / ref[scen]["travel_time_with_delay_min"])
-                cells.append(f"{m['travel_time_min']:.2f}/{m['travel_time_with_delay_min']:.2f}"
-                             + (f" (+{held:.0f} unfinished)" if held else ""))
+                rel.append(m[SCORE] / ref[scen][SCORE])
+                cells.append(f"{m['travel_time_min']:.2f}/{m[SCORE]:.2f}" + (f" (+{held:.0f} unfinished)" if held else ""))
         rows.append((kind, R, knob, float(np.mean(rel)), cells))
         print(f"{kind:6s} {KNOBS[kind][0]}={R:<6g} {KNOBS[kind][1]}={knob:<5g} score={np.mean(rel):.3f}  "
               + "  ".join(cells) + f"  (seed x scenario: {', '.join(f'{b.seed}/{sc[:3]}' for b in bases for sc in SCENARIOS)})",

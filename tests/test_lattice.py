@@ -131,7 +131,7 @@ def test_table_flags_gains_from_unfinished_vehicles():
     text = format_table(res)
     lines = {ln.split(":")[0].strip(): ln for ln in text.splitlines() if "than no control" in ln}
     assert "10.0% lower" in lines["deepc"] and "NOT COMPARABLE" not in lines["deepc"]
-    assert "50.0% lower" in lines["mpc"] and "NOT COMPARABLE: 400 more vehicles" in lines["mpc"]
+    assert "50.0% lower" in lines["mpc"] and "NOT COMPARABLE on completed trips: 400 more vehicles" in lines["mpc"]
 
 
 def test_samples_per_cycle_sets_sampling_and_hold():

@@ -81,7 +81,7 @@ PAPER = {  # Tables I and II (per vehicle; minutes and kg)
                   "mpc": {"travel_time_min": 20.55, "waiting_time_min": 18.35, "co2_kg": 3.241},
                   "no_control": {"travel_time_min": 20.63, "waiting_time_min": 18.43, "co2_kg": 3.254}},
 }
-METRIC_KEYS = ("travel_time_min", "waiting_time_min", "time_loss_min", "depart_delay_min", "co_kg", "co2_kg",
+METRIC_KEYS = ("travel_time_min", "time_in_system_min", "waiting_time_min", "time_loss_min", "depart_delay_min", "co_kg", "co2_kg",
                "hc_kg", "pmx_kg", "nox_kg", "vehicles", "unfinished")
 JAM_DENSITY = 1000.0 / 7.5  # veh/km per lane
 CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc", "gating": "gating", "mpc_mfd": "mpc_mfd",
@@ -864,6 +864,7 @@ def format_table(results_json) -> str:
     """Tables I/II layout: measured beside the paper's values."""
     lines = []
     rows = [("Travel time (min)", "travel_time_min"), ("  + insertion delay (min)", "travel_time_with_delay_min"),
+            ("Time in system, all (min)", "time_in_system_min"),
             ("Waiting time (min)", "waiting_time_min"), ("Time loss (min)", "time_loss_min"),
             ("CO (kg)", "co_kg"), ("CO2 (kg)", "co2_kg"), ("HC (1e-4 kg)", "hc_kg"), ("PMx (1e-4 kg)", "pmx_kg"),
             ("NOx (1e-4 kg)", "nox_kg"), ("Vehicles completed", "vehicles"), ("Unfinished", "unfinished"),
@@ -892,11 +893,16 @@ def format_table(results_json) -> str:
                     bd = ctrls["no_control"]["travel_time_with_delay_min"]
                     gd = 100 * (1 - ctrls[k]["travel_time_with_delay_min"] / bd)
                     line = (f"  {k}: travel time {_change(gain)} than no control "
-                            f"(with the insertion delay added: {_change(gd)})")
+                            f"(with the insertion delay added: {_change(gd)}")
+                    bt = ctrls["no_control"].get("time_in_system_min")
+                    if bt and np.isfinite(bt) and "time_in_system_min" in ctrls[k]:
+                        line += f"; time in system of every vehicle: {_change(100 * (1 - ctrls[k]['time_in_system_min'] / bt))}"
+                    line += ")"
                     extra = unfinished_excess(ctrls[k], ctrls["no_control"])
                     if extra:
-                        line += (f"; NOT COMPARABLE: {extra:.0f} more vehicles than with no control never "
-                                 "finished (these averages leave them out)")
+                        line += (f"; NOT COMPARABLE on completed trips: {extra:.0f} more vehicles than with no control "
+                                 "never finished (the completed-trip averages leave them out; the time in system "
+                                 "counts them)")
                     lines.append(line)
     return "\n".join(lines)
 
