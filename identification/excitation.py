@@ -17,21 +17,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .hankel import as_trajectories, mosaic_hankel
+from .validation import numerical_rank  # noqa: F401 (re-exported: it was defined here)
 
-__all__ = ["PEReport", "persistency_of_excitation", "pe_report", "min_data_length", "numerical_rank"]
-
-
-def numerical_rank(singular_values: np.ndarray, tol: float | None = None, shape=None) -> int:
-    """Rank from singular values: those above ``tol`` (relative to the largest).
-
-    When ``tol`` is None the NumPy default ``max(shape) * eps`` is used.
-    """
-    s = np.asarray(singular_values, dtype=float)
-    if s.size == 0 or s[0] == 0.0:
-        return 0
-    if tol is None:
-        tol = (max(shape) if shape is not None else s.size) * np.finfo(float).eps
-    return int(np.sum(s > tol * s[0]))
+__all__ = ["PEReport", "persistency_of_excitation", "pe_report", "min_data_length"]
 
 
 @dataclass

@@ -18,6 +18,7 @@ import control
 import numpy as np
 
 from identification.hankel import as_io_trajectories, as_trajectories, as_trajectory, hankel, mosaic_hankel
+from identification.validation import check_int, rank_and_gap
 
 __all__ = [
     "ArxResult", "arx", "n4sid", "simulate", "estimate_initial_state", "predict",
@@ -29,12 +30,6 @@ logger = logging.getLogger(__name__)
 
 
 # ----------------------------------------------------------------------------- helpers
-def _check_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def nrmse(y_true, y_pred) -> np.ndarray:
     """Normalised root-mean-square error per output.
 
@@ -215,8 +210,8 @@ def arx(u, y, na: int, nb: int, dt: float = 1.0, ridge: float = 0.0, direct: boo
         On invalid shapes, NaN/inf, mismatched lengths, bad orders, or fewer
         regression equations than parameters per output.
     """
-    na = _check_int(na, "na", 0)
-    nb = _check_int(nb, "nb", 1)
+    na = check_int(na, "na", 0)
+    nb = check_int(nb, "nb", 1)
     if not np.isfinite(ridge) or ridge < 0:
         raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
     if not (np.isfinite(dt) and dt > 0):
@@ -315,7 +310,7 @@ def markov_parameters(sys: control.StateSpace, count: int) -> np.ndarray:
     numpy.ndarray
         Shape ``(count, p, m)``; entry ``k`` is the impulse response at time ``k``.
     """
-    count = _check_int(count, "count", 1)
+    count = check_int(count, "count", 1)
     A, B, C, D = _ss_arrays(sys)
     out = [D]
     X = B
@@ -377,12 +372,12 @@ def n4sid(u, y, order: int, horizon: int | None = None, dt: float = 1.0) -> cont
         On invalid data, an order larger than the horizon allows, or too few
         Hankel columns for the LQ decomposition.
     """
-    order = _check_int(order, "order", 1)
+    order = check_int(order, "order", 1)
     if not (np.isfinite(dt) and dt > 0):
         raise ValueError(f"dt must be a positive finite number, got {dt!r}")
     us, ys = as_io_trajectories(u, y)
     m, p = us[0].shape[1], ys[0].shape[1]
-    s = max(2 * order, -(-order // p) + 1) if horizon is None else _check_int(horizon, "horizon", 1)
+    s = max(2 * order, -(-order // p) + 1) if horizon is None else check_int(horizon, "horizon", 1)
     if s * p <= order:
         raise ValueError(f"horizon {s} too short for order {order}: need horizon * p > order (p={p})")
     n_rows = 2 * s * (m + p)
@@ -576,12 +571,12 @@ def prediction_error(sys: control.StateSpace, u, y, horizon: int, n_init: int | 
     ValueError
         If no trajectory is long enough for one window.
     """
-    horizon = _check_int(horizon, "horizon", 1)
+    horizon = check_int(horizon, "horizon", 1)
     us, ys = as_io_trajectories(u, y)
     _ss_arrays(sys)
     p = sys.noutputs
-    n_init = 2 * max(-(-sys.nstates // p), 1) if n_init is None else _check_int(n_init, "n_init", 1)
-    stride = horizon if stride is None else _check_int(stride, "stride", 1)
+    n_init = 2 * max(-(-sys.nstates // p), 1) if n_init is None else check_int(n_init, "n_init", 1)
+    stride = horizon if stride is None else check_int(stride, "stride", 1)
     true, pred = [], []
     for uk, yk in zip(us, ys):
         for k in range(0, len(uk) - n_init - horizon + 1, stride):
@@ -626,24 +621,6 @@ class OrderEstimate:
     gap: float
 
 
-def _numerical_rank(sv, tol, min_rank=0):
-    sv = np.asarray(sv, float)
-    if sv.size == 0 or sv[0] == 0:
-        return 0, np.inf
-    if tol is not None:
-        r = int(np.sum(sv > tol * sv[0]))
-    else:
-        floor = sv[0] * 1e-15
-        s = np.maximum(sv, floor)
-        ratios = s[:-1] / s[1:]
-        lo = max(min_rank - 1, 0)
-        r = int(np.argmax(ratios[lo:]) + lo + 1) if ratios[lo:].size else len(sv)
-        if ratios[lo:].size and ratios[r - 1] < 10.0:  # no clear gap: full rank
-            r = len(sv)
-    gap = np.inf if r >= len(sv) or sv[r] == 0 else float(sv[r - 1] / sv[r]) if r > 0 else 0.0
-    return r, gap
-
-
 def estimate_order(w, depth: int, n_inputs: int = 0, tol: float | None = None) -> OrderEstimate:
     """Estimate the state dimension from the singular values of ``H_L(w)``.
 
@@ -671,15 +648,15 @@ def estimate_order(w, depth: int, n_inputs: int = 0, tol: float | None = None) -
     -------
     OrderEstimate
     """
-    n_inputs = _check_int(n_inputs, "n_inputs", 0)
-    depth = _check_int(depth, "depth", 1)
+    n_inputs = check_int(n_inputs, "n_inputs", 0)
+    depth = check_int(depth, "depth", 1)
     trajs = as_trajectories(w, "w")
     H = mosaic_hankel(trajs, depth) if len(trajs) > 1 else hankel(trajs[0], depth)
     if H.shape[1] < H.shape[0]:
         logger.warning("Hankel matrix of depth %d has fewer columns (%d) than rows (%d): the rank "
                        "is limited by the data, not the system", depth, H.shape[1], H.shape[0])
     sv = np.linalg.svd(H, compute_uv=False)
-    r, gap = _numerical_rank(sv, tol, n_inputs * depth)
+    r, gap = rank_and_gap(sv, tol, n_inputs * depth)
     return OrderEstimate(singular_values=sv, rank=r, order=max(r - n_inputs * depth, 0), depth=depth,
                          tol=tol, gap=gap)
 
@@ -721,7 +698,7 @@ def estimate_lag(w, n_inputs: int, max_depth: int, tol: float | None = 1e-8) -> 
     -------
     LagEstimate
     """
-    max_depth = _check_int(max_depth, "max_depth", 1)
+    max_depth = check_int(max_depth, "max_depth", 1)
     ranks = np.array([estimate_order(w, L, n_inputs, tol).rank for L in range(1, max_depth + 1)])
     n = int(ranks[-1] - n_inputs * max_depth)
     hit = [L for L in range(1, max_depth + 1) if ranks[L - 1] == n_inputs * L + n]

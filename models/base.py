@@ -33,6 +33,8 @@ from typing import Sequence
 
 import numpy as np
 
+from identification.validation import as_vector  # noqa: F401 (re-exported for compatibility)
+
 __all__ = ["Plant", "PlantError", "as_vector", "EXOGENOUS_MODES", "check_exogenous_mode",
            "draw_failed_sensors", "inflow_forecast"]
 
@@ -48,39 +50,6 @@ BACKLOG_TOL = 1e-9
 
 class PlantError(RuntimeError):
     """A plant failed during a run (e.g. the simulator reported an error)."""
-
-
-def as_vector(value, size: int, name: str) -> np.ndarray:
-    """Validate a 1-D float vector of a given size (a scalar is broadcast).
-
-    Parameters
-    ----------
-    value : array_like
-        Scalar or sequence.
-    size : int
-        Required length.
-    name : str
-        Name used in error messages.
-
-    Returns
-    -------
-    numpy.ndarray
-        Float array of shape ``(size,)``.
-
-    Raises
-    ------
-    ValueError
-        If the shape is wrong or an entry is NaN.
-    """
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(size, float(arr))
-    arr = arr.reshape(-1) if arr.ndim == 2 and 1 in arr.shape else arr
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {np.shape(value)}")
-    if np.isnan(arr).any():
-        raise ValueError(f"{name} contains NaN")
-    return arr
 
 
 def check_exogenous_mode(mode: str) -> str:

@@ -5,6 +5,7 @@ from numpy.testing import assert_allclose
 
 from conftest import random_system, simulate
 from toolbox import DeePC, LinearMPC, SOLVERS
+from toolbox.mpc import prediction_matrices
 
 T_INI, N = 4, 10
 
@@ -51,11 +52,8 @@ def test_deepc_trajectory_is_consistent_with_g(lti_data):
     w = np.concatenate([ui.ravel(), yi.ravel(), res.u.ravel(), res.y.ravel()])
     assert_allclose(ctrl.H @ res.g, w, atol=1e-8)
     # the predicted outputs are what the plant does with these inputs
-    A, B, C, D = sys
-    np.vstack([ui, res.u])
     # recover the state from the window, then simulate
-    from toolbox.mpc import LinearMPC as _M
-    Ku, Ky = _M(sys, N, 1, 1).state_estimator(T_INI)
+    Ku, Ky = LinearMPC(sys, N, 1, 1).state_estimator(T_INI)
     x = Ku @ ui.ravel() + Ky @ yi.ravel()
     ysim, _ = simulate(sys, res.u, x0=x)
     assert_allclose(res.y, ysim, atol=1e-8)
@@ -141,9 +139,10 @@ def test_regularised_size_independent_of_data_length(noisy):
     sys, u, y = noisy
     uu = np.vstack([u] * 4)
     yy = np.vstack([y] * 4) + 0.02 * np.random.default_rng(0).standard_normal((len(u) * 4, 2))
-    a = DeePC(u, y, T_INI, N, 1, 0.1, lambda_g=1.0).setup()
-    b = DeePC(uu, yy, T_INI, N, 1, 0.1, lambda_g=1.0).setup()
-    assert a._qp.nx == b._qp.nx
+    a = DeePC(u, y, T_INI, N, 1, 0.1, lambda_g=1.0)
+    b = DeePC(uu, yy, T_INI, N, 1, 0.1, lambda_g=1.0)
+    assert b.n_columns > 3 * a.n_columns
+    assert a.n_variables == b.n_variables
 
 
 # -- bad input ---------------------------------------------------------------------
@@ -239,8 +238,7 @@ def test_infeasible_problem_reports_failure(lti_data, solver):
 def test_assembled_qp_matches_symbolic_objective(noisy, kw):
     # reference path: the CasADi expression of the objective against the assembled matrices
     sys, u, y = noisy
-    ctrl = DeePC(u, y, T_INI, N, Q=[1, 3], R=0.2, **kw).setup()
-    qp = ctrl._qp
+    qp = DeePC(u, y, T_INI, N, Q=[1, 3], R=0.2, **kw).qp
     rng = np.random.default_rng(0)
     for _ in range(3):
         x, p = rng.standard_normal(qp.nx), rng.standard_normal(qp.np)
@@ -275,7 +273,7 @@ def test_lazy_output_bounds_give_the_same_optimum(noisy):
         lazy = DeePC(u, y, T_INI, N, y_max=y_max, **kw)
         ref = DeePC(u, y, T_INI, N, y_max=y_max, formulation="full", solver="highs", **kw)
         a, b = lazy.solve(ui, yi, [1, 1]), ref.solve(ui, yi, [1, 1])
-        assert len(lazy._qp._stages) == 2 and lazy._qp.n_solver < lazy._qp.nx
+        assert lazy.n_solver_variables < lazy.n_variables  # y condensed out of the first QP
         assert a.success and b.success
         assert a.y.max() <= y_max + 1e-8
         assert rel(a.u, b.u) < 1e-5
@@ -348,10 +346,9 @@ def test_tracking_mode_per_output(lti_data, cls):
 
 def _delta_reference(sys, ui, yi, yref, Q, R, Rd, u_prev):
     """Unconstrained optimum of the tracking cost plus the increment cost, by least squares."""
-    ctrl = LinearMPC(sys, N, Q=Q, R=R)
-    Ku, Ky = ctrl.state_estimator(T_INI)
+    Ku, Ky = LinearMPC(sys, N, Q=Q, R=R).state_estimator(T_INI)
     x = Ku @ ui.ravel() + Ky @ yi.ravel()
-    O, G = ctrl._O, ctrl._G
+    O, G = prediction_matrices(*sys, N)
     m = G.shape[1] // N
     Dv = np.eye(N * m) - np.eye(N * m, k=-m)
     e0 = np.zeros(N * m)

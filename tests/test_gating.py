@@ -8,7 +8,7 @@ from toolbox import FeedbackGating, closed_loop
 
 
 def test_pi_law_in_velocity_form():
-    ctrl = FeedbackGating(2, [0.1, 0.1], [0.9, 0.9], K_P=0.02, K_I=0.01, output=0, input=0, horizon=3)
+    ctrl = FeedbackGating(2, [0.1, 0.1], [0.9, 0.9], K_P=0.02, K_I=0.01, output_index=0, input_index=0, horizon=3)
     u_ini = np.array([[0.5, 0.4, 100.0], [0.6, 0.4, 120.0]])  # two chosen inputs and a demand column
     y_ini = np.array([[20.0, 50.0], [25.0, 60.0]])
     res = ctrl.solve(u_ini, y_ini, y_ref=[30.0, 70.0], d=np.full((3, 1), 130.0))
@@ -35,7 +35,8 @@ def test_gating_regulates_an_integrating_plant():
 
 
 @pytest.mark.parametrize("kw, msg", [
-    (dict(K_I=0.0), "K_I"), (dict(K_P=-1.0), "K_P"), (dict(K_I=np.nan), "K_I"), (dict(input=2), "input"),
+    (dict(K_I=0.0), "K_I"), (dict(K_P=-1.0), "K_P"), (dict(K_I=np.nan), "K_I"),
+    (dict(input_index=2), "input_index"),
     (dict(n_inputs=0), "n_inputs"), (dict(u_min=[0.9, 0.9], u_max=[0.1, 0.1]), "u_min above u_max"),
     (dict(horizon=0), "horizon"), (dict(u_min=[0.1, 0.1, 0.1]), "u_min must be a scalar or have 2"),
     (dict(u_max=np.nan), "u_max contains NaN")])

@@ -70,7 +70,7 @@ def test_loop_with_exogenous_input_and_hold_equals_mpc():
 
 
 class FailingController:
-    T_ini, horizon = 2, 4
+    T_ini, horizon, dt, m, p = 2, 4, None, None, None
 
     def __init__(self):
         self.calls = 0

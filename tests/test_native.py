@@ -38,10 +38,9 @@ def test_workspace_sequence_matches_cold_solves():
         assert_allclose(sol["cost"], float(r["cost"]), rtol=1e-9, atol=1e-9)
         assert_allclose(A[2] @ sol["x"], 0.2, atol=1e-9)
     # hot start: DAQP is set up once, and later solves start from the previous active set
-    assert ws._model is not None
-    model = ws._model
+    assert ws.is_set_up and ws.setups == 1
     ws(g=g, lbx=lbx, ubx=ubx, lba=lba, uba=uba)
-    assert ws._model is model and ws.stats()["iter_count"] <= 1  # the same QP again: nothing to do
+    assert ws.setups == 1 and ws.stats()["iter_count"] <= 1  # the same QP again: nothing to do
 
 
 def test_workspace_handles_changing_equalities_empty_a_and_semidefinite():
@@ -79,7 +78,7 @@ def test_workspace_reports_infeasible_and_recovers():
     big = 10 * np.abs(A).sum()
     ws(g=np.zeros(4), lba=[big], uba=[np.inf], **box)  # A x >= big is out of the box
     assert not ws.stats()["success"] and ws.stats()["return_status"] == "infeasible"
-    assert ws._model is None  # the failed working set is dropped
+    assert not ws.is_set_up  # the failed working set is dropped
     g = 0.1 * np.ones(4)  # small enough that the unconstrained optimum is inside the box
     sol = ws(g=g, lba=[-np.inf], uba=[np.inf], **box)  # the next QP is solved again
     assert ws.stats()["success"]

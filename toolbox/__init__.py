@@ -1,4 +1,5 @@
 """DeePC, regularised DeePC, linear and nonlinear MPC as CasADi problem builders, and the receding-horizon loop."""
+from .controller import ControlResult, Controller
 from .deepc import DeePC, DeePCOptions
 from .gating import FeedbackGating
 from .loop import ClosedLoopResult, ConstantController, closed_loop
@@ -7,6 +8,6 @@ from .nmpc import NonlinearMPC, region_nmpc
 from .predictive import PredictiveOptions, PredictiveResult
 from .solvers import SOLVERS, available_solvers
 
-__all__ = ["DeePC", "DeePCOptions", "LinearMPC", "PredictiveOptions", "PredictiveResult", "SOLVERS",
-           "available_solvers", "closed_loop", "ClosedLoopResult", "ConstantController",
-           "FeedbackGating", "NonlinearMPC", "region_nmpc"]
+__all__ = ["Controller", "ControlResult", "DeePC", "DeePCOptions", "LinearMPC", "PredictiveOptions",
+           "PredictiveResult", "SOLVERS", "available_solvers", "closed_loop", "ClosedLoopResult",
+           "ConstantController", "FeedbackGating", "NonlinearMPC", "region_nmpc"]

@@ -37,17 +37,20 @@ from __future__ import annotations
 import logging
 import time
 import warnings
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
-from dataclasses import dataclass
-
-from identification.excitation import numerical_rank, pe_report
+from identification.excitation import pe_report
 from identification.hankel import as_io_trajectories, mosaic_hankel, n_columns
 
-from .qp import LinearTerm
-from .predictive import PredictiveController, PredictiveOptions, PredictiveResult, _array, _check_int
+from .controller import keyword_options
+from .predictive import Bound, PredictiveController, PredictiveOptions, PredictiveResult, Weight
+from .qp import LinearTerm, ParametricQP
+from .validation import as_array, check_int, numerical_rank
 
 __all__ = ["DeePC", "DeePCOptions"]
 
@@ -56,7 +59,10 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class DeePCOptions(PredictiveOptions):
-    """Options of :class:`DeePC` (in addition to :class:`~toolbox.predictive.PredictiveOptions`)."""
+    """Options of :class:`DeePC` (in addition to :class:`~toolbox.predictive.PredictiveOptions`).
+
+    Each field is a typed keyword-only parameter of :class:`DeePC`, after the shared ones.
+    """
 
     lambda_g: float = 0.0
     """Weight of the regulariser on ``g``; 0 gives the hard constraints of eq. (4)."""
@@ -83,6 +89,9 @@ class DeePCOptions(PredictiveOptions):
 class DeePC(PredictiveController):
     """DeePC controller built from recorded trajectories.
 
+    Every option is a typed keyword-only parameter (stored in :attr:`options`, a
+    :class:`DeePCOptions`); an unknown keyword raises a TypeError that lists the valid ones.
+
     Parameters
     ----------
     u_data : array_like or list of array_like
@@ -99,17 +108,51 @@ class DeePC(PredictiveController):
     R : float, array_like
         Input weight on the chosen inputs: scalar, vector or matrix, of the
         chosen inputs' size or of size ``m`` (exogenous entries ignored).
-    **options
-        See :class:`DeePCOptions`: ``u_min``, ``u_max``, ``y_min``, ``y_max``,
-        ``hold``, ``exogenous``, ``lambda_g``, ``g_norm``, ``lambda_y``,
-        ``slack_norm``, ``formulation``, ``rank_tol``, ``pe_check``, ``order``,
-        ``y_soft``, ``tracking``, ``R_delta``, ``solver``, ``solver_options``. Unknown keywords raise TypeError.
+    dt : float, optional
+        Sampling time of the data in seconds; None (default): unitless.
+        :func:`~toolbox.closed_loop` refuses a plant with another ``dt``.
+    u_min, u_max : float or array_like
+        Bounds of the chosen inputs (:attr:`PredictiveOptions.u_min`).
+    y_min, y_max : float or array_like
+        Bounds of the outputs over the horizon (:attr:`PredictiveOptions.y_min`).
+    y_soft : float, optional
+        None: hard output bounds; a positive weight makes them soft (:attr:`PredictiveOptions.y_soft`).
+    R_delta : float or array_like
+        Weight of the input increments (:attr:`PredictiveOptions.R_delta`).
+    hold : int
+        Chosen inputs change only every ``hold`` steps (:attr:`PredictiveOptions.hold`).
+    exogenous : sequence of int
+        Indices of the measured, not chosen, inputs (:attr:`PredictiveOptions.exogenous`).
+    tracking : str or sequence of str
+        ``"two_sided"`` or ``"upper"``, or one per output (:attr:`PredictiveOptions.tracking`).
+    solver : str, optional
+        QP solver (:attr:`PredictiveOptions.solver`).
+    solver_options : mapping, optional
+        Solver options (:attr:`PredictiveOptions.solver_options`).
+    lambda_g : float
+        Weight of the regulariser on ``g`` (:attr:`DeePCOptions.lambda_g`).
+    g_norm : {"l2", "l1", "projection"}
+        Regulariser on ``g`` (:attr:`DeePCOptions.g_norm`).
+    lambda_y : float
+        Weight of the slack on ``y_ini`` (:attr:`DeePCOptions.lambda_y`).
+    slack_norm : {"l2", "l1"}
+        Norm of the slack (:attr:`DeePCOptions.slack_norm`).
+    formulation : {"auto", "reduced", "full"}
+        See the module docstring (:attr:`DeePCOptions.formulation`).
+    rank_tol : float
+        Relative singular-value threshold (:attr:`DeePCOptions.rank_tol`).
+    pe_check : {"error", "warn", "off"}
+        Persistency-of-excitation check (:attr:`DeePCOptions.pe_check`).
+    order : int, optional
+        Upper bound on the system order (:attr:`DeePCOptions.order`).
 
     Raises
     ------
     ValueError
         Bad shapes, NaN/inf, ``T_ini + horizon`` longer than the data, too few
         data columns, data not persistently exciting, inconsistent bounds.
+    TypeError
+        An unknown keyword (the message lists the valid options).
 
     Examples
     --------
@@ -118,12 +161,20 @@ class DeePC(PredictiveController):
     >>> res = ctrl.solve(u_ini, y_ini, y_ref=np.ones(p))       # doctest: +SKIP
     """
 
-    def __init__(self, u_data, y_data, T_ini, horizon, Q, R, **options):
-        opts = DeePCOptions.from_kwargs(options)
+    @keyword_options
+    def __init__(self, u_data: ArrayLike | Sequence[ArrayLike], y_data: ArrayLike | Sequence[ArrayLike],
+                 T_ini: int, horizon: int, Q: Weight, R: Weight, *, dt: float | None = None,
+                 u_min: Bound = -np.inf, u_max: Bound = np.inf, y_min: Bound = -np.inf, y_max: Bound = np.inf,
+                 y_soft: float | None = None, R_delta: Weight = 0.0, hold: int = 1, exogenous: Sequence[int] = (),
+                 tracking: str | Sequence[str] = "two_sided", solver: str | None = None,
+                 solver_options: Mapping[str, Any] | None = None, lambda_g: float = 0.0, g_norm: str = "l2",
+                 lambda_y: float = 0.0, slack_norm: str = "l2", formulation: str = "auto", rank_tol: float = 1e-9,
+                 pe_check: str = "error", order: int | None = None):
+        opts = DeePCOptions.select(locals())
         us, ys = as_io_trajectories(u_data, y_data, "u_data", "y_data")
         m, p = us[0].shape[1], ys[0].shape[1]
-        self.T_ini = _check_int(T_ini, "T_ini")
-        self._init_common(m, p, horizon, Q, R, opts)
+        self.T_ini = check_int(T_ini, "T_ini")
+        self._init_common(m, p, horizon, Q, R, opts, dt)
         if opts.g_norm not in ("l1", "l2", "projection"):
             raise ValueError(f"g_norm must be 'l1', 'l2' or 'projection', got {opts.g_norm!r}")
         if opts.slack_norm not in ("l1", "l2"):
@@ -168,6 +219,7 @@ class DeePC(PredictiveController):
         self.pe_report = pe_report(Hu, Hy, L, order=opts.order, tol=opts.rank_tol, io_singular_values=sv)
         self._check_pe(opts.pe_check)
         self.rank = numerical_rank(sv, opts.rank_tol, self.H.shape)
+        self._pred_basis, self._pred_qp = None, None  # what predict() needs, built on its first call
         if form == "reduced":
             self._prepare_reduced(opts, svd)
         else:
@@ -294,7 +346,8 @@ class DeePC(PredictiveController):
                 squares, linear, lbe, ube)
 
     # -- solving -----------------------------------------------------------------
-    def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None) -> PredictiveResult:
+    def solve(self, u_ini: ArrayLike, y_ini: ArrayLike, y_ref: ArrayLike, u_ref: ArrayLike | None = None,
+              d: ArrayLike | None = None) -> PredictiveResult:
         """Solve the DeePC problem for the current initial window.
 
         Parameters
@@ -319,8 +372,7 @@ class DeePC(PredictiveController):
             when a slack is used, ``cost``, ``success``, ``status``, ``solve_time``.
         """
         t0 = time.perf_counter()
-        ui = _array(u_ini, (self.T_ini, self.m), "u_ini")
-        yi = _array(y_ini, (self.T_ini, self.p), "y_ini")
+        ui, yi = self._window(u_ini, y_ini)
         yref, uref, dd = self._prepare_refs(y_ref, u_ref, d)
         head = np.concatenate([ui.reshape(-1), yi.reshape(-1)])
         sol, u, y = self._solve_qp(head, yref, uref, dd, self._previous_input(None, ui))
@@ -346,3 +398,136 @@ class DeePC(PredictiveController):
         return PredictiveResult(u=u, y=y, cost=sol.cost, success=sol.success, status=sol.status,
                                 solve_time=time.perf_counter() - t0, sigma_y=sigma,
                                 iterations=sol.iterations, _g=g)
+
+    def _window(self, u_ini, y_ini) -> tuple[np.ndarray, np.ndarray]:
+        """The initial window, validated: ``((T_ini, m), (T_ini, p))``."""
+        return as_array(u_ini, (self.T_ini, self.m), "u_ini"), as_array(y_ini, (self.T_ini, self.p), "y_ini")
+
+    # -- prediction ----------------------------------------------------------------
+    def predict(self, u_ini: ArrayLike, y_ini: ArrayLike, u: ArrayLike) -> np.ndarray:
+        """The outputs DeePC's data model predicts for a given future input.
+
+        The ``g`` behind the prediction is the one the controller's own problem would pick for
+        these inputs: with the hard constraints of eq. (4) (``lambda_g = lambda_y = 0``) the
+        ``g`` of least norm with ``[Up; Yp; Uf] g = [u_ini; y_ini; u]`` (least squares when the
+        window is inconsistent with the data); when regularised, the minimiser of the same
+        regulariser ``lambda_g psi(g) + lambda_y ||sigma||`` with the inputs fixed (in closed
+        form for the quadratic regularisers and slack, through a QP with the controller's solver
+        when a norm is l1; least norm among ties). The outputs are ``Yf g``.
+
+        Parameters
+        ----------
+        u_ini : array_like
+            Last ``T_ini`` inputs, ``(T_ini, m)`` (exogenous columns included).
+        y_ini : array_like
+            Last ``T_ini`` outputs, ``(T_ini, p)``.
+        u : array_like
+            Future inputs, ``(horizon, m)`` (exogenous columns included).
+
+        Returns
+        -------
+        numpy.ndarray
+            Predicted outputs, ``(horizon, p)``.
+
+        Raises
+        ------
+        ValueError
+            On wrong shapes, NaN or inf.
+        RuntimeError
+            If the QP of an l1 regulariser or slack fails.
+        """
+        ui, yi = self._window(u_ini, y_ini)
+        uf = as_array(u, (self.horizon, self.m), "u")
+        opts = self.options
+        npast, mT = self._np_past, self.m * self.T_ini
+        if (opts.lambda_g > 0 and opts.g_norm == "l1") or (opts.lambda_y > 0 and opts.slack_norm == "l1"):
+            g = self._predict_qp(np.concatenate([ui.reshape(-1), yi.reshape(-1), uf.reshape(-1)]))
+            return (self.H[npast + self.m * self.horizon:] @ g).reshape(self.horizon, self.p)
+        Vr, Ha, Pg = self._prediction_basis()
+        rows_u = np.r_[0:mT, npast:npast + self.m * self.horizon]
+        rows_y = np.arange(mT, npast)
+        lam_g, lam_y = opts.lambda_g, opts.lambda_y
+        A = Ha[rows_u] if lam_y > 0 else Ha[: npast + self.m * self.horizon]
+        b = np.concatenate([ui.reshape(-1), uf.reshape(-1)]) if lam_y > 0 else \
+            np.concatenate([ui.reshape(-1), yi.reshape(-1), uf.reshape(-1)])
+        # a = a0 + N z: a0 the least-norm solution of A a = b, N a basis of the null space of A
+        Ua, sa, Vat = np.linalg.svd(A, full_matrices=True)
+        ra = numerical_rank(sa, opts.rank_tol, A.shape)
+        a0 = Vat[:ra].T @ ((Ua[:, :ra].T @ b) / sa[:ra])
+        Nb = Vat[ra:].T
+        blocks, rhs = [], []
+        if lam_g > 0:
+            blocks.append(np.sqrt(lam_g) * (Pg @ Nb))
+            rhs.append(-np.sqrt(lam_g) * (Pg @ a0))
+        if lam_y > 0:
+            Yp = Ha[rows_y]
+            blocks.append(np.sqrt(lam_y) * (Yp @ Nb))
+            rhs.append(np.sqrt(lam_y) * (yi.reshape(-1) - Yp @ a0))
+        a = a0
+        if blocks and Nb.shape[1]:
+            z = np.linalg.lstsq(np.vstack(blocks), np.concatenate(rhs), rcond=None)[0]  # least norm among ties
+            a = a0 + Nb @ z
+        return (Ha[npast + self.m * self.horizon:] @ a).reshape(self.horizon, self.p)
+
+    def _prediction_basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(V_r, H V_r, P)``: ``g = V_r a`` spans every minimiser of the quadratic problems of
+        :meth:`predict` (a null-space part of ``g`` changes no constraint and only adds to
+        ``||g||^2`` and ``||(I - Pi) g||^2``), and ``psi(g) = ||P a||^2``."""
+        if self._pred_basis is None:
+            rank_tol = self.options.rank_tol
+            _, s, Vt = np.linalg.svd(self.H, full_matrices=False)
+            r = numerical_rank(s, rank_tol, self.H.shape)
+            Vr = Vt[:r].T
+            Pg = np.eye(r)
+            if self.options.g_norm == "projection":
+                Z = self.H[: self.H.shape[0] - self.horizon * self.p]
+                _, sz, Vzt = np.linalg.svd(Z, full_matrices=False)
+                W = Vr.T @ Vzt[: numerical_rank(sz, rank_tol, Z.shape)].T  # orthonormal columns in span(V_r)
+                Pg = Pg - W @ W.T  # ||(I - Pi) V_r a||^2 = ||a||^2 - ||W'a||^2 = ||(I - W W') a||^2
+            self._pred_basis = (Vr, self.H @ Vr, Pg)
+        return self._pred_basis
+
+    def _predict_qp(self, w: np.ndarray) -> np.ndarray:
+        """``g`` of :meth:`predict` for an l1 regulariser or slack: a QP in ``g`` (and the slack)."""
+        if self._pred_qp is None:
+            self._pred_qp = self._build_prediction_qp()
+        sol = self._pred_qp.solve(w)
+        if not sol.success:
+            raise RuntimeError(f"DeePC.predict: the QP of the regularised prediction failed ({sol.status})")
+        ncol = self.H.shape[1]
+        g = sol.x[:ncol]
+        if self.options.lambda_g > 0 and self.options.g_norm == "l1":
+            g = g - sol.x[ncol: 2 * ncol]
+        return g
+
+    def _build_prediction_qp(self) -> ParametricQP:
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.horizon
+        opts, npast, ncol = self.options, self._np_past, self.H.shape[1]
+        w = ca.MX.sym("w", npast + m * N)
+        ui, yi, uf = w[: m * Ti], w[m * Ti: npast], w[npast:]
+        sigma, squares, linear, blocks = self._slack()
+        if opts.lambda_g > 0 and opts.g_norm == "l1":
+            gv = ca.MX.sym("g_pm", 2 * ncol)
+            blocks.insert(0, (gv, 0.0, np.inf))
+            linear.append((np.full(2 * ncol, opts.lambda_g), gv))
+            widen = (lambda M: np.hstack([M, -M]))  # noqa: E731
+        else:
+            gv = ca.MX.sym("g", ncol)
+            blocks.insert(0, (gv, -np.inf, np.inf))
+            # the quadratic regulariser, or a least-norm tie-break when there is none
+            squares.append((opts.lambda_g if opts.lambda_g > 0 else 1e-10, None, gv))
+            if opts.lambda_g > 0 and opts.g_norm == "projection":
+                Z = self.H[: self.H.shape[0] - N * p]
+                _, sz, Vzt = np.linalg.svd(Z, full_matrices=False)
+                squares.append((-opts.lambda_g, Vzt[: numerical_rank(sz, opts.rank_tol, Z.shape)], gv))
+            widen = (lambda M: M)  # noqa: E731
+        y_past = yi if sigma is None else yi + sigma
+        cons = [LinearTerm(widen(self.H[: m * Ti]), gv, -ui), LinearTerm(widen(self.H[m * Ti: npast]), gv, -y_past),
+                LinearTerm(widen(self.H[npast: npast + m * N]), gv, -uf)]
+        x = ca.vertcat(*[b[0] for b in blocks])
+        lbx = np.concatenate([np.full(b[0].shape[0], b[1]) for b in blocks])
+        ubx = np.concatenate([np.full(b[0].shape[0], b[2]) for b in blocks])
+        nrow = npast + m * N
+        return ParametricQP(x, w, squares, linear, cons, np.zeros(nrow), np.zeros(nrow), lbx, ubx,
+                            solver=self.solver if self.formulation == "full" else "ipm",
+                            solver_options=dict(opts.solver_options or {}) if self.formulation == "full" else None)

@@ -14,13 +14,18 @@ It needs no model and no data, only the measured density and the reference: a
 feedback baseline against which the predictive controllers' use of data and forecasts
 can be judged. The other chosen inputs are held at their reference (the nominal plan).
 
-The class follows the controller protocol of :func:`toolbox.closed_loop`.
+The class implements the :class:`~toolbox.controller.Controller` protocol of
+:func:`toolbox.closed_loop`.
 """
 from __future__ import annotations
 
-import numpy as np
+import warnings
 
-from .predictive import PredictiveResult, _array, _bound, _check_int
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .controller import ControlResult, keyword_options
+from .validation import as_array, as_bounds, check_bound_order, check_int, check_sampling_time
 
 __all__ = ["FeedbackGating"]
 
@@ -38,38 +43,64 @@ class FeedbackGating:
         Proportional gain (input units per output unit), ``>= 0``.
     K_I : float
         Integral gain (input units per output unit and sample), ``> 0``.
-    output : int
+    output_index : int
         Index of the regulated output (e.g. the protected region's density).
-    input : int
+    input_index : int
         Index of the actuated chosen input (e.g. the boundary green ratio).
     horizon : int
         Length of the returned plans (the loop applies the first row).
+    dt : float, optional
+        Sampling time (s) the gains were tuned for; None (default): unitless.
+    output : int, optional
+        Deprecated name of ``output_index`` (DeprecationWarning).
+    input : int, optional
+        Deprecated name of ``input_index`` (DeprecationWarning).
 
     Attributes
     ----------
     T_ini : int
         2: the last two outputs and the last applied input are used.
+    m, p : None
+        The controller does not know the numbers of inputs (the exogenous ones are only
+        passed through) and of outputs (it reads one).
+    dt : float or None
+        As given.
+
+    Raises
+    ------
+    ValueError
+        On a bad gain, bound, index or horizon.
+    TypeError
+        On an unknown keyword, or an index given under both its old and its new name.
     """
 
     T_ini = 2
+    m = None
+    p = None
 
-    def __init__(self, n_inputs: int, u_min, u_max, K_P: float, K_I: float, output: int = 0, input: int = 0,
-                 horizon: int = 1):
-        self.m_c = m = _check_int(n_inputs, "n_inputs")
-        self.u_min = _bound(u_min, m, m, list(range(m)), "u_min")
-        self.u_max = _bound(u_max, m, m, list(range(m)), "u_max")
-        if np.any(self.u_min > self.u_max):
-            raise ValueError("inconsistent bounds: u_min above u_max")
+    @keyword_options
+    def __init__(self, n_inputs: int, u_min: ArrayLike, u_max: ArrayLike, K_P: float, K_I: float,
+                 output_index: int = 0, input_index: int = 0, horizon: int = 1, *, dt: float | None = None,
+                 output: int | None = None, input: int | None = None):
+        output_index = _renamed(output, "output", output_index, "output_index")
+        input_index = _renamed(input, "input", input_index, "input_index")
+        self.m_c = m = check_int(n_inputs, "n_inputs")
+        self.u_min = as_bounds(u_min, m, m, range(m), "u_min")
+        self.u_max = as_bounds(u_max, m, m, range(m), "u_max")
+        check_bound_order(self.u_min, self.u_max, "u")
         for name, val, positive in (("K_P", K_P, False), ("K_I", K_I, True)):
             if isinstance(val, bool) or not np.isfinite(val) or val < 0 or (positive and val == 0):
                 raise ValueError(f"{name} must be a finite number {'> 0' if positive else '>= 0'}, got {val!r}")
         self.K_P, self.K_I = float(K_P), float(K_I)
-        if not (0 <= int(input) < self.m_c):
-            raise ValueError(f"input must index one of the {self.m_c} chosen inputs, got {input!r}")
-        self.output, self.input = int(output), int(input)
-        self.horizon = _check_int(horizon, "horizon")
+        if not (0 <= int(input_index) < self.m_c):
+            raise ValueError(f"input_index must index one of the {self.m_c} chosen inputs, got {input_index!r}")
+        self.output_index = check_int(output_index, "output_index", 0)
+        self.input_index = int(input_index)
+        self.horizon = check_int(horizon, "horizon")
+        self.dt = check_sampling_time(dt)
 
-    def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None) -> PredictiveResult:
+    def solve(self, u_ini: ArrayLike, y_ini: ArrayLike, y_ref: ArrayLike, u_ref: ArrayLike | None = None,
+              d: ArrayLike | None = None) -> ControlResult:
         """One PI step from the last two outputs and the last applied input.
 
         Parameters
@@ -88,29 +119,41 @@ class FeedbackGating:
 
         Returns
         -------
-        PredictiveResult
+        ControlResult
+            The plan ``u`` ``(horizon, n_inputs + n_exogenous)``; nothing is predicted (``y`` and
+            ``cost`` None).
         """
         ui, yi = np.asarray(u_ini, dtype=float), np.asarray(y_ini, dtype=float)
         if ui.ndim != 2 or ui.shape[0] < 1 or ui.shape[1] < self.m_c:
             raise ValueError(f"u_ini must have shape (T, >= {self.m_c}), got {np.shape(u_ini)}")
-        if yi.ndim != 2 or yi.shape[0] < 2 or yi.shape[1] <= self.output:
-            raise ValueError(f"y_ini must have shape (T >= 2, > {self.output}), got {np.shape(y_ini)}")
-        ui = _array(ui, ui.shape, "u_ini")
-        yi = _array(yi, yi.shape, "y_ini")
+        if yi.ndim != 2 or yi.shape[0] < 2 or yi.shape[1] <= self.output_index:
+            raise ValueError(f"y_ini must have shape (T >= 2, > {self.output_index}), got {np.shape(y_ini)}")
+        ui = as_array(ui, ui.shape, "u_ini")
+        yi = as_array(yi, yi.shape, "y_ini")
         ref = np.asarray(y_ref, dtype=float)
         ref = ref.reshape(-1, ref.shape[-1])[0] if ref.ndim else np.array([float(ref)])
-        if ref.size <= self.output or not np.isfinite(ref[self.output]):
-            raise ValueError(f"y_ref must give a finite reference for output {self.output}, got {y_ref!r}")
+        if ref.size <= self.output_index or not np.isfinite(ref[self.output_index]):
+            raise ValueError(f"y_ref must give a finite reference for output {self.output_index}, got {y_ref!r}")
         u = ui[-1, : self.m_c].copy()
         if u_ref is not None:
             ur = np.asarray(u_ref, dtype=float)
             ur = ur.reshape(-1, ur.shape[-1])[0] if ur.ndim else np.full(self.m_c, float(ur))
             u = ur[: self.m_c].copy()
-        rho, rho_prev = yi[-1, self.output], yi[-2, self.output]
-        u[self.input] = ui[-1, self.input] - self.K_P * (rho - rho_prev) + self.K_I * (ref[self.output] - rho)
+        rho, rho_prev = yi[-1, self.output_index], yi[-2, self.output_index]
+        i = self.input_index
+        u[i] = ui[-1, i] - self.K_P * (rho - rho_prev) + self.K_I * (ref[self.output_index] - rho)
         u = np.clip(u, self.u_min, self.u_max)
         plan = np.tile(u, (self.horizon, 1))
         if d is not None and np.size(d):
             plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(self.horizon, -1)])
-        return PredictiveResult(u=plan, y=np.full((self.horizon, 0), np.nan), cost=0.0, success=True,
-                                status="gating", solve_time=0.0)
+        return ControlResult(u=plan, success=True, status="gating", solve_time=0.0)
+
+
+def _renamed(old: int | None, old_name: str, new: int, new_name: str) -> int:
+    """The value of a renamed parameter: the old name still works, with a DeprecationWarning."""
+    if old is None:
+        return new
+    if new != 0:
+        raise TypeError(f"FeedbackGating got both {old_name}= and {new_name}=; give {new_name} only")
+    warnings.warn(f"FeedbackGating({old_name}=...) is deprecated: use {new_name}=", DeprecationWarning, stacklevel=4)
+    return old

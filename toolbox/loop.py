@@ -1,9 +1,14 @@
 """The receding-horizon loop (Algorithm 1 of the paper), for any plant and controller.
 
-A *controller* is anything with ``solve(u_ini, y_ini, y_ref, u_ref=None, d=None)``
-returning an object with ``u`` (``(horizon, m)``), ``success``, ``status`` and
-``solve_time``, and attributes ``T_ini`` and ``horizon``: :class:`~toolbox.DeePC`,
-:class:`~toolbox.LinearMPC` and :class:`ConstantController` all are.
+A *controller* is anything that satisfies the :class:`~toolbox.controller.Controller`
+protocol: ``solve(u_ini, y_ini, y_ref, u_ref=None, d=None)`` returning a
+:class:`~toolbox.controller.ControlResult` (``u`` ``(horizon, m)``, ``success``,
+``status``, ``solve_time``), and the attributes ``dt``, ``m``, ``p``, ``T_ini`` and
+``horizon``. :class:`~toolbox.DeePC`, :class:`~toolbox.LinearMPC`,
+:class:`~toolbox.NonlinearMPC`, :class:`~toolbox.FeedbackGating` and
+:class:`ConstantController` all are. The loop reads ``T_ini``, ``horizon`` and ``dt``
+(a controller without them is refused with a TypeError) and checks ``dt`` against the
+plant's when it is not None.
 
 Fallback: when a solve fails (``success`` False, any exception raised by the
 controller, or an answer that is not finite), the loop applies the previously
@@ -28,9 +33,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 from tqdm.auto import tqdm
 
-from .predictive import PredictiveResult
+from .controller import ControlResult, Controller
+from .validation import check_int, check_sampling_time
 
 __all__ = ["closed_loop", "ClosedLoopResult", "ConstantController"]
 
@@ -49,14 +56,50 @@ class ConstantController:
         Horizon of the returned plans.
     T_ini : int
         Window length it asks for (unused).
+    dt : float, optional
+        Sampling time (s); None (default): unitless, any plant.
+    m : int, optional
+        Number of inputs (chosen and exogenous) of the plans, when known; None by default.
+    p : int, optional
+        Number of outputs, when known; None by default (the controller reads none).
+
+    Attributes
+    ----------
+    u, horizon, T_ini, dt, m, p
+        As given (``u`` as a float vector or None).
     """
 
-    def __init__(self, u, horizon: int = 1, T_ini: int = 1):
+    def __init__(self, u: ArrayLike | None, horizon: int = 1, T_ini: int = 1, *, dt: float | None = None,
+                 m: int | None = None, p: int | None = None):
         self.u = None if u is None else np.asarray(u, dtype=float).reshape(-1)
-        self.horizon, self.T_ini = int(horizon), int(T_ini)
+        self.horizon, self.T_ini = check_int(horizon, "horizon"), check_int(T_ini, "T_ini")
+        self.dt = check_sampling_time(dt)
+        self.m = None if m is None else check_int(m, "m")
+        self.p = None if p is None else check_int(p, "p", 0)
 
-    def solve(self, u_ini, y_ini, y_ref, u_ref=None, d=None):
-        """Return the constant plan (exogenous columns appended from ``d``)."""
+    def solve(self, u_ini: ArrayLike, y_ini: ArrayLike, y_ref: ArrayLike, u_ref: ArrayLike | None = None,
+              d: ArrayLike | None = None) -> ControlResult:
+        """Return the constant plan (exogenous columns appended from ``d``).
+
+        Parameters
+        ----------
+        u_ini, y_ini, y_ref : array_like
+            The window and the reference (not used).
+        u_ref : array_like, optional
+            The input applied when the controller was built with ``u`` None (its first row).
+        d : array_like, optional
+            Forecast of the exogenous inputs, appended to the plan.
+
+        Returns
+        -------
+        ControlResult
+            ``u`` ``(horizon, m)``; nothing is predicted (``y`` and ``cost`` None).
+
+        Raises
+        ------
+        ValueError
+            When the controller applies ``u_ref`` and none is given.
+        """
         u = self.u
         if u is None:
             if u_ref is None:
@@ -66,8 +109,7 @@ class ConstantController:
         plan = np.tile(u, (self.horizon, 1))
         if d is not None and np.size(d):
             plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(self.horizon, -1)])
-        return PredictiveResult(u=plan, y=np.full((self.horizon, 0), np.nan), cost=0.0, success=True,
-                                status="constant", solve_time=0.0)
+        return ControlResult(u=plan, success=True, status="constant", solve_time=0.0)
 
 
 @dataclass
@@ -151,7 +193,7 @@ def _answer(controller, res, mc: int, horizon: int, lo: np.ndarray, hi: np.ndarr
     return np.clip(u, lo, hi), None
 
 
-def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | None = None,
+def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, apply: int | None = None,
                 seed: int | None = None, reset: bool = True, progress: bool = True,
                 on_step=None, until_done: bool = False) -> ClosedLoopResult:
     """Run Algorithm 1: solve, apply the first ``apply`` inputs, shift the window, repeat.
@@ -163,9 +205,9 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
     ----------
     plant : models.Plant
         The plant (any backend).
-    controller : object
-        See the module docstring. Its inputs are ``(chosen, exogenous)`` in the
-        plant's order, i.e. exogenous indices ``plant.exogenous_indices``.
+    controller : Controller
+        Any :class:`~toolbox.controller.Controller` (see the module docstring). Its inputs are
+        ``(chosen, exogenous)`` in the plant's order, i.e. exogenous indices ``plant.exogenous_indices``.
     steps : int
         Total number of samples, warm-up included (with ``until_done``: the most).
     y_ref : array_like or callable
@@ -197,17 +239,23 @@ def closed_loop(plant, controller, steps: int, y_ref, u_ref=None, apply: int | N
     ------
     ValueError
         For bad ``apply``/``steps``, or a controller whose ``dt`` differs from the plant's.
+    TypeError
+        For a controller without ``solve``, ``T_ini``, ``horizon`` or ``dt``.
     """
+    missing = [a for a in ("solve", "T_ini", "horizon", "dt") if not hasattr(controller, a)]
+    if missing:
+        raise TypeError(f"{type(controller).__name__} is not a toolbox.controller.Controller: it has no "
+                        f"{', '.join(missing)}")
     steps = int(steps)
-    T_ini = int(getattr(controller, "T_ini", 1))
-    horizon = int(getattr(controller, "horizon", 1))
+    T_ini = int(controller.T_ini)
+    horizon = int(controller.horizon)
     j = int(apply if apply is not None else max(getattr(plant, "hold", 1), 1))
     if j < 1 or j > horizon:
         raise ValueError(f"apply must be between 1 and the horizon {horizon}, got {j}")
     if steps <= T_ini:
         raise ValueError(f"steps ({steps}) must exceed the warm-up length T_ini ({T_ini})")
     p, mc, ne = plant.n_outputs, plant.n_inputs, plant.n_exogenous
-    cdt = getattr(controller, "dt", None)
+    cdt = controller.dt
     if cdt is not None and abs(float(cdt) - float(plant.dt)) > 1e-9 * max(1.0, abs(float(plant.dt))):
         raise ValueError(f"{type(controller).__name__} has dt = {float(cdt):g} s but the plant samples every "
                          f"{float(plant.dt):g} s")

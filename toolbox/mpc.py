@@ -13,27 +13,37 @@ and propagated to the start of the horizon.
 from __future__ import annotations
 
 import time
+from typing import Any, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
-from .predictive import PredictiveController, PredictiveOptions, PredictiveResult, _array, _check_int
+from .controller import keyword_options
+from .predictive import Bound, PredictiveController, PredictiveOptions, PredictiveResult, Weight
+from .validation import as_array, check_int, check_sampling_time
 
 __all__ = ["LinearMPC", "prediction_matrices"]
 
 
-def _as_matrices(model):
+def _as_matrices(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float | None]:
+    """``(A, B, C, D, dt)`` of a model: a tuple, a discrete-time ``control.StateSpace`` (``dt`` None
+    when it is ``True``, unspecified) or an :class:`identification.sysid.ArxResult`."""
     if isinstance(model, (tuple, list)) and len(model) == 4:
         A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in model)
         dt = None
     else:
+        if callable(getattr(model, "to_state_space", None)):  # an ArxResult: its shift-form realisation
+            model = model.to_state_space()
         try:
             A, B, C, D = (np.asarray(M, dtype=float) for M in (model.A, model.B, model.C, model.D))
             dt = model.dt
         except AttributeError:
-            raise ValueError("model must be a discrete-time control.StateSpace or a tuple (A, B, C, D)") from None
+            raise ValueError("model must be a discrete-time control.StateSpace, an ArxResult or a tuple "
+                             "(A, B, C, D)") from None
         if dt is None or dt == 0 or dt is False:
             raise ValueError("model must be discrete-time (dt > 0 or True); got a continuous-time system")
+        dt = None if dt is True else check_sampling_time(dt, "the model's dt")
     n = A.shape[0]
     if A.shape != (n, n):
         raise ValueError(f"A must be square, got shape {A.shape}")
@@ -46,7 +56,7 @@ def _as_matrices(model):
     for name, M in zip("ABCD", (A, B, C, D)):
         if not np.isfinite(M).all():
             raise ValueError(f"{name} contains NaN or inf")
-    return A, B, C, D
+    return A, B, C, D, dt
 
 
 def prediction_matrices(A, B, C, D, steps: int):
@@ -71,9 +81,14 @@ def prediction_matrices(A, B, C, D, steps: int):
 class LinearMPC(PredictiveController):
     """Linear MPC with the same interface as :class:`~toolbox.DeePC`.
 
+    Every option is a typed keyword-only parameter; the options shared with
+    :class:`~toolbox.DeePC` come in the same order and are stored in :attr:`options`
+    (a :class:`~toolbox.predictive.PredictiveOptions`). An unknown keyword raises a
+    TypeError that lists the valid ones.
+
     Parameters
     ----------
-    model : control.StateSpace or tuple
+    model : control.StateSpace, identification.sysid.ArxResult or tuple
         Discrete-time model ``(A, B, C, D)``; its inputs are the full input
         vector (chosen and exogenous).
     horizon : int
@@ -83,25 +98,41 @@ class LinearMPC(PredictiveController):
     T_ini : int, optional
         Number of past samples the closed loop passes for state estimation
         (default: the model order).
+    dt : float, optional
+        Sampling time in seconds. Default: the model's (``control.StateSpace.dt`` when it is
+        a number, ``ArxResult.dt``); None for a tuple or a ``dt=True`` model (unitless).
     prediction : {"auto", "condensed", "sparse"}
         ``"condensed"``: the outputs are ``y = O x0 + G u`` (a small dense QP);
         ``"sparse"``: the states are variables, linked by ``x_{k+1} = A x_k + B u_k``
         (well-posed for unstable models, whose condensed prediction grows like
         ``|eig(A)|^horizon`` and overflows the QP's precision). ``"auto"`` (default):
         sparse when the spectral radius of ``A`` exceeds 1.
-    **options
-        ``u_min``, ``u_max``, ``y_min``, ``y_max``, ``y_soft``, ``tracking``,
-        ``R_delta``, ``hold``, ``exogenous``, ``solver``, ``solver_options`` (see
-        :class:`~toolbox.predictive.PredictiveOptions`). Unknown keywords raise
-        TypeError.
+    u_min, u_max, y_min, y_max, y_soft, R_delta, hold, exogenous, tracking, solver, solver_options
+        As for :class:`~toolbox.DeePC` (see :class:`~toolbox.predictive.PredictiveOptions`).
+
+    Raises
+    ------
+    ValueError
+        On a bad model, weight, bound or option, or a ``dt`` that differs from the model's.
+    TypeError
+        An unknown keyword (the message lists the valid options).
     """
 
-    def __init__(self, model, horizon, Q, R, T_ini=None, prediction="auto", **options):
-        opts = PredictiveOptions.from_kwargs(options)
-        self.A, self.B, self.C, self.D = _as_matrices(model)
+    @keyword_options
+    def __init__(self, model: Any, horizon: int, Q: Weight, R: Weight, *, T_ini: int | None = None,
+                 dt: float | None = None, prediction: str = "auto",
+                 u_min: Bound = -np.inf, u_max: Bound = np.inf, y_min: Bound = -np.inf, y_max: Bound = np.inf,
+                 y_soft: float | None = None, R_delta: Weight = 0.0, hold: int = 1, exogenous: Sequence[int] = (),
+                 tracking: str | Sequence[str] = "two_sided", solver: str | None = None,
+                 solver_options: Mapping[str, Any] | None = None):
+        opts = PredictiveOptions.select(locals())
+        self.A, self.B, self.C, self.D, model_dt = _as_matrices(model)
+        dt = check_sampling_time(dt)
+        if dt is not None and model_dt is not None and abs(dt - model_dt) > 1e-9 * max(1.0, model_dt):
+            raise ValueError(f"dt = {dt:g} s differs from the model's sampling time {model_dt:g} s")
         self.n = self.A.shape[0]
-        self.T_ini = max(self.n, 1) if T_ini is None else _check_int(T_ini, "T_ini")
-        self._init_common(self.B.shape[1], self.C.shape[0], horizon, Q, R, opts)
+        self.T_ini = max(self.n, 1) if T_ini is None else check_int(T_ini, "T_ini")
+        self._init_common(self.B.shape[1], self.C.shape[0], horizon, Q, R, opts, model_dt if dt is None else dt)
         if prediction not in ("auto", "condensed", "sparse"):
             raise ValueError(f"prediction must be 'auto', 'condensed' or 'sparse', got {prediction!r}")
         radius = float(np.max(np.abs(np.linalg.eigvals(self.A)))) if self.n else 0.0
@@ -160,16 +191,23 @@ class LinearMPC(PredictiveController):
             self._estimators[T_ini] = (Ku, Ky)
         return self._estimators[T_ini]
 
-    def solve(self, u_ini=None, y_ini=None, y_ref=None, u_ref=None, d=None, x0=None, u_prev=None) -> PredictiveResult:
+    def solve(self, u_ini: ArrayLike | None = None, y_ini: ArrayLike | None = None, y_ref: ArrayLike | None = None,
+              u_ref: ArrayLike | None = None, d: ArrayLike | None = None, *, x0: ArrayLike | None = None,
+              u_prev: ArrayLike | None = None) -> PredictiveResult:
         """Solve the MPC problem.
 
         Parameters
         ----------
-        u_ini, y_ini : array_like, optional
-            Last samples ``(T, m)`` and ``(T, p)``, used to estimate the state when
-            ``x0`` is not given.
-        y_ref, u_ref, d : array_like
-            As for :meth:`toolbox.DeePC.solve`.
+        u_ini : array_like, optional
+            Last inputs ``(T, m)``, used to estimate the state when ``x0`` is not given.
+        y_ini : array_like, optional
+            Last outputs ``(T, p)``, likewise.
+        y_ref : array_like
+            Output reference (required), as for :meth:`toolbox.DeePC.solve`.
+        u_ref : array_like, optional
+            Input reference, as for :meth:`toolbox.DeePC.solve`.
+        d : array_like, optional
+            Forecast of the exogenous inputs, as for :meth:`toolbox.DeePC.solve`.
         x0 : array_like, optional
             State at the start of the horizon, ``(n,)``.
         u_prev : array_like, optional
@@ -190,12 +228,12 @@ class LinearMPC(PredictiveController):
             if ui.ndim != 2 or ui.shape[0] < 1:
                 raise ValueError(f"u_ini must have shape (T, {self.m}), got {np.shape(u_ini)}")
             Ti = ui.shape[0]
-            ui = _array(ui, (Ti, self.m), "u_ini")
-            yi = _array(y_ini, (Ti, self.p), "y_ini")
+            ui = as_array(ui, (Ti, self.m), "u_ini")
+            yi = as_array(y_ini, (Ti, self.p), "y_ini")
             Ku, Ky = self.state_estimator(Ti)
             x = Ku @ ui.reshape(-1) + Ky @ yi.reshape(-1)
         else:
-            x = _array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n, 1), "x0").reshape(-1)
+            x = as_array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n, 1), "x0").reshape(-1)
         yref, uref, dd = self._prepare_refs(y_ref, u_ref, d)
         sol, u, y = self._solve_qp(x, yref, uref, dd, self._previous_input(u_prev, u_ini))
         return PredictiveResult(u=u, y=y, cost=sol.cost, success=sol.success, status=sol.status,

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["DaqpWorkspace", "InteriorPointWorkspace", "daqp_available", "as_vector"]
+from .validation import as_vector
+
+__all__ = ["DaqpWorkspace", "InteriorPointWorkspace", "daqp_available"]
 
 _INF = 1e30  # DAQP's infinity
 _ACTIVE, _IMMUTABLE = 1, 4
@@ -34,18 +36,6 @@ def daqp_available() -> bool:
     except ImportError:
         return False
     return hasattr(daqp, "Model")
-
-
-def as_vector(v, n, name):
-    """``v`` as a float vector of ``n`` entries (a scalar is broadcast), NaN-free, or ValueError."""
-    arr = np.asarray(v, dtype=float).reshape(-1)
-    if arr.size == 1 and n != 1:
-        arr = np.full(n, float(arr[0]))
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must have {n} entries, got {arr.size}")
-    if np.isnan(arr).any():
-        raise ValueError(f"{name} contains NaN")
-    return arr
 
 
 def _flag(ret):
@@ -112,7 +102,18 @@ class DaqpWorkspace:
         self.options = options
         self._model = None
         self._sense = None
+        self._setups = 0
         self._stats = {"return_status": "not solved", "success": False, "iter_count": 0}
+
+    @property
+    def is_set_up(self) -> bool:
+        """True while DAQP holds a workspace (factorisation and working set) for the next solve."""
+        return self._model is not None
+
+    @property
+    def setups(self) -> int:
+        """How many times DAQP has been set up (a hot-started solve does not add one)."""
+        return self._setups
 
     def reset(self) -> None:
         """Drop the workspace: the next call sets DAQP up again and starts cold."""
@@ -154,6 +155,7 @@ class DaqpWorkspace:
                                "iter_count": 0}
                 raise RuntimeError(f"daqp setup failed: {_EXIT.get(flag, flag)}")
             self._model, self._sense = model, sense
+            self._setups += 1
         x, _fval, flag, info = self._model.solve()
         ok = flag in (1, 2)
         self._stats = {"return_status": _EXIT.get(flag, str(flag)), "success": ok,

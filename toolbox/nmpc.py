@@ -41,7 +41,10 @@ from typing import Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from .predictive import PredictiveResult, _array, _bound, _check_int, as_weight
+from .controller import keyword_options
+from .predictive import PredictiveResult
+from .validation import (as_array, as_bounds, as_weight, check_bound_order, check_exogenous, check_int,
+                         check_positive_weight, check_sampling_time, chosen_weight, previous_input, references)
 
 __all__ = ["NonlinearMPC", "region_nmpc"]
 
@@ -162,16 +165,17 @@ class NonlinearMPC:
         On an unknown keyword.
     """
 
+    @keyword_options
     def __init__(self, step: ca.Function, output: ca.Function, n_states: int, horizon: int, Q, R, *,
                  u_min, u_max, dt: float | None = None, y_min=-np.inf, y_max=np.inf, hold: int = 1,
                  exogenous: Sequence[int] = (), y_soft: float | None = None, R_delta=0.0,
                  objective: str = "tracking", vehicles: ca.Function | None = None,
                  state_estimator: Callable | None = None, T_ini: int = 1, shooting: str = "multiple",
                  solver: str = "ipopt", solver_options: dict | None = None):
-        self.n_states = n = _check_int(n_states, "n_states")
-        self.horizon = N = _check_int(horizon, "horizon")
-        self.hold = _check_int(hold, "hold")
-        self.T_ini = _check_int(T_ini, "T_ini")
+        self.n_states = n = check_int(n_states, "n_states")
+        self.horizon = N = check_int(horizon, "horizon")
+        self.hold = check_int(hold, "hold")
+        self.T_ini = check_int(T_ini, "T_ini")
         dims = _function_dims(step, "step", (2, 3), (n, None, None))
         if step.size1_out(0) * step.size2_out(0) != n:
             raise ValueError(f"step must return {n} states, returns {step.size1_out(0) * step.size2_out(0)}")
@@ -182,35 +186,26 @@ class NonlinearMPC:
         _function_dims(output, "output", (1,), (n,))
         self.p = output.size1_out(0) * output.size2_out(0)
         self.m = m = self.m_c + self.n_exo
-        exo = tuple(int(i) for i in np.atleast_1d(np.asarray(exogenous, dtype=int))) if len(exogenous) else ()
-        if len(exo) != self.n_exo:
-            raise ValueError(f"exogenous must list {self.n_exo} input indices (the size of step's d), got {exogenous!r}")
-        if len(set(exo)) != len(exo) or any(i < 0 or i >= m for i in exo):
-            raise ValueError(f"exogenous must list distinct input indices in [0, {m}), got {exogenous!r}")
-        self.exogenous = tuple(sorted(exo))
+        if (len(exogenous) if exogenous is not None else 0) != self.n_exo:
+            raise ValueError(f"exogenous must list {self.n_exo} input indices (the size of step's d), "
+                             f"got {exogenous!r}")
+        self.exogenous = check_exogenous(exogenous, m)
         self.chosen = [i for i in range(m) if i not in self.exogenous]
         if objective not in _OBJECTIVES:
             raise ValueError(f"objective must be one of {_OBJECTIVES}, got {objective!r}")
         self.objective = objective
         self.Q = as_weight(Q, self.p, "Q")
-        self.R = as_weight(self._chosen_weight(R), self.m_c, "R")
-        self.R_delta = as_weight(self._chosen_weight(R_delta), self.m_c, "R_delta")
+        self.R = as_weight(chosen_weight(R, m, self.chosen), self.m_c, "R")
+        self.R_delta = as_weight(chosen_weight(R_delta, m, self.chosen), self.m_c, "R_delta")
         self._use_delta = bool(np.any(self.R_delta))
-        self.u_min = _bound(u_min, self.m_c, m, self.chosen, "u_min")
-        self.u_max = _bound(u_max, self.m_c, m, self.chosen, "u_max")
-        self.y_min = _bound(y_min, self.p, self.p, list(range(self.p)), "y_min")
-        self.y_max = _bound(y_max, self.p, self.p, list(range(self.p)), "y_max")
-        for lo, hi, nm in ((self.u_min, self.u_max, "u"), (self.y_min, self.y_max, "y")):
-            bad = np.nonzero(lo > hi)[0]
-            if bad.size:
-                raise ValueError(f"inconsistent bounds: {nm}_min above {nm}_max for signal(s) {bad.tolist()}")
-        if y_soft is not None and (isinstance(y_soft, bool) or not isinstance(y_soft, (int, float, np.number))
-                                   or not (np.isfinite(y_soft) and y_soft > 0)):
-            raise ValueError(f"y_soft must be None or a positive weight, got {y_soft!r}")
-        self.y_soft = None if y_soft is None else float(y_soft)
-        if dt is not None and (isinstance(dt, bool) or not np.isfinite(dt) or dt <= 0):
-            raise ValueError(f"dt must be None or a positive number of seconds, got {dt!r}")
-        self.dt = None if dt is None else float(dt)
+        self.u_min = as_bounds(u_min, self.m_c, m, self.chosen, "u_min")
+        self.u_max = as_bounds(u_max, self.m_c, m, self.chosen, "u_max")
+        self.y_min = as_bounds(y_min, self.p, self.p, range(self.p), "y_min")
+        self.y_max = as_bounds(y_max, self.p, self.p, range(self.p), "y_max")
+        check_bound_order(self.u_min, self.u_max, "u")
+        check_bound_order(self.y_min, self.y_max, "y")
+        self.y_soft = check_positive_weight(y_soft, "y_soft")
+        self.dt = check_sampling_time(dt)
         if vehicles is not None:
             _function_dims(vehicles, "vehicles", (1,), (n,))
             if vehicles.size1_out(0) * vehicles.size2_out(0) != 1:
@@ -237,13 +232,10 @@ class NonlinearMPC:
         self._build()
 
     # ------------------------------------------------------------------
-    def _chosen_weight(self, W) -> np.ndarray:
-        Wm = np.asarray(W, dtype=float)
-        if Wm.ndim == 2 and Wm.shape == (self.m, self.m) and self.m != self.m_c:
-            return Wm[np.ix_(self.chosen, self.chosen)]
-        if Wm.ndim == 1 and Wm.size == self.m and self.m != self.m_c:
-            return Wm[self.chosen]
-        return Wm
+    @property
+    def uses_increment_cost(self) -> bool:
+        """True when ``R_delta`` is non-zero (``solve`` then needs the last applied input)."""
+        return self._use_delta
 
     def _sym(self):
         """SX symbols if the model functions accept them (faster NLP), else MX."""
@@ -359,7 +351,7 @@ class NonlinearMPC:
         tuple of numpy.ndarray
             ``(x, y)``.
         """
-        x = _array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n_states, 1), "x0").reshape(-1)
+        x = as_array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n_states, 1), "x0").reshape(-1)
         ua = np.asarray(u, dtype=float)
         if ua.ndim != 2 or ua.shape[1] not in (self.m_c, self.m):
             raise ValueError(f"u must have shape (T, {self.m_c}) or (T, {self.m}), got {ua.shape}")
@@ -367,7 +359,7 @@ class NonlinearMPC:
         if ua.shape[1] == self.m and self.m != self.m_c:
             dd, ua = ua[:, list(self.exogenous)], ua[:, self.chosen]
         else:
-            dd = np.zeros((T, 0)) if not self.n_exo else _array(d, (T, self.n_exo), "d")
+            dd = np.zeros((T, 0)) if not self.n_exo else as_array(d, (T, self.n_exo), "d")
         xs, ys = np.empty((T, self.n_states)), np.empty((T, self.p))
         for k in range(T):
             args = [x, ua[k]] + ([dd[k]] if self._step.n_in() == 3 else [])
@@ -378,7 +370,7 @@ class NonlinearMPC:
 
     def _state(self, u_ini, y_ini, x0) -> np.ndarray:
         if x0 is not None:
-            return _array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n_states, 1), "x0").reshape(-1)
+            return as_array(np.reshape(np.asarray(x0, dtype=float), (-1, 1)), (self.n_states, 1), "x0").reshape(-1)
         if self.state_estimator is None:
             raise ValueError("no x0 given and the controller has no state_estimator")
         if u_ini is None or y_ini is None:
@@ -386,51 +378,24 @@ class NonlinearMPC:
         ui = np.asarray(u_ini, dtype=float)
         if ui.ndim != 2 or ui.shape[0] < 1:
             raise ValueError(f"u_ini must have shape (T, {self.m}), got {np.shape(u_ini)}")
-        ui = _array(ui, (ui.shape[0], self.m), "u_ini")
-        yi = _array(y_ini, (ui.shape[0], self.p), "y_ini")
+        ui = as_array(ui, (ui.shape[0], self.m), "u_ini")
+        yi = as_array(y_ini, (ui.shape[0], self.p), "y_ini")
         x = np.asarray(self.state_estimator(ui, yi), dtype=float).reshape(-1)
         if x.shape != (self.n_states,) or not np.isfinite(x).all():
             raise ValueError(f"state_estimator must return {self.n_states} finite values, got {x!r}")
         return x
 
     def _refs(self, y_ref, u_ref, d):
-        N = self.horizon
         if y_ref is None:
             if self.objective == "tracking":
                 raise ValueError("y_ref is required for the tracking objective")
-            yref = np.zeros((N, self.p))
-        else:
-            yref = _array(y_ref, (N, self.p), "y_ref", allow_broadcast=True)
-        if u_ref is None:
-            uref = np.zeros((N, self.m_c))
-        else:
-            ur = np.asarray(u_ref, dtype=float)
-            if ur.shape in ((self.m,), (N, self.m)) and self.m != self.m_c:
-                ur = ur[..., self.chosen]
-            uref = _array(ur, (N, self.m_c), "u_ref", allow_broadcast=True)
-        if self.n_exo:
-            if d is None:
-                raise ValueError(f"d (forecast of the {self.n_exo} exogenous input(s) over the horizon) is required")
-            dd = _array(d, (N, self.n_exo), "d")
-        else:
-            if d is not None and np.size(d):
-                raise ValueError("d was given but the controller has no exogenous inputs")
-            dd = np.zeros((N, 0))
-        return yref, uref, dd
+            y_ref = np.zeros((self.horizon, self.p))
+        return references(y_ref, u_ref, d, self.horizon, self.p, self.m, self.chosen)
 
     def _uprev(self, u_prev, u_ini) -> np.ndarray:
         if not self._use_delta:
             return np.zeros(self.m_c)
-        if u_prev is not None:
-            up = np.asarray(u_prev, dtype=float).reshape(-1)
-            if up.size == self.m and self.m != self.m_c:
-                up = up[self.chosen]
-            if up.size != self.m_c or not np.isfinite(up).all():
-                raise ValueError(f"u_prev must have {self.m_c} (or {self.m}) finite entries, got {u_prev!r}")
-            return up
-        if u_ini is None or len(u_ini) == 0:
-            raise ValueError("R_delta > 0 needs the last applied input: give u_ini or u_prev")
-        return np.asarray(u_ini, dtype=float)[-1, self.chosen]
+        return previous_input(u_prev, u_ini, self.m, self.chosen)
 
     def _guess(self, x, uref, dd) -> np.ndarray:
         """Initial guess: the previous inputs shifted by one hold block (else ``u_ref``), rolled out from ``x``."""
@@ -456,7 +421,9 @@ class NonlinearMPC:
         xpart = np.zeros(0) if self.shooting == "single" else xs.reshape(-1)
         return np.concatenate([V.reshape(-1), xpart, e])
 
-    def solve(self, u_ini=None, y_ini=None, y_ref=None, u_ref=None, d=None, x0=None, u_prev=None) -> PredictiveResult:
+    def solve(self, u_ini: np.ndarray | None = None, y_ini: np.ndarray | None = None, y_ref: np.ndarray | None = None,
+              u_ref: np.ndarray | None = None, d: np.ndarray | None = None, *, x0: np.ndarray | None = None,
+              u_prev: np.ndarray | None = None) -> PredictiveResult:
         """Solve the nonlinear MPC problem.
 
         Parameters
@@ -480,8 +447,8 @@ class NonlinearMPC:
         PredictiveResult
             ``u`` ``(horizon, m)`` (exogenous columns equal ``d``), predicted ``y``
             ``(horizon, p)``, ``cost``, ``success``, ``status``, ``solve_time``,
-            ``iterations``. On failure ``success`` is False and ``u`` is clipped into
-            the bounds (NaN if the solver returned no finite point).
+            ``iterations``. On failure ``success`` is False and ``u``, ``y`` and ``cost``
+            are NaN (see :class:`~toolbox.predictive.PredictiveResult`).
         """
         t0 = time.perf_counter()
         x = self._state(u_ini, y_ini, x0)

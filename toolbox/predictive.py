@@ -16,31 +16,44 @@ from __future__ import annotations
 import dataclasses
 import logging
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable, Mapping, Sequence, Union
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
+from .controller import ControlResult
 from .qp import ParametricQP
 from .solvers import DEFAULT_SOLVER
+from .validation import (as_bounds, as_weight, check_bound_order, check_exogenous, check_int,
+                         check_positive_weight, check_sampling_time, chosen_weight, previous_input, references)
 
-__all__ = ["PredictiveOptions", "PredictiveResult", "PredictiveController", "as_weight"]
+__all__ = ["PredictiveOptions", "PredictiveResult", "PredictiveController", "as_weight", "Bound", "Weight"]
+
+Bound = Union[float, ArrayLike]
+"""A bound: a scalar for every signal, or one value per signal (may be infinite)."""
+Weight = Union[float, ArrayLike]
+"""A weight: a scalar (times the identity), a vector (the diagonal) or a matrix."""
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class PredictiveOptions:
-    """Options common to :class:`~toolbox.DeePC` and :class:`~toolbox.LinearMPC`."""
+    """Options common to :class:`~toolbox.DeePC` and :class:`~toolbox.LinearMPC`.
 
-    u_min: object = -np.inf
+    The store of the options a controller was built with (its ``options`` attribute). Each field
+    is a typed keyword-only parameter of both constructors, in this order.
+    """
+
+    u_min: Bound = -np.inf
     """Lower bounds of the chosen inputs: a scalar, or one value per chosen input
     (or per input, exogenous entries ignored). May be ``-inf``."""
-    u_max: object = np.inf
+    u_max: Bound = np.inf
     """Upper bounds of the chosen inputs, like ``u_min``."""
-    y_min: object = -np.inf
+    y_min: Bound = -np.inf
     """Lower bounds of the outputs over the horizon: a scalar or one per output."""
-    y_max: object = np.inf
+    y_max: Bound = np.inf
     """Upper bounds of the outputs over the horizon: a scalar or one per output."""
     y_soft: float | None = None
     """None: the output bounds are hard constraints (a prediction that cannot meet them
@@ -48,7 +61,7 @@ class PredictiveOptions:
     ``e >= 0`` of ``y_min``/``y_max`` costs ``w * (sum(e) + ||e||^2)`` (the linear part
     makes the penalty exact: no violation while the bounds can be met at a marginal cost
     below ``w``)."""
-    R_delta: object = 0.0
+    R_delta: Weight = 0.0
     """Weight of the input increments, ``sum_k ||u_k - u_{k-1}||_{R_delta}^2`` over the chosen
     inputs (``u_{-1}`` is the last applied input: the last row of ``u_ini``, or ``u_prev``):
     a scalar, vector or matrix like ``R``; 0 (the default) leaves it out. Unlike ``R``, which
@@ -56,10 +69,10 @@ class PredictiveOptions:
     hold: int = 1
     """Chosen inputs may change only every ``hold`` steps, in blocks aligned with the
     start of the horizon (the paper's ``M u = 0`` for a duty cycle of ``hold`` samples)."""
-    exogenous: tuple = ()
+    exogenous: Sequence[int] = ()
     """Indices of the inputs that are measured, not chosen (e.g. the demand). Over the
     horizon they are fixed to the forecast ``d`` given to ``solve`` and carry no cost."""
-    tracking: object = "two_sided"
+    tracking: str | Sequence[str] = "two_sided"
     """``"two_sided"``: penalise ``||y - y_ref||_Q^2`` (the paper's cost). ``"upper"``: penalise
     only outputs above the reference, ``||max(y - y_ref, 0)||_Q^2`` (through slacks), e.g. to
     keep a region's density from exceeding its critical value without pushing it up to it.
@@ -70,57 +83,70 @@ class PredictiveOptions:
     linear MPC and reduced DeePC; for the full DeePC formulation, whose QP grows with the data,
     ``"ipm"`` (the toolbox's interior point) with the l1 regulariser and ``"osqp"`` (sparse,
     tight tolerances) otherwise."""
-    solver_options: dict = field(default_factory=dict)
-    """Plugin options, merged over the plugin's defaults."""
+    solver_options: Mapping[str, Any] | None = None
+    """Plugin options, merged over the plugin's defaults (None: the defaults)."""
 
     @classmethod
-    def from_kwargs(cls, kwargs: dict):
-        """Build options from keywords, rejecting unknown ones with a clear error."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(kwargs) - names)
-        if unknown:
-            raise TypeError(f"unknown option(s) {', '.join(unknown)}; valid options: {', '.join(sorted(names))}")
-        return cls(**kwargs)
+    def select(cls, values: Mapping[str, Any]):
+        """The options among ``values`` (e.g. a constructor's arguments): one entry per field.
+
+        Parameters
+        ----------
+        values : mapping
+            Must hold every field of the class; other entries are ignored.
+
+        Returns
+        -------
+        PredictiveOptions
+            An instance of ``cls``.
+        """
+        return cls(**{f.name: values[f.name] for f in dataclasses.fields(cls)})
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The option names, in the order of the constructors' keyword-only parameters."""
+        return tuple(f.name for f in dataclasses.fields(cls))
 
 
 @dataclass
-class PredictiveResult:
-    """Solution of one predictive-control problem.
+class PredictiveResult(ControlResult):
+    """Solution of one predictive-control problem (a :class:`~toolbox.controller.ControlResult`).
 
     When the solve failed (``success`` False: infeasible, iteration limit, an error inside the
-    solver), ``u``, ``y``, ``g``, ``sigma_y`` and ``cost`` are all NaN: a failed solve's iterate
-    is never returned as if it were usable (it may lie outside the bounds). ``status`` says why.
+    solver), ``u``, ``y``, ``sigma_y`` and ``cost`` are all NaN (set so on construction), and so
+    is DeePC's ``g``: a failed solve's iterate is never returned as if it were usable (it may lie
+    outside the bounds). ``status`` says why.
 
     Attributes
     ----------
     u : numpy.ndarray
         Optimal inputs over the horizon, ``(horizon, m)``; exogenous columns equal ``d``.
         NaN when ``success`` is False.
-    y : numpy.ndarray
-        Predicted outputs, ``(horizon, p)`` (NaN when ``success`` is False).
-    cost : float
-        Optimal objective value (tracking cost plus regularisers); NaN when ``success`` is False.
     success : bool
         True when the solver reported an optimal solution.
     status : str
         The solver's return status.
     solve_time : float
         Wall time of the solve in seconds.
-    sigma_y : numpy.ndarray or None
-        Slack on ``y_ini`` (``(T_ini, p)``), for DeePC with ``lambda_y > 0``.
+    y : numpy.ndarray
+        Predicted outputs, ``(horizon, p)`` (NaN when ``success`` is False).
+    cost : float
+        Optimal objective value (tracking cost plus regularisers); NaN when ``success`` is False.
     iterations : int or None
         Solver iterations, when reported.
+    sigma_y : numpy.ndarray or None
+        Slack on ``y_ini`` (``(T_ini, p)``), for DeePC with ``lambda_y > 0``.
     """
 
-    u: np.ndarray
-    y: np.ndarray
-    cost: float
-    success: bool
-    status: str
-    solve_time: float
     sigma_y: np.ndarray | None = None
-    iterations: int | None = None
     _g: Callable | np.ndarray | None = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if not self.success:
+            self.u = np.full(np.shape(self.u), np.nan)
+            self.y = None if self.y is None else np.full(np.shape(self.y), np.nan)
+            self.cost = np.nan
+            self.sigma_y = None if self.sigma_y is None else np.full(np.shape(self.sigma_y), np.nan)
 
     @property
     def g(self) -> np.ndarray | None:
@@ -132,62 +158,6 @@ class PredictiveResult:
         if callable(self._g):
             self._g = self._g()
         return self._g
-
-
-def as_weight(W, n: int, name: str) -> np.ndarray:
-    """A symmetric positive semi-definite ``(n, n)`` weight from a scalar, vector or matrix."""
-    arr = np.asarray(W, dtype=float)
-    if np.isnan(arr).any() or not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains NaN or inf")
-    if arr.ndim == 0:
-        arr = float(arr) * np.eye(n)
-    elif arr.ndim == 1:
-        if arr.size != n:
-            raise ValueError(f"{name} as a vector must have {n} entries, got {arr.size}")
-        arr = np.diag(arr)
-    elif arr.shape != (n, n):
-        raise ValueError(f"{name} must be a scalar, a vector of {n} or a ({n}, {n}) matrix, got shape {arr.shape}")
-    if not np.allclose(arr, arr.T, atol=1e-12 * max(1.0, np.abs(arr).max())):
-        raise ValueError(f"{name} must be symmetric")
-    if n and np.linalg.eigvalsh(arr).min() < -1e-10 * max(1.0, np.abs(arr).max()):
-        raise ValueError(f"{name} must be positive semi-definite")
-    return arr
-
-
-def _bound(val, n: int, m_full: int, keep: list, name: str) -> np.ndarray:
-    arr = np.asarray(val, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    arr = arr.reshape(-1)
-    if arr.size == m_full and m_full != n:
-        arr = arr[keep]
-    if arr.size != n:
-        raise ValueError(f"{name} must be a scalar or have {n} entries, got {arr.size}")
-    if np.isnan(arr).any():
-        raise ValueError(f"{name} contains NaN")
-    return arr
-
-
-def _check_int(val, name: str, minimum: int = 1) -> int:
-    if isinstance(val, bool) or not float(val).is_integer() or int(val) < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {val!r}")
-    return int(val)
-
-
-def _array(val, shape: tuple, name: str, allow_broadcast: bool = False) -> np.ndarray:
-    arr = np.asarray(val, dtype=float)
-    if allow_broadcast and arr.ndim == 1 and arr.shape == (shape[1],):
-        arr = np.tile(arr, (shape[0], 1))
-    if arr.ndim == 1 and shape[1] == 1 and arr.shape == (shape[0],):
-        arr = arr[:, None]
-    if arr.shape != shape:
-        extra = f" or ({shape[1]},)" if allow_broadcast else ""
-        raise ValueError(f"{name} must have shape {shape}{extra}, got {np.shape(val)}")
-    if np.isnan(arr).any():
-        raise ValueError(f"{name} contains NaN")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains inf")
-    return arr
 
 
 def _sqrt_psd(W: np.ndarray):
@@ -211,34 +181,27 @@ class PredictiveController:
     T_ini: int = 0
     _lazy_outputs: bool = False  # impose the output bounds lazily (see toolbox.qp.ParametricQP)
 
-    def _init_common(self, m: int, p: int, horizon: int, Q, R, opts: PredictiveOptions):
+    def _init_common(self, m: int, p: int, horizon: int, Q: Weight, R: Weight, opts: PredictiveOptions,
+                     dt: float | None) -> None:
+        """Validate and store what both controllers share (see :class:`PredictiveOptions`)."""
         self.m, self.p = int(m), int(p)
-        self.horizon = N = _check_int(horizon, "horizon")
-        exo = tuple(int(i) for i in np.atleast_1d(np.asarray(opts.exogenous, dtype=int))) if len(opts.exogenous) else ()
-        if len(set(exo)) != len(exo) or any(i < 0 or i >= m for i in exo):
-            raise ValueError(f"exogenous must list distinct input indices in [0, {m}), got {opts.exogenous!r}")
-        if len(exo) == m:
-            raise ValueError("every input is exogenous: nothing to control")
-        self.exogenous = tuple(sorted(exo))
-        self.chosen = [i for i in range(m) if i not in exo]
-        self.m_c, self.n_exo = len(self.chosen), len(exo)
+        self.dt = check_sampling_time(dt)
+        self.horizon = N = check_int(horizon, "horizon")
+        self.exogenous = check_exogenous(opts.exogenous, m)
+        self.chosen = [i for i in range(m) if i not in self.exogenous]
+        self.m_c, self.n_exo = len(self.chosen), len(self.exogenous)
         self.Q = as_weight(Q, p, "Q")
-        Rm = self._chosen_weight(R, m)
-        self.R = as_weight(Rm, self.m_c, "R")
-        self.R_delta = as_weight(self._chosen_weight(opts.R_delta, m), self.m_c, "R_delta")
+        self.R = as_weight(chosen_weight(R, m, self.chosen), self.m_c, "R")
+        self.R_delta = as_weight(chosen_weight(opts.R_delta, m, self.chosen), self.m_c, "R_delta")
         self._use_delta = bool(np.any(self.R_delta))
-        self.u_min = _bound(opts.u_min, self.m_c, m, self.chosen, "u_min")
-        self.u_max = _bound(opts.u_max, self.m_c, m, self.chosen, "u_max")
-        self.y_min = _bound(opts.y_min, p, p, list(range(p)), "y_min")
-        self.y_max = _bound(opts.y_max, p, p, list(range(p)), "y_max")
-        for lo, hi, nm in ((self.u_min, self.u_max, "u"), (self.y_min, self.y_max, "y")):
-            bad = np.nonzero(lo > hi)[0]
-            if bad.size:
-                raise ValueError(f"inconsistent bounds: {nm}_min above {nm}_max for signal(s) {bad.tolist()}")
-        if opts.y_soft is not None and (isinstance(opts.y_soft, bool) or not isinstance(opts.y_soft, (int, float, np.number))
-                                        or not (np.isfinite(opts.y_soft) and opts.y_soft > 0)):
-            raise ValueError(f"y_soft must be None or a positive weight, got {opts.y_soft!r}")
-        self.hold = _check_int(opts.hold, "hold")
+        self.u_min = as_bounds(opts.u_min, self.m_c, m, self.chosen, "u_min")
+        self.u_max = as_bounds(opts.u_max, self.m_c, m, self.chosen, "u_max")
+        self.y_min = as_bounds(opts.y_min, p, p, range(p), "y_min")
+        self.y_max = as_bounds(opts.y_max, p, p, range(p), "y_max")
+        check_bound_order(self.u_min, self.u_max, "u")
+        check_bound_order(self.y_min, self.y_max, "y")
+        check_positive_weight(opts.y_soft, "y_soft")
+        self.hold = check_int(opts.hold, "hold")
         if isinstance(opts.tracking, str):
             modes = [opts.tracking] * p
         elif isinstance(opts.tracking, (list, tuple, np.ndarray)):
@@ -268,14 +231,29 @@ class PredictiveController:
         self._Su, self._Sd, self.nv = Su, Sd, nv
         self._qp = None
 
-    def _chosen_weight(self, W, m: int) -> np.ndarray:
-        """A weight given for all ``m`` inputs, restricted to the chosen ones (else as given)."""
-        Wm = np.asarray(W, dtype=float)
-        if Wm.ndim == 2 and Wm.shape == (m, m) and m != self.m_c:
-            return Wm[np.ix_(self.chosen, self.chosen)]
-        if Wm.ndim == 1 and Wm.size == m and m != self.m_c:
-            return Wm[self.chosen]
-        return Wm
+    # -- introspection -------------------------------------------------------
+    @property
+    def uses_increment_cost(self) -> bool:
+        """True when ``R_delta`` is non-zero (``solve`` then needs the last applied input)."""
+        return self._use_delta
+
+    @property
+    def qp(self) -> ParametricQP:
+        """The parametric QP (built on first access), e.g. to inspect its matrices or objective."""
+        self.setup()
+        return self._qp
+
+    @property
+    def n_variables(self) -> int:
+        """Number of decision variables of the QP (built on first access)."""
+        return self.qp.nx
+
+    @property
+    def n_solver_variables(self) -> int:
+        """Number of variables of the QP handed to the solver first: fewer than :attr:`n_variables`
+        when free variables are condensed out (e.g. the reduced DeePC's outputs, whose bounds
+        are then checked after the solve)."""
+        return self.qp.n_solver
 
     # -- to be provided by subclasses ------------------------------------
     def _predictor(self, u, y, head):
@@ -368,46 +346,18 @@ class PredictiveController:
             lazy[self.nv: self.nv + N * p] = True  # see ParametricQP: exact, often a smaller QP
         params = ca.vertcat(head, yref, uref, d, uprev)
         self._qp = ParametricQP(x, params, squares + psq, plin, g, lbg, ubg, lbx, ubx,
-                                solver=self.solver, solver_options=self.options.solver_options, lazy=lazy)
+                                solver=self.solver, solver_options=dict(self.options.solver_options or {}), lazy=lazy)
         return self
 
     # -- solving -----------------------------------------------------------
     def _prepare_refs(self, y_ref, u_ref, d):
-        N = self.horizon
-        yref = _array(y_ref, (N, self.p), "y_ref", allow_broadcast=True)
-        if u_ref is None:
-            uref = np.zeros((N, self.m_c))
-        else:
-            ur = np.asarray(u_ref, dtype=float)
-            if ur.shape in ((self.m,), (N, self.m)) and self.m != self.m_c:
-                ur = ur[..., self.chosen]
-            uref = _array(ur, (N, self.m_c), "u_ref", allow_broadcast=True)
-        if self.n_exo:
-            if d is None:
-                raise ValueError(f"d (forecast of the {self.n_exo} exogenous input(s) over the horizon) is required")
-            dd = _array(d, (N, self.n_exo), "d")
-        else:
-            if d is not None and np.size(d):
-                raise ValueError("d was given but the controller has no exogenous inputs")
-            dd = np.zeros((N, 0))
-        return yref, uref, dd
+        return references(y_ref, u_ref, d, self.horizon, self.p, self.m, self.chosen)
 
     def _previous_input(self, u_prev, u_ini) -> np.ndarray:
         """The last applied chosen input for the increment cost (empty when ``R_delta`` is 0)."""
         if not self._use_delta:
             return np.zeros(0)
-        if u_prev is not None:
-            up = np.asarray(u_prev, dtype=float).reshape(-1)
-            if up.size == self.m and self.m != self.m_c:
-                up = up[self.chosen]
-            if up.size != self.m_c:
-                raise ValueError(f"u_prev must have {self.m_c} entries (the chosen inputs) or {self.m}, got {up.size}")
-            if not np.isfinite(up).all():
-                raise ValueError("u_prev contains NaN or inf")
-            return up
-        if u_ini is None or len(u_ini) == 0:
-            raise ValueError("R_delta > 0 needs the last applied input: give u_ini or u_prev")
-        return np.asarray(u_ini, dtype=float)[-1, self.chosen]
+        return previous_input(u_prev, u_ini, self.m, self.chosen)
 
     def _solve_qp(self, head: np.ndarray, yref, uref, dd, uprev=None):
         self.setup()

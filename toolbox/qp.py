@@ -24,8 +24,9 @@ import casadi as ca
 import numpy as np
 from scipy import linalg, sparse
 
-from .native import DaqpWorkspace, InteriorPointWorkspace, as_vector
+from .native import DaqpWorkspace, InteriorPointWorkspace
 from .solvers import DEFAULT_SOLVER, merged_options, solver_info
+from .validation import as_vector
 
 __all__ = ["ParametricQP", "QPSolution", "LinearTerm"]
 
