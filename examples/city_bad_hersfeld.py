@@ -7,7 +7,9 @@
 2. Run the fixed-time plans of the network file for an hour of inbound demand, per
    scenario, and print the metrics (the no-control baseline of a later comparison).
 
-The DeePC / MPC comparison on this network is not built yet (see ``docs/city.rst``).
+The DeePC / MPC comparison on this network is ``deepc-traffic city`` (the case study
+:class:`toolbox.studies.city.NetCity`; ``--sumocfg FILE`` runs a city's own scenario instead,
+see ``docs/city.rst``).
 
 Run: ``python examples/city_bad_hersfeld.py --out out/city`` (about a minute).
 """
@@ -21,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from models.city import CITY_PEAK, bad_hersfeld, city_plant, plot_regions
-from toolbox.lattice import save_json
+from toolbox.studies.pipeline import save_json
 
 log = logging.getLogger("city_bad_hersfeld")
 KEYS = ("travel_time_min", "depart_delay_min", "waiting_time_min", "co2_kg", "vehicles", "unfinished", "teleports")

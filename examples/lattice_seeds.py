@@ -1,7 +1,7 @@
 """The lattice comparison over several seeds, and its robustness to failed sensors and forecast errors.
 
-Each case is a whole :func:`toolbox.lattice.run_lattice` (own data, MFD fit, controllers and
-evaluation runs), run as a sweep on Dask (:func:`toolbox.sweep.run_sweep`: a local cluster of
+Each case is a whole :func:`toolbox.studies.pipeline.run_study` (own data, MFD fit, controllers and
+evaluation runs), run as a sweep on Dask (:func:`toolbox.studies.sweep.run_sweep`: a local cluster of
 one process per core, ``--jobs`` workers, or ``--scheduler ADDRESS``); runs finished by an
 earlier call are read back from ``--out``, not recomputed. Prints the mean and spread
 (min..max) over the seeds, a paired comparison (the per-seed difference of travel times, DeePC
@@ -11,7 +11,7 @@ road sensors failing, and with the demand forecast off by -20% and +20%); writes
 ``sweep.csv``, ``robustness.csv`` and ``seeds.json`` into ``--out``.
 
 Run: ``python examples/lattice_seeds.py --plant sumo --seeds 0 1 2 3 4 --out out/seeds``
-(``--set horizon=6 --set R=20`` overrides any :class:`toolbox.lattice.LatticeSettings` field;
+(``--set horizon=6 --set R=20`` overrides any :class:`toolbox.studies.settings.LatticeSettings` field;
 ``--controllers deepc,mpc,none,gating`` adds the feedback-gating baseline).
 """
 from __future__ import annotations
@@ -23,8 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from toolbox.lattice import CONTROLLER_KEYS, SCENARIOS, parse_overrides, save_json
-from toolbox.sweep import (comparisons, dask_client, format_summary, grid_columns, paired_differences, run_sweep,
+from toolbox.studies.lattice import SCENARIOS
+from toolbox.studies.pipeline import CONTROLLER_KEYS, save_json
+from toolbox.studies.settings import parse_overrides
+from toolbox.studies.sweep import (comparisons, dask_client, format_summary, grid_columns, paired_differences, run_sweep,
                            summarize)
 
 KEYS = ("travel_time_min", "travel_time_with_delay_min", "co2_kg", "vehicles", "unfinished", "solver_failures")

@@ -14,7 +14,7 @@ still running or never inserted counted up to the end) relative to no control (l
 better): a controller gains nothing by holding vehicles out of the network, their wait
 counts. Each controller takes its best point; ``--write`` stores them
 for the plant in ``toolbox/tuned.json``, which the settings read
-(:func:`toolbox.lattice.tuned_values`): re-tune for each plant.
+(:func:`toolbox.studies.casestudy.tuned_values`): re-tune for each plant.
 
 Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101 --write``
 (``--only deepc`` / ``--only mpc`` / ``--only gating`` runs one controller's grid, e.g. one per core).
@@ -31,9 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from identification.atomic import write_text_atomic
-from toolbox.lattice import (INT_FIELDS, SCENARIOS, TUNED_FILE, LatticeSettings, build_controllers, collect_data,
-                             fit_lattice_mfd, make_plant, parse_overrides, region_names, run_scenario,
-                             unfinished_excess)
+from toolbox.studies.casestudy import INT_FIELDS, TUNED_FILE
+from toolbox.studies.lattice import SCENARIOS
+from toolbox.studies.pipeline import (build_controllers, collect_data, fit_lattice_mfd, make_plant, region_names,
+                                      run_scenario, unfinished_excess)
+from toolbox.studies.settings import LatticeSettings, parse_overrides
 
 log = logging.getLogger("tune_lattice")
 

@@ -178,6 +178,9 @@ class MFDRegionPlant(Plant):
         If ``sensor_failures`` is not a number (the MFD plant has no named roads).
     """
 
+    cap: float = 7200.0
+    """Simulation time (s) at which :meth:`finish` stops at the latest when given no ``cap``."""
+
     def __init__(self, regions: Sequence[Region], lights: Sequence[Light], demand,
                  neighbours: Sequence[tuple] | None = None,
                  settings: MFDSettings | None = None, seed: int | None = None,
@@ -764,16 +767,18 @@ class MFDRegionPlant(Plant):
         return ni_s.sum(0) / self.lane_km, P_s.sum(0) / self.lane_km
 
     # ------------------------------------------------------------------
-    def finish(self, cap: float = 7200.0, u: Sequence[float] | None = None) -> dict:
+    def finish(self, cap: float | None = None, u: Sequence[float] | None = None) -> dict:
         """Simulate on (with the last inputs) until the network is empty or ``t >= cap``.
 
         The demand keeps being evaluated (it is normally zero by then), so
-        every controller is judged on the same vehicles.
+        every controller is judged on the same vehicles. The signature every
+        plant shares (:class:`models.sumo.SumoPlant`, :class:`models.wrappers.GroupedPlant`):
+        a ``cap`` at or before the present time ends the run where it is.
 
         Parameters
         ----------
-        cap : float
-            Simulation time (s) at which to stop at the latest.
+        cap : float, optional
+            Simulation time (s) at which to stop at the latest; default :attr:`cap`.
         u : array_like, optional
             Inputs to hold; default the last applied inputs (the nominal plan
             if none were applied).
@@ -784,6 +789,7 @@ class MFDRegionPlant(Plant):
             :meth:`metrics` at the end.
         """
         u = self._u_last if u is None else self.check_input(u)
+        cap = self.cap if cap is None else float(cap)
         while self.t < cap - 1e-9:
             if self.t >= 0 and self._empty() and float(np.sum(self._rate(self.t))) == 0.0:
                 break
@@ -808,14 +814,19 @@ class MFDRegionPlant(Plant):
             ``"time"`` (T,) end time of each sample (s); ``"density"`` (T, p)
             mean density over the sample (veh/km per lane, noise-free);
             ``"flow"`` (T, p) mean flow over the sample (production / lane-km,
-            veh/h per lane); ``"regions"`` the region names.
+            veh/h per lane); ``"region"`` the region of each column (one column
+            per region; ``"regions"`` the same list, the earlier name); ``"lane_km"``
+            (p,) lane-kilometres of each column. The keys every plant's road
+            data share (:meth:`models.sumo.SumoPlant.road_data` has a column per road).
         """
         T = len(self._hist_rho)
         return {
             "time": self.dt * np.arange(1, T + 1),
             "density": np.array(self._hist_rho).reshape(T, self.p),
             "flow": np.array(self._hist_phi).reshape(T, self.p),
+            "region": list(self.region_names),
             "regions": self.region_names,
+            "lane_km": self.lane_km.copy(),
         }
 
     def history(self) -> dict:

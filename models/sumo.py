@@ -1090,15 +1090,22 @@ class SumoPlant(Plant):
             return inflow_forecast(rows, self.backlog(), self._inflow, bias)
         return bias * rows
 
-    def finish(self, until_empty: bool = True) -> dict:
+    def finish(self, cap: float | None = None, *, until_empty: bool = True) -> dict:
         """End the run: simulate on with the last inputs, close SUMO, parse metrics.
+
+        The signature every plant shares (:meth:`models.mfd.MFDRegionPlant.finish`,
+        :class:`models.wrappers.GroupedPlant`): on until empty or the cap; a ``cap`` at
+        or before the present time ends the run where it is.
 
         Parameters
         ----------
+        cap : float, optional
+            Simulation time (s) at which to stop at the latest; default the
+            plant's :attr:`cap`.
         until_empty : bool
             If True, keep stepping (holding the last inputs) until every
-            vehicle of the demand has arrived or ``cap`` is reached; if False,
-            stop now.
+            vehicle of the demand has arrived or the cap is reached; if False,
+            stop now (the same as a ``cap`` already passed).
 
         Returns
         -------
@@ -1115,8 +1122,9 @@ class SumoPlant(Plant):
         if not self._running:
             return dict(self._metrics)
         u = np.clip(self._last_u, self.u_min, self.u_max)
+        limit = self.cap if cap is None else float(cap)
         if until_empty:
-            while self._t + self.dt <= self.cap + 1e-9:
+            while self._t + self.dt <= limit + 1e-9:
                 if self.done():
                     break
                 self.step(u)

@@ -21,8 +21,9 @@ class GroupedPlant(Plant):
     are passed on (e.g. the demand entries that are not identically zero); the
     same selection applies to :meth:`measured_exogenous`, :meth:`backlog` and
     :meth:`forecast`. The life-cycle methods (``reset``, ``step``, ``done``,
-    ``metrics``, ``close``) delegate to the wrapped plant explicitly; other
-    attributes (``finish``, ``road_data``, ``history`` ...) through ``__getattr__``.
+    ``finish``, ``metrics``, ``close``) and the road sensors (``road_data``) delegate
+    to the wrapped plant explicitly, with one signature for every backend; other
+    attributes (``history``, ``lane_km`` ...) through ``__getattr__``.
 
     Parameters
     ----------
@@ -117,12 +118,39 @@ class GroupedPlant(Plant):
         """The wrapped plant's metrics."""
         return self.plant.metrics()
 
+    def finish(self, cap: float | None = None) -> dict:
+        """Run the wrapped plant on until it is empty or ``cap``, and return its metrics.
+
+        Parameters
+        ----------
+        cap : float, optional
+            Simulation time (s) at which to stop at the latest; None: the wrapped plant's own
+            cap. A cap at or before the present time ends the run where it is.
+
+        Returns
+        -------
+        dict
+            The wrapped plant's metrics at the end.
+        """
+        return self.plant.finish(cap)
+
+    def road_data(self) -> dict:
+        """The wrapped plant's road sensors, time-major.
+
+        Returns
+        -------
+        dict
+            ``density`` and ``flow`` (T, n), ``region`` (n,) the region of each column and
+            ``lane_km`` (n,) its lane-kilometres: a column per road (SUMO) or per region (MFD).
+        """
+        return self.plant.road_data()
+
     def close(self) -> None:
         """Close the wrapped plant."""
         self.plant.close()
 
     def __getattr__(self, name):
-        # finish(), road_data(), history() ... of the wrapped plant
+        # history(), lane_km ... of the wrapped plant
         if name == "plant":
             raise AttributeError(name)
         return getattr(self.plant, name)

@@ -1,0 +1,124 @@
+"""A city as a case study: ``deepc-traffic city --sumocfg ...`` end to end, bad input, the case-study API.
+
+The network is the small one of tests/test_scenario.py (a 4 x 4 netgenerate grid of lights,
+randomTrips routes, light programs in additional files, a 900 s window), built in tmp_path by
+its ``folder`` fixture.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_scenario import folder  # noqa: F401  (the fixture: grid, routes, programs, configurations)
+
+from models.mfd import MFDRegionPlant
+from toolbox.lattice import LatticeSettings, case_study
+from toolbox.studies.cli import main
+
+SMALL = ["--set", "data_runs=3", "--set", "T_ini=2", "--set", "horizon=2", "--quiet"]
+"""Three data runs of the 900 s window (10 samples of 90 s) fill a window of 2 + 2 samples."""
+METRICS = ("time_in_system_min", "travel_time_min", "travel_time_with_delay_min", "unfinished", "vehicles",
+           "solver_failures", "inner_density_peak_veh_km")
+
+
+@pytest.fixture(scope="module")
+def city_run(folder, tmp_path_factory):  # noqa: F811
+    """``deepc-traffic city --sumocfg city.sumocfg --demand-scale 1 2 --controllers deepc,none``."""
+    out = tmp_path_factory.mktemp("city") / "out"
+    rc = main(["city", "--sumocfg", str(folder / "city.sumocfg"), "--demand-scale", "1", "2",
+               "--controllers", "deepc,none", "--seed", "0", "--out", str(out), *SMALL])
+    return rc, out
+
+
+def test_city_cli_runs_every_scale_as_a_scenario(city_run):
+    rc, out = city_run
+    assert rc == 0
+    res = json.loads((out / "results.json").read_text())
+    assert list(res["scenarios"]) == ["scale_1", "scale_2"]
+    for scen in res["scenarios"].values():
+        assert set(scen) == {"deepc", "no_control"}
+        for ctrl in scen.values():
+            for key in METRICS:
+                assert key in ctrl and np.isfinite(ctrl[key]), key
+    demand = {s: c["no_control"]["vehicles"] + c["no_control"]["unfinished"] for s, c in res["scenarios"].items()}
+    assert 1.7 < demand["scale_2"] / demand["scale_1"] < 2.3, demand  # SUMO's --scale doubles the trips
+    info = res["info"]
+    assert info["regions"] == ["inner", "outer"] and info["case_study"]["gates"]
+    assert info["case_study"]["scenarios"] == {"scale_1": 1.0, "scale_2": 2.0}
+    assert "rank" in json.dumps(info["pe"]) or info["pe"]  # DeePC's persistency-of-excitation report
+    assert res["paper"] == {}
+
+
+def test_sumo_outputs_are_kept_beside_each_other(city_run):
+    _, out = city_run
+    for scen in ("scale_1", "scale_2"):
+        for ctrl in ("no_control", "deepc"):
+            run = out / "sumo" / scen / ctrl
+            assert (run / "tripinfo.xml").read_text().lstrip().startswith("<")
+            assert (run / "statistics.xml").is_file()
+            assert not list(run.glob("run-*"))  # one run per folder, its files moved up
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "sumo/scale_2/no_control/tripinfo.xml" in manifest["files"]
+    assert not list(out.parent.glob(".out.partial-*"))
+
+
+@pytest.mark.parametrize("case, message", [
+    ("missing", "nowhere.add.xml"),
+    ("absent", "not found"),
+    ("nolights", "no traffic lights"),
+    ("no_gates", "no gates"),
+    ("scale_0", "scale"),
+    ("scale_negative", "scale"),
+    ("scale_with_net", "sumocfg"),
+    ("net_data_before_demand", "first departures"),
+])
+def test_bad_input_is_one_line_and_exit_code_2(folder, tmp_path, capsys, case, message):  # noqa: F811
+    (folder / "fringe.txt").write_text("# the road from the fringe node left0 to A0\nleft0A0\n")
+    args = {"missing": ["--sumocfg", folder / "missing.sumocfg"],
+            "absent": ["--sumocfg", folder / "absent.sumocfg"],
+            "nolights": ["--sumocfg", folder / "nolights.sumocfg"],
+            "no_gates": ["--sumocfg", folder / "city.sumocfg", "--inner", folder / "fringe.txt"],
+            "scale_0": ["--sumocfg", folder / "city.sumocfg", "--demand-scale", "1", "0"],
+            "scale_negative": ["--sumocfg", folder / "city.sumocfg", "--demand-scale", "-1"],
+            "scale_with_net": ["--net", folder / "grid.net.xml", "--demand-scale", "2"],
+            "net_data_before_demand": ["--net", folder / "grid.net.xml", "--set", "data_duration=900"]}[case]
+    out = tmp_path / "out"
+    assert main(["city", *map(str, args), "--out", str(out), *SMALL]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("deepc-traffic city: ") and message in err[0], err
+    assert not out.exists()
+
+
+def test_case_studies_share_one_plant_interface(folder):  # noqa: F811
+    s = LatticeSettings(plant="city", sumocfg=str(folder / "city.sumocfg"), demand_scales=(1.0, 1.5), progress=False)
+    study = case_study(s)
+    assert study is case_study(s)  # built once per process
+    assert dict(study.scenarios) == {"scale_1": 1.0, "scale_1.5": 1.5} and study.regions[0] == "inner"
+    assert study.data_levels[:3] == (("scale_1", 1.0), ("scale_1.5", 1.0), ("scale_1", 0.5))
+    assert study.dt(s) == 90.0 and study.window == 900.0
+    with pytest.raises(ValueError, match="no scenario 'congested'"):
+        study.make_plant(s, "congested", 0)
+    plant = study.make_plant(s, "scale_1", 0)
+    try:
+        assert plant.input_names[0] == "boundary" and plant.exogenous_names == ("d_into_inner",)
+        plant.reset(0)
+        for _ in range(3):
+            plant.step(plant.u_nominal)
+        m = plant.finish(cap=0.0)  # a cap already passed ends the run where it is
+        road = plant.road_data()
+    finally:
+        plant.close()
+    assert m["end_time_s"] == 270.0
+    mfd = MFDRegionPlant.lattice("uncongested", seed=0)
+    mfd.reset(0)
+    for _ in range(3):
+        mfd.step(mfd.u_nominal)
+    mfd.finish(cap=0.0)
+    for rd in (road, mfd.road_data()):  # one layout: time-major columns, a region and lane-km per column
+        n = rd["density"].shape[1]
+        assert rd["density"].shape == rd["flow"].shape and len(rd["region"]) == len(rd["lane_km"]) == n
+        assert {"inner", "outer"} <= set(rd["region"])
+    net = case_study(LatticeSettings(plant="city", net_file=str(folder / "grid.net.xml")))
+    assert net.name == "grid" and set(net.scenarios) == {"uncongested", "congested"} and net.dt(s) == 90.0
+    assert case_study(LatticeSettings(plant="mfd")).oracle and not study.oracle

@@ -1,0 +1,803 @@
+"""The comparison pipeline, for any case study: data, MFD, DeePC vs MPC vs no control, outputs.
+
+Pipeline (:func:`run_study`; the case study is :func:`~toolbox.studies.settings.case_study` of
+the settings, :class:`~toolbox.studies.casestudy.CaseStudy`):
+
+1. **Data.** Excitation runs of the plant with random green ratios (uniform in
+   ``[lambda_min, lambda_max]``, a new value every duty cycle) at the study's demand levels
+   (:attr:`CaseStudy.data_levels`) and seeds; ``u = (lambda, d)``, ``y`` = mean region
+   densities, one sample per cycle. Kept as HDF5 (``data.h5``); the last run is held out for
+   validation. DeePC's persistency-of-excitation report is kept in ``results.json`` (``info.pe``).
+2. **MFD.** Each region's MFD fitted to the region means of the road sensors of the data runs
+   (``Plant.road_data()``: a column per road, or per region for the MFD plant). By default
+   (``mfd_method="binned"``) the mean flow in density bins: the capacity ``q_max`` is the
+   best bin, the plateau the adjacent bins within ``mfd_plateau_share`` of it, and the
+   critical density ``rho_cr`` (the reference) the middle of the plateau; ``"polynomial"``
+   takes the argmax of a polynomial through the origin (``mfd_degree``). The gridlock density
+   ``rho_max`` (the output bound) is the physical jam density unless the data reach gridlock.
+3. **Controllers.** The same cost, constraints and horizon for both:
+   ``Q`` on the density error, ``R`` on the deviation of the green ratios from the
+   nominal plan, ``lambda`` in its box, ``y in [0, rho_max]``, the demand fixed to
+   its forecast. DeePC uses the data directly (projection regulariser, slack on
+   ``y_ini``); MPC uses an ARX model identified by least squares from the same data
+   and realised as state space (a linear model of the regional densities, like the
+   linear MPC baseline of the paper). No control runs the fixed-time plan.
+4. **Runs.** Each controller closes the loop (one input per cycle, ``j = 1`` cycle
+   applied per solve) until the network is empty or the cap (``duration=None``, the
+   default): it stays in the loop to the end, so every controller is judged on the
+   same vehicles and no input is frozen for a run-out (``Plant.finish(cap)``). A number
+   ``duration`` gives the earlier protocol (control for that long, then the last input held
+   to the end). The exogenous input in the controllers' window is what the plant measured
+   (``exogenous="inflow"``: the flow that actually entered the network); over the
+   horizon, the schedule (while vehicles wait to enter, at least the last inflow).
+5. **Outputs.** ``results.json``, ``trajectories.h5``, ``data.h5``, ``fig3.png``, ``mfd.png``
+   and, for SUMO plants, each evaluation run's own SUMO outputs (``tripinfo.xml``,
+   ``statistics.xml``, ``sumo.log``) in ``sumo/<scenario>/<controller>/``, all written into a
+   folder that replaces the output folder whole at the end (:func:`run_folder`).
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+import uuid
+import warnings
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from identification.atomic import atomic_path, write_text_atomic
+from identification.datasets import Dataset, Trajectory, save_dataset
+from identification.mfd_fit import fit_regions, save_mfd_plot
+from identification.sysid import arx, prediction_error
+
+from ..deepc import DeePC
+from ..gating import FeedbackGating
+from ..loop import ConstantController, closed_loop
+from ..mpc import LinearMPC
+from ..nmpc import region_nmpc
+from .casestudy import CaseStudy
+from .settings import LatticeSettings, case_study, check_timing
+
+__all__ = ["run_lattice", "check_run", "make_plant", "collect_data", "fit_lattice_mfd",
+           "build_controllers", "run_scenario", "run_scenarios", "regime_figures", "format_table", "run_folder",
+           "save_json", "region_names", "deepc_validation_error", "unfinished_excess", "plot_fig3",
+           "run_study", "data_steps", "region_lane_km", "region_columns", "keep_run_files",
+           "METRIC_KEYS", "CONTROLLER_KEYS", "CONTROLLERS", "TABLE_ORDER", "JAM_DENSITY", "KEPT_SUMO_FILES"]
+
+log = logging.getLogger(__name__)
+
+METRIC_KEYS = ("travel_time_min", "time_in_system_min", "waiting_time_min", "time_loss_min", "depart_delay_min", "co_kg", "co2_kg",
+               "hc_kg", "pmx_kg", "nox_kg", "vehicles", "unfinished")
+JAM_DENSITY = 1000.0 / 7.5  # veh/km per lane
+CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc", "gating": "gating", "mpc_mfd": "mpc_mfd",
+                   "nmpc": "nmpc", "oracle": "oracle"}
+TABLE_ORDER = ("deepc", "mpc", "mpc_mfd", "nmpc", "gating", "oracle", "no_control")  # the table's column order
+CONTROLLERS = ("deepc", "mpc", "none", "gating", "mpc_mfd", "nmpc", "oracle")
+KEPT_SUMO_FILES = ("tripinfo.xml", "statistics.xml", "sumo.log")
+"""The files of a SUMO evaluation run kept under ``sumo/<scenario>/<controller>/``."""
+
+
+def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float = 1.0, sensors: bool = True,
+               out_dir=None):
+    """The plant of the settings' case study for one run (:meth:`CaseStudy.make_plant`).
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings (they select the case study).
+    scenario : str
+        One of the study's scenarios.
+    seed : int
+        Seed of the run (trips, noise, failed sensors).
+    scale : float
+        Extra demand multiplier (data runs use several levels).
+    sensors : bool
+        Apply ``settings.sensor_failure`` (False for the data runs).
+    out_dir : str or os.PathLike, optional
+        Where a SUMO plant keeps its run's files.
+
+    Returns
+    -------
+    models.wrappers.GroupedPlant
+    """
+    return case_study(settings).make_plant(settings, scenario, seed, scale=scale, sensors=sensors, out_dir=out_dir)
+
+
+# -- 1. data -------------------------------------------------------------------
+def data_steps(settings: LatticeSettings, study: CaseStudy | None = None) -> int:
+    """Samples of each excitation run: ``data_duration``, at most the study's window, in samples."""
+    study = case_study(settings) if study is None else study
+    length = settings.data_duration if study.window is None else min(settings.data_duration, study.window)
+    return int(round(length / study.dt(settings)))
+
+
+def collect_data(settings: LatticeSettings):
+    """Excitation runs at the case study's demand levels.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        ``data_runs`` runs of ``data_duration`` (at most the study's window), seeds derived from
+        ``seed``, plans held for 1..``excitation_cycles`` cycles.
+
+    Returns
+    -------
+    trajectories : list of Trajectory
+        One per run, ``u = (green ratios, measured exogenous input)``, ``y`` the region densities.
+    road : dict
+        The runs' road sensors stacked: ``density`` and ``flow`` (time-major, a column per road
+        or region), ``regions`` (the region of each column), ``region_lane_km`` (region -> lane-km).
+    """
+    study = case_study(settings)
+    trajs, dens, flow, regions, lane_km = [], [], [], None, None
+    steps = data_steps(settings, study)
+    bar = tqdm(total=settings.data_runs * steps, desc="data runs", unit="sample", disable=not settings.progress,
+               leave=False)
+    for i in range(settings.data_runs):
+        scenario, scale = study.data_levels[i % len(study.data_levels)]
+        seed = 1000 + 17 * settings.seed + i
+        plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
+        rng = np.random.default_rng(seed)
+        try:
+            plant.reset(seed)
+            U, D, Y = [], [], []
+            left = 0  # cycles the current plan is still held for
+            for k in range(steps):
+                if k % plant.hold == 0:  # plans change only at the start of a cycle
+                    if left == 0:
+                        u = rng.uniform(plant.u_min, plant.u_max)
+                        # (no extra draw for single-cycle plans: the default data stay as they were)
+                        left = int(rng.integers(1, settings.excitation_cycles + 1)) if settings.excitation_cycles > 1 else 1
+                    left -= 1
+                Y.append(plant.step(u))
+                D.append(plant.measured_exogenous())  # what entered over the sample (or the schedule)
+                U.append(u)
+                bar.update(1)
+            plant.finish(cap=0.0)  # end the run where it is (a cap already passed)
+            road = plant.road_data()
+        finally:
+            plant.close()
+        U, D, Y = np.array(U), np.array(D), np.array(Y)
+        rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
+        regions = list(road["region"])
+        lane_km = region_lane_km(road)
+        dens.append(rd[:steps])
+        flow.append(rf[:steps])
+        trajs.append(Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
+                                input_names=list(plant.input_names) + list(plant.exogenous_names),
+                                output_names=list(plant.output_names),
+                                input_units=["-"] * plant.n_inputs + ["veh/h"] * plant.n_exogenous,
+                                output_units=["veh/km"] * plant.n_outputs,
+                                extra={"road_density": rd, "road_flow": rf},
+                                metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
+                                          "plant": settings.plant, "case_study": study.name,
+                                          "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"}))
+    bar.close()
+    log.info("data: %d runs of %d samples", settings.data_runs, steps)
+    return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": regions,
+                   "region_lane_km": lane_km}
+
+
+def region_lane_km(road: dict) -> dict:
+    """Lane-kilometres of each region: the sum over its columns of ``road_data()["lane_km"]``."""
+    names, lane = list(road["region"]), np.asarray(road["lane_km"], float)
+    return {r: float(lane[[i for i, n in enumerate(names) if n == r]].sum()) for r in dict.fromkeys(names)}
+
+
+def region_names(plant):
+    """Region names of a plant, in the order of its outputs (``density_inner`` -> ``inner``)."""
+    return [n.replace("density_", "").replace("rho_", "") for n in plant.output_names]
+
+
+def region_columns(names, regions) -> dict:
+    """Region -> the indices of its columns in road data whose columns are labelled ``names``."""
+    return {r: [i for i, n in enumerate(names) if n == r] for r in regions}
+
+
+# -- 2. MFD ----------------------------------------------------------------------
+def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomial", plateau_share: float = 0.95):
+    """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``.
+
+    ``method`` ``"polynomial"`` (of degree ``degree`` through the origin) or ``"binned"``
+    (plateau of the binned MFD, ``plateau_share``), fitted to the region means of the columns
+    of each region (:func:`identification.mfd_fit.fit_mfd`). A region whose data fill too few
+    density bins (short data runs) gets the polynomial fit, with a warning (its ``method``
+    says which: ``results.json`` ``info.mfd_methods``).
+    """
+    cols = region_columns(road["regions"], region_names)
+    for region, c in cols.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
+            if not np.nanmax(np.asarray(road["density"], float)[:, c], initial=0.0) > 0:
+                raise ValueError(f"the data runs carry no traffic in region {region}: nothing to fit its MFD to "
+                                 "(lengthen data_duration to cover the demand, or raise it)")
+    if method != "binned":
+        return fit_regions(road["density"], road["flow"], cols, degree=degree)
+    fits = {}
+    for region, c in cols.items():
+        try:
+            fits.update(fit_regions(road["density"], road["flow"], {region: c}, method="binned",
+                                    plateau_share=plateau_share))
+        except ValueError as exc:  # short data of a network never seen: too few filled density bins
+            log.warning("MFD of region %s: %s; the polynomial fit (degree %d) gives its critical density instead",
+                        region, exc, degree)
+            fits.update(fit_regions(road["density"], road["flow"], {region: c}, degree=degree))
+    return fits
+
+
+# -- 3. controllers ---------------------------------------------------------------
+def build_controllers(settings, data, fits, plant, which, road=None):
+    """The controllers to compare, all with the same cost, constraints and horizon.
+
+    ``road`` (the data runs' road data of :func:`collect_data`) is needed by the controllers
+    built on the MFD region model (``mpc_mfd``, ``nmpc``).
+    """
+    us, ys = [t.u for t in data[:-1]], [t.y for t in data[:-1]]
+    names = region_names(plant)
+    rho_cr = np.array([fits[r].critical_density for r in names])
+    # gridlock density: the fit's zero-flow density when the data reach it, else the physical jam
+    # density of single-lane roads of SUMO's default car (5 m long, 2.5 m minimum gap)
+    rho_max = np.array([fits[r].jam_density if (np.isfinite(fits[r].jam_density) and not fits[r].extrapolated)
+                        else JAM_DENSITY for r in names])
+    modes = tuple(settings.tracking if (r == "inner" or settings.tracking_outer is None) else settings.tracking_outer
+                  for r in names)
+    common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
+                  exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft,
+                  R_delta=settings.R_delta)
+    info = {"regions": names, "rho_cr": rho_cr.tolist(), "q_max": [float(fits[r].capacity) for r in names],
+            "rho_max": rho_max.tolist(), "mfd_method": settings.mfd_method,
+            "mfd_methods": {r: fits[r].method for r in names}}
+    Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
+    ctrls = {}
+    if "deepc" in which:
+        ctrls["deepc"] = DeePC(us, ys, settings.T_ini, settings.horizon, Q=Q, R=settings.R,
+                               lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y,
+                               pe_check="warn", **common)
+        info["pe"] = ctrls["deepc"].pe_report.summary()
+    if "mpc" in which:
+        model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
+        sys = model.to_state_space(minimal=True)
+        ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=Q, R=settings.R_mpc,
+                                 T_ini=max(settings.T_ini, sys.nstates // plant.n_outputs + 1), **common)
+        val = data[-1]
+        try:
+            pe = prediction_error(sys, val.u, val.y, settings.horizon)
+            info["mpc_validation_nrmse"] = np.asarray(pe.nrmse).tolist()
+        except ValueError as exc:
+            info["mpc_validation_nrmse"] = str(exc)
+    if {"mpc_mfd", "nmpc"} & set(which):
+        if road is None:
+            raise ValueError("mpc_mfd and nmpc need the data runs' road data: build_controllers(..., road=road)")
+        model = _region_model(settings, data, road, plant, names)
+        info["region_model_trip_length_km"] = np.asarray(model.trip_length).tolist()
+        if "mpc_mfd" in which:
+            # the paper's MPC: the MFD region model linearised at (a multiple of) the critical density
+            x0 = model.state_from_output(settings.mpc_mfd_density * rho_cr)
+            d0 = np.mean(np.vstack([t.u[:, plant.n_inputs:] for t in data[:-1]]), axis=0)
+            lin = model.linearize(x0, np.asarray(plant.u_nominal, float), d0)
+            ctrls["mpc_mfd"] = LinearMPC(lin, settings.horizon, Q=Q, R=settings.R_mpc_mfd,
+                                         T_ini=max(settings.T_ini, lin.nstates // plant.n_outputs + 1), **common)
+        if "nmpc" in which:
+            ctrls["nmpc"] = region_nmpc(model, settings.nmpc_horizon, Q=Q, R=settings.R_nmpc, objective="tts",
+                                        u_min=plant.u_min, u_max=plant.u_max, hold=plant.hold,
+                                        exogenous=plant.exogenous_indices, T_ini=settings.T_ini, dt=plant.dt)
+    if "oracle" in which:
+        # built per run: it reads the exact state and demand of the plant it controls
+        ctrls["oracle"] = functools.partial(_oracle, settings=settings)
+    if "gating" in which:
+        # the classical perimeter-control baseline: PI on the inner density, acting on the boundary lights
+        ctrls["gating"] = FeedbackGating(plant.n_inputs, plant.u_min, plant.u_max, K_P=settings.gating_kp,
+                                         K_I=settings.gating_ki, output_index=names.index("inner"),
+                                         input_index=list(plant.input_names).index("boundary"), horizon=settings.horizon)
+    if "none" in which:
+        # the network's own fixed-time plan: the loop reads it from the plant after the reset
+        ctrls["none"] = ConstantController(None, horizon=settings.horizon, T_ini=settings.T_ini)
+    return ctrls, rho_cr, info
+
+
+def _region_model(settings, data, road, plant, names):
+    """The MFD region model of the lattice fitted to the training runs (``mpc_mfd``, ``nmpc``).
+
+    Its production uses a polynomial fit of each region's MFD (degree ``mfd_degree``), smooth
+    for the solvers, whatever method gives the critical density.
+    """
+    from identification.mfd_model import fit_region_model, lattice_structure
+
+    poly = fit_lattice_mfd(road, names, settings.mfd_degree, "polynomial")
+    mi = plant.n_inputs
+    lane = [road["region_lane_km"][r] for r in names]
+    return fit_region_model([t.u[:, :mi] for t in data[:-1]], [t.u[:, mi:] for t in data[:-1]],
+                            [t.y for t in data[:-1]], [poly[r] for r in names], lane, plant.dt,
+                            lattice_structure(), np.asarray(plant.u_nominal, float))
+
+
+def _oracle(plant, settings):
+    from models.mfd_symbolic import OracleController
+
+    return OracleController(plant, settings.oracle_horizon, R=settings.oracle_R, objective="tts")
+
+
+def deepc_validation_error(ctrl: DeePC, traj, horizon):
+    """Multi-step (open-loop, ``horizon`` samples) prediction NRMSE of DeePC on a held-out run."""
+    Ti = ctrl.T_ini
+    errs, ys = [], []
+    for k in range(Ti, len(traj.y) - horizon, horizon):
+        # the data-driven predictor: minimise the regularised fit with u fixed to the recorded inputs
+        uf = traj.u[k:k + horizon]
+        res = _predict_deepc(ctrl, traj.u[k - Ti:k], traj.y[k - Ti:k], uf)
+        if res is not None:
+            errs.append(res - traj.y[k:k + horizon])
+            ys.append(traj.y[k:k + horizon])
+    if not errs:
+        return None
+    e, y = np.vstack(errs), np.vstack(ys)
+    return (np.sqrt(np.mean(e ** 2, axis=0)) / np.maximum(np.std(y, axis=0), 1e-12)).tolist()
+
+
+def _predict_deepc(ctrl, u_ini, y_ini, u_future):
+    """y predicted by DeePC's data model for given future inputs (least-norm g, slack-free)."""
+    H = ctrl.H
+    Ti, N, m, p = ctrl.T_ini, ctrl.horizon, ctrl.m, ctrl.p
+    rows_known = np.r_[0:(m + p) * Ti, (m + p) * Ti:(m + p) * Ti + m * N]
+    A = H[rows_known]
+    b = np.concatenate([u_ini.ravel(), y_ini.ravel(), u_future.ravel()])
+    g, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return (H[(m + p) * Ti + m * N:] @ g).reshape(N, p)
+
+
+# -- 4. runs ----------------------------------------------------------------------
+def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
+    """Run every controller on one scenario.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings (they select the case study).
+    scenario : str
+        One of the study's scenarios.
+    ctrls : dict
+        Controller name (:data:`CONTROLLERS`) -> controller (or a factory taking the plant).
+    rho_cr : array_like
+        The output reference (each region's critical density).
+    out : pathlib.Path, optional
+        The run's output folder: a SUMO plant's own outputs of each run are kept in
+        ``out/sumo/<scenario>/<controller key>/`` (:data:`KEPT_SUMO_FILES`).
+
+    Returns
+    -------
+    dict
+        ``{controller key: (metrics, record, road)}``.
+    """
+    study = case_study(settings)
+    results = {}
+    for name, ctrl in ctrls.items():
+        key = CONTROLLER_KEYS[name]
+        keep = None if out is None else Path(out) / "sumo" / scenario / key
+        plant = study.make_plant(settings, scenario, settings.seed, out_dir=keep)
+        if not hasattr(ctrl, "solve"):  # a factory of a controller that needs its own plant (the oracle)
+            ctrl = ctrl(plant)
+        until_done = settings.duration is None
+        steps = int(np.floor((settings.cap if until_done else settings.duration) / plant.dt + 1e-9))
+        t0 = time.perf_counter()
+        try:
+            rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref="nominal", apply=1, seed=settings.seed,
+                              progress=settings.progress, until_done=until_done)
+            metrics = plant.finish()  # on until empty or the plant's cap (the study sets it from settings.cap)
+            road = plant.road_data()
+        finally:
+            plant.close()
+            if keep is not None:
+                keep_run_files(keep)
+        metrics = dict(metrics)
+        st = rec.solve_times * 1e3 if name != "none" else np.zeros(0)
+        metrics["solve_time_median_ms"] = float(np.median(st)) if st.size else 0.0
+        metrics["solve_time_max_ms"] = float(np.max(st)) if st.size else 0.0
+        metrics["solver_failures"] = int(rec.failures)
+        metrics["wall_s"] = time.perf_counter() - t0
+        metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
+            "depart_delay_min", 0.0)
+        metrics.update(regime_figures(rec, road, region_names(plant)))
+        metrics["controlled_until_s"] = float(len(rec.t) * plant.dt)
+        log.info("%s / %s: travel time %.2f min, %d vehicles, %d unfinished", scenario, name,
+                 metrics.get("travel_time_min", np.nan), metrics.get("vehicles", -1), metrics.get("unfinished", -1))
+        results[key] = (metrics, rec, road)
+    return results
+
+
+def keep_run_files(folder: Path) -> None:
+    """Keep :data:`KEPT_SUMO_FILES` of the one run a plant wrote into ``folder``, directly in it.
+
+    A SUMO plant given ``out_dir`` writes each run into ``out_dir/run-<seed>-<random>/``; the
+    evaluation runs make one run per folder, whose files worth checking are moved up, the rest
+    (trips, edgeData) removed. A plant that writes no files leaves nothing to keep.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return
+    for run in sorted(folder.glob("run-*")):
+        for name in KEPT_SUMO_FILES:
+            if (run / name).is_file():
+                os.replace(run / name, folder / name)
+        shutil.rmtree(run, ignore_errors=True)
+
+
+_FORKED = {}  # what the scenario processes inherit (controllers are not pickled)
+
+
+def _scenario_job(scenario):
+    settings, ctrls, rho_cr, out = _FORKED["state"]
+    return run_scenario(settings, scenario, ctrls, rho_cr, out)
+
+
+def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
+    """Run every controller on every scenario, the scenarios in parallel processes.
+
+    ``settings.jobs`` processes (0: one per scenario, at most the CPU count) are forked
+    after the controllers are built, so each inherits them; each process runs its scenario's
+    simulations one after another (libsumo: one simulation per process). Where ``fork`` is
+    not available, or with one job, everything runs in this process.
+
+    ``out`` is the run's output folder, as for :func:`run_scenario`.
+
+    Returns
+    -------
+    dict
+        ``{scenario: {key: (metrics, record, road)}}`` as :func:`run_scenario` gives them.
+    """
+    import multiprocessing
+
+    jobs = settings.jobs or min(len(scenarios), os.cpu_count() or 1)
+    jobs = min(jobs, len(scenarios))
+    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return {scen: run_scenario(settings, scen, ctrls, rho_cr, out) for scen in scenarios}
+    _FORKED["state"] = (settings, ctrls, rho_cr, out)
+    try:
+        with multiprocessing.get_context("fork").Pool(jobs) as pool:
+            return dict(zip(scenarios, pool.map(_scenario_job, scenarios)))
+    finally:
+        _FORKED.clear()
+
+
+def regime_figures(rec, road, names, region: str = "inner") -> dict:
+    """Peak density of a region over a run and its mean flow at that sample.
+
+    Parameters
+    ----------
+    rec : ClosedLoopResult
+        The run (its outputs ``y`` are the region densities, in the order of ``names``).
+    road : dict
+        The plant's ``road_data()`` (per-road or per-region flows, time-major).
+    names : sequence of str
+        Region names in output order.
+    region : str
+        The region.
+
+    Returns
+    -------
+    dict
+        ``inner_density_peak_veh_km`` and ``inner_flow_at_peak_veh_h`` (NaN where the flow of
+        that sample is not known), for ``region="inner"``.
+    """
+    y = np.asarray(rec.y, float)[:, list(names).index(region)]
+    k = int(np.nanargmax(y)) if np.isfinite(y).any() else 0
+    flow = _inner_flow(road, region)
+    q = float(flow[k]) if k < len(flow) and np.isfinite(flow[k]) else float("nan")
+    return {f"{region}_density_peak_veh_km": float(y[k]), f"{region}_flow_at_peak_veh_h": q}
+
+
+def _inner_flow(road, region="inner"):
+    """Mean flow over the columns of a region of ``road_data()`` (NaN where none is known)."""
+    flow = np.asarray(road["flow"], float)[:, region_columns(road["region"], [region])[region]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a sample without a valid column is NaN
+        return np.nanmean(flow, axis=1)
+
+
+def plot_fig3(results, rho_cr, path):
+    """Density and flow of the inner region and the control inputs, per scenario (like Fig. 3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scen = list(results)
+    fig, axes = plt.subplots(3, len(scen), figsize=(6 * len(scen), 9), squeeze=False, sharex="col")
+    for j, s in enumerate(scen):
+        for key, (metrics, rec, road) in results[s].items():
+            t = rec.t / 60
+            axes[0, j].plot(t, rec.y[:, 0], label=key)
+            fl = _inner_flow(road)
+            axes[1, j].plot(t, fl[:len(t)] if len(fl) >= len(t) else np.pad(fl, (0, len(t) - len(fl)),
+                                                                             constant_values=np.nan), label=key)
+            if key != "no_control":
+                for i in range(rec.u.shape[1]):
+                    axes[2, j].step(t, rec.u[:, i], where="post", label=f"{key}: {('boundary', 'interior')[i]}")
+        axes[0, j].axhline(rho_cr[s][0], color="k", ls="--", lw=1, label=r"$\rho_{cr}$")
+        axes[0, j].set_title(f"{s}: (a) density, inner region")
+        axes[0, j].set_ylabel("density (veh/km)")
+        axes[1, j].set_title("(b) flow, inner region")
+        axes[1, j].set_ylabel("flow (veh/h)")
+        axes[2, j].set_title("(c) green ratios")
+        axes[2, j].set_ylabel(r"$\lambda$")
+        axes[2, j].set_xlabel("time (min)")
+        for a in axes[:, j]:
+            a.legend(fontsize=7)
+            a.grid(alpha=0.3)
+    fig.tight_layout()
+    _atomic_save(fig, path)
+    plt.close(fig)
+
+
+def _atomic_save(fig, path):
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+
+
+def save_json(obj, path):
+    """Write ``obj`` as JSON (NumPy values converted) atomically."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=_json_default))
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _change(gain_percent: float) -> str:
+    return f"{abs(gain_percent):.1f}% {'lower' if gain_percent >= 0 else 'higher'}"
+
+
+def unfinished_excess(m, base, share: float = 0.01) -> float:
+    """Vehicles left unfinished beyond no control's, when above ``share`` of the demand (else 0)."""
+    total = float(base.get("vehicles", 0)) + float(base.get("unfinished", 0))
+    extra = float(m.get("unfinished", 0)) - float(base.get("unfinished", 0))
+    return extra if total > 0 and extra > share * total else 0.0
+
+
+def format_table(results_json) -> str:
+    """Tables I/II layout: measured beside the paper's values (``results_json["paper"]``, where the study has them)."""
+    lines = []
+    rows = [("Travel time (min)", "travel_time_min"), ("  + insertion delay (min)", "travel_time_with_delay_min"),
+            ("Time in system, all (min)", "time_in_system_min"),
+            ("Waiting time (min)", "waiting_time_min"), ("Time loss (min)", "time_loss_min"),
+            ("CO (kg)", "co_kg"), ("CO2 (kg)", "co2_kg"), ("HC (1e-4 kg)", "hc_kg"), ("PMx (1e-4 kg)", "pmx_kg"),
+            ("NOx (1e-4 kg)", "nox_kg"), ("Vehicles completed", "vehicles"), ("Unfinished", "unfinished"),
+            ("Solve time median (ms)", "solve_time_median_ms"), ("Solver failures", "solver_failures")]
+    paper = results_json.get("paper") or {}
+    for scen, ctrls in results_json["scenarios"].items():
+        keys = [k for k in TABLE_ORDER if k in ctrls]
+        lines.append(f"\n{scen.capitalize()} scenario (measured | paper)" if paper else f"\n{scen.capitalize()} scenario")
+        lines.append(f"{'':28s}" + "".join(f"{k:>22s}" for k in keys))
+        for label, key in rows:
+            cells = []
+            for k in keys:
+                v = ctrls[k].get(key, np.nan)
+                if key in ("hc_kg", "pmx_kg", "nox_kg"):
+                    v = v * 1e4
+                pv = paper.get(scen, {}).get(k, {}).get(key)
+                cell = f"{v:10.3f}" if isinstance(v, float) else f"{v:10}"
+                cell += f" | {pv:7.3f}" if pv is not None else " |        "
+                cells.append(f"{cell:>22s}")
+            lines.append(f"{label:28s}" + "".join(cells))
+        if "no_control" in ctrls:
+            base = ctrls["no_control"]["travel_time_min"]
+            for k in keys:
+                if k != "no_control":
+                    gain = 100 * (1 - ctrls[k]["travel_time_min"] / base)
+                    bd = ctrls["no_control"]["travel_time_with_delay_min"]
+                    gd = 100 * (1 - ctrls[k]["travel_time_with_delay_min"] / bd)
+                    line = (f"  {k}: travel time {_change(gain)} than no control "
+                            f"(with the insertion delay added: {_change(gd)}")
+                    bt = ctrls["no_control"].get("time_in_system_min")
+                    if bt and np.isfinite(bt) and "time_in_system_min" in ctrls[k]:
+                        line += f"; time in system of every vehicle: {_change(100 * (1 - ctrls[k]['time_in_system_min'] / bt))}"
+                    line += ")"
+                    extra = unfinished_excess(ctrls[k], ctrls["no_control"])
+                    if extra:
+                        line += (f"; NOT COMPARABLE on completed trips: {extra:.0f} more vehicles than with no control "
+                                 "never finished (the completed-trip averages leave them out; the time in system "
+                                 "counts them)")
+                    lines.append(line)
+    return "\n".join(lines)
+
+
+CONTROLLERS = ("deepc", "mpc", "none", "gating", "mpc_mfd", "nmpc", "oracle")
+
+
+def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deepc", "mpc", "none")) -> None:
+    """Check a run before any simulation: what would only fail after the data collection.
+
+    The case study's network is built here (a city's: its regions and gates, after a short
+    no-control run for an automatic inner region), so that a bad scenario fails now.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings (validated on construction already).
+    out : str or os.PathLike
+        Output folder: it must be a folder (or not exist yet) under a writable parent.
+    scenarios : sequence of str, optional
+        Scenarios to run; default every scenario of the case study.
+    controllers : sequence of str
+        Controllers to run.
+
+    Raises
+    ------
+    ValueError
+        Naming the problem: an unknown scenario or controller, an empty list, an output path
+        that is a file or not writable, data too short for the controllers' window, or a
+        city that cannot be run (:class:`models.scenario.ScenarioError`: no lights, no gates...).
+    FileNotFoundError
+        If a file of a city (its configuration, a file the configuration names) is missing.
+    """
+    study = case_study(settings)
+    scenarios = tuple(study.scenarios) if scenarios is None else tuple(scenarios)
+    if not scenarios or any(s not in study.scenarios for s in scenarios):
+        raise ValueError(f"scenarios must be taken from {', '.join(study.scenarios)}, got {list(scenarios)}")
+    if not controllers or any(c not in CONTROLLERS for c in controllers):
+        raise ValueError(f"controllers must be taken from {', '.join(CONTROLLERS)}, got {list(controllers)}")
+    if "oracle" in controllers and not study.oracle:
+        raise ValueError(f"the oracle uses the plant's own equations, which {study.name} does not give: it needs "
+                         f"plant='mfd', not {settings.plant!r}")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output folder {out} exists and is not a folder")
+    parent = out if out.exists() else next((q for q in out.absolute().parents if q.exists()), Path("/"))
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"output folder {out}: {parent} is not writable")
+    study.check(settings)
+    check_timing(settings, study.dt(settings))
+    probe = study.make_plant(settings, scenarios[0], settings.seed)
+    try:
+        m, p = probe.n_inputs + probe.n_exogenous, probe.n_outputs
+        demand = getattr(probe.plant, "demand", None)
+    finally:
+        probe.close()
+    L = settings.T_ini + settings.horizon
+    steps = data_steps(settings, study)
+    if hasattr(demand, "peak_time") and hasattr(demand, "base"):
+        first, last = float(demand.peak_time - demand.base / 2), float(demand.peak_time + demand.base / 2)
+        if steps * study.dt(settings) <= first:
+            raise ValueError(f"the data runs ({steps * study.dt(settings):g} s) end before the first departures of the "
+                             f"demand ({first:g} s): lengthen data_duration")
+    if settings.duration is not None and hasattr(demand, "peak_time") and hasattr(demand, "base"):
+        if settings.duration < last:
+            raise ValueError(f"the controlled period (duration {settings.duration:g} s) ends before the last departures "
+                             f"of the demand ({demand.peak_time - demand.base / 2:g}-{last:g} s): the input frozen then "
+                             "would decide the result; leave duration unset to control until the network is empty")
+    columns = (settings.data_runs - 1) * (steps - L + 1)
+    need = m * L + 1
+    if {"deepc", "mpc", "mpc_mfd", "nmpc"} & set(controllers) and columns < need:
+        raise ValueError(f"too little data: {settings.data_runs - 1} training runs of {steps} samples give {columns} "
+                         f"data-matrix columns for a window of T_ini + horizon = {L}, and {m} inputs need at least "
+                         f"{need}; lengthen data_duration or add data_runs")
+
+
+def run_study(settings: LatticeSettings, out, scenarios=None, controllers=("deepc", "mpc", "none")) -> dict:
+    """Run the whole comparison on the settings' case study and write its outputs into ``out``.
+
+    ``controllers`` are taken from :data:`CONTROLLERS`: ``"deepc"``, ``"mpc"``, ``"none"`` (the
+    fixed-time plan), ``"gating"`` (PI feedback gating of the boundary lights on the inner
+    density, :class:`toolbox.gating.FeedbackGating`, the classical perimeter-control baseline),
+    ``"mpc_mfd"``, ``"nmpc"`` and ``"oracle"`` (a study with the plant's own equations).
+
+    Everything is checked first (:func:`check_run`), then written into a temporary folder
+    beside ``out`` that replaces ``out`` only when the run is complete, with a
+    ``manifest.json`` (run id, files, SHA-256) written last: an interrupted run leaves the
+    earlier ``out`` as it was, and a folder never mixes two runs. ``out`` holds
+    ``results.json``, ``trajectories.h5``, ``data.h5``, ``fig3.png``, ``mfd.png`` and, for a
+    SUMO plant, ``sumo/<scenario>/<controller>/`` (:data:`KEPT_SUMO_FILES`).
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings (they select the case study).
+    out : str or os.PathLike
+        The output folder.
+    scenarios : sequence of str, optional
+        Default every scenario of the case study.
+    controllers : sequence of str
+        The controllers.
+
+    Returns
+    -------
+    dict
+        The content of ``results.json``.
+    """
+    scenarios = tuple(case_study(settings).scenarios) if scenarios is None else tuple(scenarios)
+    check_run(settings, out, scenarios, controllers)
+    with run_folder(Path(out)) as work:
+        summary = _run_study(settings, work, scenarios, controllers)
+    return summary
+
+
+run_lattice = run_study
+"""The earlier name of :func:`run_study` (the lattice was its first case study)."""
+
+
+def _run_study(settings, out, scenarios, controllers):
+    t0 = time.perf_counter()
+    study = case_study(settings)
+    data, road = collect_data(settings)
+    t_data = time.perf_counter() - t0
+    save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
+    probe = study.make_plant(settings, scenarios[0], settings.seed)
+    regions = region_names(probe)
+    fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share)
+    save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
+    ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road)
+    probe.close()
+    if "deepc" in ctrls:
+        info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)
+    info["case_study"] = study.describe()
+    log.info("MFD: rho_cr %s, rho_max %s (veh/km)", info["rho_cr"], info["rho_max"])
+    summary = {"scenarios": {}, "settings": dataclasses.asdict(settings), "info": info, "paper": study.paper}
+    trajs = []
+    results = run_scenarios(settings, scenarios, ctrls, rho_cr, out)
+    for scen in scenarios:
+        summary["scenarios"][scen] = {k: {kk: _json_default(vv) if isinstance(vv, (np.generic, np.ndarray)) else vv
+                                          for kk, vv in m.items()} for k, (m, _, _) in results[scen].items()}
+        for k, (m, rec, rd) in results[scen].items():
+            T = len(rec.y)  # road data past the controlled part (the run-out to empty) is left out here
+            rd = {"density": np.asarray(rd["density"], float)[:T], "flow": np.asarray(rd["flow"], float)[:T]}
+            trajs.append(Trajectory(u=rec.u_full, y=rec.y, dt=float(rec.t[1] - rec.t[0]) if len(rec.t) > 1 else 1.0,
+                                    extra={"y_ref": rec.y_ref, "road_density": np.asarray(rd["density"], float),
+                                           "road_flow": np.asarray(rd["flow"], float)},
+                                    metadata={"scenario": scen, "controller": k, "failures": rec.failures}))
+    save_dataset(out / "trajectories.h5", Dataset(trajs, metadata={"what": "closed-loop runs"}))
+    plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png")
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["wall_data_s"] = t_data
+    save_json(summary, out / "results.json")
+    return summary
+
+
+@contextlib.contextmanager
+def run_folder(out: Path):
+    """Yield a fresh temporary folder beside ``out``; on success it replaces ``out`` whole.
+
+    A ``manifest.json`` (run id, time, every file with its size and SHA-256) is written
+    into it last. On any exception (SIGINT, SIGTERM turned into ``SystemExit`` by the CLI)
+    the temporary folder is removed and ``out`` is left as it was.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    run_id = uuid.uuid4().hex[:12]
+    work = out.parent / f".{out.name}.partial-{run_id}"
+    work.mkdir()
+    try:
+        yield work
+        files = sorted(q for q in work.rglob("*") if q.is_file())
+        manifest = {"run_id": run_id, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "files": {str(q.relative_to(work)): {"bytes": q.stat().st_size, "sha256": _sha256(q)}
+                              for q in files}}
+        save_json(manifest, work / "manifest.json")
+        old = None
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{run_id}"
+            os.replace(out, old)
+        os.replace(work, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -1,0 +1,384 @@
+"""The settings of a comparison run (:class:`LatticeSettings`) and the case study they select (:func:`case_study`).
+
+``plant`` selects a built-in case study: ``"sumo"`` (the lattice in SUMO), ``"mfd"`` (the
+lattice as an MFD model) or ``"city"``: a user's SUMO scenario (``sumocfg``, with ``inner`` and
+``demand_scales``), a SUMO network with generated inbound demand (``net_file``), or Bad
+Hersfeld when neither is given (:mod:`toolbox.studies.city`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import shlex
+from dataclasses import dataclass
+
+import numpy as np
+
+from .casestudy import CaseStudy
+
+__all__ = ["LatticeSettings", "parse_overrides", "case_study", "check_timing", "PLANTS", "STUDY_FIELDS"]
+
+PLANTS = ("sumo", "mfd", "city")
+STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
+"""The settings that describe a scenario city (left out of sweep keys at their defaults)."""
+
+
+@dataclass
+class LatticeSettings:
+    """Settings of the lattice comparison."""
+
+    plant: str = "sumo"
+    """The built-in case study (:func:`case_study`): ``"sumo"`` (the lattice in SUMO mesoscopic,
+    through libsumo), ``"mfd"`` (the synthetic MFD model) or ``"city"``: the scenario of
+    ``sumocfg``, the network of ``net_file`` with generated inbound demand, or, when neither
+    is given, Bad Hersfeld in SUMO (:mod:`models.city`: its 7 gates and 11 interior lights in
+    two groups; first steps, not calibrated: ``docs/city.rst``)."""
+    sumocfg: str | None = None
+    """``plant="city"``: a SUMO configuration run as it names its net, route and additional files
+    and its time window (:class:`toolbox.studies.city.ScenarioCity`)."""
+    net_file: str | None = None
+    """``plant="city"``: a SUMO network run with generated inbound demand
+    (:class:`toolbox.studies.city.NetCity`; None with no ``sumocfg``: Bad Hersfeld)."""
+    inner: str | None = None
+    """``sumocfg`` only: a file of the inner region's edge ids or its polygon
+    (:func:`models.city.read_inner`); None: the loaded centre, found by a short no-control run."""
+    demand_scales: tuple[float, ...] = (1.0,)
+    """``sumocfg`` only: the demand scales (SUMO's ``--scale``), one scenario ``scale_<S>`` each."""
+    seed: int = 0
+    """Seed of the evaluation runs (data runs use seeds derived from it)."""
+    peak_flow: float | None = None
+    """Peak demand per origin road (veh/h) for every scenario; None: the calibrated 146.25 / 877.5
+    (0.8125 x the paper's 180 / 1080, ``docs/calibration.md``). The MFD plant scales its own
+    preset by the same ratio to these defaults. For the city it is the network-wide peak
+    (default :data:`models.city.CITY_PEAK`)."""
+    duration: float | None = None
+    """None (default): every controller stays in the loop until the network is empty or the
+    ``cap``. A number: the controlled part of each run (s), after which the plant runs on
+    with the last input held until empty or the cap (the earlier protocol, kept to compare:
+    which input happens to be frozen then decides much of the result)."""
+    exogenous: str = "inflow"
+    """What the controllers see as the exogenous input: ``"inflow"`` (default), the flow that
+    actually entered the network over each past sample, with the schedule (at least the last
+    inflow while vehicles wait to enter) as the forecast; ``"schedule"``, the scheduled demand
+    (the earlier protocol: in congestion it is 0 while thousands of vehicles still enter)."""
+    samples_per_cycle: int = 1
+    """Samples per light cycle (SUMO plant): the sampling time is ``cycle / samples_per_cycle``
+    and the green ratios are held over the cycle (the paper's duty cycle: ``hold`` in the
+    controllers, ``M u = 0``). ``T_ini`` and ``horizon`` count samples."""
+    T_ini: int = 6
+    """Initial window (samples)."""
+    horizon: int = 6
+    """Prediction horizon (samples)."""
+    data_runs: int = 6
+    """Number of excitation runs (the last is held out for validation)."""
+    data_duration: float = 4500.0
+    """Length of each excitation run (s)."""
+    excitation_cycles: int = 1
+    """Each random plan of the data runs is held for a number of cycles drawn uniformly from
+    ``1..excitation_cycles`` (1: a new plan every cycle). Longer dwells put more of the
+    excitation at the low frequencies where the densities respond."""
+    Q: float = 1.0
+    """Weight of the inner region's density error (per (veh/km)^2)."""
+    Q_outer: float = 0.0
+    """Weight of the outer region's density error. The paper tracks every region's critical
+    density (``Q_outer = Q``); every trip of the lattice ends in the inner region, and tracking
+    the outer region's critical density from below rewards holding vehicles in it (measured:
+    ``docs/lattice.rst``), so by default only the inner region is tracked."""
+    tracking: str = "two_sided"
+    """Density tracking of both controllers: ``"two_sided"`` (the paper) or ``"upper"`` (only
+    densities above the critical one are penalised)."""
+    tracking_outer: str | None = None
+    """Tracking mode of the outer region alone (None: ``tracking``); e.g. ``"upper"`` with
+    ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
+    rewarding vehicles held in it."""
+    R: float | None = None
+    """DeePC's weight of the green-ratio deviation from the nominal plan. None: the value tuned
+    for the plant (:meth:`CaseStudy.tuned_values`, written by ``examples/tune_lattice.py --write``)."""
+    R_mpc: float | None = None
+    """MPC's weight of the green-ratio deviation (tuned on the same grid and seeds as ``R``);
+    None: the value tuned for the plant."""
+    R_delta: float = 0.0
+    """Weight of the green-ratio increments from one cycle to the next (both controllers;
+    :class:`~toolbox.predictive.PredictiveOptions`); 0 leaves the term out, as in the paper."""
+    lambda_g: float | None = None
+    """DeePC regulariser weight (projection form); None: the value tuned for the plant."""
+    lambda_y: float = 1e3
+    """DeePC weight of the slack on y_ini (squared l2)."""
+    arx_order: int | None = None
+    """Lags of the ARX model identified for MPC; None: the value tuned for the plant."""
+    gating_kp: float | None = None
+    """Proportional gain of the feedback-gating baseline (``"gating"``; green ratio per veh/km);
+    None: the value tuned for the plant."""
+    gating_ki: float | None = None
+    """Integral gain of the feedback-gating baseline (green ratio per veh/km and cycle); None:
+    the value tuned for the plant."""
+    R_mpc_mfd: float | None = None
+    """Input weight of the paper's linear MPC (``"mpc_mfd"``: the MFD region model linearised,
+    :func:`identification.mfd_model.fit_region_model`); None: the value tuned for the plant."""
+    mpc_mfd_density: float | None = None
+    """Where ``"mpc_mfd"`` linearises its model: this multiple of each region's critical density
+    (1: at ``rho_cr``, as the paper's MPC); None: the value tuned for the plant."""
+    R_nmpc: float | None = None
+    """Input weight of the nonlinear MPC on the fitted MFD region model (``"nmpc"``, total time
+    spent objective, Geroliminis et al. 2013); None: the value tuned for the plant."""
+    nmpc_horizon: int | None = None
+    """Horizon of ``"nmpc"`` (samples); None: the value tuned for the plant."""
+    oracle_horizon: int = 20
+    """Horizon of ``"oracle"`` (MFD plant only: nonlinear MPC on the plant's own equations with
+    the exact demand, total time spent; the bound a controller could reach)."""
+    oracle_R: float = 0.1
+    """Input weight of the oracle (per unit of green ratio squared, against veh h)."""
+    mfd_method: str = "binned"
+    """How the critical density is found: ``"binned"`` (default), the middle of the plateau of
+    the binned MFD (:func:`identification.mfd_fit.fit_mfd`); ``"polynomial"``, the maximum of
+    a polynomial through the origin of degree ``mfd_degree`` (the earlier default: on the
+    lattice it sits at the low edge of a flat top, ``docs/lattice.rst``)."""
+    mfd_plateau_share: float = 0.95
+    """Binned MFD: bins whose mean flow is at least this share of the capacity, next to the
+    best bin, make the plateau."""
+    mfd_degree: int = 2
+    """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
+    density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
+    than 3, whose maximum wanders along the flat top of the inner region's MFD."""
+    y_soft: float | None = 1e3
+    """Weight of the soft density bounds ``[0, rho_max]`` of both controllers (None: hard bounds,
+    as in the paper; a prediction that cannot meet them is then an infeasible QP, and the loop
+    falls back to the previous input: measured up to 18 of 49 MPC solves in congestion)."""
+    sensor_failure: float = 0.0
+    """Fraction of road sensors returning no data (robustness study)."""
+    forecast_bias: float = 1.0
+    """Multiplier of the demand forecast given to the controllers (robustness study)."""
+    sumo_options: str | None = None
+    """Extra SUMO command-line options of the SUMO plants, as one string split like a shell
+    does (e.g. ``"--meso-jam-threshold 0.6"``); options the plant sets itself are refused by
+    SUMO when the first run starts. None: the plant's calibrated options
+    (:attr:`CaseStudy.sumo_options`: the lattice runs with ``--meso-jam-threshold 0.6``, the regime in
+    which no control drives the inner region into the congested branch of its MFD,
+    ``docs/lattice.rst``; the city with none)."""
+    cap: float = 7200.0
+    """Simulation time at which a run is stopped at the latest (s)."""
+    progress: bool = True
+    """Show progress bars."""
+    jobs: int = 0
+    """Processes that run the scenarios side by side (libsumo runs one simulation per process);
+    0: one per scenario, at most the number of CPU cores; 1: in this process. The results are the
+    same either way."""
+
+    def __post_init__(self):
+        """Check every field before anything runs (a bad value fails here, not after the data runs).
+
+        Fields left at None take the case study's defaults: its calibrated SUMO options and the
+        controller values tuned for it (:meth:`CaseStudy.tuned_values`). The timing of a city
+        (its sampling time needs its network) is checked by :func:`check_timing` at
+        :func:`toolbox.studies.pipeline.check_run`.
+        """
+        def check(ok, msg):
+            if not ok:
+                raise ValueError(f"LatticeSettings: {msg}")
+
+        if not isinstance(self.demand_scales, tuple):  # a list (from JSON) or one number
+            self.demand_scales = tuple(self.demand_scales) if isinstance(self.demand_scales, list) else (self.demand_scales,)
+        check(self.plant in PLANTS, f"plant must be 'sumo', 'mfd' or 'city', got {self.plant!r}")
+        check(self.plant == "city" or (self.sumocfg is None and self.net_file is None),
+              f"sumocfg and net_file describe a city: they need plant='city', not {self.plant!r}")
+        check(self.sumocfg is None or self.net_file is None,
+              "give sumocfg (a scenario with its routes) or net_file (generated demand), not both")
+        check(self.sumocfg is not None or tuple(self.demand_scales) in ((1.0,), (1,)),
+              f"demand_scales {list(self.demand_scales)} apply to a scenario city (sumocfg); the other studies "
+              "set their demand with peak_flow")
+        check(self.inner is None or self.sumocfg is not None,
+              "inner applies to a scenario city (sumocfg); a network with generated demand takes the hull "
+              "of its controlled lights as the inner region")
+        study = case_study(self)
+        if self.sumo_options is None:
+            self.sumo_options = study.sumo_options
+        for name, value in study.tuned_values().items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+
+        for name in ("samples_per_cycle", "T_ini", "horizon", "arx_order", "excitation_cycles", "nmpc_horizon",
+                     "oracle_horizon"):
+            v = getattr(self, name)
+            check(is_int(v) and v >= 1, f"{name} must be a positive integer, got {v!r}")
+        check(is_int(self.data_runs) and self.data_runs >= 2,
+              f"data_runs must be an integer >= 2 (one run is held out), got {self.data_runs!r}")
+        check(is_int(self.mfd_degree) and self.mfd_degree >= 2, f"mfd_degree must be an integer >= 2, got {self.mfd_degree!r}")
+        check(self.horizon >= self.samples_per_cycle,
+              f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
+        check(is_int(self.seed) and self.seed >= 0, f"seed must be a non-negative integer, got {self.seed!r}")
+        check(self.exogenous in ("inflow", "schedule"), f"exogenous must be 'inflow' or 'schedule', got {self.exogenous!r}")
+        check(self.mfd_method in ("binned", "polynomial"),
+              f"mfd_method must be 'binned' or 'polynomial', got {self.mfd_method!r}")
+        check(is_num(self.mfd_plateau_share) and 0 < self.mfd_plateau_share <= 1,
+              f"mfd_plateau_share must be in (0, 1], got {self.mfd_plateau_share!r}")
+        check(self.duration is None or (is_num(self.duration) and self.duration > 0),
+              f"duration must be None (control until the network is empty) or a positive number, got {self.duration!r}")
+        for name in ("data_duration", "cap", "forecast_bias"):
+            v = getattr(self, name)
+            check(is_num(v) and v > 0, f"{name} must be a positive number, got {v!r}")
+        for name in ("Q", "Q_outer", "R", "R_delta", "lambda_g", "lambda_y", "gating_kp", "gating_ki", "R_mpc_mfd",
+                     "R_nmpc", "oracle_R"):
+            v = getattr(self, name)
+            check(is_num(v) and v >= 0, f"{name} must be a non-negative number, got {v!r}")
+        for name in ("peak_flow", "y_soft"):
+            v = getattr(self, name)
+            check(v is None or (is_num(v) and v > 0), f"{name} must be None or a positive number, got {v!r}")
+        check(is_num(self.R_mpc) and self.R_mpc >= 0, f"R_mpc must be a non-negative number, got {self.R_mpc!r}")
+        check(is_num(self.mpc_mfd_density) and self.mpc_mfd_density > 0,
+              f"mpc_mfd_density must be a positive number, got {self.mpc_mfd_density!r}")
+        check(is_num(self.sensor_failure) and 0 <= self.sensor_failure < 1,
+              f"sensor_failure must be in [0, 1), got {self.sensor_failure!r}")
+        check(self.tracking in ("two_sided", "upper"), f"tracking must be 'two_sided' or 'upper', got {self.tracking!r}")
+        check(self.tracking_outer in (None, "two_sided", "upper"),
+              f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
+        check(isinstance(self.progress, bool), f"progress must be True or False, got {self.progress!r}")
+        check(is_int(self.jobs) and self.jobs >= 0, f"jobs must be a non-negative integer, got {self.jobs!r}")
+        try:
+            opts = shlex.split(self.sumo_options) if isinstance(self.sumo_options, str) else None
+        except ValueError as exc:
+            opts, why = None, str(exc)
+        else:
+            why = "expected a string of options"
+        check(opts is not None, f"sumo_options {self.sumo_options!r}: {why}")
+        try:
+            study.check(self)
+        except ValueError as exc:
+            raise ValueError(f"LatticeSettings: {exc}") from None
+        if not study.builds_network:
+            check_timing(self, study.dt(self))
+
+
+def is_int(v) -> bool:
+    """Whether ``v`` is an integer (not a bool)."""
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def is_num(v) -> bool:
+    """Whether ``v`` is a finite number (not a bool)."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
+
+
+def check_timing(settings: LatticeSettings, dt: float) -> None:
+    """Check the settings that count samples against the case study's sampling time.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings.
+    dt : float
+        The sampling time (s) of the case study (:meth:`CaseStudy.dt`).
+
+    Raises
+    ------
+    ValueError
+        If the data runs are shorter than the controllers' window, or the cap or the controlled
+        period leave no room for the warm-up.
+    """
+    def check(ok, msg):
+        if not ok:
+            raise ValueError(f"LatticeSettings: {msg}")
+
+    window = settings.T_ini + settings.horizon
+    steps = int(round(settings.data_duration / dt))
+    check(steps > window, f"data_duration ({settings.data_duration:g} s = {steps} samples of {dt:g} s) must exceed "
+                          f"T_ini + horizon ({window} samples)")
+    check(settings.cap > (settings.T_ini + 1) * dt,
+          f"cap ({settings.cap:g} s) must leave room for the warm-up of T_ini = {settings.T_ini} samples of {dt:g} s")
+    if settings.duration is not None:
+        check(settings.duration <= settings.cap, f"the controlled period (duration {settings.duration:g} s) is "
+                                                 f"longer than the cap ({settings.cap:g} s)")
+        check(settings.duration > (settings.T_ini + 1) * dt,
+              f"duration ({settings.duration:g} s) must exceed the warm-up of T_ini = {settings.T_ini} samples "
+              f"of {dt:g} s")
+
+
+def case_study(settings: LatticeSettings) -> CaseStudy:
+    """The case study the settings select (built once per process for each).
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        ``plant`` and, for a city, ``sumocfg`` / ``net_file``, ``inner``, ``demand_scales``.
+
+    Returns
+    -------
+    CaseStudy
+        :class:`~toolbox.studies.lattice.SumoLattice`, :class:`~toolbox.studies.lattice.MFDLattice`,
+        :class:`~toolbox.studies.city.ScenarioCity` or :class:`~toolbox.studies.city.NetCity`.
+    """
+    return _study(settings.plant, settings.sumocfg, settings.net_file, settings.inner, tuple(settings.demand_scales))
+
+
+@functools.lru_cache(maxsize=16)
+def _study(plant, sumocfg, net_file, inner, demand_scales) -> CaseStudy:
+    from .city import NetCity, ScenarioCity
+    from .lattice import MFDLattice, SumoLattice
+
+    if plant == "sumo":
+        return SumoLattice()
+    if plant == "mfd":
+        return MFDLattice()
+    if plant != "city":
+        raise ValueError(f"plant must be 'sumo', 'mfd' or 'city', got {plant!r}")
+    if sumocfg is not None:
+        return ScenarioCity(str(sumocfg), inner=inner, demand_scales=demand_scales)
+    return NetCity(net_file)
+
+
+def parse_overrides(items):
+    """Typed :class:`LatticeSettings` overrides from ``FIELD=VALUE`` strings.
+
+    ``["horizon=6", "y_soft=none"]`` gives ``{"horizon": 6, "y_soft": None}``; values
+    take the field's annotated type (``none`` only where the field may be None; booleans
+    as true/false, yes/no or 1/0).
+
+    Parameters
+    ----------
+    items : sequence of str or None
+        ``FIELD=VALUE`` strings.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        For a malformed item, an unknown field or a value of the wrong type.
+    """
+    fields = {f.name: f for f in dataclasses.fields(LatticeSettings)}
+    out = {}
+    for item in items or ():
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(fields))}")
+        kinds = {t.strip() for t in str(fields[key].type).split("|")}
+        low = text.strip().lower()
+        if low == "none":
+            if "None" not in kinds:
+                raise ValueError(f"{item!r}: {key} cannot be None")
+            out[key] = None
+        elif any(k.startswith("tuple") for k in kinds):
+            try:
+                out[key] = tuple(float(v) for v in text.split(","))
+            except ValueError:
+                raise ValueError(f"{item!r}: {key} takes numbers separated by commas") from None
+        elif "bool" in kinds:
+            if low not in ("1", "0", "true", "false", "yes", "no"):
+                raise ValueError(f"{item!r}: {key} takes true or false")
+            out[key] = low in ("1", "true", "yes")
+        elif "int" in kinds:
+            try:
+                out[key] = int(text)
+            except ValueError:
+                raise ValueError(f"{item!r}: {key} takes an integer") from None
+        elif "float" in kinds:
+            try:
+                out[key] = float(text)
+            except ValueError:
+                raise ValueError(f"{item!r}: {key} takes a number") from None
+        else:
+            out[key] = text
+    return out
+
+

@@ -1,0 +1,821 @@
+"""Sweeps of the lattice comparison on Dask: seeds x grid points, one table, paired comparisons.
+
+A sweep runs one whole :func:`toolbox.studies.pipeline.run_study` (its own data, MFD fit, controllers
+and evaluation runs) per seed and grid point, as tasks of a Dask cluster: by default a
+:class:`distributed.LocalCluster` on this machine (processes, one thread each, one worker per
+core), or any running scheduler (``scheduler="tcp://host:8786"``). Every run writes its own
+folder ``DIR/runs/<key>``, where ``<key>`` is a short hash of the run's resolved settings, its
+scenarios and its controllers: a finished run (``results.json`` and ``manifest.json`` present)
+is read back instead of recomputed, so running the same sweep again recomputes only what had
+not finished. :func:`run_lattice` replaces a run folder whole at its end, so an interrupted run
+leaves no ``results.json`` behind.
+
+The table ``DIR/sweep.csv`` has one row per run, scenario and controller: a column per grid
+setting (the columns before ``seed``), ``seed``, ``scenario``, ``controller``, ``status``
+(``ok`` or ``error``), ``error`` (the message), ``run`` (the key) and every metric of
+``results.json``. A grid point whose values are refused by :class:`LatticeSettings`, or whose
+run fails, gives ``error`` rows with empty metrics; the other runs go on.
+
+:func:`paired_differences` compares two controllers over the seeds of a table (per scenario and
+grid point), with a t-based confidence interval of the mean difference.
+
+With a remote scheduler the workers write the run folders at the same path as the client
+names them, so ``DIR`` must be on a file system they share for the runs to be kept; the table
+is built from what the workers return either way.
+"""
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import io
+import itertools
+import json
+import logging
+import math
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from identification.atomic import write_text_atomic
+
+from .lattice import SCENARIOS
+from .pipeline import CONTROLLER_KEYS, CONTROLLERS, TABLE_ORDER, run_lattice
+from .settings import STUDY_FIELDS, LatticeSettings, parse_overrides
+
+__all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "dask_client",
+           "finished_results", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
+           "t_interval", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS", "RESERVED"]
+
+log = logging.getLogger(__name__)
+
+FIXED_COLUMNS = ("seed", "scenario", "controller", "status", "error", "run")
+"""The columns of a sweep table between the grid columns (before) and the metrics (after)."""
+RESERVED = {"plant": "the sweep's plant", "seed": "the sweep's seeds", "jobs": "the sweep (1: no process pool "
+            "inside a Dask worker)", "progress": "the sweep (off inside the workers)"}
+"""Settings a sweep sets itself, which ``grid`` and ``fixed`` may not name (and what sets them)."""
+TABLE = "sweep.csv"
+RUNS = "runs"
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    """One run of a sweep: a seed at a grid point.
+
+    Attributes
+    ----------
+    key : str
+        Short hash of the run (its folder is ``DIR/runs/<key>``).
+    seed : int
+        The seed.
+    point : dict
+        The grid point, setting name -> value as given (text).
+    scenarios : tuple of str
+        Scenarios of the run.
+    controllers : tuple of str
+        Controllers of the run (``toolbox.studies.pipeline.CONTROLLERS`` names).
+    settings : LatticeSettings or None
+        The run's settings; None when they were refused (``error`` says why).
+    error : str or None
+        Why the settings were refused.
+    """
+
+    key: str
+    seed: int
+    point: dict
+    scenarios: tuple
+    controllers: tuple
+    settings: LatticeSettings | None = None
+    error: str | None = None
+
+
+@dataclass
+class Sweep:
+    """What :func:`run_sweep` did.
+
+    Attributes
+    ----------
+    table : list of dict
+        The rows of ``sweep.csv`` as :func:`read_table` reads them.
+    path : pathlib.Path
+        The table's file.
+    runs : list of SweepRun
+        The planned runs.
+    computed : int
+        Runs computed now.
+    reused : int
+        Runs read back from earlier sweeps.
+    failed : int
+        Runs refused by the settings or failed while running.
+    """
+
+    table: list
+    path: Path
+    runs: list
+    computed: int
+    reused: int
+    failed: int
+
+
+# -- planning ------------------------------------------------------------------------------
+def parse_grid(items: Sequence[str] | None) -> dict[str, list[str]]:
+    """A grid from ``NAME=V1,V2`` strings (the command line's ``--grid``).
+
+    Parameters
+    ----------
+    items : sequence of str or None
+        ``NAME=V1,V2,...`` with NAME a :class:`LatticeSettings` field.
+
+    Returns
+    -------
+    dict
+        Name -> list of the values (text), in the order given; checked by :func:`grid_points`.
+
+    Raises
+    ------
+    ValueError
+        For an item without ``=``, a name given twice, an empty list or an empty value.
+    """
+    grid: dict[str, list[str]] = {}
+    for item in items or ():
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ValueError(f"--grid {item!r}: expected NAME=V1,V2,...")
+        if name in grid:
+            raise ValueError(f"--grid {name} is given twice; list every value once: {name}=V1,V2,...")
+        if not text.strip():
+            raise ValueError(f"--grid {item!r}: empty list of values for {name}")
+        values = [v.strip() for v in text.split(",")]
+        if "" in values:
+            raise ValueError(f"--grid {item!r}: empty value in the list of {name}")
+        grid[name] = values
+    grid_points(grid)  # names and values checked here, before any run
+    return grid
+
+
+FIELDS = tuple(f.name for f in dataclasses.fields(LatticeSettings))
+
+
+def _check_name(name: str, where: str) -> None:
+    if name not in FIELDS:
+        raise ValueError(f"{where} {name}: unknown setting; choose from {', '.join(sorted(FIELDS))}")
+    if name in RESERVED:
+        raise ValueError(f"{where} {name}: {name} is set by {RESERVED[name]}, not by {where}")
+
+
+def _typed(point: Mapping[str, Any], where: str = "grid") -> dict:
+    """Typed settings of a point of text values (:func:`toolbox.studies.settings.parse_overrides`)."""
+    for name in point:
+        _check_name(name, where)
+    return parse_overrides([f"{k}={v}" for k, v in point.items()])
+
+
+def grid_points(grid: Mapping[str, Sequence] | Sequence[Mapping] | None) -> list[dict[str, str]]:
+    """The points of a grid, each a dict setting name -> value (text).
+
+    Parameters
+    ----------
+    grid : mapping, sequence of mappings, or None
+        A mapping name -> values gives the product of the lists (the first name varies
+        slowest); a sequence of mappings gives those points as they are (names may differ
+        between them). Values may be text (``"20"``, ``"none"``) or typed (``20.0``,
+        ``None``); each is typed as :func:`toolbox.studies.settings.parse_overrides` types
+        ``NAME=VALUE``. None or an empty mapping: one point, the base settings.
+
+    Returns
+    -------
+    list of dict
+        The points, values as text.
+
+    Raises
+    ------
+    ValueError
+        For an unknown setting name, one the sweep sets itself (:data:`RESERVED`), an empty list,
+        a value of the wrong type, or the same value twice in a list.
+    """
+    if grid is None:
+        return [{}]
+    if isinstance(grid, Mapping):
+        lists = {}
+        for name, values in grid.items():
+            values = [values] if isinstance(values, str) else list(values)
+            if not values:
+                raise ValueError(f"grid {name}: empty list of values")
+            text = [str(v) for v in values]
+            typed = [_typed({name: v})[name] for v in text]
+            for i, j in itertools.combinations(range(len(typed)), 2):
+                if typed[i] == typed[j]:
+                    raise ValueError(f"grid {name}: the same value twice ({text[i]} and {text[j]})")
+            lists[name] = text
+        return [dict(zip(lists, combo)) for combo in itertools.product(*lists.values())]
+    points = [{k: str(v) for k, v in p.items()} for p in grid]
+    for p in points:
+        _typed(p)
+    return points or [{}]
+
+
+def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Sequence[str]) -> str:
+    """Short hash of a run: its resolved settings (less ``jobs`` and ``progress``), scenarios and controllers.
+
+    The settings that describe a scenario city (:data:`~toolbox.studies.settings.STUDY_FIELDS`)
+    are left out at their defaults, so the keys of earlier lattice sweeps stay what they were.
+
+    The settings are hashed after :class:`LatticeSettings` has filled in its defaults and the
+    values tuned for the plant, so re-tuning a plant (``toolbox/tuned.json``) gives new keys.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The run's settings.
+    scenarios : sequence of str
+        Its scenarios.
+    controllers : sequence of str
+        Its controllers (the order does not matter).
+
+    Returns
+    -------
+    str
+        12 hexadecimal digits.
+    """
+    defaults = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in STUDY_FIELDS}
+    fields = {k: v for k, v in dataclasses.asdict(settings).items()
+              if k not in ("jobs", "progress") and not (k in defaults and v == defaults[k])}
+    spec = {"settings": fields, "scenarios": [s for s in SCENARIOS if s in scenarios],
+            "controllers": sorted(controllers)}
+    return _digest(spec)
+
+
+def _digest(obj) -> str:
+    text = json.dumps(obj, sort_keys=True, default=str, allow_nan=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def _check_lists(seeds, scenarios, controllers) -> None:
+    if not seeds:
+        raise ValueError("no seeds: give at least one (--seeds S [S ...])")
+    bad = [s for s in seeds if not (isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s >= 0)]
+    if bad:
+        raise ValueError(f"seeds must be non-negative integers, got {bad}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds must differ, got {list(seeds)}")
+    if not scenarios or any(s not in SCENARIOS for s in scenarios) or len(set(scenarios)) != len(scenarios):
+        raise ValueError(f"scenarios must be taken once each from {', '.join(SCENARIOS)}, got {list(scenarios)}")
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if not controllers or unknown:
+        raise ValueError(f"unknown controller(s) {unknown}; choose from {', '.join(CONTROLLERS)}")
+    if len(set(controllers)) != len(controllers):
+        raise ValueError(f"controllers must differ, got {list(controllers)}")
+
+
+def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] = SCENARIOS,
+               controllers: Sequence[str] = ("deepc", "mpc", "none"),
+               grid: Mapping[str, Sequence] | Sequence[Mapping] | None = None,
+               fixed: Mapping[str, Any] | None = None) -> list[SweepRun]:
+    """The runs of a sweep, checked: one per grid point and seed (grid points vary slowest).
+
+    Parameters
+    ----------
+    plant : {"sumo", "mfd", "city"}
+        The plant.
+    seeds : sequence of int
+        Seeds (non-negative, distinct).
+    scenarios : sequence of str
+        Scenarios of every run.
+    controllers : sequence of str
+        Controllers of every run (``toolbox.studies.pipeline.CONTROLLERS`` names).
+    grid : mapping, sequence of mappings, or None
+        See :func:`grid_points`.
+    fixed : mapping, optional
+        Typed overrides of every run (as :func:`toolbox.studies.settings.parse_overrides` gives them).
+
+    Returns
+    -------
+    list of SweepRun
+        A point whose settings :class:`LatticeSettings` refuses gives runs with ``settings``
+        None and the message in ``error``.
+
+    Raises
+    ------
+    ValueError
+        Bad input, before anything runs: no seeds, an unknown scenario or controller, an
+        unknown or reserved setting name in ``grid`` or ``fixed``, an empty list, a name both
+        in ``grid`` and ``fixed``, or the oracle on another plant than ``"mfd"``.
+    """
+    seeds = [int(s) if isinstance(s, np.integer) else s for s in seeds]
+    scenarios, controllers = tuple(scenarios), tuple(controllers)
+    _check_lists(seeds, scenarios, controllers)
+    if "oracle" in controllers and plant != "mfd":
+        raise ValueError(f"the oracle uses the plant's own equations: it needs plant='mfd', not {plant!r}")
+    fixed = dict(fixed or {})
+    for name in fixed:
+        _check_name(name, "--set")
+    points = grid_points(grid)
+    both = sorted({n for p in points for n in p} & set(fixed))
+    if both:
+        raise ValueError(f"{', '.join(both)} both in the grid and in the fixed settings (--set); give it once")
+    runs = []
+    for point in points:
+        typed = _typed(point)
+        for seed in seeds:
+            try:
+                settings = LatticeSettings(**{**fixed, **typed, "plant": plant, "seed": seed, "jobs": 1,
+                                              "progress": False})
+            except (ValueError, TypeError) as exc:
+                key = _digest({"plant": plant, "seed": seed, "point": point, "fixed": fixed,
+                               "scenarios": scenarios, "controllers": sorted(controllers)})
+                runs.append(SweepRun(key, seed, point, scenarios, controllers, None, _one_line(exc)))
+            else:
+                runs.append(SweepRun(run_key(settings, scenarios, controllers), seed, point, scenarios,
+                                     controllers, settings))
+    return runs
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+# -- running -------------------------------------------------------------------------------
+def _run_one(settings: LatticeSettings, out: str, scenarios: tuple, controllers: tuple) -> dict:
+    """One run on a Dask worker: :func:`run_lattice`, then its ``scenarios`` as written."""
+    run_lattice(settings, out, scenarios, controllers)
+    done = finished_results(Path(out), scenarios, controllers)
+    if done is None:
+        raise RuntimeError(f"run_lattice finished but {out} holds no complete results.json")
+    return done
+
+
+def finished_results(folder: Path, scenarios: Sequence[str], controllers: Sequence[str]) -> dict | None:
+    """The ``scenarios`` of a finished run's ``results.json``, or None if the run has not finished.
+
+    Parameters
+    ----------
+    folder : pathlib.Path
+        The run folder.
+    scenarios, controllers : sequence of str
+        What the run must hold.
+
+    Returns
+    -------
+    dict or None
+        ``{scenario: {controller key: metrics}}``; None without ``results.json`` and
+        ``manifest.json``, or when they are unreadable or lack a scenario or controller.
+    """
+    res = folder / "results.json"
+    if not (res.is_file() and (folder / "manifest.json").is_file()):
+        return None
+    try:
+        scen = json.loads(res.read_text())["scenarios"]
+        if all(CONTROLLER_KEYS[c] in scen[s] for s in scenarios for c in controllers):
+            return {s: {CONTROLLER_KEYS[c]: scen[s][CONTROLLER_KEYS[c]] for c in controllers} for s in scenarios}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        log.warning("%s: unreadable results.json (%s); running it again", folder, exc)
+    return None
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None = None, workers: int | None = None, timeout: float = 5.0) -> Iterator:
+    """A Dask client: of a running scheduler, or of a new :class:`distributed.LocalCluster`.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://host:8786``); None: a local cluster of
+        processes with one thread each, embedded in this process and closed at the end.
+    workers : int, optional
+        Workers of the local cluster (default: the CPU cores).
+    timeout : float
+        Seconds to wait for the scheduler.
+
+    Yields
+    ------
+    distributed.Client
+
+    Raises
+    ------
+    ValueError
+        If the scheduler cannot be reached within ``timeout`` or its address is malformed.
+    """
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=timeout)
+        except (OSError, ValueError, TimeoutError) as exc:
+            raise ValueError(f"cannot reach the Dask scheduler at {scheduler!r} ({_one_line(exc)})") from None
+        with client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    quiet = logging.getLogger("distributed")  # the embedded scheduler logs every worker and client at INFO
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
+    try:
+        # loopback only; the scheduler's HTTP server on a free port (None would still take 8787)
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                          dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
+                Client(cluster, timeout=timeout) as client:
+            yield client
+    finally:
+        quiet.setLevel(level)
+
+
+def run_sweep(out, plant: str = "sumo", seeds: Sequence[int] = (0,), scenarios: Sequence[str] = SCENARIOS,
+              controllers: Sequence[str] = ("deepc", "mpc", "none"),
+              grid: Mapping[str, Sequence] | Sequence[Mapping] | None = None, fixed: Mapping[str, Any] | None = None,
+              *, client=None, workers: int | None = None, progress: bool = True, table: str = TABLE) -> Sweep:
+    """Run a sweep on Dask and write its table.
+
+    Each run is one :func:`toolbox.studies.pipeline.run_study` into ``out/runs/<key>`` with
+    ``jobs = 1`` and no progress bars; finished runs are read back, not recomputed. The table
+    is rewritten (atomically) as runs finish.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The sweep's folder.
+    plant, seeds, scenarios, controllers, grid, fixed
+        See :func:`plan_sweep`.
+    client : distributed.Client, optional
+        Where to run; None: a :class:`distributed.LocalCluster` (:func:`dask_client`), started
+        only when a run is left to compute.
+    workers : int, optional
+        Workers of that local cluster (default: the CPU cores; never more than the runs).
+    progress : bool
+        A progress bar over the finished runs.
+    table : str
+        File name of the table in ``out``.
+
+    Returns
+    -------
+    Sweep
+
+    Raises
+    ------
+    ValueError
+        Bad input (:func:`plan_sweep`), or an output folder that cannot be made.
+    """
+    runs = plan_sweep(plant, seeds, scenarios, controllers, grid, fixed)
+    out = Path(out)
+    try:
+        (out / RUNS).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"sweep folder {out}: {_one_line(exc)}") from None
+    path = out / table
+    results, errors = {}, {r.key: r.error for r in runs if r.settings is None}
+    todo = []
+    for r in runs:
+        if r.settings is not None and r.key not in results:
+            done = finished_results(out / RUNS / r.key, r.scenarios, r.controllers)
+            if done is None:
+                todo.append(r)
+            else:
+                results[r.key] = done
+    todo = list({r.key: r for r in todo}.values())  # two grid points may resolve to the same settings
+    reused = len({r.key for r in runs if r.key in results})
+    log.info("sweep %s: %d runs, %d to compute, %d finished before, %d refused", out, len(runs), len(todo), reused,
+             len(errors))
+    write_table(_rows(runs, results, errors), path)
+    if todo:
+        with contextlib.ExitStack() as stack:
+            if client is None:
+                client = stack.enter_context(dask_client(workers=min(workers or os.cpu_count() or 1, len(todo))))
+            _compute(client, todo, out, results, errors, path, runs, progress)
+    failed = len({r.key for r in runs if r.key in errors})
+    return Sweep(read_table(path), path, runs, len(todo), reused, failed)
+
+
+def _compute(client, todo: list[SweepRun], out: Path, results: dict, errors: dict, path: Path,
+             runs: list[SweepRun], progress: bool) -> None:
+    """Submit the runs left to compute, collect results and errors as they finish, rewrite the table each time."""
+    from distributed import as_completed
+    from tqdm.auto import tqdm
+
+    futures = {client.submit(_run_one, r.settings, str(out / RUNS / r.key), r.scenarios, r.controllers,
+                             pure=False, key=f"lattice-run-{r.key}-{os.urandom(4).hex()}"): r for r in todo}
+    try:
+        bar = tqdm(as_completed(futures), total=len(futures), desc="sweep", unit="run", disable=not progress)
+        for fut in bar:
+            r = futures[fut]
+            try:
+                results[r.key] = fut.result()
+            except Exception as exc:  # noqa: BLE001  (any failure of a run becomes its error rows)
+                errors[r.key] = _one_line(exc)
+                log.warning("run %s (seed %d, %s) failed: %s", r.key, r.seed, _label(r.point) or "base settings",
+                            errors[r.key])
+            write_table(_rows(runs, results, errors), path)
+    finally:
+        client.cancel(list(futures))
+
+
+def _rows(runs: Sequence[SweepRun], results: dict, errors: dict) -> list[dict]:
+    """Table rows of the runs that have finished or failed, in the planned order."""
+    names = list(dict.fromkeys(n for r in runs for n in r.point))
+    rows = []
+    for r in runs:
+        if r.key not in results and r.key not in errors:
+            continue
+        for scen in r.scenarios:
+            for c in r.controllers:
+                row = {n: r.point.get(n, "") for n in names}
+                row.update(seed=r.seed, scenario=scen, controller=CONTROLLER_KEYS[c])
+                if r.key in results:
+                    row.update(status="ok", error="", run=r.key, **results[r.key][scen][CONTROLLER_KEYS[c]])
+                else:
+                    row.update(status="error", error=errors[r.key], run=r.key)
+                rows.append(row)
+    return rows
+
+
+# -- the table ----------------------------------------------------------------------------
+def write_table(rows: Sequence[Mapping], path) -> Path:
+    """Write sweep rows as CSV, atomically.
+
+    The columns are those of the first row up to ``run`` (the grid columns and
+    :data:`FIXED_COLUMNS`), then every other key of any row, in order of appearance. Missing
+    values are empty; lists and dicts are written as JSON.
+
+    Parameters
+    ----------
+    rows : sequence of mapping
+        The rows.
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    columns = list(dict.fromkeys(k for row in rows for k in row)) if rows else list(FIXED_COLUMNS)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: _cell(row.get(k)) for k in columns})
+    return write_text_atomic(path, buf.getvalue())
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (list, dict, tuple)):
+        return json.dumps(v, default=str)
+    return str(v)
+
+
+def read_table(path) -> list[dict]:
+    """Read a sweep table (``sweep.csv``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+
+    Returns
+    -------
+    list of dict
+        One dict per row: grid columns as text, ``seed`` an int, the metrics as floats (None
+        where empty; text that is not a number stays text).
+
+    Raises
+    ------
+    ValueError
+        If the file is missing or lacks the sweep's columns.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"no sweep table at {path}")
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.DictReader(fh)
+        header = reader.fieldnames or []
+        missing = [c for c in FIXED_COLUMNS if c not in header]
+        if missing:
+            raise ValueError(f"{path} is not a sweep table: no column {', '.join(missing)}")
+        metrics = header[header.index("run") + 1:]
+        rows = []
+        for row in reader:
+            row["seed"] = int(row["seed"])
+            for m in metrics:
+                row[m] = _number(row[m])
+            rows.append(row)
+    return rows
+
+
+def _number(text: str):
+    if text == "":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def grid_columns(table: Sequence[Mapping]) -> list[str]:
+    """The grid columns of a sweep table: those before ``seed``."""
+    if not table:
+        return []
+    keys = list(table[0])
+    return keys[:keys.index("seed")]
+
+
+def _label(point: Mapping) -> str:
+    return " ".join(f"{k}={v}" for k, v in point.items() if v != "")
+
+
+def _groups(table: Sequence[Mapping]) -> dict:
+    """Rows by (grid point, scenario), in order of appearance."""
+    names = grid_columns(table)
+    groups: dict = {}
+    for row in table:
+        groups.setdefault((tuple(row[n] for n in names), row["scenario"]), []).append(row)
+    return groups
+
+
+# -- statistics ----------------------------------------------------------------------------
+def t_interval(values: Sequence[float], level: float = 0.95) -> tuple[float, float, float]:
+    """Mean of ``values`` and its t-based confidence interval.
+
+    Parameters
+    ----------
+    values : sequence of float
+        The sample (e.g. per-seed differences).
+    level : float
+        Confidence level.
+
+    Returns
+    -------
+    tuple of float
+        ``(mean, low, high)``; the bounds are NaN with fewer than two values, all three with none.
+    """
+    from scipy import stats
+
+    x = np.asarray(values, float)
+    if x.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(x.mean())
+    if x.size < 2:
+        return mean, math.nan, math.nan
+    half = float(stats.t.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+    return mean, mean - half, mean + half
+
+
+def _key(controller: str) -> str:
+    return CONTROLLER_KEYS.get(controller, controller)
+
+
+def _value(row: Mapping, metric: str) -> float | None:
+    v = row.get(metric)
+    if row.get("status") != "ok" or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return None
+    return float(v)
+
+
+_PAIRED_KEYS = ("scenario", "a", "b", "metric", "n", "seeds", "mean", "ci_low", "ci_high", "a_at_or_below")
+
+
+def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str,
+                       metric: str = "travel_time_with_delay_min", level: float = 0.95) -> list[dict]:
+    """Paired comparison of two controllers, by seed, per scenario and grid point.
+
+    Parameters
+    ----------
+    table : sequence of dict, or path
+        A sweep table (:func:`read_table`, :attr:`Sweep.table`) or the path of ``sweep.csv``.
+    a, b : str
+        Controllers as in the table (``"deepc"``, ``"no_control"``; ``"none"`` is taken for
+        ``"no_control"``).
+    metric : str
+        The metric compared.
+    level : float
+        Confidence level of the interval.
+
+    Returns
+    -------
+    list of dict
+        Per grid point and scenario: the grid columns, ``scenario``, ``a``, ``b``, ``metric``,
+        ``n`` (seeds where both ran and the metric is finite), ``seeds``, ``mean`` (of
+        ``a - b``), ``ci_low``, ``ci_high`` (t-based; NaN with fewer than two seeds) and
+        ``a_at_or_below`` (seeds where ``a <= b``).
+
+    Raises
+    ------
+    ValueError
+        If the table lacks the metric or either controller.
+    """
+    if isinstance(table, (str, os.PathLike)):
+        table = read_table(table)
+    a, b = _key(a), _key(b)
+    present = {row["controller"] for row in table}
+    for c in (a, b):
+        if c not in present:
+            raise ValueError(f"no controller {c!r} in the table (it has {', '.join(sorted(present)) or 'no rows'})")
+    if table and metric not in table[0]:
+        raise ValueError(f"no metric {metric!r} in the table")
+    names = grid_columns(table)
+    out = []
+    for (point, scen), rows in _groups(table).items():
+        va = {r["seed"]: _value(r, metric) for r in rows if r["controller"] == a}
+        vb = {r["seed"]: _value(r, metric) for r in rows if r["controller"] == b}
+        seeds = [s for s in va if s in vb and va[s] is not None and vb[s] is not None]
+        diff = [va[s] - vb[s] for s in seeds]
+        mean, lo, hi = t_interval(diff, level)
+        out.append({**dict(zip(names, point)), "scenario": scen, "a": a, "b": b, "metric": metric, "n": len(seeds),
+                    "seeds": seeds, "mean": mean, "ci_low": lo, "ci_high": hi,
+                    "a_at_or_below": sum(d <= 0 for d in diff)})
+    return out
+
+
+def comparisons(controllers: Sequence[str]) -> list[tuple[str, str]]:
+    """The standard pairs: every controller against no control, DeePC against every other controller.
+
+    Parameters
+    ----------
+    controllers : sequence of str
+        Controllers (``CONTROLLERS`` names or table keys).
+
+    Returns
+    -------
+    list of tuple
+        ``(a, b)`` table keys, in the table's column order.
+    """
+    keys = [k for k in TABLE_ORDER if k in {_key(c) for c in controllers}]
+    pairs = [(k, "no_control") for k in keys if k != "no_control"] if "no_control" in keys else []
+    if "deepc" in keys:
+        pairs += [("deepc", k) for k in keys if k not in ("deepc", "no_control")]
+    return pairs
+
+
+def summarize(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_min", "travel_time_with_delay_min"),
+              ) -> list[dict]:
+    """Mean, min and max over the seeds, per grid point, scenario, controller and metric.
+
+    Parameters
+    ----------
+    table : sequence of dict
+        A sweep table.
+    metrics : sequence of str
+        The metrics.
+
+    Returns
+    -------
+    list of dict
+        The grid columns, ``scenario``, ``controller``, ``metric``, ``n``, ``mean``, ``min``,
+        ``max``, ``values`` and ``seeds`` (of the ``ok`` rows with a finite value), and
+        ``errors`` (rows with status ``error``).
+    """
+    names = grid_columns(table)
+    out = []
+    for (point, scen), rows in _groups(table).items():
+        for ctrl in [k for k in TABLE_ORDER if k in {r["controller"] for r in rows}]:
+            mine = [r for r in rows if r["controller"] == ctrl]
+            for m in metrics:
+                pairs = [(r["seed"], _value(r, m)) for r in mine if _value(r, m) is not None]
+                v = np.array([x for _, x in pairs], float)
+                out.append({**dict(zip(names, point)), "scenario": scen, "controller": ctrl, "metric": m,
+                            "n": len(v), "mean": float(v.mean()) if v.size else math.nan,
+                            "min": float(v.min()) if v.size else math.nan,
+                            "max": float(v.max()) if v.size else math.nan, "values": v.tolist(),
+                            "seeds": [s for s, _ in pairs], "errors": sum(r["status"] == "error" for r in mine)})
+    return out
+
+
+def format_summary(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_min",
+                                                                       "travel_time_with_delay_min")) -> str:
+    """Mean [min..max] over the seeds per controller, per scenario and grid point, as text."""
+    names = grid_columns(table)
+    lines, head = [], None
+    for s in summarize(table, metrics):
+        h = (_label({n: s[n] for n in names}), s["scenario"])
+        if h != head:
+            head = h
+            seeds = sorted({r["seed"] for r in table})
+            lines.append(f"{s['scenario']}{' ' + h[0] if h[0] else ''}: mean [min..max] over seeds {seeds}")
+        if s["metric"] == metrics[0]:
+            lines.append(f"  {s['controller']:11s}")
+        cell = f"{s['metric']}={s['mean']:.2f} [{s['min']:.2f}..{s['max']:.2f}]" if s["n"] else f"{s['metric']}=-"
+        lines[-1] += f"  {cell}"
+        if s["errors"] and s["metric"] == metrics[-1]:
+            lines[-1] += f"  ({s['errors']} failed)"
+    return "\n".join(lines)
+
+
+def format_paired(results: Sequence[Mapping], level: float = 0.95) -> str:
+    """Lines of :func:`paired_differences` results, as text."""
+    lines = []
+    for p in results:
+        point = _label({k: v for k, v in p.items() if k not in _PAIRED_KEYS})
+        where = f"{p['scenario']} {point}" if point else p["scenario"]
+        if not p["n"]:
+            lines.append(f"  {where}: {p['a']} - {p['b']}: no seed where both ran")
+            continue
+        ci = (f"{100 * level:.0f}% CI {p['ci_low']:+.2f}..{p['ci_high']:+.2f}" if math.isfinite(p["ci_low"])
+              else "no CI with fewer than 2 seeds")
+        lines.append(f"  {where}: {p['a']} - {p['b']}: {p['metric']} {p['mean']:+.2f} ({ci}); "
+                     f"{p['a']} <= {p['b']} in {p['a_at_or_below']}/{p['n']} seeds")
+    return "\n".join(lines)
