@@ -236,7 +236,7 @@ def verdict(ok):
 def split_solve(ctrl, scen):
     """Median ms of the three parts of one solve: ``ParametricQP.data`` (p -> q, c, b), the conic
     plugin call, and everything else in ``ctrl.solve`` (input checks, result assembly)."""
-    qp = ctrl._qp
+    qp = ctrl.qp
     t_data, t_conic, t_total = [], [], []
     ctrl.reset()
     gc.disable()
@@ -337,7 +337,7 @@ def main(argv=None) -> int:
         du = max(float(np.max(np.abs(a - b))) for a, b in zip(us, ref_u))
         dj = float(np.max((costs - ref_cost[:len(costs)]) / np.abs(ref_cost[:len(costs)])))
         rows[name] = {"build": float(np.median(builds)), "med": np.median(wall), "ctrl": ctrl}
-        print(f"{name:<9} {ms(np.median(builds)):9.1f} {ctrl._qp.n_solver:4d} {ctrl._qp.ng:4d} {len(wall):6d} {fails:4d} "
+        print(f"{name:<9} {ms(np.median(builds)):9.1f} {ctrl.qp.n_solver:4d} {ctrl.qp.ng:4d} {len(wall):6d} {fails:4d} "
               f"{pct(wall, 50):9.3f} {pct(wall, 90):9.3f} {pct(rep, 50):8.3f} {pct(rep, 90):8.3f} {du:9.2e} {dj:9.2e}")
     fastest = min(rows, key=lambda k: rows[k]["med"])
     print(f"fastest plugin (median wall): {fastest} ({ms(rows[fastest]['med']):.3f} ms)")
@@ -383,7 +383,7 @@ def main(argv=None) -> int:
                 w = min((time_deepc(c, scen[:n_grow])[0] for _ in range(3)), key=np.median)
                 notes.append(f"  {method:<16} @ {n:>4} cols: H {c.H.shape[0]}x{c.H.shape[1]}, rank {c.rank}, "
                              f"{c._E.shape[0]} equality rows, regulariser rows {c._Preg.shape[0]}, "
-                             f"QP nx={c._qp.n_solver} (of {c._qp.nx} before condensing) ng={c._qp.ng}")
+                             f"QP nx={c.qp.n_solver} (of {c.qp.nx} before condensing) ng={c.qp.ng}")
             else:
                 pr, pa, v, t_c, t_f = build_and_first_cvxpy(u, y, y_max, scen[0])
                 tb = t_c + t_f
@@ -426,8 +426,8 @@ def main(argv=None) -> int:
                 continue
             parts = split_solve(rows[name]["ctrl"], scen[:min(n_solve, 60)])
             print(f"  {name:<9} " + " | ".join(f"{x:7.3f}" for x in parts))
-        dim = ctrl._qp.n_solver
-        print(f"  (QP: {dim} variables, dense Hessian with {ctrl._qp.H.nnz()} nonzeros, {ctrl._qp.ng} constraints)")
+        dim = ctrl.qp.n_solver
+        print(f"  (QP: {dim} variables, dense Hessian with {ctrl.qp.H.nnz()} nonzeros, {ctrl.qp.ng} constraints)")
     if args.profile or not targets[3][2]:
         print("cProfile of one build (lattice size), by cumulative time:")
         print(profile_build(u650, y650, y_max))

@@ -250,6 +250,43 @@ class Plant(abc.ABC):
         """
         return False
 
+    def finish(self, cap: float | None = None) -> dict:
+        """End the run: simulate on with the last inputs until the network is empty or ``cap``.
+
+        Parameters
+        ----------
+        cap : float, optional
+            Simulation time (s) to stop at the latest; None: the plant's own cap. A cap already
+            passed stops the run where it is.
+
+        Returns
+        -------
+        dict
+            :meth:`metrics` at the end.
+
+        Raises
+        ------
+        NotImplementedError
+            For a plant without a run-out (an LTI plant has no network to empty).
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no run-out (finish)")
+
+    def road_data(self) -> dict:
+        """Per-road (or per-region) density and flow of the run, time-major.
+
+        Returns
+        -------
+        dict
+            ``time`` (T,), ``density`` and ``flow`` (T, n), ``region`` (n,) the region of each
+            column, ``lane_km`` (n,).
+
+        Raises
+        ------
+        NotImplementedError
+            For a plant without road sensors.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no road sensors (road_data)")
+
     def metrics(self) -> dict:
         """Metrics of the current or last run (backend-specific keys)."""
         return {}

@@ -364,7 +364,7 @@ class OracleController:
         if u_ref is None:
             u_ref = np.asarray(self.plant.u_nominal, dtype=float)
         res = self.nmpc.solve(y_ref=y_ref, u_ref=u_ref, d=self.demand(N), x0=mfd_state(self._mfd),
-                              u_prev=self._last_chosen() if self.nmpc._use_delta else None)
+                              u_prev=self._last_chosen() if self.nmpc.uses_increment_cost else None)
         if self.n_exo:
             dd = np.asarray(self.plant.forecast(N) if d is None else d, dtype=float).reshape(N, self.n_exo)
         else:

@@ -79,8 +79,8 @@ def test_paired_differences_by_hand():
     for seed, (d, n) in enumerate([(11.0, 10.0), (12.0, 10.0), (14.0, 10.0)]):
         for ctrl, v in (("deepc", d), ("no_control", n)):
             rows.append({"R": "20", "seed": seed, "scenario": "congested", "controller": ctrl, "status": "ok",
-                         "error": "", "run": "x", "travel_time_with_delay_min": v})
-    rows.append({**rows[-1], "seed": 3, "status": "error", "travel_time_with_delay_min": None})  # not paired
+                         "error": "", "run": "x", "time_in_system_min": v})
+    rows.append({**rows[-1], "seed": 3, "status": "error", "time_in_system_min": None})  # not paired
     (p,) = paired_differences(rows, "deepc", "none")
     mean, sd, t975 = 7 / 3, math.sqrt(7 / 3), 4.302652729911275  # diffs 1, 2, 4; t(0.975, 2 dof)
     assert p["n"] == 3 and p["seeds"] == [0, 1, 2] and p["R"] == "20" and p["a_at_or_below"] == 0
@@ -100,7 +100,7 @@ def test_paired_differences_of_the_sweep(local, tmp_path):
         if p["T_ini"] == "0":
             assert p["n"] == 0
             continue
-        v = {(r["seed"], r["controller"]): r["travel_time_with_delay_min"] for r in sweep.table
+        v = {(r["seed"], r["controller"]): r["time_in_system_min"] for r in sweep.table
              if r["R"] == p["R"] and r["T_ini"] == "6"}
         diff = [v[s, "deepc"] - v[s, "no_control"] for s in (0, 1)]
         assert p["n"] == 2 and p["mean"] == pytest.approx(sum(diff) / 2)
@@ -114,7 +114,7 @@ def test_cli_reads_the_finished_runs_and_reports(local, capsys):
     assert main(CLI + ["--out", str(out)]) == 1  # the T_ini=0 point failed
     text = capsys.readouterr().out
     assert "0 computed, 4 read back, 4 failed" in text
-    assert "uncongested R=20 T_ini=6: deepc - no_control: travel_time_with_delay_min" in text
+    assert "uncongested R=20 T_ini=6: deepc - no_control: time_in_system_min" in text
     assert main(["sweep", "--report", "--out", str(out)]) == 0
     report = capsys.readouterr().out
     assert "paired by seed" in report and "95% CI" in report and "no seed where both ran" in report

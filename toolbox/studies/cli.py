@@ -194,7 +194,8 @@ def _report(table) -> str:
     lines = [format_summary(table)]
     pairs = comparisons({row["controller"] for row in table})
     if pairs:
-        lines.append("\npaired by seed, a - b, travel_time_with_delay_min (min), t-based 95% CI:")
+        lines.append("\npaired by seed, a - b, time_in_system_min (min: every vehicle of the demand, insertion delay "
+                     "included), t-based 95% CI:")
         lines += [format_paired(paired_differences(table, a, b)) for a, b in pairs]
     return "\n".join(lines)
 

@@ -332,7 +332,7 @@ def deepc_validation_error(ctrl: DeePC, traj, horizon):
     for k in range(Ti, len(traj.y) - horizon, horizon):
         # the data-driven predictor: minimise the regularised fit with u fixed to the recorded inputs
         uf = traj.u[k:k + horizon]
-        res = _predict_deepc(ctrl, traj.u[k - Ti:k], traj.y[k - Ti:k], uf)
+        res = ctrl.predict(traj.u[k - Ti:k], traj.y[k - Ti:k], uf)  # the regularised predictor
         if res is not None:
             errs.append(res - traj.y[k:k + horizon])
             ys.append(traj.y[k:k + horizon])
@@ -340,17 +340,6 @@ def deepc_validation_error(ctrl: DeePC, traj, horizon):
         return None
     e, y = np.vstack(errs), np.vstack(ys)
     return (np.sqrt(np.mean(e ** 2, axis=0)) / np.maximum(np.std(y, axis=0), 1e-12)).tolist()
-
-
-def _predict_deepc(ctrl, u_ini, y_ini, u_future):
-    """y predicted by DeePC's data model for given future inputs (least-norm g, slack-free)."""
-    H = ctrl.H
-    Ti, N, m, p = ctrl.T_ini, ctrl.horizon, ctrl.m, ctrl.p
-    rows_known = np.r_[0:(m + p) * Ti, (m + p) * Ti:(m + p) * Ti + m * N]
-    A = H[rows_known]
-    b = np.concatenate([u_ini.ravel(), y_ini.ravel(), u_future.ravel()])
-    g, *_ = np.linalg.lstsq(A, b, rcond=None)
-    return (H[(m + p) * Ti + m * N:] @ g).reshape(N, p)
 
 
 # -- 4. runs ----------------------------------------------------------------------

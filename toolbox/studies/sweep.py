@@ -680,7 +680,7 @@ _PAIRED_KEYS = ("scenario", "a", "b", "metric", "n", "seeds", "mean", "ci_low", 
 
 
 def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str,
-                       metric: str = "travel_time_with_delay_min", level: float = 0.95) -> list[dict]:
+                       metric: str = "time_in_system_min", level: float = 0.95) -> list[dict]:
     """Paired comparison of two controllers, by seed, per scenario and grid point.
 
     Parameters
@@ -751,7 +751,7 @@ def comparisons(controllers: Sequence[str]) -> list[tuple[str, str]]:
     return pairs
 
 
-def summarize(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_min", "travel_time_with_delay_min"),
+def summarize(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_min", "time_in_system_min"),
               ) -> list[dict]:
     """Mean, min and max over the seeds, per grid point, scenario, controller and metric.
 
@@ -786,7 +786,7 @@ def summarize(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_m
 
 
 def format_summary(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_min",
-                                                                       "travel_time_with_delay_min")) -> str:
+                                                                       "time_in_system_min")) -> str:
     """Mean [min..max] over the seeds per controller, per scenario and grid point, as text."""
     names = grid_columns(table)
     lines, head = [], None
