@@ -264,7 +264,8 @@ def test_sigterm_in_the_middle_leaves_nothing_half_written(tmp_path):
     assert list(tmp_path.glob(".run.partial-*")), "the run never started writing"
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    rc = proc.wait(timeout=60)
+    assert rc == 128 + signal.SIGTERM, proc.stderr.read().decode(errors="replace")[-3000:]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no partial folder left
     assert sorted(p.name for p in out.iterdir()) == ["results.json"]  # the earlier output untouched
     assert json.loads((out / "results.json").read_text()) == {"earlier": True}
