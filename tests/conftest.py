@@ -33,10 +33,11 @@ def lti_data():
 
 SOLVER_NAMES = available_solvers()
 
-# Test tiers: ``pytest -m "not slow"`` is the fast tier (no SUMO, no city, no docs build);
+# Test tiers: ``pytest -m "not slow"`` is the fast tier (no SUMO, no city, no docs build, no Dask cluster);
 # ``make test`` runs everything. Whole modules that simulate in SUMO or build the docs are slow,
 # and so is any test whose id names a SUMO or city backend.
-SLOW_MODULES = {"test_sumo.py", "test_city.py", "test_docs.py", "test_networks.py", "test_plant_protocol.py"}
+SLOW_MODULES = {"test_sumo.py", "test_city.py", "test_docs.py", "test_networks.py", "test_plant_protocol.py",
+                "test_scenario.py", "test_city_study.py", "test_sweep.py", "test_readme.py"}
 SLOW_WORDS = ("sumo", "city", "libsumo", "traci")
 
 

@@ -242,7 +242,10 @@ def _sweep(args, argv) -> int:
 def _exit_on_sigterm() -> None:
     """Turn SIGTERM into ``SystemExit`` (as SIGINT raises ``KeyboardInterrupt``), so that every
     ``finally`` runs: temporary folders are removed and nothing half-written is left."""
+    from .pipeline import STOP
+
     def handler(signum, frame):
+        STOP["requested"] = True  # seen by run_folder even if this SystemExit is swallowed
         raise SystemExit(128 + signum)
 
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:

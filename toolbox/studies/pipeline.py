@@ -45,6 +45,7 @@ import json
 import logging
 import os
 import shutil
+import signal
 import time
 import uuid
 import warnings
@@ -448,11 +449,28 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return {scen: run_scenario(settings, scen, ctrls, rho_cr, out) for scen in scenarios}
     _FORKED["state"] = (settings, ctrls, rho_cr, out)
+    # a SIGTERM during the fork would land in an at-fork handler, where Python ignores the
+    # SystemExit it raises: hold it until the workers exist (they unblock it themselves)
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
     try:
-        with multiprocessing.get_context("fork").Pool(jobs) as pool:
+        pool = multiprocessing.get_context("fork").Pool(jobs, initializer=_unblock_signals)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+    try:
+        with pool:
             return dict(zip(scenarios, pool.map(_scenario_job, scenarios)))
     finally:
         _FORKED.clear()
+
+
+def _unblock_signals() -> None:
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
+
+
+STOP = {"requested": False}
+"""Set by a signal handler (the CLI's SIGTERM handler) when the run must stop: :func:`run_folder`
+then refuses to replace the output even if the ``SystemExit`` was swallowed on the way (Python
+ignores exceptions raised in some callbacks, e.g. at-fork handlers and finalisers)."""
 
 
 def regime_figures(rec, road, names, region: str = "inner") -> dict:
@@ -767,6 +785,8 @@ def run_folder(out: Path):
     work.mkdir()
     try:
         yield work
+        if STOP["requested"]:
+            raise SystemExit(128 + signal.SIGTERM)
         files = sorted(q for q in work.rglob("*") if q.is_file())
         manifest = {"run_id": run_id, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                     "files": {str(q.relative_to(work)): {"bytes": q.stat().st_size, "sha256": _sha256(q)}
