@@ -278,7 +278,8 @@ class SumoPlant(Plant):
         self.seed = seed
         self.cap = float(cap)
         self.emission_class = emission_class
-        self.out_dir = Path(out_dir) if out_dir is not None else None
+        # absolute: SUMO resolves relative output paths against the additional file that names them
+        self.out_dir = Path(out_dir).absolute() if out_dir is not None else None
         self.lambda_stage = lambda_stage
         self.time_to_teleport = float(time_to_teleport)
         self.forecast_bias = float(forecast_bias)

@@ -238,3 +238,17 @@ def test_parse_tripinfo(tmp_path):
     bad.write_text("<tripinfos><tripinfo")
     with pytest.raises(ValueError, match="bad.xml"):
         parse_tripinfo(bad)
+
+
+def test_outputs_under_a_relative_out_dir(net, tmp_path, monkeypatch):
+    """SUMO resolves output paths against the additional file naming them: a relative out_dir
+    (``deepc-traffic lattice --out out/lattice``) must not double the path."""
+    monkeypatch.chdir(tmp_path)
+    plant = make(net, out_dir="out/rel")
+    try:
+        run(plant, plant.u_nominal, 300.0)
+        m = plant.finish()
+    finally:
+        plant.close()
+    assert m["vehicles"] > 0
+    assert list((tmp_path / "out" / "rel").rglob("edgedata.xml"))

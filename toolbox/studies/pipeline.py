@@ -778,7 +778,7 @@ def run_folder(out: Path):
     into it last. On any exception (SIGINT, SIGTERM turned into ``SystemExit`` by the CLI)
     the temporary folder is removed and ``out`` is left as it was.
     """
-    out = Path(out)
+    out = Path(out).absolute()
     out.parent.mkdir(parents=True, exist_ok=True)
     run_id = uuid.uuid4().hex[:12]
     work = out.parent / f".{out.name}.partial-{run_id}"
