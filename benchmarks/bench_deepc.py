@@ -3,6 +3,7 @@
 Run from the repository root::
 
     .venv/bin/python benchmarks/bench_deepc.py [--quick] [--solves 200] [--seed 0]
+    .venv/bin/python benchmarks/bench_deepc.py --city [--city-reference]   # the city-size case only
 
 Problem (the lattice controller's size): m = 16 inputs (12 chosen green ratios in
 [0.1, 0.9] and 4 exogenous demand entries), p = 2 outputs in [0, y_max],
@@ -23,6 +24,17 @@ It measures
 
 Targets: median DeePC solve <= 2 ms; >= 10x faster than CVXPY+OSQP; build
 <= 0.5 s; DeePC solve(3000)/solve(300) <= 1.5 for l2 and projection.
+
+``--city``: DeePC with many lights (issue 11, item 2), on its own: a random LTI plant
+(``models.lti.random_system``, n = 12) with 100 chosen inputs in [0.1, 0.9] and 6 exogenous
+demand inputs fixed to their forecast, 6 outputs, 2,600 samples of data (measurement noise
+1e-3), ``T_ini = 6``, ``horizon = 12``, projection regulariser, squared-l2 slack on y_ini;
+50 closed-loop solves (``toolbox.closed_loop`` on ``models.LTIPlant``) tracking the outputs'
+mean plus two standard deviations (most inputs on a bound). It prints the build time, the
+median and largest solve time, the number of successful solves and the ratios to the
+targets (build <= 5 s, median <= 20 ms, slowest <= 100 ms, every solve successful), and the
+path taken (:data:`toolbox.deepc.LARGE`). ``--city-reference`` runs the same loop on the
+path below the size rule (SVD build, ``daqp-native``) for comparison (about 40 s).
 """
 from __future__ import annotations
 
@@ -283,13 +295,100 @@ def profile_build(u, y, y_max, g_norm="l2", top=14):
     return s.getvalue()
 
 
+# -- the city size (--city) ------------------------------------------------------------
+CITY = dict(m_c=100, n_exo=6, p=6, order=12, T=2600, T_ini=6, horizon=12, solves=50, noise=1e-3)
+CITY_TARGETS = dict(build=5.0, median=0.020, max=0.100)
+
+
+def city_case(seed=0):
+    """The plant and its data: ``(plant, u_data, y_data)`` (inputs: chosen, then exogenous)."""
+    from models import LTIPlant
+    from models.lti import random_system
+
+    c = CITY
+    rng = np.random.default_rng(seed + 1)
+    demand = rng.uniform(0.2, 1.0, (c["T"] + c["solves"] + 100, c["n_exo"]))
+    plant = LTIPlant(random_system(n=c["order"], m=c["m_c"] + c["n_exo"], p=c["p"], seed=seed),
+                     n_exogenous=c["n_exo"], exogenous_signal=demand, u_min=U_MIN, u_max=U_MAX, u_nominal=0.5,
+                     measurement_noise=c["noise"], seed=seed)
+    plant.reset()
+    green = rng.uniform(U_MIN, U_MAX, (c["T"], c["m_c"]))
+    d, y = [], []
+    for g in green:
+        d.append(plant.exogenous())
+        y.append(plant.step(g))
+    return plant, np.hstack([green, np.array(d)]), np.array(y)
+
+
+def city_run(plant, u, y, reference=False):
+    """Build the city-size DeePC and run the closed loop; ``reference``: the path below the size rule."""
+    import toolbox.deepc as tdeepc
+    from toolbox import closed_loop
+
+    c = CITY
+    saved = tdeepc.LARGE
+    if reference:
+        tdeepc.LARGE = 10 ** 9
+    try:
+        t0 = time.perf_counter()
+        ctrl = DeePC(u, y, c["T_ini"], c["horizon"], Q=1.0, R=0.1, u_min=U_MIN, u_max=U_MAX,
+                     exogenous=list(range(c["m_c"], c["m_c"] + c["n_exo"])), lambda_g=1.0, g_norm="projection",
+                     lambda_y=1e3, slack_norm="l2")
+        ctrl.setup()
+        build = time.perf_counter() - t0
+    finally:
+        tdeepc.LARGE = saved
+    y_ref = y.mean(axis=0) + 2.0 * y.std(axis=0)
+    gc.disable()
+    try:
+        res = closed_loop(plant, ctrl, steps=c["T_ini"] + c["solves"], y_ref=y_ref, u_ref="nominal", progress=False)
+    finally:
+        gc.enable()
+    return ctrl, build, res
+
+
+def city_main(args) -> int:
+    c = CITY
+    print(f"DeePC at city size: m = {c['m_c']} chosen in [{U_MIN}, {U_MAX}] + {c['n_exo']} exogenous, p = {c['p']}, "
+          f"n = {c['order']}, {c['T']} samples (noise {c['noise']}), T_ini = {c['T_ini']}, horizon = {c['horizon']}, "
+          f"projection (lambda_g = 1), l2 slack (lambda_y = 1e3), {c['solves']} closed-loop solves, seed={args.seed}")
+    plant, u, y = city_case(args.seed)
+    runs = [("fast path", False)] + ([("reference", True)] if args.city_reference else [])
+    hdr = (f"{'path':<10} {'build s':>8} {'median ms':>10} {'max ms':>8} {'ok':>7} {'factor':>6} {'solver':>12} "
+           f"{'nx':>5} {'r.build':>8} {'r.median':>9} {'r.max':>7}")
+    print(hdr)
+    print("-" * len(hdr))
+    ok_all = True
+    for label, ref in runs:
+        ctrl, build, res = city_run(plant, u, y, reference=ref)
+        st = res.solve_times
+        n_ok = len(st) - res.failures
+        med, mx = float(np.median(st)), float(np.max(st))
+        print(f"{label:<10} {build:8.2f} {ms(med):10.2f} {ms(mx):8.2f} {n_ok:>3}/{len(st):<3} {ctrl.factorization:>6} "
+              f"{ctrl.solver:>12} {ctrl.qp.n_solver:5d} {build / CITY_TARGETS['build']:8.2f} "
+              f"{med / CITY_TARGETS['median']:9.2f} {mx / CITY_TARGETS['max']:7.2f}")
+        if not ref:
+            ok_all = (build <= CITY_TARGETS["build"] and med <= CITY_TARGETS["median"] and mx <= CITY_TARGETS["max"]
+                      and n_ok == len(st))
+    print(f"(r.* = ratio to the targets: build {CITY_TARGETS['build']:g} s, median {ms(CITY_TARGETS['median']):g} ms, "
+          f"slowest {ms(CITY_TARGETS['max']):g} ms; 'ok' = successful solves)")
+    print(f"targets {verdict(ok_all)}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="short run (fewer solves, smaller growth sweep)")
     ap.add_argument("--solves", type=int, default=None, help="solves per lattice-size measurement (default 200)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profile", action="store_true", help="always print the cProfile reports")
+    ap.add_argument("--city", action="store_true", help="only the city-size case (100 lights, 6 regions)")
+    ap.add_argument("--city-reference", action="store_true",
+                    help="with --city: also the path below the size rule (SVD build, daqp-native), about 40 s")
     args = ap.parse_args(argv)
+    if args.city:
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return city_main(args)
     n_solve = args.solves or (40 if args.quick else 200)
     n_grow = 20 if args.quick else 60
     n_grow_cvx = 8 if args.quick else 25

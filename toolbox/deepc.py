@@ -31,6 +31,24 @@ involve only ``(u_ini, y_ini)`` are dropped after projecting onto the ones that
 involve the future: with consistent data this is exact, and with an
 inconsistent ``(u_ini, y_ini)`` it takes its least-squares projection instead of
 declaring the problem infeasible.
+
+Many chosen inputs (the size rule, :data:`LARGE`): when the chosen inputs over the
+horizon, ``m_c * n_blocks``, number at least ``LARGE`` (400; the lattice has 72 to 144),
+the reduced formulation takes a fast path:
+
+- *build*: when ``H`` has full row rank (noisy data), a QR factorisation of ``H'``
+  (rows ordered ``[Up; Uf; Yp; Yf]``) replaces the SVDs: with ``H' = Q R``,
+  ``||g||^2 = ||R^-T w||^2`` and ``||(I - Pi) g||^2 = ||(R^-T w)_Yf||^2`` (the last
+  ``p * horizon`` rows of ``R^-T``), and the singular values for the PE report come from the
+  Gram matrix ``H H'`` when it resolves them (its smallest eigenvalue above ``1e-8`` times
+  its largest), else from ``R``. A rank-deficient ``H`` takes the SVD route above.
+- *solver*: with no ``solver`` (and no ``solver_options``) given, ``"lowrank"``
+  (:class:`toolbox.native.LowRankBoxWorkspace`): with few outputs the regulariser and the
+  outputs add a term of rank at most ``p * horizon`` to the diagonal input weight, and the
+  QP has bounds only, which that interior point solves in ``O(n k^2)`` per iteration. A QP
+  without that structure (a non-diagonal ``R``, ``R_delta``, soft or one-sided output costs,
+  constraint rows, the ``"l2"`` regulariser, whose term has full rank) falls back to
+  ``"daqp-native"`` (:attr:`DeePC.solver` says which). Below ``LARGE`` nothing changes.
 """
 from __future__ import annotations
 
@@ -43,8 +61,9 @@ from typing import Any, Mapping, Sequence
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy import linalg
 
-from identification.excitation import pe_report
+from identification.excitation import PEReport, min_data_length, pe_report
 from identification.hankel import as_io_trajectories, mosaic_hankel, n_columns
 
 from .controller import keyword_options
@@ -52,9 +71,16 @@ from .predictive import Bound, PredictiveController, PredictiveOptions, Predicti
 from .qp import LinearTerm, ParametricQP
 from .validation import as_array, check_int, numerical_rank
 
-__all__ = ["DeePC", "DeePCOptions"]
+__all__ = ["DeePC", "DeePCOptions", "LARGE"]
 
 log = logging.getLogger(__name__)
+
+LARGE = 400
+"""Size rule of the fast path (see the module docstring): the reduced DeePC with at least this
+many chosen-input variables (``m_c * n_blocks``) builds from a QR factorisation and, when no
+solver is given, solves with ``"lowrank"``."""
+
+_GRAM_RESOLVES = 1e-8  # smallest/largest eigenvalue of H H' above which it gives the singular values
 
 
 @dataclass
@@ -194,6 +220,12 @@ class DeePC(PredictiveController):
             raise ValueError("the l1 regulariser needs formulation='full' (||g||_1 does not reduce to the data span)")
         self.formulation = form
         self._lazy_outputs = form == "reduced"
+        self.large = form == "reduced" and self.nv >= LARGE
+        """True when the fast path of many chosen inputs applies (:data:`LARGE`)."""
+        if self.large:
+            self._structured = True
+            if opts.solver is None and not opts.solver_options:
+                self.solver, self._solver_fallback = "lowrank", self.solver
         if opts.solver is None and form == "full":
             # l1: thousands of curvature-free variables and few rows, the interior point's case
             self.solver = "ipm" if (opts.g_norm == "l1" and opts.lambda_g > 0) else "osqp"
@@ -210,6 +242,13 @@ class DeePC(PredictiveController):
         Ti = self.T_ini
         self.H = np.vstack([Hu[: m * Ti], Hy[: p * Ti], Hu[m * Ti:], Hy[p * Ti:]])
         self._np_past = (m + p) * Ti
+        self._pred_basis, self._pred_qp = None, None  # what predict() needs, built on its first call
+        self._R = None
+        self.factorization = "svd"
+        """``"qr"`` (the fast path's build, :data:`LARGE`) or ``"svd"``."""
+        if self.large and self._factor_qr(Hu, Hy, opts):
+            self.factorization = "qr"
+            return
         # One SVD of H serves the PE check (rows reordered: same singular values) and the reduction.
         if form == "reduced":
             svd = np.linalg.svd(self.H, full_matrices=self.H.shape[1] < self.H.shape[0])
@@ -219,13 +258,62 @@ class DeePC(PredictiveController):
         self.pe_report = pe_report(Hu, Hy, L, order=opts.order, tol=opts.rank_tol, io_singular_values=sv)
         self._check_pe(opts.pe_check)
         self.rank = numerical_rank(sv, opts.rank_tol, self.H.shape)
-        self._pred_basis, self._pred_qp = None, None  # what predict() needs, built on its first call
         if form == "reduced":
             self._prepare_reduced(opts, svd)
         else:
             self._prepare_full(opts)
 
     # -- data preparation ------------------------------------------------------
+    def _factor_qr(self, Hu, Hy, opts) -> bool:
+        """The fast path's build (module docstring); False when ``H`` is not of full row rank."""
+        H = self.H
+        rows, cols = H.shape
+        if cols < rows:
+            return False
+        m, p, Ti, N = self.m, self.p, self.T_ini, self.horizon
+        npast = self._np_past
+        # rows [Up; Uf; Yp; Yf]: H_L(u) first (its singular values from R's leading block), Yf last
+        perm = np.r_[0:m * Ti, npast:npast + m * N, m * Ti:npast, npast + m * N:rows]
+        Hp = H[perm]
+        R = linalg.qr(Hp.T, mode="r", check_finite=False)[0][:rows]
+        mL = m * (Ti + N)
+
+        def singular_values(A, tri):
+            """Those of ``A`` (= those of ``tri``): from the Gram matrix when it resolves them, else from ``tri``."""
+            dg = np.abs(np.diag(tri))  # sigma_min <= min |R_ii|, sigma_max >= max |R_ii|
+            if dg.min(initial=np.inf) >= np.sqrt(_GRAM_RESOLVES) * dg.max(initial=0.0):
+                ev = linalg.eigh(A @ A.T, eigvals_only=True, check_finite=False)
+                if ev[0] >= _GRAM_RESOLVES * ev[-1] > 0:
+                    return np.sqrt(ev[::-1])
+            return linalg.svdvals(tri, check_finite=False)
+
+        sv = singular_values(Hp, R)
+        if numerical_rank(sv, opts.rank_tol, H.shape) < rows:
+            return False
+        su = singular_values(Hp[:mL], R[:mL, :mL])
+        self.pe_report = _pe_report_from(Hu.shape, Hy.shape, Ti + N, opts.order, opts.rank_tol, su, sv)
+        self._check_pe(opts.pe_check)
+        self.rank = rows
+        self._R, self._perm, self._Hp = R, perm, Hp
+        self._E = np.zeros((0, rows))
+        if opts.g_norm == "projection":
+            # ||(I - Pi) g||^2 = ||(R^-T w)_Yf||^2: the last p*N rows of R^-T, columns back in H's row order
+            nY = p * N
+            last = linalg.solve_triangular(R, np.eye(rows)[:, rows - nY:], check_finite=False).T
+        else:
+            last = linalg.solve_triangular(R, np.eye(rows), check_finite=False).T  # ||g||^2 = ||R^-T w||^2
+        self._Preg = np.empty_like(last)
+        self._Preg[:, perm] = last
+        return True
+
+    def _least_norm_g(self, w: np.ndarray) -> np.ndarray:
+        """The ``g`` of least norm with ``H g = w``."""
+        if self._R is not None:
+            wp = w[self._perm]
+            a = linalg.solve_triangular(self._R, wp, trans="T", check_finite=False)
+            return self._Hp.T @ linalg.solve_triangular(self._R, a, check_finite=False)
+        return self._Vr @ (self._K @ w)
+
     def _check_pe(self, mode):
         r = self.pe_report
         problems = []
@@ -393,8 +481,7 @@ class DeePC(PredictiveController):
         else:
             w = np.concatenate([ui.reshape(-1), (yi + (sigma if sigma is not None else 0)).reshape(-1),
                                 u.reshape(-1), y.reshape(-1)])
-            K, Vr = self._K, self._Vr
-            g = (lambda: Vr @ (K @ w))
+            g = (lambda: self._least_norm_g(w))
         return PredictiveResult(u=u, y=y, cost=sol.cost, success=sol.success, status=sol.status,
                                 solve_time=time.perf_counter() - t0, sigma_y=sigma,
                                 iterations=sol.iterations, _g=g)
@@ -531,3 +618,24 @@ class DeePC(PredictiveController):
         return ParametricQP(x, w, squares, linear, cons, np.zeros(nrow), np.zeros(nrow), lbx, ubx,
                             solver=self.solver if self.formulation == "full" else "ipm",
                             solver_options=dict(opts.solver_options or {}) if self.formulation == "full" else None)
+
+
+def _pe_report_from(hu_shape, hy_shape, depth, order, tol, su, sw) -> PEReport:
+    """:func:`identification.excitation.pe_report` from singular values already computed
+    (the same fields; the fast path's build, which has them from a QR factorisation)."""
+    m = hu_shape[0] // int(depth)
+    shape = (hu_shape[0] + hy_shape[0], hu_shape[1])
+    report = PEReport(depth=int(depth), n_inputs=m, n_outputs=hy_shape[0] // int(depth), n_columns=hu_shape[1],
+                      input_rank=numerical_rank(su, tol, hu_shape), input_required=m * int(depth),
+                      input_singular_values=su, order=order)
+    report.io_rank = numerical_rank(sw, tol, shape)
+    report.io_singular_values = sw
+    if report.io_rank < min(shape):
+        report.estimated_order = max(report.io_rank - m * int(depth), 0)
+    if order is not None:
+        if int(order) != order or order < 0:
+            raise ValueError(f"order must be a non-negative integer, got {order!r}")
+        report.io_required = m * int(depth) + int(order)
+        report.min_length = min_data_length(m, depth, order)
+        report.min_length_input_pe = min_data_length(m, depth, order, input_pe=True)
+    return report

@@ -21,7 +21,7 @@ import numpy as np
 
 from .validation import as_vector
 
-__all__ = ["DaqpWorkspace", "InteriorPointWorkspace", "daqp_available"]
+__all__ = ["DaqpWorkspace", "InteriorPointWorkspace", "LowRankBoxWorkspace", "daqp_available"]
 
 _INF = 1e30  # DAQP's infinity
 _ACTIVE, _IMMUTABLE = 1, 4
@@ -392,3 +392,224 @@ class InteriorPointWorkspace:
         lam_a[np.flatnonzero(ineq)] = -(zl - zu)[n:]
         cost = 0.5 * float(x @ (self.H @ x)) + float(f @ x)
         return {"x": x, "cost": cost, "lam_x": lam_x, "lam_a": lam_a}
+
+
+
+class LowRankBoxWorkspace:
+    """An interior-point solver for box-constrained QPs whose Hessian is diagonal plus low rank.
+
+    Solves::
+
+        min_x 0.5 x'(diag(d) + U U')x + g'x   s.t.  lbx <= x <= ubx
+
+    with ``d > 0`` and ``U`` of few columns ``k``: the reduced DeePC QP with many chosen inputs
+    and few outputs (``d`` from the input weight, ``U`` from the regulariser and the outputs).
+    Mehrotra's predictor-corrector method; each iteration factorises one ``k x k`` matrix,
+    ``I + U'(diag(d) + Sigma)^-1 U`` (Sherman-Morrison-Woodbury), so it costs ``O(n k^2)``
+    instead of the ``O(n^3)`` of a dense factorisation, and the iteration count (about 15)
+    does not grow with the number of active bounds, unlike an active-set method's. The
+    interior point's estimate of the active set is then polished: the QP with those bounds
+    fixed is solved exactly (one more ``k x k`` system), corrected by a few primal-dual
+    active-set steps where it breaks the optimality conditions, and kept when it satisfies
+    them, so the solution is exact like an active-set solver's. Each solve first tries the
+    previous solve's active set the same way (at most 4 steps; a closed loop often needs 1-2).
+
+    Parameters
+    ----------
+    d : array_like, shape (n,)
+        Diagonal of the Hessian, positive and finite.
+    U : array_like, shape (n, k)
+        Low-rank factor of the Hessian (``k`` may be 0).
+    options : dict, optional
+        ``tol`` (1e-10: relative dual residual and complementarity), ``max_iter`` (100).
+        Unknown keys raise ValueError.
+
+    Raises
+    ------
+    ValueError
+        If an option is unknown, ``d`` is not positive and finite, or the shapes disagree.
+    """
+
+    _DEFAULTS = {"tol": 1e-10, "max_iter": 100}
+
+    def __init__(self, d, U, options=None):
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(self._DEFAULTS))
+        if unknown:
+            raise ValueError(f"unknown lowrank option(s) {unknown}; known: {sorted(self._DEFAULTS)}")
+        self.options = {**self._DEFAULTS, **options}
+        tol, mi = self.options["tol"], self.options["max_iter"]
+        if isinstance(tol, bool) or not np.isfinite(float(tol)) or float(tol) <= 0:
+            raise ValueError(f"lowrank option tol must be a positive number, got {tol!r}")
+        if isinstance(mi, bool) or int(mi) != mi or int(mi) < 1:
+            raise ValueError(f"lowrank option max_iter must be an integer >= 1, got {mi!r}")
+        self.d = np.asarray(d, dtype=float).reshape(-1)
+        n = self.d.size
+        if not np.all(np.isfinite(self.d)) or np.any(self.d <= 0):
+            raise ValueError("lowrank needs a positive, finite diagonal d")
+        U = np.asarray(U, dtype=float)
+        self.U = np.ascontiguousarray(U.reshape(n, -1) if U.size else np.zeros((n, 0)))
+        if self.U.shape[0] != n:
+            raise ValueError(f"U must have {n} rows, got shape {self.U.shape}")
+        self.n, self.k = n, self.U.shape[1]
+        self._hdiag = self.d + np.einsum("ij,ij->i", self.U, self.U)
+        self._active = None  # (at lower, at upper) of the last solution
+        self._stats = {"return_status": "not solved", "success": False, "iter_count": 0}
+
+    def reset(self) -> None:
+        """Forget the previous active set."""
+        self._active = None
+
+    def stats(self) -> dict:
+        """``return_status``, ``success`` and ``iter_count`` of the last call."""
+        return dict(self._stats)
+
+    def _solver(self, extra=None, rows=None):
+        """A function ``r -> (diag(d + extra) + U U')^-1 r`` on the variables ``rows`` (all: None)."""
+        from scipy import linalg
+
+        dd = self.d if rows is None else self.d[rows]
+        if extra is not None:
+            dd = dd + extra
+        di = 1.0 / dd
+        Ur = self.U if rows is None else self.U[rows]
+        if not self.k:
+            return lambda r: di * r
+        W = Ur * np.sqrt(di)[:, None]
+        S = W.T @ W
+        S[np.diag_indices(self.k)] += 1.0
+        cS = linalg.cho_factor(S, check_finite=False)
+
+        def solve(r):
+            y = di * r
+            return y - di * (Ur @ linalg.cho_solve(cS, Ur.T @ y, check_finite=False))
+        return solve
+
+    def _grad(self, x, f):
+        return self.d * x + (self.U @ (self.U.T @ x) if self.k else 0.0) + f
+
+    def _fixed(self, f, lo, hi, at_lo, at_hi, tol, rounds):
+        """The QP with the bounds ``at_lo``/``at_hi`` held, corrected (at most ``rounds`` times) where
+        it breaks the optimality conditions (a primal-dual active-set step: free variables past a
+        bound are fixed there, fixed ones pulled inwards are freed): the solution, or None."""
+        gtol = tol * (1.0 + np.abs(f).max(initial=0.0))
+        xtol = 1e-12 * (1.0 + np.abs(np.where(np.isfinite(lo), lo, 0.0)) + np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+        at_lo, at_hi = at_lo & np.isfinite(lo), at_hi & np.isfinite(hi) & ~at_lo
+        seen = set()
+        for _ in range(rounds):
+            key = (at_lo.tobytes(), at_hi.tobytes())
+            if key in seen:
+                return None
+            seen.add(key)
+            free = ~(at_lo | at_hi)
+            x = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+            if free.any():
+                rhs = -f[free]
+                if self.k and (~free).any():
+                    rhs = rhs - self.U[free] @ (self.U[~free].T @ x[~free])
+                x[free] = self._solver(rows=free)(rhs)
+            if not np.all(np.isfinite(x)):
+                return None
+            r = self._grad(x, f)
+            below, above = free & (x < lo - xtol), free & (x > hi + xtol)
+            pulled_lo, pulled_hi = at_lo & (r < -gtol), at_hi & (r > gtol)
+            if not (below.any() or above.any() or pulled_lo.any() or pulled_hi.any()):
+                return np.clip(x, lo, hi)
+            at_lo = (at_lo & ~pulled_lo) | below
+            at_hi = (at_hi & ~pulled_hi) | above
+        return None
+
+    def __call__(self, h=None, g=None, a=None, lbx=None, ubx=None, lba=None, uba=None, **_warm):
+        """Solve with the workspace's ``d`` and ``U`` (``h`` and ``a`` are ignored: fixed).
+
+        Returns a dict with ``x``, ``cost``, ``lam_x`` and ``lam_a`` (CasADi's sign convention:
+        the gradient of the objective equals ``-(lam_x + A' lam_a)``; there are no rows).
+        """
+        n = self.n
+        f = as_vector(np.zeros(n) if g is None else g, n, "g")
+        lo = as_vector(-np.inf if lbx is None else lbx, n, "lbx")
+        hi = as_vector(np.inf if ubx is None else ubx, n, "ubx")
+        for bound in (lba, uba):
+            if bound is not None and np.any(np.isfinite(np.asarray(bound, dtype=float))):
+                raise ValueError("lowrank solves bound constraints only (a constraint row was given)")
+        if np.any(lo > hi):
+            raise ValueError("inconsistent bounds: lower above upper")
+        tol = float(self.options["tol"])
+        x, status, ok, it = None, "iteration limit", False, 0
+        if self._active is not None:  # from the previous active set
+            x = self._fixed(f, lo, hi, *self._active, tol, rounds=4)
+            if x is not None:
+                status, ok = "optimal (from the previous active set)", True
+        if x is None:
+            x, zl, zu, status, ok, it = self._interior_point(f, lo, hi, tol)
+            if ok:
+                sl, su = x - lo, hi - x
+                at_lo = np.isfinite(lo) & (zl > sl)
+                at_hi = np.isfinite(hi) & (zu > su) & ~at_lo
+                xp = self._fixed(f, lo, hi, at_lo, at_hi, tol, rounds=10)
+                if xp is not None:
+                    x = xp
+                    status = "optimal"
+                else:
+                    status = "optimal (interior point, not polished)"
+                    x = np.clip(x, lo, hi)
+        self._stats = {"return_status": status, "success": ok, "iter_count": it}
+        r = self._grad(x, f)
+        eps = 1e-12 * (1.0 + np.abs(x))
+        self._active = (np.isfinite(lo) & (x <= lo + eps) & (r > 0),
+                        np.isfinite(hi) & (x >= hi - eps) & (r < 0)) if ok else None
+        Ux = self.U.T @ x if self.k else np.zeros(0)
+        cost = 0.5 * float(self.d @ (x * x)) + 0.5 * float(Ux @ Ux) + float(f @ x)
+        return {"x": x, "cost": cost, "lam_x": -r, "lam_a": np.zeros(0 if lba is None else np.size(lba))}
+
+    def _interior_point(self, f, lo, hi, tol):
+        n = self.n
+        hl, hu = np.isfinite(lo), np.isfinite(hi)
+        x = np.where(hl & hu, 0.5 * (lo + hi), np.where(hl, lo + 1.0, np.where(hu, hi - 1.0, 0.0)))
+        zl, zu = np.where(hl, 1.0, 0.0), np.where(hu, 1.0, 0.0)
+        nb = max(int(hl.sum() + hu.sum()), 1)
+        fs = 1.0 + np.abs(f).max(initial=0.0)
+        status, ok, it = "iteration limit", False, 0
+        for it in range(1, int(self.options["max_iter"]) + 1):
+            sl, su = np.where(hl, x - lo, 1.0), np.where(hu, hi - x, 1.0)
+            if np.any(sl <= 0) or np.any(su <= 0):
+                status = "numerical failure (iterate left the interior)"
+                break
+            rd = self._grad(x, f) - zl + zu
+            mu = (float(np.sum(np.where(hl, sl * zl, 0.0))) + float(np.sum(np.where(hu, su * zu, 0.0)))) / nb
+            if np.abs(rd).max(initial=0.0) <= tol * fs and mu <= 1e-2 * tol * fs:
+                status, ok = "optimal", True
+                break
+            if not np.isfinite(mu) or np.abs(x).max(initial=0.0) > 1e15:
+                status = "diverged"
+                break
+            sig_ = np.where(hl, zl / sl, 0.0) + np.where(hu, zu / su, 0.0)
+            try:
+                solve = self._solver(extra=sig_)
+            except (np.linalg.LinAlgError, ValueError):
+                status = "singular Newton system"
+                break
+
+            def newton(rcl, rcu):
+                rhs = -rd + np.where(hl, rcl / sl, 0.0) - np.where(hu, rcu / su, 0.0)
+                dx = solve(rhs)
+                return dx, np.where(hl, (rcl - zl * dx) / sl, 0.0), np.where(hu, (rcu + zu * dx) / su, 0.0)
+
+            def step(dx, dzl, dzu):
+                a = 1.0
+                for t, dt, msk in ((sl, dx, hl), (su, -dx, hu), (zl, dzl, hl), (zu, dzu, hu)):
+                    neg = msk & (dt < 0)
+                    if neg.any():
+                        a = min(a, float(np.min(-t[neg] / dt[neg])))
+                return a
+
+            dx, dzl, dzu = newton(np.where(hl, -sl * zl, 0.0), np.where(hu, -su * zu, 0.0))
+            a = step(dx, dzl, dzu)
+            mu_aff = (float(np.sum(np.where(hl, (sl + a * dx) * (zl + a * dzl), 0.0)))
+                      + float(np.sum(np.where(hu, (su - a * dx) * (zu + a * dzu), 0.0)))) / nb
+            sigma = (mu_aff / mu) ** 3 if mu > 0 else 0.0
+            dx, dzl, dzu = newton(np.where(hl, sigma * mu - sl * zl - dx * dzl, 0.0),
+                                  np.where(hu, sigma * mu - su * zu + dx * dzu, 0.0))
+            a = min(1.0, 0.995 * step(dx, dzl, dzu))
+            x, zl, zu = x + a * dx, zl + a * dzl, zu + a * dzu
+        return x, zl, zu, status, ok, it

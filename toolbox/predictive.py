@@ -21,6 +21,7 @@ from typing import Any, Callable, Mapping, Sequence, Union
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy import sparse
 
 from .controller import ControlResult
 from .qp import ParametricQP
@@ -160,6 +161,27 @@ class PredictiveResult(ControlResult):
         return self._g
 
 
+def _sparse_dm(S) -> ca.DM:
+    """A CasADi matrix with the nonzeros of ``S`` only (a selection matrix stays sparse: the
+    Jacobians of its products are cheap; their values are those of the dense matrix)."""
+    S = sparse.csc_matrix(S)
+    S.eliminate_zeros()
+    S.sort_indices()
+    return ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()), S.data.tolist())
+
+
+def _block_factor(W: np.ndarray, blocks: int):
+    """A factor ``M`` with ``M'M = kron(I_blocks, W)``, sparse block-diagonal (None for the identity);
+    a diagonal ``W`` gives a diagonal factor (each input then weighs on itself only)."""
+    if np.count_nonzero(W - np.diag(np.diag(W))) == 0:
+        dg = np.diag(W)
+        if np.all(dg == 1.0):
+            return None
+        return sparse.diags(np.tile(np.sqrt(np.maximum(dg, 0.0)), blocks), format="csr")
+    F = _sqrt_psd(W)
+    return None if F is None else sparse.kron(sparse.eye(blocks), F, format="csr")
+
+
 def _sqrt_psd(W: np.ndarray):
     """A factor ``M`` with ``M'M = W`` (None for the identity)."""
     if W.shape[0] and np.allclose(W, np.eye(W.shape[0]), rtol=0, atol=0):
@@ -180,6 +202,8 @@ class PredictiveController:
 
     T_ini: int = 0
     _lazy_outputs: bool = False  # impose the output bounds lazily (see toolbox.qp.ParametricQP)
+    _structured: bool = False  # weights as sparse block factors (large QPs: see toolbox.deepc.LARGE)
+    _solver_fallback: str | None = None  # for a special-purpose solver that does not fit the QP
 
     def _init_common(self, m: int, p: int, horizon: int, Q: Weight, R: Weight, opts: PredictiveOptions,
                      dt: float | None) -> None:
@@ -280,11 +304,15 @@ class PredictiveController:
         yref = ca.MX.sym("yref", N * p)
         uref = ca.MX.sym("uref", N * m_c)
         d = ca.MX.sym("d", N * self.n_exo)
-        u = ca.mtimes(ca.DM(self._Su), v) + (ca.mtimes(ca.DM(self._Sd), d) if self.n_exo else 0)
+        # selection matrices as sparse DMs: the same values, cheap Jacobians at any size
+        u = ca.mtimes(_sparse_dm(self._Su), v) + (ca.mtimes(_sparse_dm(self._Sd), d) if self.n_exo else 0)
         # Tracking cost: sum_k ||y_k - yref_k||_Q^2 + ||u_c,k - uref_k||_R^2, as least-squares terms.
-        uc = ca.mtimes(ca.DM(self._Su[np.concatenate([k * self.m + np.array(self.chosen) for k in range(N)])]), v)
-        QN = _sqrt_psd(np.kron(np.eye(N), self.Q))
-        squares = [(1.0, _sqrt_psd(np.kron(np.eye(N), self.R)), uc - uref)]
+        uc = ca.mtimes(_sparse_dm(self._Su[np.concatenate([k * self.m + np.array(self.chosen) for k in range(N)])]), v)
+        if self._structured:
+            QN, RN = _block_factor(self.Q, N), _block_factor(self.R, N)
+        else:
+            QN, RN = _sqrt_psd(np.kron(np.eye(N), self.Q)), _sqrt_psd(np.kron(np.eye(N), self.R))
+        squares = [(1.0, RN, uc - uref)]
         uprev = ca.MX.sym("uprev", m_c if self._use_delta else 0)
         if self._use_delta:
             # the chosen inputs change only between hold blocks: sum_b ||v_b - v_{b-1}||^2, v_{-1} = uprev
@@ -292,8 +320,8 @@ class PredictiveController:
             Dv = np.eye(nb * m_c) - np.eye(nb * m_c, k=-m_c)
             E0 = np.zeros((nb * m_c, m_c))
             E0[:m_c] = np.eye(m_c)
-            squares.append((1.0, _sqrt_psd(np.kron(np.eye(nb), self.R_delta)),
-                            ca.mtimes(ca.DM(Dv), v) - ca.mtimes(ca.DM(E0), uprev)))
+            RD = _block_factor(self.R_delta, nb) if self._structured else _sqrt_psd(np.kron(np.eye(nb), self.R_delta))
+            squares.append((1.0, RD, ca.mtimes(ca.DM(Dv), v) - ca.mtimes(ca.DM(E0), uprev)))
         extra, g, lbg, ubg, psq, plin, lbe, ube = self._predictor(u, y, head)
         g = [] if g is None else (list(g) if isinstance(g, (list, tuple)) else [g])  # pieces, see ParametricQP
         soft = self.options.y_soft
@@ -326,6 +354,8 @@ class PredictiveController:
             if up.all():
                 Wu, err_u = QN, y - yref
             else:  # Q is diagonal here (checked in the constructor)
+                if sparse.issparse(QN):
+                    QN = QN.toarray()
                 qd = np.sqrt(np.tile(np.diag(self.Q), N))
                 Wu, err_u = np.diag(qd[ru]), y[ru.tolist()] - yref[ru.tolist()]
                 squares.append((1.0, np.diag(qd[r2]), y[r2.tolist()] - yref[r2.tolist()]))
@@ -346,7 +376,9 @@ class PredictiveController:
             lazy[self.nv: self.nv + N * p] = True  # see ParametricQP: exact, often a smaller QP
         params = ca.vertcat(head, yref, uref, d, uprev)
         self._qp = ParametricQP(x, params, squares + psq, plin, g, lbg, ubg, lbx, ubx,
-                                solver=self.solver, solver_options=dict(self.options.solver_options or {}), lazy=lazy)
+                                solver=self.solver, solver_options=dict(self.options.solver_options or {}), lazy=lazy,
+                                fallback=self._solver_fallback)
+        self.solver = self._qp.solver_used
         return self
 
     # -- solving -----------------------------------------------------------

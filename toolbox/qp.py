@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 from scipy import linalg, sparse
 
-from .native import DaqpWorkspace, InteriorPointWorkspace
+from .native import DaqpWorkspace, InteriorPointWorkspace, LowRankBoxWorkspace
 from .solvers import DEFAULT_SOLVER, merged_options, solver_info
 from .validation import as_vector
 
@@ -116,8 +116,8 @@ class ParametricQP:
     p : casadi.MX
         Parameter (column vector symbol).
     squares : list of tuple
-        ``(w, M, z)``: scalar weight, matrix (``None`` for the identity) and affine
-        MX expression. ``w * M' M`` must be positive semi-definite.
+        ``(w, M, z)``: scalar weight, matrix (``None`` for the identity; dense or SciPy sparse)
+        and affine MX expression. ``w * M' M`` must be positive semi-definite.
     linear : list of tuple, optional
         ``(a, z)``: coefficient vector and affine MX expression.
     g : casadi.MX or list of casadi.MX and LinearTerm, optional
@@ -135,6 +135,10 @@ class ParametricQP:
         where dropping them lets those variables be condensed out, a smaller QP is solved
         first and its solution kept when it satisfies them; otherwise the full QP is solved.
         The result is the same either way.
+    fallback : str, optional
+        For the special-purpose ``solver="lowrank"`` (bounds only, Hessian diagonal plus low
+        rank: each square term either adds to the diagonal or has few rows): the solver used
+        for a stage that does not have that structure. None: such a QP raises ValueError.
 
     Raises
     ------
@@ -143,7 +147,7 @@ class ParametricQP:
     """
 
     def __init__(self, x, p, squares, linear=(), g=None, lbg=None, ubg=None, lbx=None, ubx=None,
-                 solver=DEFAULT_SOLVER, solver_options=None, lazy=None):
+                 solver=DEFAULT_SOLVER, solver_options=None, lazy=None, fallback=None):
         self.nx = nx = x.shape[0]
         self.np = npar = p.shape[0]
         pieces = [] if g is None else (list(g) if isinstance(g, (list, tuple)) else [g])
@@ -157,28 +161,44 @@ class ParametricQP:
         Cpp = np.zeros((npar, npar))
         cp = np.zeros(npar)
         c0 = 0.0
-        f = 0
+        # the structure "lowrank" needs: H = diag(D) + U U' (see _Stage)
+        lowrank = solver_info(solver).backend == "lowrank"
+        Dvec, Ucols, why = np.zeros(nx), [], None
         for w, M, z in squares:
             Jx, Jp, z0 = affine(z)
             if M is not None:
-                M = np.asarray(M, dtype=float)
-                Jx, Jp, z0 = sparse.csc_matrix(Jx.T @ M.T).T, M @ Jp, M @ z0
-            H = H + 2 * w * (Jx.T @ Jx)
+                if sparse.issparse(M):
+                    M = sparse.csr_matrix(M, dtype=float)
+                    Jx, Jp, z0 = sparse.csc_matrix(M @ Jx), np.asarray(M @ Jp), np.asarray(M @ z0).reshape(-1)
+                else:
+                    M = np.asarray(M, dtype=float)
+                    Jx, Jp, z0 = sparse.csc_matrix(Jx.T @ M.T).T, M @ Jp, M @ z0
+            JtJ = Jx.T @ Jx
+            H = H + 2 * w * JtJ
             Qxp += 2 * w * (Jx.T @ Jp)
             q0 += 2 * w * (Jx.T @ z0)
             Cpp += w * (Jp.T @ Jp)
             cp += 2 * w * (Jp.T @ z0)
             c0 += w * float(z0 @ z0)
-            f = f + w * ca.sumsqr(z if M is None else ca.mtimes(ca.DM(M), z))
+            if lowrank and why is None:
+                JtJ = sparse.csr_matrix(JtJ)
+                diag = JtJ.diagonal()
+                off = JtJ - sparse.diags(diag, format="csr")
+                off.eliminate_zeros()
+                if off.nnz == 0:
+                    Dvec += 2 * w * diag
+                elif w > 0 and Jx.shape[0] <= nx:
+                    Ucols.append(np.sqrt(2 * w) * Jx.T.toarray())
+                else:
+                    why = "a cost term that is neither diagonal nor of low rank"
         for a, z in linear:
             Jx, Jp, z0 = affine(z)
             a = np.asarray(a, dtype=float).reshape(-1)
             q0 += Jx.T @ a
             cp += Jp.T @ a
             c0 += float(a @ z0)
-            f = f + ca.dot(ca.DM(a), z)
-        self.f = f
-        """The symbolic objective (MX), equal to ``0.5 x'Hx + q(p)'x + c(p)``."""
+        self._terms = (list(squares), list(linear))
+        self._f = None
         self.g = g
         """The symbolic constraints (MX)."""
         maps = [affine(z) for z in pieces] or [affine(g)]
@@ -200,6 +220,14 @@ class ParametricQP:
         self.solver_name = solver
         self.info = solver_info(solver)
         self._solver_options = solver_options
+        self._fallback = fallback
+        self._lowrank, self._lowrank_why = None, why
+        if lowrank and why is None:
+            if np.any(np.isfinite(self.lbg) | np.isfinite(self.ubg)):
+                self._lowrank_why = "constraint rows (it takes bounds only)"
+            else:
+                U = np.hstack(Ucols) if Ucols else np.zeros((nx, 0))
+                self._lowrank = (Dvec, U)
         # Lazy bounds: where dropping a variable's bounds lets it be condensed out, a first stage
         # solves without them; its solution is returned when it satisfies them (it is then optimal
         # for the full problem too), otherwise the full problem is solved.
@@ -217,7 +245,33 @@ class ParametricQP:
                 self._lazy = np.flatnonzero(lazy)
         self._stages.append(_Stage(*data, self.lbx, self.ubx, self))
         primary = self._stages[0]
-        self.H, self.A, self.semidefinite = primary.H, primary.A, primary.semidefinite
+        self.A, self.semidefinite = primary.A, primary.semidefinite
+
+    @property
+    def H(self) -> ca.DM:
+        """The Hessian of the (first-stage) QP handed to the solver, as a CasADi matrix."""
+        return self._stages[0].H
+
+    @property
+    def f(self):
+        """The symbolic objective (MX), equal to ``0.5 x'Hx + q(p)'x + c(p)`` (built on first access)."""
+        if self._f is None:
+            f = 0
+            squares, linear = self._terms
+            for w, M, z in squares:
+                if M is not None:
+                    M = _to_dm(M) if sparse.issparse(M) else ca.DM(np.asarray(M, dtype=float))
+                f = f + w * ca.sumsqr(z if M is None else ca.mtimes(M, z))
+            for a, z in linear:
+                f = f + ca.dot(ca.DM(np.asarray(a, dtype=float).reshape(-1)), z)
+            self._f = f
+        return self._f
+
+    @property
+    def solver_used(self) -> str:
+        """The solver of the first stage: :attr:`solver_name`, or the ``fallback`` when the
+        special-purpose solver did not fit the QP."""
+        return self._stages[0].name
 
     def data(self, p):
         """The parameter-dependent QP data ``(q, c, b)`` of the first stage (see :meth:`conic_args`)."""
@@ -261,7 +315,7 @@ class ParametricQP:
         """Forget the previous solution (the next solve starts cold)."""
         for st in self._stages:
             st.warm = None
-            if isinstance(st.solver, (DaqpWorkspace, InteriorPointWorkspace)):
+            if isinstance(st.solver, (DaqpWorkspace, InteriorPointWorkspace, LowRankBoxWorkspace)):
                 st.solver.reset()
 
     def solve(self, p) -> QPSolution:
@@ -293,6 +347,7 @@ class _Stage:
         free = np.isinf(lbx) & np.isinf(ubx) & (np.diff(Ax.indptr) == 0)
         self.keep = np.arange(nx)
         self.recover = None
+        cf = None
         if free.any() and not free.all():
             fi, ki = np.flatnonzero(free), np.flatnonzero(~free)
             H = sparse.csc_matrix(H)  # kept sparse: the full DeePC QP has thousands of variables
@@ -312,7 +367,7 @@ class _Stage:
                 q0, Qxp = q0[ki] - Hkf @ a0, Qxp[ki] - Hkf @ Ap_
                 Ax = Ax[:, ki]
                 self.keep, self.recover = ki, (fi, Kf, a0, Ap_)
-        self.H = _to_dm(0.5 * (H + H.T))
+        self._Hsym, self._Hdm = 0.5 * (H + H.T), None
         self.A = _to_dm(Ax)
         self.q0, self.Qxp, self.c0, self.cp, self.Cpp = q0, Qxp, c0, cp, Cpp
         self.b0, self.Bp = owner._b0, owner._Bp
@@ -320,13 +375,26 @@ class _Stage:
         self.lbx, self.ubx = lbx[self.keep], ubx[self.keep]
         self.info = owner.info
         name = owner.solver_name
-        self.semidefinite = not _is_positive_definite(H)
+        lowrank = None
+        if self.info.backend == "lowrank":
+            lowrank, why = self._lowrank_factors(owner, H, cf)
+            if lowrank is None:
+                if owner._fallback is None:
+                    raise ValueError(f"solver {name!r} cannot solve this QP: {why}")
+                log.info("solver %s does not fit this QP (%s): using %s", name, why, owner._fallback)
+                name = owner._fallback
+                self.info = solver_info(name)
+        self.name = name
+        self.semidefinite = False if lowrank is not None else not _is_positive_definite(H)
         extra = self.info.semidefinite_options if self.semidefinite else None
         if extra:
             log.info("the QP Hessian is only positive semi-definite: using %s options %s", name, extra)
-        opts = merged_options(name, {**(extra or {}), **(owner._solver_options or {})})
+        user = owner._solver_options if name == owner.solver_name else None
+        opts = merged_options(name, {**(extra or {}), **(user or {})})
         try:
-            if self.info.backend == "daqp":
+            if lowrank is not None:
+                self.solver = LowRankBoxWorkspace(*lowrank, opts)
+            elif self.info.backend == "daqp":
                 self.solver = DaqpWorkspace(np.array(self.H), np.array(self.A), opts)
             elif self.info.backend == "ipm":
                 self.solver = InteriorPointWorkspace(sparse.csc_matrix(0.5 * (H + H.T)), Ax, opts)
@@ -336,12 +404,46 @@ class _Stage:
             raise ValueError(f"could not create QP solver {name!r} with options {opts}: {_short(exc)}") from None
         self.warm = None
 
+    @property
+    def H(self) -> ca.DM:
+        """The (condensed) Hessian as a CasADi matrix (built on first access)."""
+        if self._Hdm is None:
+            self._Hdm = _to_dm(self._Hsym)
+        return self._Hdm
+
+    def _lowrank_factors(self, owner, H, cf):
+        """``(d, U)`` with this stage's (condensed) Hessian ``= diag(d) + U U'``, or ``(None, why)``."""
+        if owner._lowrank is None:
+            return None, owner._lowrank_why
+        D, U = owner._lowrank
+        if self.recover is not None:
+            # H_kk - H_kf H_ff^-1 H_fk = D_k + U_k (I - U_f' H_ff^-1 U_f) U_k' (D is diagonal: H_kf = U_k U_f')
+            fi, ki = self.recover[0], self.keep
+            Uf = U[fi]
+            C = np.eye(U.shape[1]) - Uf.T @ linalg.cho_solve(cf, Uf)
+            ev, V = np.linalg.eigh(0.5 * (C + C.T))
+            keep = ev > 1e-14 * max(1.0, float(ev.max(initial=0.0)))
+            D, U = D[ki], U[ki] @ (V[:, keep] * np.sqrt(ev[keep]))
+        n = D.size
+        if np.any(D <= 0):
+            return None, "a bounded variable without a diagonal weight of its own"
+        if U.shape[1] > max(n // 4, 1):
+            return None, f"a Hessian of rank {U.shape[1]} beyond the diagonal, more than a quarter of {n}"
+        Hd = np.asarray(sparse.csr_matrix(H).toarray())
+        Hd = 0.5 * (Hd + Hd.T)
+        err = np.abs(Hd - U @ U.T - np.diag(D)).max(initial=0.0)
+        if err > 1e-9 * max(1.0, np.abs(Hd).max(initial=0.0)):
+            return None, f"a Hessian that is not diagonal plus low rank (mismatch {err:.2g})"
+        return (D, U), None
+
     def data(self, p):
         return self.q0 + self.Qxp @ p, self.c0 + self.cp @ p + p @ (self.Cpp @ p), self.b0 + self.Bp @ p
 
     def conic_args(self, p):
         q, c, b = self.data(np.asarray(p, dtype=float).reshape(-1))
-        args = dict(h=self.H, g=q, a=self.A, lbx=self.lbx, ubx=self.ubx, lba=self.lbg - b, uba=self.ubg - b)
+        # the low-rank solver keeps its own factors: no dense CasADi Hessian is built for it
+        h = None if isinstance(self.solver, LowRankBoxWorkspace) else self.H
+        args = dict(h=h, g=q, a=self.A, lbx=self.lbx, ubx=self.ubx, lba=self.lbg - b, uba=self.ubg - b)
         if self.warm is not None and self.info.warm_start:
             args.update(x0=self.warm[0], lam_x0=self.warm[1], lam_a0=self.warm[2])
         return args, c
@@ -405,7 +507,8 @@ class _AffineMaps:
         if ca.depends_on(Jx, ca.vertcat(self.x, self.p)) or ca.depends_on(Jp, ca.vertcat(self.x, self.p)):
             raise ValueError("an objective term or constraint is not affine in (x, p): not a QP")
         Jx, Jp, z0 = ca.Function("affine", [self.x, self.p], [Jx, Jp, z])(self.zx, self.zp)
-        return (sparse.csc_matrix(ca.DM(Jx).sparse()), np.asarray(ca.DM(Jp)),
+        # Jp through SciPy: the same array as np.asarray(DM) (C order: the same BLAS paths), faster when large
+        return (sparse.csc_matrix(ca.DM(Jx).sparse()), np.ascontiguousarray(ca.DM(Jp).sparse().toarray()),
                 np.asarray(ca.DM(z0)).reshape(-1))
 
 

@@ -8,7 +8,11 @@ through its own Python package with a workspace kept between solves (see
 lattice-size benchmark; CasADi's ``"daqp"`` plugin solves the same QPs and is
 the reference it is tested against. ``"ipm"`` is the toolbox's own interior-point
 method (:class:`toolbox.native.InteriorPointWorkspace`), the default of the l1-regularised
-DeePC, whose QP has one pair of variables per data column.
+DeePC, whose QP has one pair of variables per data column. ``"lowrank"``
+(:class:`toolbox.native.LowRankBoxWorkspace`) is special-purpose: an interior point for
+QPs with bounds only and a Hessian that is diagonal plus low rank, which DeePC picks for
+many chosen inputs (see :data:`toolbox.deepc.LARGE`); it is selectable by name but not
+listed by :func:`available_solvers` (it does not solve every QP the toolbox builds).
 """
 from __future__ import annotations
 
@@ -43,8 +47,12 @@ class SolverInfo:
         formulation); None when it handles that case as it is.
     backend : str
         ``"casadi"`` (a ``casadi.conic`` plugin), ``"daqp"``
-        (:class:`toolbox.native.DaqpWorkspace`) or ``"ipm"``
-        (:class:`toolbox.native.InteriorPointWorkspace`).
+        (:class:`toolbox.native.DaqpWorkspace`), ``"ipm"``
+        (:class:`toolbox.native.InteriorPointWorkspace`) or ``"lowrank"``
+        (:class:`toolbox.native.LowRankBoxWorkspace`).
+    general : bool
+        True for solvers of any convex QP the toolbox builds (listed by
+        :func:`available_solvers`); False for special-purpose ones (``"lowrank"``).
     """
 
     name: str
@@ -54,6 +62,7 @@ class SolverInfo:
     detects_infeasibility: bool = True
     semidefinite_options: dict | None = None
     backend: str = "casadi"
+    general: bool = True
 
 
 SOLVERS = {
@@ -76,6 +85,9 @@ SOLVERS = {
     # Interior point on the normal equations (toolbox.native.InteriorPointWorkspace): for QPs with few
     # constraint rows and many variables without curvature (the full DeePC QP, l1 regulariser).
     "ipm": SolverInfo("ipm", {}, warm_start=False, backend="ipm"),
+    # Interior point for bounds only and a diagonal-plus-low-rank Hessian (toolbox.native.LowRankBoxWorkspace):
+    # the reduced DeePC QP with many chosen inputs and few outputs. Polished to the exact active-set solution.
+    "lowrank": SolverInfo("lowrank", {}, warm_start=False, backend="lowrank", general=False),
 }
 """Supported plugins, by name."""
 
@@ -105,7 +117,10 @@ _AVAILABLE: list | None = None
 
 
 def available_solvers() -> list:
-    """Names of the supported solvers that load here (probed once)."""
+    """Names of the general-purpose supported solvers that load here (probed once).
+
+    Special-purpose solvers (``SolverInfo.general`` False: ``"lowrank"``) are not listed.
+    """
     global _AVAILABLE
     if _AVAILABLE is None:
         import casadi as ca
@@ -114,6 +129,8 @@ def available_solvers() -> list:
 
         found = []
         for name, info in SOLVERS.items():
+            if not info.general:
+                continue
             if info.backend == "daqp":
                 if daqp_available():
                     found.append(name)
