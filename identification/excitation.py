@@ -19,7 +19,7 @@ import numpy as np
 from .hankel import as_trajectories, mosaic_hankel
 from .validation import numerical_rank  # noqa: F401 (re-exported: it was defined here)
 
-__all__ = ["PEReport", "persistency_of_excitation", "pe_report", "min_data_length"]
+__all__ = ["PEReport", "persistency_of_excitation", "pe_report", "pe_report_from_singular_values", "min_data_length"]
 
 
 @dataclass
@@ -180,18 +180,53 @@ def pe_report(Hu, Hy, depth: int, order: int | None = None, tol: float | None = 
         Singular values of ``[Hu; Hy]`` (any row order) when the caller has them
         already, to avoid a second decomposition.
     """
-    m = Hu.shape[0] // int(depth)
     su = np.linalg.svd(Hu, compute_uv=False)
-    report = PEReport(
-        depth=int(depth), n_inputs=m, n_outputs=0, n_columns=Hu.shape[1],
-        input_rank=numerical_rank(su, tol, Hu.shape), input_required=m * int(depth), input_singular_values=su,
-        order=order,
-    )
+    sw = None
     if Hy is not None:
-        shape = (Hu.shape[0] + Hy.shape[0], Hu.shape[1])
         sw = io_singular_values if io_singular_values is not None else \
             np.linalg.svd(np.vstack([Hu, Hy]), compute_uv=False)
-        report.n_outputs = Hy.shape[0] // int(depth)
+    return pe_report_from_singular_values(Hu.shape, None if Hy is None else Hy.shape, depth, order, tol, su, sw)
+
+
+def pe_report_from_singular_values(hu_shape, hy_shape, depth: int, order: int | None, tol: float | None,
+                                   input_singular_values, io_singular_values=None) -> PEReport:
+    """:func:`pe_report` from singular values a caller has already computed (e.g. from a QR
+    factorisation of the data matrix).
+
+    Parameters
+    ----------
+    hu_shape : tuple of int
+        Shape of ``H_L(u)``, ``(m*L, columns)``.
+    hy_shape : tuple of int or None
+        Shape of ``H_L(y)``, or None for the input check only.
+    depth : int
+        ``L``.
+    order : int, optional
+        Order bound ``n``.
+    tol : float, optional
+        Relative singular-value threshold.
+    input_singular_values : numpy.ndarray
+        Singular values of ``H_L(u)``.
+    io_singular_values : numpy.ndarray, optional
+        Singular values of ``[H_L(u); H_L(y)]`` (needed when ``hy_shape`` is given).
+
+    Returns
+    -------
+    PEReport
+    """
+    m = hu_shape[0] // int(depth)
+    su = np.asarray(input_singular_values, dtype=float)
+    report = PEReport(
+        depth=int(depth), n_inputs=m, n_outputs=0, n_columns=hu_shape[1],
+        input_rank=numerical_rank(su, tol, hu_shape), input_required=m * int(depth), input_singular_values=su,
+        order=order,
+    )
+    if hy_shape is not None:
+        if io_singular_values is None:
+            raise ValueError("io_singular_values are needed with hy_shape")
+        shape = (hu_shape[0] + hy_shape[0], hu_shape[1])
+        sw = np.asarray(io_singular_values, dtype=float)
+        report.n_outputs = hy_shape[0] // int(depth)
         report.io_rank = numerical_rank(sw, tol, shape)
         report.io_singular_values = sw
         if report.io_rank < min(shape):

@@ -63,7 +63,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import linalg
 
-from identification.excitation import PEReport, min_data_length, pe_report
+from identification.excitation import pe_report, pe_report_from_singular_values
 from identification.hankel import as_io_trajectories, mosaic_hankel, n_columns
 
 from .controller import keyword_options
@@ -291,7 +291,7 @@ class DeePC(PredictiveController):
         if numerical_rank(sv, opts.rank_tol, H.shape) < rows:
             return False
         su = singular_values(Hp[:mL], R[:mL, :mL])
-        self.pe_report = _pe_report_from(Hu.shape, Hy.shape, Ti + N, opts.order, opts.rank_tol, su, sv)
+        self.pe_report = pe_report_from_singular_values(Hu.shape, Hy.shape, Ti + N, opts.order, opts.rank_tol, su, sv)
         self._check_pe(opts.pe_check)
         self.rank = rows
         self._R, self._perm, self._Hp = R, perm, Hp
@@ -618,24 +618,3 @@ class DeePC(PredictiveController):
         return ParametricQP(x, w, squares, linear, cons, np.zeros(nrow), np.zeros(nrow), lbx, ubx,
                             solver=self.solver if self.formulation == "full" else "ipm",
                             solver_options=dict(opts.solver_options or {}) if self.formulation == "full" else None)
-
-
-def _pe_report_from(hu_shape, hy_shape, depth, order, tol, su, sw) -> PEReport:
-    """:func:`identification.excitation.pe_report` from singular values already computed
-    (the same fields; the fast path's build, which has them from a QR factorisation)."""
-    m = hu_shape[0] // int(depth)
-    shape = (hu_shape[0] + hy_shape[0], hu_shape[1])
-    report = PEReport(depth=int(depth), n_inputs=m, n_outputs=hy_shape[0] // int(depth), n_columns=hu_shape[1],
-                      input_rank=numerical_rank(su, tol, hu_shape), input_required=m * int(depth),
-                      input_singular_values=su, order=order)
-    report.io_rank = numerical_rank(sw, tol, shape)
-    report.io_singular_values = sw
-    if report.io_rank < min(shape):
-        report.estimated_order = max(report.io_rank - m * int(depth), 0)
-    if order is not None:
-        if int(order) != order or order < 0:
-            raise ValueError(f"order must be a non-negative integer, got {order!r}")
-        report.io_required = m * int(depth) + int(order)
-        report.min_length = min_data_length(m, depth, order)
-        report.min_length_input_pe = min_data_length(m, depth, order, input_pe=True)
-    return report
