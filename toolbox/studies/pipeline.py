@@ -780,6 +780,7 @@ def run_folder(out: Path):
     """
     out = Path(out).absolute()
     out.parent.mkdir(parents=True, exist_ok=True)
+    STOP["requested"] = False  # a stop request counts for the run it interrupts
     run_id = uuid.uuid4().hex[:12]
     work = out.parent / f".{out.name}.partial-{run_id}"
     work.mkdir()
