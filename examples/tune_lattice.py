@@ -24,14 +24,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
-import json
 import logging
-from pathlib import Path
 
 import numpy as np
 
-from identification.atomic import write_text_atomic
-from toolbox.studies.casestudy import INT_FIELDS, TUNED_FILE
+from toolbox.studies.casestudy import INT_FIELDS, write_tuned_values
 from toolbox.studies.lattice import SCENARIOS
 from toolbox.studies.pipeline import (build_controllers, collect_data, fit_lattice_mfd, make_plant, region_names,
                                       run_scenario, unfinished_excess)
@@ -120,22 +117,12 @@ def main(argv=None):
         command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
                    + (f" --only {args.only}" if args.only else "")
                    + (f" --set {' --set '.join(args.set)}" if args.set else ""))
-        write_tuned(args.plant, tuned, kinds, command)
+        path = write_tuned_values(args.plant, tuned, kinds, command)
+        print(f"wrote the tuned {', '.join(sorted(tuned))} for plant {args.plant!r} to {path}")
     for _, _, probe, _, _ in prepared:
         probe.close()
     return rows
 
-
-def write_tuned(plant, values, kinds, source, path=TUNED_FILE):
-    """Store tuned values for a plant in ``toolbox/tuned.json`` (atomically; other plants kept),
-    with the command that tuned each controller under ``sources``."""
-    table = json.loads(Path(path).read_text())
-    entry = dict(table.get(plant, {}))
-    entry.update({k: (int(v) if k in INT_FIELDS else float(v)) for k, v in values.items()})
-    entry["sources"] = {**entry.get("sources", {}), **{k: source for k in kinds}}
-    table[plant] = entry
-    write_text_atomic(path, json.dumps(table, indent=2) + "\n")
-    print(f"wrote the tuned {', '.join(sorted(values))} for plant {plant!r} to {path}")
 
 
 if __name__ == "__main__":

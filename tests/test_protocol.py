@@ -269,3 +269,18 @@ def test_sigterm_in_the_middle_leaves_nothing_half_written(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no partial folder left
     assert sorted(p.name for p in out.iterdir()) == ["results.json"]  # the earlier output untouched
     assert json.loads((out / "results.json").read_text()) == {"earlier": True}
+
+
+def test_tuned_values_round_trip_and_keep_other_entries(tmp_path):
+    from toolbox.studies.casestudy import TUNED_FILE, tuned_values, write_tuned_values
+
+    path = tmp_path / "tuned.json"
+    path.write_text(TUNED_FILE.read_text())
+    before = tuned_values("sumo", path)
+    write_tuned_values("mfd", {"R": 7.0, "nmpc_horizon": 9.0}, ("deepc", "nmpc"), "a command", path=path)
+    after = tuned_values("mfd", path)
+    assert after["R"] == 7.0 and after["nmpc_horizon"] == 9 and isinstance(after["nmpc_horizon"], int)
+    assert tuned_values("sumo", path) == before  # other entries untouched
+    assert json.loads(path.read_text())["mfd"]["sources"]["nmpc"] == "a command"
+    with pytest.raises(ValueError, match="not tuned fields: Q"):
+        write_tuned_values("mfd", {"Q": 1.0}, ("deepc",), "x", path=path)

@@ -61,7 +61,53 @@ def tuned_values(entry: str, path=None) -> dict:
     missing = [f for f in TUNED_FIELDS if found is None or f not in found]
     if missing:
         raise ValueError(f"{file.name}: no tuned {', '.join(missing)} for plant {entry!r}")
-    return {f: (int(found[f]) if f in INT_FIELDS else float(found[f])) for f in TUNED_FIELDS}
+    return {f: _tuned_value(f, found[f]) for f in TUNED_FIELDS}
+
+
+def _tuned_value(field: str, value):
+    """A tuned value as the settings type it (integers for :data:`INT_FIELDS`)."""
+    return int(value) if field in INT_FIELDS else float(value)
+
+
+def write_tuned_values(entry: str, values: dict, kinds, source: str, path=None) -> Path:
+    """Store tuned values for a case study in the tuned file (atomically; other entries kept).
+
+    Parameters
+    ----------
+    entry : str
+        The entry of the file (``"sumo"``, ``"mfd"``, ``"city"``).
+    values : dict
+        Field name (of :data:`TUNED_FIELDS`) -> value.
+    kinds : iterable of str
+        The controllers these values were tuned for; ``source`` is recorded for each under
+        ``sources``.
+    source : str
+        The command that tuned them.
+    path : str or os.PathLike, optional
+        The file; default :data:`TUNED_FILE`.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        For a field that is not tuned.
+    """
+    from identification.atomic import write_text_atomic
+
+    unknown = sorted(set(values) - set(TUNED_FIELDS))
+    if unknown:
+        raise ValueError(f"not tuned fields: {', '.join(unknown)}; tuned fields: {', '.join(TUNED_FIELDS)}")
+    file = Path(TUNED_FILE if path is None else path)
+    table = json.loads(file.read_text())
+    found = dict(table.get(entry, {}))
+    found.update({k: _tuned_value(k, v) for k, v in values.items()})
+    found["sources"] = {**found.get("sources", {}), **{k: source for k in kinds}}
+    table[entry] = found
+    return write_text_atomic(file, json.dumps(table, indent=2) + "\n")
 
 
 class CaseStudy(abc.ABC):
