@@ -16,23 +16,28 @@ counts. Each controller takes its best point; ``--write`` stores them
 for the plant in ``toolbox/tuned.json``, which the settings read
 (:func:`toolbox.studies.casestudy.tuned_values`): re-tune for each plant.
 
+Every grid is a sweep (:mod:`toolbox.studies.sweep`) on Dask, in ``--out`` (default
+``out/tune-<plant>``): ``none/`` (no control, once per seed and scenario) and one folder per
+controller, each with its ``sweep.csv``; the runs of one seed share their excitation runs
+(``--out``/``data``, :mod:`toolbox.studies.data`). A rerun of the same command recomputes
+nothing that finished.
+
 Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101 --write``
-(``--only deepc`` / ``--only mpc`` / ``--only gating`` runs one controller's grid, e.g. one per core).
+(``--only deepc mpc`` tunes those controllers only).
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import itertools
 import logging
+from pathlib import Path
 
 import numpy as np
 
 from toolbox.studies.casestudy import INT_FIELDS, write_tuned_values
 from toolbox.studies.lattice import SCENARIOS
-from toolbox.studies.pipeline import (build_controllers, collect_data, fit_lattice_mfd, make_plant, region_names,
-                                      run_scenario, unfinished_excess)
-from toolbox.studies.settings import LatticeSettings, parse_overrides
+from toolbox.studies.pipeline import CONTROLLER_KEYS, unfinished_excess
+from toolbox.studies.settings import PLANTS, parse_overrides
+from toolbox.studies.sweep import dask_client, plan_sweep, run_sweep
 
 log = logging.getLogger("tune_lattice")
 
@@ -53,76 +58,99 @@ GRIDS = {"deepc": (GRID_R, GRID_LAMBDA_G), "mpc": (GRID_R, GRID_ARX), "gating": 
 assert len({len(a) * len(b) for a, b in GRIDS.values()}) == 1, "every controller gets the same budget"
 
 
-def _prepare(base):
-    """Data, MFD fits, a probe plant and the no-control reference of one tuning seed."""
-    data, road = collect_data(base)
-    probe = make_plant(base, "uncongested", base.seed)
-    regions = region_names(probe)
-    fits = fit_lattice_mfd(road, regions, base.mfd_degree, base.mfd_method, base.mfd_plateau_share)
-    ctrls, rho_cr, _ = build_controllers(base, data, fits, probe, ("none",))
-    ref = {s: run_scenario(base, s, ctrls, rho_cr)["no_control"][0] for s in SCENARIOS}
-    return data, fits, probe, ref, road
+def score_table(table, kind: str, ref: dict) -> list:
+    """The grid points of one controller's sweep table, scored against no control.
+
+    Parameters
+    ----------
+    table : list of dict
+        Rows of the controller's sweep (``toolbox.studies.sweep.read_table``).
+    kind : str
+        The controller.
+    ref : dict
+        ``(seed, scenario) -> no control's metrics row``.
+
+    Returns
+    -------
+    list of tuple
+        ``(first knob value, second knob value, score, cells)`` per grid point: the score is the
+        mean over seeds and scenarios of the time in the system relative to no control's (inf
+        when a run of the point failed).
+    """
+    first, second = KNOBS[kind]
+    points = {}
+    for row in table:
+        if row["controller"] != CONTROLLER_KEYS[kind]:
+            continue
+        points.setdefault((float(row[first]), float(row[second])), []).append(row)  # grid columns are text
+    out = []
+    for (a, b), rows in points.items():
+        rel, cells = [], []
+        for row in rows:
+            base = ref.get((row["seed"], row["scenario"]))
+            if row["status"] != "ok" or base is None:
+                rel.append(float("inf"))
+                cells.append(f"{row['seed']}/{row['scenario'][:3]}: error")
+                continue
+            held = unfinished_excess(row, base)  # vehicles held out beyond no control's
+            rel.append(row[SCORE] / base[SCORE])
+            cells.append(f"{row['travel_time_min']:.2f}/{row[SCORE]:.2f}" + (f" (+{held:.0f} unfinished)" if held else ""))
+        out.append((a, b, float(np.mean(rel)), cells))
+    return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo",
-                    help="the SUMO lattice, its MFD model, or the Bad Hersfeld city (models.city)")
+    ap.add_argument("--plant", choices=list(PLANTS), default="sumo",
+                    help="the SUMO lattice, its MFD model, or a city (models.city)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101],
-                    help="tuning seeds (not among the reported seeds 0-4)")
+                    help="tuning seeds (not among the reported seeds 0-9)")
     ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
-    ap.add_argument("--only", choices=sorted(KNOBS), default=None, help="tune one controller only")
+    ap.add_argument("--only", choices=sorted(KNOBS), nargs="+", default=None, help="tune these controllers only")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
+    ap.add_argument("--out", default=None, help="folder of the sweeps (default out/tune-<plant>); a rerun resumes")
+    ap.add_argument("--scheduler", default=None, help="a running Dask scheduler (default: a local cluster)")
+    ap.add_argument("--workers", type=int, default=None, help="workers of the local cluster (default: the cores)")
     ap.add_argument("--write", action="store_true",
                     help="store each tuned controller's best point for the plant in toolbox/tuned.json")
     args = ap.parse_args(argv)
     if any(s < 100 for s in args.seeds):
         ap.error("tuning seeds must be 100 or more (seeds 0-9 are kept for reporting)")
     logging.basicConfig(level=logging.WARNING)
+    out = Path(args.out or f"out/tune-{args.plant}")
+    kinds = tuple(args.only or KNOBS)
     try:
-        over = {"tracking": args.tracking, **parse_overrides(args.set)}
-        bases = [LatticeSettings(**{**over, "plant": args.plant, "seed": s, "progress": False}) for s in args.seeds]
+        fixed = {"tracking": args.tracking, **parse_overrides(args.set), "data_cache": str(out.absolute() / "data")}
+        for kind in kinds:
+            plan_sweep(args.plant, args.seeds, SCENARIOS, (kind,), dict(zip(KNOBS[kind], GRIDS[kind])), fixed)
     except ValueError as exc:
         ap.error(str(exc))
-    prepared = [_prepare(b) for b in bases]
-    for b, (_, _, _, ref, _) in zip(bases, prepared):
-        print(f"seed {b.seed} no control (travel time / time in system, min): "
-              + "  ".join(f"{sc}: {ref[sc]['travel_time_min']:.2f}/{ref[sc][SCORE]:.2f}"
-                          for sc in SCENARIOS), flush=True)
-    rows = []
-    grids = {k: itertools.product(*g) for k, g in GRIDS.items()}
-    for kind, R, knob in ((k,) + x for k, grid in grids.items() for x in grid):
-        if args.only and kind != args.only:
-            continue
-        rel, cells = [], []
-        for base, (data, fits, probe, ref, road) in zip(bases, prepared):
-            first, second = KNOBS[kind]
-            s = dataclasses.replace(base, **{first: R, second: int(knob) if second in INT_FIELDS else knob})
-            c, rc, _ = build_controllers(s, data, fits, probe, (kind,), road=road)
-            for scen in SCENARIOS:
-                m = run_scenario(s, scen, c, rc)[kind][0]
-                held = unfinished_excess(m, ref[scen])  # vehicles held out beyond no control's
-                rel.append(m[SCORE] / ref[scen][SCORE])
-                cells.append(f"{m['travel_time_min']:.2f}/{m[SCORE]:.2f}" + (f" (+{held:.0f} unfinished)" if held else ""))
-        rows.append((kind, R, knob, float(np.mean(rel)), cells))
-        print(f"{kind:6s} {KNOBS[kind][0]}={R:<6g} {KNOBS[kind][1]}={knob:<5g} score={np.mean(rel):.3f}  "
-              + "  ".join(cells) + f"  (seed x scenario: {', '.join(f'{b.seed}/{sc[:3]}' for b in bases for sc in SCENARIOS)})",
-              flush=True)
-    tuned, kinds = {}, KNOBS if not args.only else (args.only,)
-    for kind in kinds:
-        best = min((r for r in rows if r[0] == kind), key=lambda r: r[3])
-        print(f"best {kind}: {KNOBS[kind][0]}={best[1]:g}, {KNOBS[kind][1]}={best[2]:g}, score {best[3]:.3f}")
-        tuned.update({KNOBS[kind][0]: best[1], KNOBS[kind][1]: best[2]})
+    with dask_client(args.scheduler, args.workers) as client:
+        ref_sweep = run_sweep(out / "none", args.plant, args.seeds, SCENARIOS, ("none",), None, fixed, client=client)
+        ref = {(r["seed"], r["scenario"]): r for r in ref_sweep.table if r["status"] == "ok"}
+        for seed in args.seeds:
+            print(f"seed {seed} no control (travel time / time in system, min): "
+                  + "  ".join(f"{sc}: {ref[seed, sc]['travel_time_min']:.2f}/{ref[seed, sc][SCORE]:.2f}"
+                              for sc in SCENARIOS if (seed, sc) in ref), flush=True)
+        rows, tuned = [], {}
+        for kind in kinds:
+            grid = {name: [str(v) for v in values] for name, values in zip(KNOBS[kind], GRIDS[kind])}
+            sweep = run_sweep(out / kind, args.plant, args.seeds, SCENARIOS, (kind,), grid, fixed, client=client)
+            scored = score_table(sweep.table, kind, ref)
+            for a, b, score, cells in scored:
+                rows.append((kind, a, b, score, cells))
+                print(f"{kind:7s} {KNOBS[kind][0]}={a:<6g} {KNOBS[kind][1]}={b:<5g} score={score:.3f}  "
+                      + "  ".join(cells), flush=True)
+            a, b, score, _ = min(scored, key=lambda r: r[2])
+            print(f"best {kind}: {KNOBS[kind][0]}={a:g}, {KNOBS[kind][1]}={b:g}, score {score:.3f}", flush=True)
+            tuned.update({KNOBS[kind][0]: a, KNOBS[kind][1]: int(b) if KNOBS[kind][1] in INT_FIELDS else b})
     if args.write:
         command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
-                   + (f" --only {args.only}" if args.only else "")
+                   + (f" --only {' '.join(args.only)}" if args.only else "")
                    + (f" --set {' --set '.join(args.set)}" if args.set else ""))
         path = write_tuned_values(args.plant, tuned, kinds, command)
         print(f"wrote the tuned {', '.join(sorted(tuned))} for plant {args.plant!r} to {path}")
-    for _, _, probe, _, _ in prepared:
-        probe.close()
     return rows
-
 
 
 if __name__ == "__main__":

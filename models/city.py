@@ -110,7 +110,8 @@ def _green_stages(tls) -> int | None:
 
 
 def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: float = 100.0,
-                 cycle: float = 90.0, inner_region: str = "hull", name: str | None = None) -> Network:
+                 cycle: float = 90.0, inner_region: str = "hull", name: str | None = None,
+                 outer_radius: float | None = None) -> Network:
     """A two-region :class:`~models.networks.Network` of a real city (see the module docstring).
 
     Parameters
@@ -131,12 +132,16 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
         The inner region: the convex hull of the controlled lights, or the circle of ``radius``.
     name : str, optional
         Label; default the file's stem.
+    outer_radius : float, optional
+        A third region: the roads outside the inner region whose midpoint is farther than
+        ``outer_radius`` (m) from the centre form the region ``periphery``, the nearer ones
+        ``outer`` (the ring where the demand starts, :func:`city_demand`). None: no periphery.
 
     Returns
     -------
     Network
-        Regions ``inner`` and ``outer`` (in that order) and the controlled lights; ``meta``
-        records the centre, radius, cycle and counts.
+        Regions ``inner`` and ``outer`` (and ``periphery``), in that order, and the controlled
+        lights; ``meta`` records the centre, radius, cycle and counts.
 
     Raises
     ------
@@ -159,6 +164,8 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
         raise ValueError(f"light_margin must be a non-negative number of metres, got {light_margin!r}")
     if inner_region not in ("hull", "circle"):
         raise ValueError(f"inner_region must be 'hull' or 'circle', got {inner_region!r}")
+    if outer_radius is not None and not (np.isfinite(outer_radius) and outer_radius > 0):
+        raise ValueError(f"outer_radius must be a positive number of metres or None, got {outer_radius!r}")
     net = sumolib.net.readNet(str(path), withPrograms=True)
     lights = [(t, _light_position(t)) for t in net.getTrafficLights()]
     lights = [(t, pos) for t, pos in lights if pos is not None]
@@ -209,12 +216,20 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
     if not inner or not outer:
         what = f"radius {radius} m" if inner_region == "circle" else "the lights' hull"
         raise ValueError(f"{what} leaves the {'inner' if not inner else 'outer'} region empty")
+    regions = {"inner": inner, "outer": outer}
+    if outer_radius is not None:
+        far = {e for e in outer if np.linalg.norm(mid[e] - centre) > outer_radius}
+        regions = {"inner": inner, "outer": [e for e in outer if e not in far],
+                   "periphery": [e for e in outer if e in far]}
+        empty = [r for r, edges in regions.items() if not edges]
+        if empty:
+            raise ValueError(f"outer_radius={outer_radius} m leaves the region {empty[0]} empty")
     meta = {"centre": centre.tolist(), "radius": float(radius), "cycle": float(cycle), "light_margin": float(light_margin),
-            "inner_region": inner_region,
+            "inner_region": inner_region, "outer_radius": None if outer_radius is None else float(outer_radius),
             "car_edges": len(cars), "connected_edges": len(ids), "source": str(path)}
-    logger.info("%s: %d of %d car edges connected, %d inner, %d outer, %d controlled lights", path.name, len(ids),
-                len(cars), len(inner), len(outer), len(controlled))
-    return Network.from_files(path, {"inner": inner, "outer": outer}, controlled,
+    logger.info("%s: %d of %d car edges connected, %s, %d controlled lights", path.name, len(ids), len(cars),
+                ", ".join(f"{len(v)} {k}" for k, v in regions.items()), len(controlled))
+    return Network.from_files(path, regions, controlled,
                               name=name or path.name.split(".")[0], meta=meta)
 
 
@@ -245,7 +260,8 @@ def city_demand(network: Network, peak_total: float, base: float = 800.0, peak_t
     Parameters
     ----------
     network : Network
-        A network from :func:`city_network` (regions ``inner``, ``outer``).
+        A network from :func:`city_network` (regions ``inner``, ``outer``, and possibly
+        ``periphery``, where no trip starts).
     peak_total : float
         Network-wide peak flow (veh/h), spread evenly over the outer roads.
     base, peak_time, duration : float
@@ -255,17 +271,18 @@ def city_demand(network: Network, peak_total: float, base: float = 800.0, peak_t
     -------
     TriangularDemand
     """
-    if list(network.regions) != ["inner", "outer"]:
-        raise ValueError(f"expected regions ['inner', 'outer'], got {list(network.regions)}")
+    if list(network.regions)[:2] != ["inner", "outer"] or list(network.regions)[2:] not in ([], ["periphery"]):
+        raise ValueError(f"expected regions ['inner', 'outer'] (and 'periphery'), got {list(network.regions)}")
     if not (np.isfinite(peak_total) and peak_total > 0):
         raise ValueError(f"peak_total must be a positive flow (veh/h), got {peak_total!r}")
     n = len(network.regions["outer"])
     return TriangularDemand(peak_total / n, base=base, peak_time=peak_time, duration=duration, n_origins=n,
-                            origin=1, destination=0, n_regions=2, name=f"{network.name} inbound")
+                            origin=1, destination=0, n_regions=len(network.regions), name=f"{network.name} inbound")
 
 
 def city_plant(scenario: str = "uncongested", seed: int = 0, network: Network | None = None,
-               peak_total: float | None = None, lambda_min: float = 0.05, lambda_max: float = 0.95, **kwargs):
+               peak_total: float | None = None, lambda_min: float = 0.05, lambda_max: float = 0.95,
+               demand_base: float = 800.0, **kwargs):
     """A SUMO plant of the city (default Bad Hersfeld) with the inbound demand of a scenario.
 
     Parameters
@@ -281,6 +298,8 @@ def city_plant(scenario: str = "uncongested", seed: int = 0, network: Network | 
     lambda_min, lambda_max : float
         Bounds of the green ratios; wider than the lattice's 0.1-0.9 because some programs of
         the real network give one stage 94% of the green.
+    demand_base : float
+        Base (s) of the demand's triangle (:func:`city_demand`).
     **kwargs
         Passed to :class:`models.sumo.SumoPlant` (``cap``, ``sensor_failures``, ``out_dir``...).
 
@@ -295,7 +314,7 @@ def city_plant(scenario: str = "uncongested", seed: int = 0, network: Network | 
             raise ValueError(f"scenario must be one of {sorted(CITY_PEAK)}, got {scenario!r}")
         peak_total = CITY_PEAK[scenario]
     network = bad_hersfeld() if network is None else network
-    return SumoPlant(network, city_demand(network, peak_total), seed=seed, lambda_min=lambda_min,
+    return SumoPlant(network, city_demand(network, peak_total, base=demand_base), seed=seed, lambda_min=lambda_min,
                      lambda_max=lambda_max, **kwargs)
 
 

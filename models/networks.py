@@ -354,6 +354,24 @@ def _default_cache_dir() -> Path:
     return Path(base) / "deepc-traffic" / "networks"
 
 
+def cached_net_file(prefix: str, params: dict, out_dir=None) -> Path:
+    """Where a generated network of these parameters is cached: ``<folder>/<prefix>-<hash>.net.xml``.
+
+    The hash covers ``params`` and the SUMO version (added to ``params``), so a cached file is
+    reused only when everything matches. The folder (``out_dir``, default
+    ``$DEEPC_TRAFFIC_CACHE/networks`` or ``~/.cache/deepc-traffic/networks``) is created.
+    """
+    try:
+        import sumo
+        params["sumo"] = getattr(sumo, "__version__", "") or sumo_home().name
+    except ImportError:  # pragma: no cover
+        pass
+    key = hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:10]
+    folder = Path(out_dir) if out_dir is not None else _default_cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder / f"{prefix}-{key}.net.xml"
+
+
 #: Calibrated cycle (s) of the lattice's lights (``docs/calibration.md``).
 LATTICE_CYCLE = 65.0
 
@@ -404,15 +422,7 @@ def lattice(out_dir=None, cycle: float = LATTICE_CYCLE, speed: float = 13.89, la
     layout = lattice_layout()
     params = {"cycle": float(cycle), "speed": float(speed), "lanes": int(lanes),
               "yellow": float(yellow), "version": 2}
-    try:
-        import sumo
-        params["sumo"] = getattr(sumo, "__version__", "") or sumo_home().name
-    except ImportError:  # pragma: no cover
-        pass
-    key = hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:10]
-    folder = Path(out_dir) if out_dir is not None else _default_cache_dir()
-    folder.mkdir(parents=True, exist_ok=True)
-    net_file = folder / f"lattice-{key}.net.xml"
+    net_file = cached_net_file("lattice", params, out_dir)
 
     if rebuild or not net_file.is_file():
         _build_lattice(layout, net_file, params)

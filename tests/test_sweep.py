@@ -64,6 +64,44 @@ def test_table_rows_and_columns(local):
     assert len(no_control) == 1  # R does not touch the fixed plan
 
 
+def test_grid_points_of_a_seed_share_their_data(local):
+    out, sweep, _ = local
+    from identification.datasets import load_dataset
+
+    files = sorted((out / "data").glob("data-*.h5"))
+    assert len(files) == 2  # one per seed: the points R=20 and R=300 ran the same excitation runs once
+    seeds = sorted(load_dataset(f).metadata["settings"]["seed"] for f in files)
+    assert seeds == [0, 1]
+    # the run folders' data.h5 are the cached data
+    for row in sweep.table:
+        if row["status"] == "ok" and row["controller"] == "deepc":
+            run = load_dataset(out / "runs" / row["run"] / "data.h5")
+            cached = load_dataset(next(f for f in files if load_dataset(f).metadata["settings"]["seed"] == row["seed"]))
+            assert all((a.y == b.y).all() for a, b in zip(run, cached))
+
+
+def test_tuning_runs_on_the_sweep_and_resumes(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tune_lattice", ROOT / "examples" / "tune_lattice.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    monkeypatch.setitem(tune.GRIDS, "gating", ((1e-5, 0.05), (0.0,)))  # a 2-point grid
+    argv = ["--plant", "mfd", "--seeds", "100", "--only", "gating", "--out", str(tmp_path), "--workers", "1",
+            "--set", "data_runs=3"]
+    rows = tune.main(argv)
+    assert [(r[0], r[1], r[2]) for r in rows] == [("gating", 1e-5, 0.0), ("gating", 0.05, 0.0)]
+    assert all(math.isfinite(r[3]) and r[3] > 0 for r in rows)
+    assert "best gating" in capsys.readouterr().out
+    assert len(list((tmp_path / "data").glob("data-*.h5"))) == 1  # one seed: one set of excitation runs
+    stamps = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("results.json")}
+    assert len(stamps) == 3  # no control and the two grid points
+    assert tune.main(argv) == rows  # a rerun reads every run back
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.rglob("results.json")} == stamps
+    with pytest.raises(SystemExit):
+        tune.main(["--plant", "mfd", "--seeds", "3", "--out", str(tmp_path)])  # a reporting seed
+
+
 def test_rerun_recomputes_nothing(local):
     out, sweep, _ = local
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/results.json")}

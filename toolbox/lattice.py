@@ -15,7 +15,7 @@ from .studies.pipeline import (CONTROLLER_KEYS, CONTROLLERS, JAM_DENSITY, METRIC
                                run_scenario, run_scenarios, run_study, save_json, unfinished_excess)
 from .studies.settings import LatticeSettings, case_study, parse_overrides
 
-SUMO_OPTIONS = {"sumo": SumoLattice.sumo_options, "mfd": MFDLattice.sumo_options, "city": ""}
+SUMO_OPTIONS = {"sumo": SumoLattice.sumo_options, "mfd": MFDLattice.sumo_options, "city": "", "city-scale": ""}
 """Calibrated extra SUMO options of the built-in plants (each study's ``sumo_options``)."""
 
 __all__ = ["LatticeSettings", "run_lattice", "run_study", "make_plant", "parse_overrides", "case_study", "CaseStudy",

@@ -18,8 +18,8 @@ from pathlib import Path
 from .casestudy import CaseStudy
 from .lattice import DATA_LEVELS
 
-__all__ = ["NetCity", "ScenarioCity", "scenario_key", "net_city_network", "scenario_city_network",
-           "SCENARIO_DATA_MULTIPLIERS"]
+__all__ = ["NetCity", "ScenarioCity", "CityScale", "scenario_key", "net_city_network", "scenario_city_network",
+           "city_scale_network", "SCENARIO_DATA_MULTIPLIERS", "CITY_SCALE_PEAK"]
 
 SCENARIO_DATA_MULTIPLIERS = (1.0, 0.5, 1.5)
 """Demand multipliers of a scenario city's excitation runs, each applied to every scenario's scale in turn."""
@@ -78,6 +78,22 @@ def scenario_city_network(sumocfg: str, inner: str | None):
 
     scenario = SumoScenario.from_sumocfg(sumocfg)
     return scenario, scenario_network(scenario, inner=inner)
+
+
+@functools.lru_cache(maxsize=1)
+def city_scale_network():
+    """The generated Zurich-sized city, partitioned (:func:`models.citygen.synthetic_city_network`), once per process."""
+    from models.citygen import synthetic_city_network
+
+    return synthetic_city_network()
+
+
+CITY_SCALE_PEAK = {"uncongested": 15000.0, "congested": 30000.0}
+"""Network-wide peak demand (veh/h) of the city-scale scenarios (triangle of base :data:`CITY_SCALE_BASE`,
+from the ring into the centre; not calibrated: measured, no control, congested seed 0, nominal plans:
+12,500 trips due, the centre's density at most 10.4 veh/km within the hour)."""
+CITY_SCALE_BASE = 3000.0
+"""Base (s) of the city-scale demand's triangle (peak at 1,800 s)."""
 
 
 class NetCity(CaseStudy):
@@ -212,3 +228,34 @@ class ScenarioCity(CaseStudy):
                 "inner_region": meta.get("inner_region"), "gates": list(meta.get("gates", ())),
                 "interior": list(meta.get("interior", ())),
                 "roads": {r: len(v) for r, v in self.network.regions.items()}}
+
+
+class CityScale(NetCity):
+    """A generated city of Zurich's size (:mod:`models.citygen`): 14,720 edges, 6,000 junctions,
+    120 lights, three regions (the lights' hull, the ring around it where the trips start, the
+    periphery), inbound demand (:data:`CITY_SCALE_PEAK`). The case study of
+    ``benchmarks/bench_city_scale.py``; not calibrated and not tuned (the ``"city"`` entry of
+    ``toolbox/tuned.json``).
+    """
+
+    regions = ("inner", "outer", "periphery")
+
+    def __init__(self):
+        self.net_file = None
+        self.name = "city-scale"
+        self.scenarios = dict(CITY_SCALE_PEAK)
+
+    @property
+    def network(self):
+        """The partitioned network (:func:`city_scale_network`)."""
+        return city_scale_network()
+
+    def make_plant(self, settings, scenario, seed, scale=1.0, sensors=True, out_dir=None):
+        """The city in SUMO with the scenario's inbound demand (or ``settings.peak_flow``) times ``scale``."""
+        from models.city import city_plant, gate_lights
+
+        self.check_scenario(scenario)
+        peak = (self.scenarios[scenario] if settings.peak_flow is None else settings.peak_flow) * scale
+        plant = city_plant(scenario, network=self.network, peak_total=peak, demand_base=CITY_SCALE_BASE,
+                           **self.sumo_kwargs(settings, seed, sensors, out_dir))
+        return self.group(plant, *gate_lights(self.network))

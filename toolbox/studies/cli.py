@@ -10,6 +10,8 @@ import signal
 import sys
 from pathlib import Path
 
+from .settings import PLANTS
+
 __all__ = ["main"]
 
 
@@ -29,9 +31,9 @@ def _parser():
                      help="controlled duration of each run (s), then the last input is held to the end; "
                           "default: every controller stays in the loop until the network is empty or the cap")
     lat.add_argument("--out", default="out/lattice", help="output folder")
-    lat.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo",
-                     help="the lattice in SUMO, the MFD model of the lattice, or the Bad Hersfeld city in SUMO "
-                          "(first steps, docs/city.rst)")
+    lat.add_argument("--plant", choices=list(PLANTS), default="sumo",
+                     help="the lattice in SUMO, the MFD model of the lattice, the Bad Hersfeld city in SUMO "
+                          "(first steps, docs/city.rst), or the generated Zurich-sized city (models.citygen)")
     lat.add_argument("--data-runs", type=int, default=6, help="excitation runs for the data")
     lat.add_argument("--sensor-failure", type=float, default=0.0, help="fraction of failed road sensors")
     lat.add_argument("--forecast-bias", type=float, default=1.0, help="multiplier of the demand forecast")
@@ -98,7 +100,7 @@ def _sweep_parser(sub) -> None:
                                     "Runs that finished before are read back, not recomputed. Exit code 1 when "
                                     "a run failed (its rows say why), 2 on bad input.")
     sw.__class__ = _OneLineParser  # its own usage errors in one line; the lattice parser is left as it was
-    sw.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo")
+    sw.add_argument("--plant", choices=list(PLANTS), default="sumo")
     sw.add_argument("--scenario", choices=["uncongested", "congested", "both"], default="both")
     sw.add_argument("--seeds", type=int, nargs="+", metavar="S", help="seeds of the runs (required unless --report)")
     sw.add_argument("--controllers", default="deepc,mpc,none",

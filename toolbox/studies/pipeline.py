@@ -65,6 +65,7 @@ from ..loop import ConstantController, closed_loop
 from ..mpc import LinearMPC
 from ..nmpc import region_nmpc
 from .casestudy import CaseStudy
+from .data import collect_data, data_steps, region_lane_km
 from .settings import LatticeSettings, case_study, check_timing
 
 __all__ = ["run_lattice", "check_run", "make_plant", "collect_data", "fit_lattice_mfd",
@@ -110,87 +111,6 @@ def make_plant(settings: LatticeSettings, scenario: str, seed: int, scale: float
     models.wrappers.GroupedPlant
     """
     return case_study(settings).make_plant(settings, scenario, seed, scale=scale, sensors=sensors, out_dir=out_dir)
-
-
-# -- 1. data -------------------------------------------------------------------
-def data_steps(settings: LatticeSettings, study: CaseStudy | None = None) -> int:
-    """Samples of each excitation run: ``data_duration``, at most the study's window, in samples."""
-    study = case_study(settings) if study is None else study
-    length = settings.data_duration if study.window is None else min(settings.data_duration, study.window)
-    return int(round(length / study.dt(settings)))
-
-
-def collect_data(settings: LatticeSettings):
-    """Excitation runs at the case study's demand levels.
-
-    Parameters
-    ----------
-    settings : LatticeSettings
-        ``data_runs`` runs of ``data_duration`` (at most the study's window), seeds derived from
-        ``seed``, plans held for 1..``excitation_cycles`` cycles.
-
-    Returns
-    -------
-    trajectories : list of Trajectory
-        One per run, ``u = (green ratios, measured exogenous input)``, ``y`` the region densities.
-    road : dict
-        The runs' road sensors stacked: ``density`` and ``flow`` (time-major, a column per road
-        or region), ``regions`` (the region of each column), ``region_lane_km`` (region -> lane-km).
-    """
-    study = case_study(settings)
-    trajs, dens, flow, regions, lane_km = [], [], [], None, None
-    steps = data_steps(settings, study)
-    bar = tqdm(total=settings.data_runs * steps, desc="data runs", unit="sample", disable=not settings.progress,
-               leave=False)
-    for i in range(settings.data_runs):
-        scenario, scale = study.data_levels[i % len(study.data_levels)]
-        seed = 1000 + 17 * settings.seed + i
-        plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
-        rng = np.random.default_rng(seed)
-        try:
-            plant.reset(seed)
-            U, D, Y = [], [], []
-            left = 0  # cycles the current plan is still held for
-            for k in range(steps):
-                if k % plant.hold == 0:  # plans change only at the start of a cycle
-                    if left == 0:
-                        u = rng.uniform(plant.u_min, plant.u_max)
-                        # (no extra draw for single-cycle plans: the default data stay as they were)
-                        left = int(rng.integers(1, settings.excitation_cycles + 1)) if settings.excitation_cycles > 1 else 1
-                    left -= 1
-                Y.append(plant.step(u))
-                D.append(plant.measured_exogenous())  # what entered over the sample (or the schedule)
-                U.append(u)
-                bar.update(1)
-            plant.finish(cap=0.0)  # end the run where it is (a cap already passed)
-            road = plant.road_data()
-        finally:
-            plant.close()
-        U, D, Y = np.array(U), np.array(D), np.array(Y)
-        rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
-        regions = list(road["region"])
-        lane_km = region_lane_km(road)
-        dens.append(rd[:steps])
-        flow.append(rf[:steps])
-        trajs.append(Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
-                                input_names=list(plant.input_names) + list(plant.exogenous_names),
-                                output_names=list(plant.output_names),
-                                input_units=["-"] * plant.n_inputs + ["veh/h"] * plant.n_exogenous,
-                                output_units=["veh/km"] * plant.n_outputs,
-                                extra={"road_density": rd, "road_flow": rf},
-                                metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
-                                          "plant": settings.plant, "case_study": study.name,
-                                          "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"}))
-    bar.close()
-    log.info("data: %d runs of %d samples", settings.data_runs, steps)
-    return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": regions,
-                   "region_lane_km": lane_km}
-
-
-def region_lane_km(road: dict) -> dict:
-    """Lane-kilometres of each region: the sum over its columns of ``road_data()["lane_km"]``."""
-    names, lane = list(road["region"]), np.asarray(road["lane_km"], float)
-    return {r: float(lane[[i for i, n in enumerate(names) if n == r]].sum()) for r in dict.fromkeys(names)}
 
 
 def region_names(plant):
@@ -536,7 +456,8 @@ def plot_fig3(results, rho_cr, path):
         axes[2, j].set_ylabel(r"$\lambda$")
         axes[2, j].set_xlabel("time (min)")
         for a in axes[:, j]:
-            a.legend(fontsize=7)
+            if a.get_legend_handles_labels()[0]:  # (no green ratios to show for no control alone)
+                a.legend(fontsize=7)
             a.grid(alpha=0.3)
     fig.tight_layout()
     _atomic_save(fig, path)

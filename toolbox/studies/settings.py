@@ -3,7 +3,8 @@
 ``plant`` selects a built-in case study: ``"sumo"`` (the lattice in SUMO), ``"mfd"`` (the
 lattice as an MFD model) or ``"city"``: a user's SUMO scenario (``sumocfg``, with ``inner`` and
 ``demand_scales``), a SUMO network with generated inbound demand (``net_file``), or Bad
-Hersfeld when neither is given (:mod:`toolbox.studies.city`).
+Hersfeld when neither is given (:mod:`toolbox.studies.city`); ``"city-scale"``: the generated
+Zurich-sized city (:class:`toolbox.studies.city.CityScale`).
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from .casestudy import CaseStudy
 
 __all__ = ["LatticeSettings", "parse_overrides", "case_study", "check_timing", "PLANTS", "STUDY_FIELDS"]
 
-PLANTS = ("sumo", "mfd", "city")
+PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
@@ -32,7 +33,8 @@ class LatticeSettings:
     through libsumo), ``"mfd"`` (the synthetic MFD model) or ``"city"``: the scenario of
     ``sumocfg``, the network of ``net_file`` with generated inbound demand, or, when neither
     is given, Bad Hersfeld in SUMO (:mod:`models.city`: its 7 gates and 11 interior lights in
-    two groups; first steps, not calibrated: ``docs/city.rst``)."""
+    two groups; first steps, not calibrated: ``docs/city.rst``); ``"city-scale"``: the generated
+    Zurich-sized city (:mod:`models.citygen`, ``benchmarks/bench_city_scale.py``)."""
     sumocfg: str | None = None
     """``plant="city"``: a SUMO configuration run as it names its net, route and additional files
     and its time window (:class:`toolbox.studies.city.ScenarioCity`)."""
@@ -163,6 +165,10 @@ class LatticeSettings:
     """Processes that run the scenarios side by side (libsumo runs one simulation per process);
     0: one per scenario, at most the number of CPU cores; 1: in this process. The results are the
     same either way."""
+    data_cache: str | None = None
+    """A folder where the excitation runs' data are kept and shared (:mod:`toolbox.studies.data`):
+    runs whose settings differ only in the controllers' (a tuning grid) run the data once. None:
+    no cache (every run collects its own). A sweep sets it to its own ``DIR/data``."""
 
     def __post_init__(self):
         """Check every field before anything runs (a bad value fails here, not after the data runs).
@@ -178,7 +184,7 @@ class LatticeSettings:
 
         if not isinstance(self.demand_scales, tuple):  # a list (from JSON) or one number
             self.demand_scales = tuple(self.demand_scales) if isinstance(self.demand_scales, list) else (self.demand_scales,)
-        check(self.plant in PLANTS, f"plant must be 'sumo', 'mfd' or 'city', got {self.plant!r}")
+        check(self.plant in PLANTS, f"plant must be one of {', '.join(map(repr, PLANTS))}, got {self.plant!r}")
         check(self.plant == "city" or (self.sumocfg is None and self.net_file is None),
               f"sumocfg and net_file describe a city: they need plant='city', not {self.plant!r}")
         check(self.sumocfg is None or self.net_file is None,
@@ -311,15 +317,17 @@ def case_study(settings: LatticeSettings) -> CaseStudy:
 
 @functools.lru_cache(maxsize=16)
 def _study(plant, sumocfg, net_file, inner, demand_scales) -> CaseStudy:
-    from .city import NetCity, ScenarioCity
+    from .city import CityScale, NetCity, ScenarioCity
     from .lattice import MFDLattice, SumoLattice
 
     if plant == "sumo":
         return SumoLattice()
     if plant == "mfd":
         return MFDLattice()
+    if plant == "city-scale":
+        return CityScale()
     if plant != "city":
-        raise ValueError(f"plant must be 'sumo', 'mfd' or 'city', got {plant!r}")
+        raise ValueError(f"plant must be one of {', '.join(map(repr, PLANTS))}, got {plant!r}")
     if sumocfg is not None:
         return ScenarioCity(str(sumocfg), inner=inner, demand_scales=demand_scales)
     return NetCity(net_file)

@@ -8,7 +8,9 @@ folder ``DIR/runs/<key>``, where ``<key>`` is a short hash of the run's resolved
 scenarios and its controllers: a finished run (``results.json`` and ``manifest.json`` present)
 is read back instead of recomputed, so running the same sweep again recomputes only what had
 not finished. :func:`run_lattice` replaces a run folder whole at its end, so an interrupted run
-leaves no ``results.json`` behind.
+leaves no ``results.json`` behind. Runs that differ only in the controllers' settings (the points
+of a tuning grid on one seed) share their excitation runs through ``DIR/data``
+(:mod:`toolbox.studies.data`).
 
 The table ``DIR/sweep.csv`` has one row per run, scenario and controller: a column per grid
 setting (the columns before ``seed``), ``seed``, ``scenario``, ``controller``, ``status``
@@ -61,6 +63,9 @@ RESERVED = {"plant": "the sweep's plant", "seed": "the sweep's seeds", "jobs": "
 """Settings a sweep sets itself, which ``grid`` and ``fixed`` may not name (and what sets them)."""
 TABLE = "sweep.csv"
 RUNS = "runs"
+DATA = "data"
+"""The sweep's data cache (``LatticeSettings.data_cache``): runs that differ only in their controllers'
+settings, e.g. the points of a tuning grid on one seed, share one set of excitation runs."""
 
 
 @dataclass(frozen=True)
@@ -221,7 +226,7 @@ def grid_points(grid: Mapping[str, Sequence] | Sequence[Mapping] | None) -> list
 
 
 def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Sequence[str]) -> str:
-    """Short hash of a run: its resolved settings (less ``jobs`` and ``progress``), scenarios and controllers.
+    """Short hash of a run: its resolved settings (less ``jobs``, ``progress`` and ``data_cache``), scenarios and controllers.
 
     The settings that describe a scenario city (:data:`~toolbox.studies.settings.STUDY_FIELDS`)
     are left out at their defaults, so the keys of earlier lattice sweeps stay what they were.
@@ -245,7 +250,7 @@ def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Se
     """
     defaults = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in STUDY_FIELDS}
     fields = {k: v for k, v in dataclasses.asdict(settings).items()
-              if k not in ("jobs", "progress") and not (k in defaults and v == defaults[k])}
+              if k not in ("jobs", "progress", "data_cache") and not (k in defaults and v == defaults[k])}
     spec = {"settings": fields, "scenarios": [s for s in SCENARIOS if s in scenarios],
             "controllers": sorted(controllers)}
     return _digest(spec)
@@ -281,7 +286,7 @@ def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] = SCEN
 
     Parameters
     ----------
-    plant : {"sumo", "mfd", "city"}
+    plant : {"sumo", "mfd", "city", "city-scale"}
         The plant.
     seeds : sequence of int
         Seeds (non-negative, distinct).
@@ -342,8 +347,12 @@ def _one_line(exc: BaseException) -> str:
 
 
 # -- running -------------------------------------------------------------------------------
-def _run_one(settings: LatticeSettings, out: str, scenarios: tuple, controllers: tuple) -> dict:
-    """One run on a Dask worker: :func:`run_lattice`, then its ``scenarios`` as written."""
+def _run_one(settings: LatticeSettings, out: str, scenarios: tuple, controllers: tuple,
+             data_cache: str | None = None) -> dict:
+    """One run on a Dask worker: :func:`run_lattice` (with the sweep's data cache unless the
+    settings name one), then its ``scenarios`` as written."""
+    if data_cache is not None and settings.data_cache is None:
+        settings = dataclasses.replace(settings, data_cache=data_cache)
     run_lattice(settings, out, scenarios, controllers)
     done = finished_results(Path(out), scenarios, controllers)
     if done is None:
@@ -498,7 +507,7 @@ def _compute(client, todo: list[SweepRun], out: Path, results: dict, errors: dic
     from tqdm.auto import tqdm
 
     futures = {client.submit(_run_one, r.settings, str(out / RUNS / r.key), r.scenarios, r.controllers,
-                             pure=False, key=f"lattice-run-{r.key}-{os.urandom(4).hex()}"): r for r in todo}
+                             str(out / DATA), pure=False, key=f"lattice-run-{r.key}-{os.urandom(4).hex()}"): r for r in todo}
     try:
         bar = tqdm(as_completed(futures), total=len(futures), desc="sweep", unit="run", disable=not progress)
         for fut in bar:

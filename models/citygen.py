@@ -1,0 +1,154 @@
+"""A generated city of Zurich's size, for the city-scale benchmark (issue 11).
+
+The paper's second case study is all of Zurich (14,566 roads, 6,917 intersections), a
+network this repository cannot ship. :func:`synthetic_city` generates one of that size
+with SUMO's ``netgenerate`` (a random planar network on a 100 m grid, every road two-way,
+dead ends allowed) and puts traffic lights (netconvert's default static programs, two
+green stages or more) at the ``lights`` junctions with three approaches or more nearest to
+the network's centre. With the defaults: 6,000 junctions, about 14,700 edges (SUMO edges:
+one per direction of a road), 120 lights, a 15 km x 16 km area; built in about 20 s and
+cached by its parameters (as :func:`models.networks.lattice`).
+
+:func:`synthetic_city_network` partitions it automatically
+(:func:`models.city.city_network`): the ``inner`` region is the area the lights enclose
+(their convex hull), ``outer`` the ring of roads up to ``ring`` times the lights' radius
+from the centre, ``periphery`` the rest. The demand (:func:`models.city.city_demand`) runs
+from the ring into the centre; the periphery carries what passes through it.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .networks import Network, _sumo_tool, cached_net_file, netconvert_binary, sumo_home
+
+__all__ = ["synthetic_city", "synthetic_city_network", "CITY_SCALE"]
+
+logger = logging.getLogger(__name__)
+
+CITY_SCALE = {"junctions": 6000, "lights": 120, "seed": 1, "cycle": 90.0, "ring": 2.5}
+"""The defaults of the generated Zurich-sized city (:func:`synthetic_city`)."""
+
+
+def _run(cmd, what: str) -> None:
+    env = dict(os.environ, SUMO_HOME=str(sumo_home()))
+    res = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env)
+    if res.returncode != 0:
+        raise RuntimeError(f"{what} failed (exit {res.returncode}):\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}")
+
+
+def synthetic_city(out_dir=None, junctions: int = CITY_SCALE["junctions"], lights: int = CITY_SCALE["lights"],
+                   seed: int = CITY_SCALE["seed"], cycle: float = CITY_SCALE["cycle"], rebuild: bool = False) -> Path:
+    """Generate (or load from the cache) a random city network with lights at its centre.
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path, optional
+        Folder of the generated file; default the network cache of :func:`models.networks.lattice`.
+        The file is named by a hash of the parameters and the SUMO version.
+    junctions : int
+        Junctions of the random network (``netgenerate --rand.iterations``), at least 100.
+    lights : int
+        Traffic lights, at the junctions with three approaches or more nearest to the median
+        position of all junctions; at least 1.
+    seed : int
+        ``netgenerate``'s random seed.
+    cycle : float
+        Cycle (s) of the lights' programs (``--tls.cycle.time``).
+    rebuild : bool
+        Build even when a cached file exists.
+
+    Returns
+    -------
+    pathlib.Path
+        The ``.net.xml`` file.
+
+    Raises
+    ------
+    ValueError
+        For too few junctions or lights, a cycle of 20 s or less, or too few junctions with
+        three approaches for the lights asked for.
+    FileNotFoundError
+        If SUMO's ``netgenerate`` or ``netconvert`` is missing.
+    RuntimeError
+        If one of them fails (its output is included).
+    """
+    if int(junctions) < 100:
+        raise ValueError(f"junctions must be at least 100, got {junctions!r}")
+    if int(lights) < 1:
+        raise ValueError(f"lights must be at least 1, got {lights!r}")
+    if not (np.isfinite(cycle) and cycle > 20):
+        raise ValueError(f"cycle must be more than 20 s, got {cycle!r}")
+    params = {"junctions": int(junctions), "lights": int(lights), "seed": int(seed), "cycle": float(cycle),
+              "version": 1}
+    net_file = cached_net_file("city", params, out_dir)
+    folder = net_file.parent
+    if net_file.is_file() and not rebuild:
+        logger.debug("using cached city %s", net_file)
+        return net_file
+    netgenerate = _sumo_tool("netgenerate")
+    netconvert = netconvert_binary()
+    with tempfile.TemporaryDirectory(prefix="city-build-", dir=str(folder)) as tmp:
+        raw, out = Path(tmp) / "raw.net.xml", Path(tmp) / "city.net.xml"
+        logger.info("generating a random city of %d junctions (seed %d)", junctions, seed)
+        _run([netgenerate, "--rand", "--rand.grid", "--rand.iterations", int(junctions),
+              "--rand.min-distance", 100, "--rand.max-distance", 250, "--rand.connectivity", 0.95,
+              "--rand.neighbor-dist1", 0, "--rand.neighbor-dist2", 10, "--rand.neighbor-dist3", 3,
+              "--rand.neighbor-dist4", 0.5, "--seed", int(seed), "--no-warnings", "true", "-o", raw], "netgenerate")
+        ids = _central_junctions(raw, int(lights))
+        _run([netconvert, "-s", raw, "--tls.set", ",".join(ids), "--tls.cycle.time", f"{cycle:g}",
+              "--no-warnings", "true", "-o", out], "netconvert")
+        os.replace(out, net_file)
+    return net_file
+
+
+def _central_junctions(net_file: Path, n: int) -> list:
+    """The ``n`` junctions with three approaches or more nearest to the median of all junctions."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_file))
+    nodes = [nd for nd in net.getNodes() if len(nd.getIncoming()) >= 3]
+    if len(nodes) < n:
+        raise ValueError(f"the generated network has {len(nodes)} junctions with three approaches, fewer than the "
+                         f"{n} lights asked for: lower lights or raise junctions")
+    centre = np.median([nd.getCoord() for nd in net.getNodes()], axis=0)
+    dist = np.array([np.hypot(*(np.asarray(nd.getCoord()) - centre)) for nd in nodes])
+    return [nodes[i].getID() for i in np.argsort(dist, kind="stable")[:n]]
+
+
+def synthetic_city_network(net_file=None, ring: float = CITY_SCALE["ring"], **kwargs) -> Network:
+    """The generated city partitioned into ``inner``, ``outer`` (the ring) and ``periphery``.
+
+    Parameters
+    ----------
+    net_file : str or pathlib.Path, optional
+        A network from :func:`synthetic_city`; default that function with ``kwargs``.
+    ring : float
+        The ``outer`` region holds the roads outside the inner region whose midpoint is within
+        ``ring`` times the lights' radius (the farthest light from the centre) of the centre.
+    **kwargs
+        Passed to :func:`synthetic_city` when ``net_file`` is None.
+
+    Returns
+    -------
+    Network
+        Every light controlled (the hull's), regions ``inner``, ``outer``, ``periphery``.
+    """
+    import sumolib
+
+    from .city import _light_position, city_network
+
+    path = synthetic_city(**kwargs) if net_file is None else Path(net_file)
+    net = sumolib.net.readNet(str(path))
+    pos = np.array([p for p in (_light_position(t) for t in net.getTrafficLights()) if p is not None])
+    if not len(pos):
+        raise ValueError(f"{path.name} has no traffic lights")
+    centre = np.median(pos, axis=0)
+    radius = float(np.max(np.hypot(*(pos - centre).T)))
+    return city_network(path, radius=radius, centre=centre, light_margin=1.0, outer_radius=ring * radius,
+                        name="city-scale")

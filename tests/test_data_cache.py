@@ -1,0 +1,74 @@
+"""The data cache of the pipeline (toolbox.studies.data): shared by runs that need the same data, never stale."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from toolbox.studies import data as data_mod
+from toolbox.studies.data import CONTROLLER_FIELDS, collect_data, data_key
+from toolbox.studies.settings import LatticeSettings
+
+
+def _settings(tmp_path, **kw):
+    return LatticeSettings(plant="mfd", data_runs=3, data_duration=1800.0, progress=False,
+                           data_cache=str(tmp_path / "cache"), **kw)
+
+
+def test_every_excluded_field_is_a_setting():
+    names = {f.name for f in dataclasses.fields(LatticeSettings)}
+    assert CONTROLLER_FIELDS <= names
+
+
+def test_the_key_follows_the_data_not_the_controllers(tmp_path):
+    base = _settings(tmp_path)
+    assert data_key(base) == data_key(dataclasses.replace(base, R=1e4, lambda_g=5.0, T_ini=3, horizon=4))
+    for change in ({"data_runs": 4}, {"seed": 1}, {"peak_flow": 100.0}, {"exogenous": "schedule"},
+                   {"excitation_cycles": 2}):
+        assert data_key(dataclasses.replace(base, **change)) != data_key(base), change
+
+
+def test_a_second_run_reads_the_data_back(tmp_path, monkeypatch):
+    s = _settings(tmp_path)
+    trajs, road = collect_data(s)
+    files = list((tmp_path / "cache").glob("data-*.h5"))
+    assert [f.name for f in files] == [f"data-{data_key(s)}.h5"]
+
+    def no_runs(settings):
+        raise AssertionError("the data were run again")
+
+    monkeypatch.setattr(data_mod, "_run_data", no_runs)
+    trajs2, road2 = collect_data(dataclasses.replace(s, R=1e4))  # a controller setting: same data
+    assert len(trajs2) == len(trajs)
+    for a, b in zip(trajs, trajs2):
+        assert_allclose(b.u, a.u)
+        assert_allclose(b.y, a.y)
+    assert_allclose(road2["density"], road["density"])
+    assert_allclose(road2["flow"], road["flow"])
+    assert road2["regions"] == list(road["regions"])
+    assert road2["region_lane_km"] == pytest.approx(road["region_lane_km"])
+
+
+def test_a_corrupt_cache_file_is_run_again(tmp_path, caplog):
+    s = _settings(tmp_path)
+    trajs, _ = collect_data(s)
+    path = tmp_path / "cache" / f"data-{data_key(s)}.h5"
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) // 2])  # a truncated file (a copy cut short)
+    with caplog.at_level(logging.WARNING, logger="toolbox.studies.data"):
+        again, _ = collect_data(s)
+    assert "unusable" in caplog.text
+    assert_allclose(again[0].y, trajs[0].y)
+    collect_data(s)  # the replaced file reads back
+    assert np.isfinite(again[0].y).all()
+
+
+def test_no_cache_by_default(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    s = LatticeSettings(plant="mfd", data_runs=2, data_duration=1800.0, progress=False)
+    assert s.data_cache is None
+    collect_data(s)
+    assert not list(tmp_path.rglob("data-*.h5"))

@@ -1,0 +1,170 @@
+"""Step 1 of the pipeline: the excitation runs, and a cache of them shared by runs that need the same.
+
+:func:`collect_data` runs the case study's plant with random green ratios at its demand levels
+(:attr:`~toolbox.studies.casestudy.CaseStudy.data_levels`). The data of a run depend only on the
+settings that shape the plant and the excitation, never on the controllers' weights, so runs
+that differ only in their controllers (a tuning grid, a sweep over ``R``) can share them:
+with ``LatticeSettings.data_cache`` set to a folder, the data are written there once as
+``data-<key>.h5`` (:func:`data_key`; an HDF5 data set with checksums, written atomically) and
+read back by every later run with the same key. A file that fails its checksums is computed
+again (and replaced), never used.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from identification.datasets import CorruptDatasetError, Dataset, Trajectory, load_dataset, save_dataset
+
+from .casestudy import CaseStudy
+from .settings import LatticeSettings, case_study
+
+__all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "CONTROLLER_FIELDS"]
+
+log = logging.getLogger(__name__)
+
+CONTROLLER_FIELDS = frozenset({
+    "T_ini", "horizon", "Q", "Q_outer", "tracking", "tracking_outer", "R", "R_mpc", "R_delta", "lambda_g",
+    "lambda_y", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
+    "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "duration",
+    "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache"})
+"""Settings the data runs do not depend on (the controllers', the MFD fit's, the evaluation's): left
+out of :func:`data_key`. Every other setting is in the key, so a setting added later is in it too."""
+
+
+def data_key(settings: LatticeSettings) -> str:
+    """Short hash of what the data runs depend on: every setting but :data:`CONTROLLER_FIELDS`.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The run's settings.
+
+    Returns
+    -------
+    str
+        16 hexadecimal digits.
+    """
+    fields = {k: v for k, v in dataclasses.asdict(settings).items() if k not in CONTROLLER_FIELDS}
+    text = json.dumps({"fields": fields, "version": 1}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def data_steps(settings: LatticeSettings, study: CaseStudy | None = None) -> int:
+    """Samples of each excitation run: ``data_duration``, at most the study's window, in samples."""
+    study = case_study(settings) if study is None else study
+    length = settings.data_duration if study.window is None else min(settings.data_duration, study.window)
+    return int(round(length / study.dt(settings)))
+
+
+def _run_data(settings: LatticeSettings):
+    """The excitation runs themselves (:func:`collect_data` without the cache)."""
+    study = case_study(settings)
+    trajs, dens, flow, regions, lane_km = [], [], [], None, None
+    steps = data_steps(settings, study)
+    bar = tqdm(total=settings.data_runs * steps, desc="data runs", unit="sample", disable=not settings.progress,
+               leave=False)
+    for i in range(settings.data_runs):
+        scenario, scale = study.data_levels[i % len(study.data_levels)]
+        seed = 1000 + 17 * settings.seed + i
+        plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
+        rng = np.random.default_rng(seed)
+        try:
+            plant.reset(seed)
+            U, D, Y = [], [], []
+            left = 0  # cycles the current plan is still held for
+            for k in range(steps):
+                if k % plant.hold == 0:  # plans change only at the start of a cycle
+                    if left == 0:
+                        u = rng.uniform(plant.u_min, plant.u_max)
+                        # (no extra draw for single-cycle plans: the default data stay as they were)
+                        left = int(rng.integers(1, settings.excitation_cycles + 1)) if settings.excitation_cycles > 1 else 1
+                    left -= 1
+                Y.append(plant.step(u))
+                D.append(plant.measured_exogenous())  # what entered over the sample (or the schedule)
+                U.append(u)
+                bar.update(1)
+            plant.finish(cap=0.0)  # end the run where it is (a cap already passed)
+            road = plant.road_data()
+        finally:
+            plant.close()
+        U, D, Y = np.array(U), np.array(D), np.array(Y)
+        rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
+        regions = list(road["region"])
+        lane_km = region_lane_km(road)
+        dens.append(rd[:steps])
+        flow.append(rf[:steps])
+        trajs.append(Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
+                                input_names=list(plant.input_names) + list(plant.exogenous_names),
+                                output_names=list(plant.output_names),
+                                input_units=["-"] * plant.n_inputs + ["veh/h"] * plant.n_exogenous,
+                                output_units=["veh/km"] * plant.n_outputs,
+                                extra={"road_density": rd, "road_flow": rf},
+                                metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
+                                          "plant": settings.plant, "case_study": study.name,
+                                          "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"}))
+    bar.close()
+    log.info("data: %d runs of %d samples", settings.data_runs, steps)
+    return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": regions,
+                   "region_lane_km": lane_km}
+
+
+def region_lane_km(road: dict) -> dict:
+    """Lane-kilometres of each region: the sum over its columns of ``road_data()["lane_km"]``."""
+    names, lane = list(road["region"]), np.asarray(road["lane_km"], float)
+    return {r: float(lane[[i for i, n in enumerate(names) if n == r]].sum()) for r in dict.fromkeys(names)}
+
+
+def collect_data(settings: LatticeSettings):
+    """The excitation runs of the settings, from ``settings.data_cache`` when it holds them.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        ``data_runs`` runs of ``data_duration`` (at most the study's window), seeds derived from
+        ``seed``, plans held for 1..``excitation_cycles`` cycles; ``data_cache`` a folder
+        (None: no cache).
+
+    Returns
+    -------
+    trajectories : list of Trajectory
+        One per run, ``u = (green ratios, measured exogenous input)``, ``y`` the region densities.
+    road : dict
+        The runs' road sensors stacked: ``density`` and ``flow`` (time-major, a column per road
+        or region), ``regions`` (the region of each column), ``region_lane_km`` (region -> lane-km).
+    """
+    if settings.data_cache is None:
+        return _run_data(settings)
+    path = Path(settings.data_cache) / f"data-{data_key(settings)}.h5"
+    if path.is_file():
+        try:
+            return _from_dataset(load_dataset(path), settings)
+        except (CorruptDatasetError, KeyError, ValueError, OSError) as exc:
+            log.warning("data cache %s unusable (%s): running the data again", path, exc)
+    trajs, road = _run_data(settings)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_dataset(path, Dataset(trajs, metadata={"data_key": data_key(settings), "regions": list(road["regions"]),
+                                               "region_lane_km": road["region_lane_km"],
+                                               "settings": dataclasses.asdict(settings)}))
+    log.info("data cached in %s", path)
+    return trajs, road
+
+
+def _from_dataset(ds: Dataset, settings: LatticeSettings):
+    """``collect_data``'s result from a cached data set (checked against the settings)."""
+    meta = ds.metadata
+    if meta.get("data_key") != data_key(settings) or len(ds) != settings.data_runs:
+        raise ValueError("the file holds other data")
+    steps = data_steps(settings)
+    trajs = list(ds)
+    road = {"density": np.vstack([np.asarray(t.extra["road_density"], float)[:steps] for t in trajs]),
+            "flow": np.vstack([np.asarray(t.extra["road_flow"], float)[:steps] for t in trajs]),
+            "regions": list(meta["regions"]), "region_lane_km": dict(meta["region_lane_km"])}
+    log.info("data: %d runs of %d samples read from the cache", len(trajs), steps)
+    return trajs, road
