@@ -5,9 +5,10 @@ from .gating import FeedbackGating
 from .loop import ClosedLoopResult, ConstantController, closed_loop
 from .mpc import LinearMPC
 from .nmpc import NonlinearMPC, region_nmpc
+from .online import OnlineDeePC
 from .predictive import PredictiveOptions, PredictiveResult
 from .solvers import SOLVERS, available_solvers
 
 __all__ = ["Controller", "ControlResult", "DeePC", "DeePCOptions", "LinearMPC", "PredictiveOptions",
            "PredictiveResult", "SOLVERS", "available_solvers", "closed_loop", "ClosedLoopResult",
-           "ConstantController", "FeedbackGating", "NonlinearMPC", "region_nmpc"]
+           "ConstantController", "FeedbackGating", "NonlinearMPC", "region_nmpc", "OnlineDeePC"]

@@ -64,6 +64,7 @@ from ..gating import FeedbackGating
 from ..loop import ConstantController, closed_loop
 from ..mpc import LinearMPC
 from ..nmpc import region_nmpc
+from ..online import OnlineDeePC
 from .casestudy import CaseStudy
 from .data import collect_data, data_steps, region_lane_km
 from .settings import LatticeSettings, case_study, check_timing
@@ -179,7 +180,8 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}
     if "deepc" in which:
-        ctrls["deepc"] = DeePC(us, ys, settings.T_ini, settings.horizon, Q=Q, R=settings.R,
+        deepc = functools.partial(OnlineDeePC, every=settings.deepc_online) if settings.deepc_online else DeePC
+        ctrls["deepc"] = deepc(us, ys, settings.T_ini, settings.horizon, Q=Q, R=settings.R,
                                lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y,
                                pe_check="warn", **common)
         info["pe"] = ctrls["deepc"].pe_report.summary()

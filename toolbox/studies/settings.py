@@ -106,6 +106,10 @@ class LatticeSettings:
     """DeePC regulariser weight (projection form); None: the value tuned for the plant."""
     lambda_y: float = 1e3
     """DeePC weight of the slack on y_ini (squared l2)."""
+    deepc_online: int = 0
+    """Online data updates of DeePC (:class:`toolbox.online.OnlineDeePC`): every this many solves,
+    DeePC is rebuilt on the data runs plus the samples of the run so far; 0 (default): the data
+    runs only, as in the paper."""
     arx_order: int | None = None
     """Lags of the ARX model identified for MPC; None: the value tuned for the plant."""
     gating_kp: float | None = None
@@ -206,6 +210,8 @@ class LatticeSettings:
                      "oracle_horizon"):
             v = getattr(self, name)
             check(is_int(v) and v >= 1, f"{name} must be a positive integer, got {v!r}")
+        check(is_int(self.deepc_online) and self.deepc_online >= 0,
+              f"deepc_online must be a non-negative integer (solves between rebuilds, 0: off), got {self.deepc_online!r}")
         check(is_int(self.data_runs) and self.data_runs >= 2,
               f"data_runs must be an integer >= 2 (one run is held out), got {self.data_runs!r}")
         check(is_int(self.mfd_degree) and self.mfd_degree >= 2, f"mfd_degree must be an integer >= 2, got {self.mfd_degree!r}")
