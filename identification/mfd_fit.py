@@ -113,6 +113,12 @@ class MFDFit:
         never does.
     extrapolated : bool
         True if ``jam_density`` lies beyond the largest fitted density (or is NaN).
+    capacity_observed : bool
+        False when the data end before the flow falls past its maximum, so that
+        ``critical_density`` is not measured: for ``"binned"``, no filled bin lies past the
+        plateau (the value is where the data stop, a lower bound of the real one); for the
+        other methods, the critical density is above 95 % of the largest fitted density (an
+        extrapolation of the curve).
     rmse : float
         Root-mean-square residual of the fit [veh/h].
     params : dict
@@ -143,6 +149,7 @@ class MFDFit:
     name: str = ""
     density_unit: str = "veh/km"
     flow_unit: str = "veh/h"
+    capacity_observed: bool = True
 
     def __call__(self, density, clip: bool = True):
         """Evaluate the fitted flow.
@@ -330,7 +337,8 @@ def _fit_binned(rho, phi, bin_width, min_bin, share):
         jam = float(centres[past[0]])
     params = {"bin_width": width, "bin_centres": centres.tolist(), "bin_flow": q.tolist(),
               "bin_counts": counts[keep].tolist(), "plateau_share": float(share),
-              "critical_density_low": low, "critical_density_high": high}
+              "critical_density_low": low, "critical_density_high": high,
+              "bins_past_plateau": int(keep.size - 1 - hi)}
     fitted = np.interp(rho, np.concatenate([[0.0], centres]), np.concatenate([[0.0], q]))
     return params, rc, qmax, jam, fitted
 
@@ -414,10 +422,15 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
         logger.info("MFD fit %s: jam density %.3g extrapolated beyond the data (max %.3g)", name or method,
                     jam, np.max(rho))
     rmse = float(np.sqrt(np.mean((fitted - phi) ** 2)))
+    observed = params["bins_past_plateau"] > 0 if method == "binned" else bool(rc <= 0.95 * np.max(rho))
+    if not observed:
+        logger.warning("MFD fit %s: the data end (%.3g) before the flow falls past its maximum: the critical "
+                       "density %.3g is not measured (binned: where the data stop, a lower bound of the real one; "
+                       "a curve: its extrapolation). Collect data at a higher demand", name or method, np.max(rho), rc)
     return MFDFit(method=method, critical_density=float(rc), capacity=float(cap), jam_density=float(jam),
                   extrapolated=extrap, rmse=rmse, params=params, density=rho, flow=phi,
                   scatter_density=sd, scatter_flow=sf, name=name, density_unit=density_unit,
-                  flow_unit=flow_unit)
+                  flow_unit=flow_unit, capacity_observed=observed)
 
 
 def fit_regions(density, flow, regions: dict, **kwargs) -> dict:

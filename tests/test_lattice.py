@@ -132,6 +132,10 @@ def test_table_flags_gains_from_unfinished_vehicles():
     lines = {ln.split(":")[0].strip(): ln for ln in text.splitlines() if "than no control" in ln}
     assert "10.0% lower" in lines["deepc"] and "NOT COMPARABLE" not in lines["deepc"]
     assert "50.0% lower" in lines["mpc"] and "NOT COMPARABLE on completed trips: 400 more vehicles" in lines["mpc"]
+    assert "NOTE" not in text
+    res["info"] = {"mfd_capacity_observed": {"inner": False, "outer": True}}
+    assert "critical density (the reference) is not measured" in format_table(res).splitlines()[-1]
+    assert "region(s) inner:" in format_table(res)
 
 
 def test_samples_per_cycle_sets_sampling_and_hold():

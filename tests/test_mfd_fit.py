@@ -134,3 +134,20 @@ def test_fit_regions_and_plot(tmp_path):
     assert (tmp_path / "one.png").read_bytes()[:4] == b"\x89PNG"
     with pytest.raises(ValueError, match="out of range"):
         fit_regions(d1, f1, {"bad": [0, 99]})
+
+
+@pytest.mark.parametrize("method", ["binned", "polynomial"])
+def test_data_that_end_before_the_capacity_are_flagged(method, caplog):
+    # the whole MFD: its maximum is measured
+    dens, flow = _sensor_data(_cubic)
+    assert fit_mfd(dens, flow, method=method).capacity_observed
+    # the data stop at 40 veh/km, on the rising branch (critical density about 58)
+    dens, flow = _sensor_data(_cubic, rmax=40.0)
+    with caplog.at_level("WARNING", logger="identification.mfd_fit"):
+        fit = fit_mfd(dens, flow, method=method, name="rising")
+    assert not fit.capacity_observed
+    if method == "binned":  # where the data stop: below the real critical density
+        assert fit.critical_density <= 40.0 * 1.05 < _cubic_critical()
+    else:  # the curve's extrapolation, past the data
+        assert fit.critical_density > 40.0
+    assert "not measured" in caplog.text and "rising" in caplog.text

@@ -176,7 +176,8 @@ def build_controllers(settings, data, fits, plant, which, road=None):
                   R_delta=settings.R_delta)
     info = {"regions": names, "rho_cr": rho_cr.tolist(), "q_max": [float(fits[r].capacity) for r in names],
             "rho_max": rho_max.tolist(), "mfd_method": settings.mfd_method,
-            "mfd_methods": {r: fits[r].method for r in names}}
+            "mfd_methods": {r: fits[r].method for r in names},
+            "mfd_capacity_observed": {r: bool(getattr(fits[r], "capacity_observed", True)) for r in names}}
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}
     if "deepc" in which:
@@ -539,6 +540,11 @@ def format_table(results_json) -> str:
                                  "never finished (the completed-trip averages leave them out; the time in system "
                                  "counts them)")
                     lines.append(line)
+    unmeasured = [r for r, ok in (results_json.get("info") or {}).get("mfd_capacity_observed", {}).items() if not ok]
+    if unmeasured:
+        lines.append(f"\nNOTE: the data runs end before the MFD's flow falls past its maximum in region(s) "
+                     f"{', '.join(unmeasured)}: their critical density (the reference) is not measured "
+                     "(info.mfd_capacity_observed; raise the data runs' demand)")
     return "\n".join(lines)
 
 
