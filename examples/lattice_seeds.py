@@ -106,7 +106,8 @@ def main(argv=None):
     ap.add_argument("--out", default="out/seeds")
     ap.add_argument("--jobs", type=int, default=None, help="workers of the local Dask cluster (default: the cores)")
     ap.add_argument("--scheduler", metavar="ADDRESS", default=None, help="a running Dask scheduler instead")
-    ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
+    ap.add_argument("--tracking", choices=["two_sided", "upper"], default=None,
+                    help="default: the case study's (two-sided on the lattice, upper on the cities)")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
     ap.add_argument("--controllers", default="deepc,mpc,none",
                     help="comma-separated from deepc, mpc, none, gating (deepc and none are required)")
@@ -119,7 +120,7 @@ def main(argv=None):
     with contextlib.ExitStack() as stack:
         try:
             common = dict(plant=args.plant, scenarios=SCENARIOS, controllers=controllers,
-                          fixed={"tracking": args.tracking, **parse_overrides(args.set)})
+                          fixed={**({"tracking": args.tracking} if args.tracking else {}), **parse_overrides(args.set)})
             # no client: each sweep starts a local cluster only if it has runs left to compute
             client = stack.enter_context(dask_client(args.scheduler)) if args.scheduler else None
             sweep = run_sweep(out, seeds=args.seeds, **common, client=client, workers=args.jobs)

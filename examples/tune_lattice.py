@@ -105,7 +105,8 @@ def main(argv=None):
                     help="the SUMO lattice, its MFD model, or a city (models.city)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[100, 101],
                     help="tuning seeds (not among the reported seeds 0-9)")
-    ap.add_argument("--tracking", choices=["two_sided", "upper"], default="two_sided")
+    ap.add_argument("--tracking", choices=["two_sided", "upper"], default=None,
+                    help="default: the case study's (two-sided on the lattice, upper on the cities)")
     ap.add_argument("--only", choices=sorted(KNOBS), nargs="+", default=None, help="tune these controllers only")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", help="override a LatticeSettings field")
     ap.add_argument("--out", default=None, help="folder of the sweeps (default out/tune-<plant>); a rerun resumes")
@@ -120,7 +121,8 @@ def main(argv=None):
     out = Path(args.out or f"out/tune-{args.plant}")
     kinds = tuple(args.only or KNOBS)
     try:
-        fixed = {"tracking": args.tracking, **parse_overrides(args.set), "data_cache": str(out.absolute() / "data")}
+        fixed = {**({"tracking": args.tracking} if args.tracking else {}), **parse_overrides(args.set),
+                 "data_cache": str(out.absolute() / "data")}
         for kind in kinds:
             plan_sweep(args.plant, args.seeds, SCENARIOS, (kind,), dict(zip(KNOBS[kind], GRIDS[kind])), fixed)
     except ValueError as exc:

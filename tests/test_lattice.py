@@ -120,6 +120,14 @@ def test_grouped_plant_nominal_is_every_members_nominal():
     assert g.n_exogenous == 1 and g.forecast(3).shape == (3, 1)
 
 
+def test_default_tracking_is_the_case_studys():
+    assert LatticeSettings().tracking == "two_sided" and LatticeSettings(plant="mfd").tracking == "two_sided"
+    assert LatticeSettings(plant="city").tracking == "upper"  # Bad Hersfeld
+    assert LatticeSettings(plant="city", tracking="two_sided").tracking == "two_sided"
+    with pytest.raises(ValueError, match="tracking"):
+        LatticeSettings(tracking="lower")
+
+
 def test_table_flags_gains_from_unfinished_vehicles():
     from toolbox.lattice import format_table
 

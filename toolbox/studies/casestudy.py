@@ -134,6 +134,9 @@ class CaseStudy(abc.ABC):
         The lights' duty cycle (s): the sampling time at one sample per cycle.
     sumo_options : str
         Calibrated extra SUMO options (``""`` for none or a plant without SUMO).
+    tracking : str
+        The default density tracking of the controllers (``LatticeSettings.tracking``):
+        ``"two_sided"`` (the paper) or ``"upper"`` (only densities above critical cost).
     paper : Mapping
         The paper's values, ``{scenario: {controller key: {metric: value}}}`` (empty: none).
     exogenous : str
@@ -156,6 +159,7 @@ class CaseStudy(abc.ABC):
     demand_unit: str = ""
     data_levels: tuple = ()
     sumo_options: str = ""
+    tracking: str = "two_sided"
     paper: Mapping = {}
     exogenous: str = ""
     window: float | None = None

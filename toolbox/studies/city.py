@@ -106,6 +106,7 @@ class NetCity(CaseStudy):
     """
 
     tuned = "city"
+    tracking = "upper"
     demand_unit = "veh/h network-wide (peak)"
     data_levels = DATA_LEVELS
     exogenous = "d_outer_inner"
@@ -164,6 +165,7 @@ class ScenarioCity(CaseStudy):
     inner: str | None = None
     demand_scales: tuple = (1.0,)
     tuned = "city"
+    tracking = "upper"
     demand_unit = "SUMO --scale of the configuration's demand"
     exogenous = "d_into_inner"
     builds_network = True

@@ -86,9 +86,12 @@ class LatticeSettings:
     density (``Q_outer = Q``); every trip of the lattice ends in the inner region, and tracking
     the outer region's critical density from below rewards holding vehicles in it (measured:
     ``docs/lattice.rst``), so by default only the inner region is tracked."""
-    tracking: str = "two_sided"
+    tracking: str | None = None
     """Density tracking of both controllers: ``"two_sided"`` (the paper) or ``"upper"`` (only
-    densities above the critical one are penalised)."""
+    densities above the critical one are penalised). None: the case study's
+    (:attr:`CaseStudy.tracking`): the paper's two-sided cost on the lattice, ``"upper"`` on the
+    cities, where the two-sided cost, pushing an uncongested centre up to its critical density,
+    costs 7-34% of travel time on a test grid (``docs/city.rst``)."""
     tracking_outer: str | None = None
     """Tracking mode of the outer region alone (None: ``tracking``); e.g. ``"upper"`` with
     ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
@@ -202,6 +205,8 @@ class LatticeSettings:
         study = case_study(self)
         if self.sumo_options is None:
             self.sumo_options = study.sumo_options
+        if self.tracking is None:
+            self.tracking = study.tracking
         for name, value in study.tuned_values().items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
