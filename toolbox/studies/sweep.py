@@ -28,14 +28,11 @@ is built from what the workers return either way.
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
 import hashlib
-import io
 import itertools
 import json
 import logging
-import math
 import os
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -44,11 +41,11 @@ from typing import Any
 
 import numpy as np
 
-from identification.atomic import write_text_atomic
-
 from .lattice import SCENARIOS
-from .pipeline import CONTROLLER_KEYS, CONTROLLERS, TABLE_ORDER, run_lattice
+from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
 from .settings import STUDY_FIELDS, LatticeSettings, parse_overrides
+from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
+                          paired_differences, read_table, summarize, t_interval, write_table)
 
 __all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "dask_client",
            "finished_results", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
@@ -56,8 +53,6 @@ __all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_
 
 log = logging.getLogger(__name__)
 
-FIXED_COLUMNS = ("seed", "scenario", "controller", "status", "error", "run")
-"""The columns of a sweep table between the grid columns (before) and the metrics (after)."""
 RESERVED = {"plant": "the sweep's plant", "seed": "the sweep's seeds", "jobs": "the sweep (1: no process pool "
             "inside a Dask worker)", "progress": "the sweep (off inside the workers)"}
 """Settings a sweep sets itself, which ``grid`` and ``fixed`` may not name (and what sets them)."""
@@ -516,7 +511,7 @@ def _compute(client, todo: list[SweepRun], out: Path, results: dict, errors: dic
                 results[r.key] = fut.result()
             except Exception as exc:  # noqa: BLE001  (any failure of a run becomes its error rows)
                 errors[r.key] = _one_line(exc)
-                log.warning("run %s (seed %d, %s) failed: %s", r.key, r.seed, _label(r.point) or "base settings",
+                log.warning("run %s (seed %d, %s) failed: %s", r.key, r.seed, point_label(r.point) or "base settings",
                             errors[r.key])
             write_table(_rows(runs, results, errors), path)
     finally:
@@ -540,291 +535,3 @@ def _rows(runs: Sequence[SweepRun], results: dict, errors: dict) -> list[dict]:
                     row.update(status="error", error=errors[r.key], run=r.key)
                 rows.append(row)
     return rows
-
-
-# -- the table ----------------------------------------------------------------------------
-def write_table(rows: Sequence[Mapping], path) -> Path:
-    """Write sweep rows as CSV, atomically.
-
-    The columns are those of the first row up to ``run`` (the grid columns and
-    :data:`FIXED_COLUMNS`), then every other key of any row, in order of appearance. Missing
-    values are empty; lists and dicts are written as JSON.
-
-    Parameters
-    ----------
-    rows : sequence of mapping
-        The rows.
-    path : str or os.PathLike
-        The file.
-
-    Returns
-    -------
-    pathlib.Path
-    """
-    columns = list(dict.fromkeys(k for row in rows for k in row)) if rows else list(FIXED_COLUMNS)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: _cell(row.get(k)) for k in columns})
-    return write_text_atomic(path, buf.getvalue())
-
-
-def _cell(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, (list, dict, tuple)):
-        return json.dumps(v, default=str)
-    return str(v)
-
-
-def read_table(path) -> list[dict]:
-    """Read a sweep table (``sweep.csv``).
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        The file.
-
-    Returns
-    -------
-    list of dict
-        One dict per row: grid columns as text, ``seed`` an int, the metrics as floats (None
-        where empty; text that is not a number stays text).
-
-    Raises
-    ------
-    ValueError
-        If the file is missing or lacks the sweep's columns.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"no sweep table at {path}")
-    with open(path, newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        header = reader.fieldnames or []
-        missing = [c for c in FIXED_COLUMNS if c not in header]
-        if missing:
-            raise ValueError(f"{path} is not a sweep table: no column {', '.join(missing)}")
-        metrics = header[header.index("run") + 1:]
-        rows = []
-        for row in reader:
-            row["seed"] = int(row["seed"])
-            for m in metrics:
-                row[m] = _number(row[m])
-            rows.append(row)
-    return rows
-
-
-def _number(text: str):
-    if text == "":
-        return None
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
-def grid_columns(table: Sequence[Mapping]) -> list[str]:
-    """The grid columns of a sweep table: those before ``seed``."""
-    if not table:
-        return []
-    keys = list(table[0])
-    return keys[:keys.index("seed")]
-
-
-def _label(point: Mapping) -> str:
-    return " ".join(f"{k}={v}" for k, v in point.items() if v != "")
-
-
-def _groups(table: Sequence[Mapping]) -> dict:
-    """Rows by (grid point, scenario), in order of appearance."""
-    names = grid_columns(table)
-    groups: dict = {}
-    for row in table:
-        groups.setdefault((tuple(row[n] for n in names), row["scenario"]), []).append(row)
-    return groups
-
-
-# -- statistics ----------------------------------------------------------------------------
-def t_interval(values: Sequence[float], level: float = 0.95) -> tuple[float, float, float]:
-    """Mean of ``values`` and its t-based confidence interval.
-
-    Parameters
-    ----------
-    values : sequence of float
-        The sample (e.g. per-seed differences).
-    level : float
-        Confidence level.
-
-    Returns
-    -------
-    tuple of float
-        ``(mean, low, high)``; the bounds are NaN with fewer than two values, all three with none.
-    """
-    from scipy import stats
-
-    x = np.asarray(values, float)
-    if x.size == 0:
-        return math.nan, math.nan, math.nan
-    mean = float(x.mean())
-    if x.size < 2:
-        return mean, math.nan, math.nan
-    half = float(stats.t.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
-    return mean, mean - half, mean + half
-
-
-def _key(controller: str) -> str:
-    return CONTROLLER_KEYS.get(controller, controller)
-
-
-def _value(row: Mapping, metric: str) -> float | None:
-    v = row.get(metric)
-    if row.get("status") != "ok" or not isinstance(v, (int, float)) or not math.isfinite(v):
-        return None
-    return float(v)
-
-
-_PAIRED_KEYS = ("scenario", "a", "b", "metric", "n", "seeds", "mean", "ci_low", "ci_high", "a_at_or_below")
-
-
-def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str,
-                       metric: str = "time_in_system_min", level: float = 0.95) -> list[dict]:
-    """Paired comparison of two controllers, by seed, per scenario and grid point.
-
-    Parameters
-    ----------
-    table : sequence of dict, or path
-        A sweep table (:func:`read_table`, :attr:`Sweep.table`) or the path of ``sweep.csv``.
-    a, b : str
-        Controllers as in the table (``"deepc"``, ``"no_control"``; ``"none"`` is taken for
-        ``"no_control"``).
-    metric : str
-        The metric compared.
-    level : float
-        Confidence level of the interval.
-
-    Returns
-    -------
-    list of dict
-        Per grid point and scenario: the grid columns, ``scenario``, ``a``, ``b``, ``metric``,
-        ``n`` (seeds where both ran and the metric is finite), ``seeds``, ``mean`` (of
-        ``a - b``), ``ci_low``, ``ci_high`` (t-based; NaN with fewer than two seeds) and
-        ``a_at_or_below`` (seeds where ``a <= b``).
-
-    Raises
-    ------
-    ValueError
-        If the table lacks the metric or either controller.
-    """
-    if isinstance(table, (str, os.PathLike)):
-        table = read_table(table)
-    a, b = _key(a), _key(b)
-    present = {row["controller"] for row in table}
-    for c in (a, b):
-        if c not in present:
-            raise ValueError(f"no controller {c!r} in the table (it has {', '.join(sorted(present)) or 'no rows'})")
-    if table and metric not in table[0]:
-        raise ValueError(f"no metric {metric!r} in the table")
-    names = grid_columns(table)
-    out = []
-    for (point, scen), rows in _groups(table).items():
-        va = {r["seed"]: _value(r, metric) for r in rows if r["controller"] == a}
-        vb = {r["seed"]: _value(r, metric) for r in rows if r["controller"] == b}
-        seeds = [s for s in va if s in vb and va[s] is not None and vb[s] is not None]
-        diff = [va[s] - vb[s] for s in seeds]
-        mean, lo, hi = t_interval(diff, level)
-        out.append({**dict(zip(names, point)), "scenario": scen, "a": a, "b": b, "metric": metric, "n": len(seeds),
-                    "seeds": seeds, "mean": mean, "ci_low": lo, "ci_high": hi,
-                    "a_at_or_below": sum(d <= 0 for d in diff)})
-    return out
-
-
-def comparisons(controllers: Sequence[str]) -> list[tuple[str, str]]:
-    """The standard pairs: every controller against no control, DeePC against every other controller.
-
-    Parameters
-    ----------
-    controllers : sequence of str
-        Controllers (``CONTROLLERS`` names or table keys).
-
-    Returns
-    -------
-    list of tuple
-        ``(a, b)`` table keys, in the table's column order.
-    """
-    keys = [k for k in TABLE_ORDER if k in {_key(c) for c in controllers}]
-    pairs = [(k, "no_control") for k in keys if k != "no_control"] if "no_control" in keys else []
-    if "deepc" in keys:
-        pairs += [("deepc", k) for k in keys if k not in ("deepc", "no_control")]
-    return pairs
-
-
-def summarize(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_min", "time_in_system_min"),
-              ) -> list[dict]:
-    """Mean, min and max over the seeds, per grid point, scenario, controller and metric.
-
-    Parameters
-    ----------
-    table : sequence of dict
-        A sweep table.
-    metrics : sequence of str
-        The metrics.
-
-    Returns
-    -------
-    list of dict
-        The grid columns, ``scenario``, ``controller``, ``metric``, ``n``, ``mean``, ``min``,
-        ``max``, ``values`` and ``seeds`` (of the ``ok`` rows with a finite value), and
-        ``errors`` (rows with status ``error``).
-    """
-    names = grid_columns(table)
-    out = []
-    for (point, scen), rows in _groups(table).items():
-        for ctrl in [k for k in TABLE_ORDER if k in {r["controller"] for r in rows}]:
-            mine = [r for r in rows if r["controller"] == ctrl]
-            for m in metrics:
-                pairs = [(r["seed"], _value(r, m)) for r in mine if _value(r, m) is not None]
-                v = np.array([x for _, x in pairs], float)
-                out.append({**dict(zip(names, point)), "scenario": scen, "controller": ctrl, "metric": m,
-                            "n": len(v), "mean": float(v.mean()) if v.size else math.nan,
-                            "min": float(v.min()) if v.size else math.nan,
-                            "max": float(v.max()) if v.size else math.nan, "values": v.tolist(),
-                            "seeds": [s for s, _ in pairs], "errors": sum(r["status"] == "error" for r in mine)})
-    return out
-
-
-def format_summary(table: Sequence[Mapping], metrics: Sequence[str] = ("travel_time_min",
-                                                                       "time_in_system_min")) -> str:
-    """Mean [min..max] over the seeds per controller, per scenario and grid point, as text."""
-    names = grid_columns(table)
-    lines, head = [], None
-    for s in summarize(table, metrics):
-        h = (_label({n: s[n] for n in names}), s["scenario"])
-        if h != head:
-            head = h
-            seeds = sorted({r["seed"] for r in table})
-            lines.append(f"{s['scenario']}{' ' + h[0] if h[0] else ''}: mean [min..max] over seeds {seeds}")
-        if s["metric"] == metrics[0]:
-            lines.append(f"  {s['controller']:11s}")
-        cell = f"{s['metric']}={s['mean']:.2f} [{s['min']:.2f}..{s['max']:.2f}]" if s["n"] else f"{s['metric']}=-"
-        lines[-1] += f"  {cell}"
-        if s["errors"] and s["metric"] == metrics[-1]:
-            lines[-1] += f"  ({s['errors']} failed)"
-    return "\n".join(lines)
-
-
-def format_paired(results: Sequence[Mapping], level: float = 0.95) -> str:
-    """Lines of :func:`paired_differences` results, as text."""
-    lines = []
-    for p in results:
-        point = _label({k: v for k, v in p.items() if k not in _PAIRED_KEYS})
-        where = f"{p['scenario']} {point}" if point else p["scenario"]
-        if not p["n"]:
-            lines.append(f"  {where}: {p['a']} - {p['b']}: no seed where both ran")
-            continue
-        ci = (f"{100 * level:.0f}% CI {p['ci_low']:+.2f}..{p['ci_high']:+.2f}" if math.isfinite(p["ci_low"])
-              else "no CI with fewer than 2 seeds")
-        lines.append(f"  {where}: {p['a']} - {p['b']}: {p['metric']} {p['mean']:+.2f} ({ci}); "
-                     f"{p['a']} <= {p['b']} in {p['a_at_or_below']}/{p['n']} seeds")
-    return "\n".join(lines)
