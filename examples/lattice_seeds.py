@@ -25,7 +25,7 @@ import numpy as np
 
 from toolbox.studies.lattice import SCENARIOS
 from toolbox.studies.pipeline import CONTROLLER_KEYS, save_json
-from toolbox.studies.settings import parse_overrides
+from toolbox.studies.settings import PLANTS, parse_overrides
 from toolbox.studies.sweep import (comparisons, dask_client, format_summary, grid_columns, paired_differences, run_sweep,
                            summarize)
 
@@ -99,8 +99,8 @@ def _robustness(table, seed):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plant", choices=["sumo", "mfd", "city"], default="sumo",
-                    help="the SUMO lattice, its MFD model, or the Bad Hersfeld city (models.city)")
+    ap.add_argument("--plant", choices=list(PLANTS), default="sumo",
+                    help="the SUMO lattice, its MFD model, or a city (models.city, models.citygen)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--no-robustness", action="store_true")
     ap.add_argument("--out", default="out/seeds")
