@@ -343,3 +343,31 @@ def test_oracle_rejects_other_plants():
         OracleController(lti, 5)
     with pytest.raises(ValueError, match="MFDRegionPlant"):
         OracleController(GroupedPlant(lti, {"a": [0, 1]}), 5)
+
+
+def test_inexact_ipopt_endings_are_used_only_when_feasible_and_stationary():
+    from toolbox.nmpc import accept_inexact
+
+    def stats(status, pr, du):
+        return {"return_status": status, "success": False, "iterations": {"inf_pr": [1.0, pr], "inf_du": [1.0, du]}}
+
+    used = accept_inexact(stats("Search_Direction_Becomes_Too_Small", 1e-9, 1e-6))
+    assert used.startswith("Search_Direction_Becomes_Too_Small (used: primal infeasibility 1.0e-09")
+    assert accept_inexact(stats("Maximum_Iterations_Exceeded", 1e-9, 1e-6)) is not None
+    assert accept_inexact(stats("Maximum_Iterations_Exceeded", 1e-9, 11.0)) is None  # not stationary
+    assert accept_inexact(stats("Maximum_Iterations_Exceeded", 1e-2, 1e-6)) is None  # not feasible
+    assert accept_inexact(stats("Infeasible_Problem_Detected", 0.0, 0.0)) is None  # never a success
+    assert accept_inexact({"return_status": "Maximum_Iterations_Exceeded"}) is None  # nothing recorded
+
+
+def test_an_iteration_cap_far_from_the_optimum_is_still_a_failure():
+    import casadi as ca
+
+    from toolbox.nmpc import accept_inexact
+
+    x = ca.MX.sym("x", 2)
+    rosenbrock = ca.nlpsol("r", "ipopt", {"x": x, "f": (x[0] - 1) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2},
+                           {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 5}})
+    rosenbrock(x0=[-1.0, 1.0])
+    st = rosenbrock.stats()
+    assert st["return_status"] == "Maximum_Iterations_Exceeded" and accept_inexact(st) is None

@@ -74,10 +74,50 @@ def _function_dims(fun, name: str, n_in: Sequence[int], sizes: Sequence[int | No
     return dims
 
 
+INEXACT_STATUSES = ("Solved_To_Acceptable_Level", "Search_Direction_Becomes_Too_Small",
+                    "Maximum_Iterations_Exceeded")
+"""IPOPT's endings whose last iterate is used when it is feasible and nearly stationary (:func:`accept_inexact`)."""
+
+
+def accept_inexact(stats: dict, primal_tol: float = 1e-6, dual_tol: float = 1e-4) -> str | None:
+    """Whether an IPOPT ending short of its tolerance still gives a usable plan, and why.
+
+    IPOPT stops on :data:`INEXACT_STATUSES` with an iterate that is often optimal to all
+    practical purposes (its steps had become too small for the 1e-8 tolerance, or the
+    iteration cap came first). Such an iterate is used when its last recorded primal
+    infeasibility is at most ``primal_tol`` and its (scaled) dual infeasibility at most
+    ``dual_tol``: feasible, and stationary to that tolerance. Any other ending stays a failure.
+
+    Parameters
+    ----------
+    stats : dict
+        The CasADi solver's ``stats()``.
+    primal_tol, dual_tol : float
+        The tolerances.
+
+    Returns
+    -------
+    str or None
+        The status to report (IPOPT's, with what was measured) when the iterate is used; None
+        when it is not.
+    """
+    status = str(stats.get("return_status", ""))
+    if status not in INEXACT_STATUSES:
+        return None
+    it = stats.get("iterations") or {}
+    pr, du = it.get("inf_pr") or [], it.get("inf_du") or []
+    if not pr or not du:
+        return None
+    if pr[-1] <= primal_tol and du[-1] <= dual_tol:
+        return f"{status} (used: primal infeasibility {pr[-1]:.1e}, dual {du[-1]:.1e})"
+    return None
+
+
 def _merge_options(solver: str, user: dict | None) -> dict:
     """Solver options: silent defaults, then the user's (flat ``"ipopt.x"`` keys allowed)."""
     if solver == "ipopt":
-        opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8}}
+        opts = {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-8, "acceptable_tol": 1e-6,
+                                               "acceptable_iter": 5}}
     else:
         opts = {"print_time": False, "print_header": False, "print_iteration": False, "print_status": False,
                 "qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False,
@@ -148,10 +188,13 @@ class NonlinearMPC:
         inputs are variables and the states are the model's rollout (a much smaller NLP,
         always dynamically consistent; good for stable models such as MFD regions).
     solver : {"ipopt", "sqpmethod"}
-        CasADi NLP solver.
+        CasADi NLP solver. With IPOPT, an ending short of its tolerance (steps too small,
+        the iteration cap, an acceptable level) whose last iterate is feasible and nearly
+        stationary counts as a success, its status saying so (:func:`accept_inexact`).
     solver_options : dict, optional
-        Merged over the silent defaults (IPOPT ``print_level`` 0, ``print_time``
-        False); ``{"ipopt": {...}}`` or flat ``"ipopt.tol"`` keys.
+        Merged over the silent defaults (IPOPT ``print_level`` 0, ``tol`` 1e-8,
+        ``acceptable_tol`` 1e-6 after 5 iterations, ``print_time`` False); ``{"ipopt": {...}}``
+        or flat ``"ipopt.tol"`` keys.
 
     Attributes
     ----------
@@ -464,6 +507,10 @@ class NonlinearMPC:
             cost = float(sol["f"])
             success, status = bool(stats.get("success", False)), str(stats.get("return_status", "unknown"))
             iters = stats.get("iter_count")
+            if not success and self.solver == "ipopt":
+                used = accept_inexact(stats)
+                if used is not None:
+                    success, status = True, used
         except RuntimeError as exc:  # evaluation errors inside the solver
             w, cost, success, status, iters = np.full(self._nw, np.nan), np.nan, False, f"error: {exc}", None
         # V is stored column-major (mc, nb): block b is column b
