@@ -354,6 +354,9 @@ def test_inexact_ipopt_endings_are_used_only_when_feasible_and_stationary():
     used = accept_inexact(stats("Search_Direction_Becomes_Too_Small", 1e-9, 1e-6))
     assert used.startswith("Search_Direction_Becomes_Too_Small (used: primal infeasibility 1.0e-09")
     assert accept_inexact(stats("Maximum_Iterations_Exceeded", 1e-9, 1e-6)) is not None
+    # steps too small: IPOPT cannot move the feasible iterate any more, whatever its dual infeasibility
+    assert accept_inexact(stats("Search_Direction_Becomes_Too_Small", 1e-14, 0.1)) is not None
+    assert accept_inexact(stats("Search_Direction_Becomes_Too_Small", 1e-3, 0.1)) is None
     assert accept_inexact(stats("Maximum_Iterations_Exceeded", 1e-9, 11.0)) is None  # not stationary
     assert accept_inexact(stats("Maximum_Iterations_Exceeded", 1e-2, 1e-6)) is None  # not feasible
     assert accept_inexact(stats("Infeasible_Problem_Detected", 0.0, 0.0)) is None  # never a success

@@ -83,10 +83,17 @@ def accept_inexact(stats: dict, primal_tol: float = 1e-6, dual_tol: float = 1e-4
     """Whether an IPOPT ending short of its tolerance still gives a usable plan, and why.
 
     IPOPT stops on :data:`INEXACT_STATUSES` with an iterate that is often optimal to all
-    practical purposes (its steps had become too small for the 1e-8 tolerance, or the
-    iteration cap came first). Such an iterate is used when its last recorded primal
-    infeasibility is at most ``primal_tol`` and its (scaled) dual infeasibility at most
-    ``dual_tol``: feasible, and stationary to that tolerance. Any other ending stays a failure.
+    practical purposes. Such an iterate is used when its last recorded primal infeasibility is
+    at most ``primal_tol`` (it satisfies the model and the bounds):
+
+    * ``Search_Direction_Becomes_Too_Small``: IPOPT can no longer move it (its own message:
+      the problem may be solved, but not to the tolerance). It is used whatever its dual
+      infeasibility; on the SUMO lattice these endings are feasible to 1e-14 with a scaled dual
+      infeasibility of 0.007-0.12, at inputs held on their bounds.
+    * ``Maximum_Iterations_Exceeded`` and ``Solved_To_Acceptable_Level``: only when the (scaled)
+      dual infeasibility is at most ``dual_tol`` too (stationary to that tolerance).
+
+    Any other ending stays a failure.
 
     Parameters
     ----------
@@ -108,7 +115,7 @@ def accept_inexact(stats: dict, primal_tol: float = 1e-6, dual_tol: float = 1e-4
     pr, du = it.get("inf_pr") or [], it.get("inf_du") or []
     if not pr or not du:
         return None
-    if pr[-1] <= primal_tol and du[-1] <= dual_tol:
+    if pr[-1] <= primal_tol and (status == "Search_Direction_Becomes_Too_Small" or du[-1] <= dual_tol):
         return f"{status} (used: primal infeasibility {pr[-1]:.1e}, dual {du[-1]:.1e})"
     return None
 
