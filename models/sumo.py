@@ -692,7 +692,7 @@ class SumoPlant(Plant):
             lam = float(u[i])
             if abs(lam - self._applied[i]) < 1e-12 or lid not in self._plans:
                 continue
-            apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam))
+            apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam), keep_actuation=True)
             self._applied[i] = lam
 
     def _retime_light(self, tl, i: int, lid: str, lam: float) -> None:

@@ -261,9 +261,10 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
     keep_actuation : bool
         For an actuated or delay-based program (``ACTUATED_TYPES``; the scenario plants):
         scale each phase's minimum and maximum duration by the same factor as its duration,
-        so the ratio shifts the bounds the actuation works within. Otherwise (the lattice
-        and the generated-demand city, as before) every phase gets its minimum and maximum
-        equal to its duration, i.e. a re-timed actuated program runs as fixed-time.
+        so the ratio shifts the bounds the actuation works within (:class:`models.sumo.SumoPlant`
+        passes True, for every network). Otherwise every phase gets its minimum and maximum
+        equal to its duration, i.e. a re-timed actuated program runs as fixed-time. Static
+        programs (the lattice's) are the same either way.
     """
     logic = plan["logic"]
     if keep_actuation and int(logic.type) in ACTUATED_TYPES:

@@ -105,3 +105,38 @@ def test_pipeline_plant_for_the_city():
         assert np.all(plant.u_min < plant.u_nominal) and np.all(plant.u_nominal < plant.u_max)
     finally:
         plant.close()
+
+
+def test_a_retimed_actuated_light_stays_actuated(city):
+    """Bad Hersfeld's lights are actuated: a new ratio scales their phase bounds, it does not make them fixed-time.
+
+    (Before, the generated-demand plant installed a fixed-time program as soon as a ratio left the
+    program's own, and a shift of 0.01 in a group's ratio cost 11-17% of travel time against the
+    actuated no-control plan; with the actuation kept it costs about 1%.)
+    """
+    from models.sumo_tls import ACTUATED_TYPES
+
+    plant = city_plant("uncongested", seed=1, network=city, cap=900.0)
+    try:
+        plant.reset(1)
+        u = np.clip(plant.u_nominal + 0.05, plant.u_min, plant.u_max)
+        plant.step(u)
+        tl = plant._sim.trafficlight
+        checked = 0
+        for i, lid in enumerate(plant.input_names):
+            plan = plant._plans.get(lid)
+            if plan is None or int(plan["logic"].type) not in ACTUATED_TYPES:
+                continue
+            logic = next(lg for lg in tl.getAllProgramLogics(lid) if lg.programID == tl.getProgram(lid))
+            assert int(logic.type) == int(plan["logic"].type)
+            want = plant.phase_durations(lid, u[i])
+            assert np.allclose([ph.duration for ph in logic.phases], want, atol=1e-3)
+            # the bounds scaled with the durations, not pinned to them (fixed-time: min = max = duration)
+            f = np.divide(want, plan["durs"], out=np.ones(len(want)), where=plan["durs"] > 0)
+            assert np.allclose([ph.minDur for ph in logic.phases], plan["min_durs"] * f, atol=1e-3)  # SUMO keeps ms
+            assert np.allclose([ph.maxDur for ph in logic.phases], plan["max_durs"] * f, atol=1e-3)
+            assert any(ph.minDur != ph.maxDur for ph in logic.phases)
+            checked += 1
+        assert checked >= 5
+    finally:
+        plant.close()
