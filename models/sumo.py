@@ -692,7 +692,9 @@ class SumoPlant(Plant):
             lam = float(u[i])
             if abs(lam - self._applied[i]) < 1e-12 or lid not in self._plans:
                 continue
-            apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam), keep_actuation=True)
+            actuated = int(self._plans[lid]["logic"].type) in ACTUATED_TYPES
+            apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam), restart=not actuated,
+                            keep_actuation=True)
             self._applied[i] = lam
 
     def _retime_light(self, tl, i: int, lid: str, lam: float) -> None:

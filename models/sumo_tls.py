@@ -257,7 +257,11 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
     restart : bool
         Restart the program at phase 0 now (at a cycle boundary); the lattice re-times every
         light at ``t = k * cycle``, the scenario plants at each light's own boundary (when its
-        program has just entered phase 0), so either way the cycle is kept in phase.
+        program has just entered phase 0), so either way the cycle is kept in phase. False:
+        the light stays in its current phase, which ends when it would have; the new durations
+        apply from the next phase on (actuated programs in the generated-demand plant, whose
+        cycle is not the plant's: restarting them at every change of the ratio cost 9% of
+        travel time in Bad Hersfeld with a ratio that barely moved).
     keep_actuation : bool
         For an actuated or delay-based program (``ACTUATED_TYPES``; the scenario plants):
         scale each phase's minimum and maximum duration by the same factor as its duration,
@@ -273,10 +277,27 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
                   for d, s, lo, hi, k in zip(durations, plan["states"], plan["min_durs"], plan["max_durs"], f)]
     else:
         phases = [tl.Phase(float(d), s, float(d), float(d)) for d, s in zip(durations, plan["states"])]
-    tl.setProgramLogic(light, tl.Logic(logic.programID, logic.type, 0, phases))
     if restart:
+        tl.setProgramLogic(light, tl.Logic(logic.programID, logic.type, 0, phases))
         tl.setPhase(light, 0)
         tl.setPhaseDuration(light, float(durations[0]))
+        return
+    # where the light is now: the same phase, ending when it would have (the new durations from
+    # the next phase on); for actuated programs, re-timed whenever the plant's ratio changes
+    phase, left = tl.getPhase(light), max(float(tl.getNextSwitch(light)) - float(_now(tl)), 0.0)
+    tl.setProgramLogic(light, tl.Logic(logic.programID, logic.type, phase, phases))
+    tl.setPhase(light, phase)
+    tl.setPhaseDuration(light, left)
+
+
+def _now(tl) -> float:
+    """The simulation time (s) of the run ``tl`` belongs to (libsumo or TraCI)."""
+    sim = getattr(tl, "_connection", None)
+    if sim is not None:  # TraCI: the connection's simulation domain
+        return sim.simulation.getTime()
+    import libsumo
+
+    return libsumo.simulation.getTime()
 
 
 def check_program(tl, light: str, plan: dict, durations: np.ndarray, tol: float = 1e-3) -> None:

@@ -140,3 +140,26 @@ def test_a_retimed_actuated_light_stays_actuated(city):
         assert checked >= 5
     finally:
         plant.close()
+
+
+def test_retiming_every_cycle_does_not_perturb_actuated_lights(city):
+    """A ratio that changes every cycle by a hair leaves the travel time where no control has it.
+
+    (Before, the generated-demand plant restarted a re-timed light at phase 0 at each change: with
+    actuated lights, whose cycle is not the plant's, that alone cost 9% of travel time here.)
+    """
+    def run(amp):
+        plant = city_plant("uncongested", seed=0, network=city)
+        try:
+            plant.reset(0)
+            k = 0
+            while not plant.done() and k < 200:
+                plant.step(np.clip(plant.u_nominal + (amp if k % 2 else -amp), plant.u_min, plant.u_max))
+                k += 1
+            return plant.finish()
+        finally:
+            plant.close()
+
+    base, wiggle = run(0.0), run(0.001)
+    assert wiggle["vehicles"] == base["vehicles"]
+    assert abs(wiggle["travel_time_min"] / base["travel_time_min"] - 1) < 0.02
