@@ -292,12 +292,17 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
 
 def _now(tl) -> float:
     """The simulation time (s) of the run ``tl`` belongs to (libsumo or TraCI)."""
-    sim = getattr(tl, "_connection", None)
-    if sim is not None:  # TraCI: the connection's simulation domain
-        return sim.simulation.getTime()
-    import libsumo
+    conn = getattr(tl, "_connection", None)
+    if conn is None:  # libsumo: one simulation per process
+        import libsumo
 
-    return libsumo.simulation.getTime()
+        return libsumo.simulation.getTime()
+    sim = getattr(conn, "simulation", None)
+    if sim is not None:  # a TraCI connection with its own domains
+        return sim.getTime()
+    import traci
+
+    return traci.simulation.getTime()
 
 
 def check_program(tl, light: str, plan: dict, durations: np.ndarray, tol: float = 1e-3) -> None:
