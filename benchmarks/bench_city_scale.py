@@ -17,7 +17,7 @@ Run from the repository root::
     python benchmarks/bench_city_scale.py --data-runs 4 --scenario uncongested --out out/city-scale
 
 It writes ``fig5.png`` (the centre's density and flow under no control and DeePC, the paper's
-Fig. 5) and ``city_scale.json`` under ``--out``, and prints, as its last line::
+Fig. 5, with DeePC's green ratios below: the layout of the pipeline's ``fig3.png``) and ``city_scale.json`` under ``--out``, and prints, as its last line::
 
     edges=N lights=L regions=P realtime_factor=X peak_rss_mb=M
 
@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from identification.atomic import write_text_atomic
-from toolbox.studies.pipeline import (_atomic_save, _inner_flow, build_controllers, collect_data, fit_lattice_mfd,
-                                      region_names, run_scenario)
+from toolbox.studies.pipeline import (build_controllers, collect_data, fit_lattice_mfd, plot_fig3, region_names,
+                                      run_scenario)
 from toolbox.studies.settings import LatticeSettings, case_study
 
 log = logging.getLogger("bench_city_scale")
@@ -49,33 +49,6 @@ HOUR = 3600.0
 def peak_rss_mb() -> float:
     """Peak resident memory of this process (MB; Linux reports KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def plot_fig5(runs: dict, rho_cr: float, path: Path) -> None:
-    """The centre's density (a) and flow (b) over the hour, one line per controller."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
-    for key, (metrics, rec, road) in runs.items():
-        t = rec.t / 60.0
-        axes[0].plot(t, rec.y[:, 0], label=key)
-        flow = _inner_flow(road)[:len(t)]
-        axes[1].plot(t[:len(flow)], flow, label=key)
-    axes[0].axhline(rho_cr, color="k", ls="--", lw=1, label=r"$\rho_{cr}$ (inner)")
-    axes[0].set_ylabel("density (veh/km)")
-    axes[0].set_title("(a) density of the centre")
-    axes[1].set_ylabel("flow (veh/h)")
-    axes[1].set_title("(b) flow of the centre")
-    axes[1].set_xlabel("time (min)")
-    for a in axes:
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8)
-    fig.tight_layout()
-    _atomic_save(fig, path)
-    plt.close(fig)
 
 
 def main(argv=None) -> dict:
@@ -116,7 +89,7 @@ def main(argv=None) -> dict:
     runs = run_scenario(settings, args.scenario, ctrls, rho_cr)
     m_none, m_deepc = runs["no_control"][0], runs["deepc"][0]
     factor = HOUR / m_deepc["wall_s"]
-    plot_fig5(runs, float(rho_cr[0]), out / "fig5.png")
+    plot_fig3({args.scenario: runs}, {args.scenario: rho_cr}, out / "fig5.png")  # the pipeline's Fig. 3 layout
     keep = ("travel_time_min", "time_in_system_min", "vehicles", "unfinished", "never_inserted", "teleports",
             "inner_density_peak_veh_km", "inner_flow_at_peak_veh_h", "wall_s", "solve_time_median_ms",
             "solve_time_max_ms", "solver_failures")
