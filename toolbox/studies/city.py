@@ -111,6 +111,8 @@ class NetCity(CaseStudy):
     data_levels = DATA_LEVELS
     exogenous = "d_outer_inner"
     builds_network = True
+    demand_base = 800.0
+    """Base (s) of the demand's triangle (:func:`models.city.city_demand`)."""
 
     def __init__(self, net_file: str | None = None):
         from models.city import CITY_PEAK
@@ -135,7 +137,7 @@ class NetCity(CaseStudy):
 
         self.check_scenario(scenario)
         peak = (self.scenarios[scenario] if settings.peak_flow is None else settings.peak_flow) * scale
-        plant = city_plant(scenario, network=self.network, peak_total=peak,
+        plant = city_plant(scenario, network=self.network, peak_total=peak, demand_base=self.demand_base,
                            **self.sumo_kwargs(settings, seed, sensors, out_dir))
         return self.group(plant, *gate_lights(self.network))
 
@@ -241,6 +243,7 @@ class CityScale(NetCity):
     """
 
     regions = ("inner", "outer", "periphery")
+    demand_base = CITY_SCALE_BASE
 
     def __init__(self):
         self.net_file = None
@@ -252,12 +255,3 @@ class CityScale(NetCity):
         """The partitioned network (:func:`city_scale_network`)."""
         return city_scale_network()
 
-    def make_plant(self, settings, scenario, seed, scale=1.0, sensors=True, out_dir=None):
-        """The city in SUMO with the scenario's inbound demand (or ``settings.peak_flow``) times ``scale``."""
-        from models.city import city_plant, gate_lights
-
-        self.check_scenario(scenario)
-        peak = (self.scenarios[scenario] if settings.peak_flow is None else settings.peak_flow) * scale
-        plant = city_plant(scenario, network=self.network, peak_total=peak, demand_base=CITY_SCALE_BASE,
-                           **self.sumo_kwargs(settings, seed, sensors, out_dir))
-        return self.group(plant, *gate_lights(self.network))
