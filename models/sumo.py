@@ -688,13 +688,14 @@ class SumoPlant(Plant):
 
     def _retime(self, u: np.ndarray):
         tl = self._sim.trafficlight
+        now = self._sim.simulation.getTime()
         for i, lid in enumerate(self.input_names):
             lam = float(u[i])
             if abs(lam - self._applied[i]) < 1e-12 or lid not in self._plans:
                 continue
             actuated = int(self._plans[lid]["logic"].type) in ACTUATED_TYPES
             apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam), restart=not actuated,
-                            keep_actuation=True)
+                            keep_actuation=True, now=now)
             self._applied[i] = lam
 
     def _retime_light(self, tl, i: int, lid: str, lam: float) -> None:

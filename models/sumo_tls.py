@@ -241,7 +241,7 @@ def plan_durations(plan: dict, lam: float) -> np.ndarray:
 
 
 def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: bool = True,
-                    keep_actuation: bool = False) -> None:
+                    keep_actuation: bool = False, now: float | None = None) -> None:
     """Install a program with the given phase durations (same program id, states and type).
 
     Parameters
@@ -262,6 +262,8 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
         apply from the next phase on (actuated programs in the generated-demand plant, whose
         cycle is not the plant's: restarting them at every change of the ratio cost 9% of
         travel time in Bad Hersfeld with a ratio that barely moved).
+    now : float, optional
+        The simulation time (s); needed with ``restart=False``.
     keep_actuation : bool
         For an actuated or delay-based program (``ACTUATED_TYPES``; the scenario plants):
         scale each phase's minimum and maximum duration by the same factor as its duration,
@@ -284,25 +286,12 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
         return
     # where the light is now: the same phase, ending when it would have (the new durations from
     # the next phase on); for actuated programs, re-timed whenever the plant's ratio changes
-    phase, left = tl.getPhase(light), max(float(tl.getNextSwitch(light)) - float(_now(tl)), 0.0)
+    if now is None:
+        raise ValueError("apply_durations(restart=False) needs now, the simulation time (s)")
+    phase, left = tl.getPhase(light), max(float(tl.getNextSwitch(light)) - float(now), 0.0)
     tl.setProgramLogic(light, tl.Logic(logic.programID, logic.type, phase, phases))
     tl.setPhase(light, phase)
     tl.setPhaseDuration(light, left)
-
-
-def _now(tl) -> float:
-    """The simulation time (s) of the run ``tl`` belongs to (libsumo or TraCI)."""
-    conn = getattr(tl, "_connection", None)
-    if conn is None:  # libsumo: one simulation per process
-        import libsumo
-
-        return libsumo.simulation.getTime()
-    sim = getattr(conn, "simulation", None)
-    if sim is not None:  # a TraCI connection with its own domains
-        return sim.getTime()
-    import traci
-
-    return traci.simulation.getTime()
 
 
 def check_program(tl, light: str, plan: dict, durations: np.ndarray, tol: float = 1e-3) -> None:
