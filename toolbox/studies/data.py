@@ -141,7 +141,8 @@ def collect_data(settings: LatticeSettings):
     """
     if settings.data_cache is None:
         return _run_data(settings)
-    path = Path(settings.data_cache) / f"data-{data_key(settings)}.h5"
+    key = data_key(settings)
+    path = Path(settings.data_cache) / f"data-{key}.h5"
     if path.is_file():
         try:
             return _from_dataset(load_dataset(path), settings)
@@ -149,7 +150,7 @@ def collect_data(settings: LatticeSettings):
             log.warning("data cache %s unusable (%s): running the data again", path, exc)
     trajs, road = _run_data(settings)
     path.parent.mkdir(parents=True, exist_ok=True)
-    save_dataset(path, Dataset(trajs, metadata={"data_key": data_key(settings), "regions": list(road["regions"]),
+    save_dataset(path, Dataset(trajs, metadata={"data_key": key, "regions": list(road["regions"]),
                                                "region_lane_km": road["region_lane_km"],
                                                "settings": dataclasses.asdict(settings)}))
     log.info("data cached in %s", path)
