@@ -284,3 +284,27 @@ def test_tuned_values_round_trip_and_keep_other_entries(tmp_path):
     assert json.loads(path.read_text())["mfd"]["sources"]["nmpc"] == "a command"
     with pytest.raises(ValueError, match="not tuned fields: Q"):
         write_tuned_values("mfd", {"Q": 1.0}, ("deepc",), "x", path=path)
+
+
+def test_a_sigterm_mangled_by_a_c_extension_still_exits_as_the_sigterm(tmp_path, monkeypatch):
+    """A SIGTERM's SystemExit raised inside a CasADi call can come out as SWIG's NotImplementedError
+    (seen in CI while nmpc's region model was being fitted): the CLI exits 128 + SIGTERM all the same."""
+    import signal
+
+    from toolbox.studies import pipeline
+    from toolbox.studies.cli import main
+
+    def interrupted(*args, **kwargs):
+        pipeline.STOP["requested"] = True  # what the SIGTERM handler sets before raising
+        raise NotImplementedError("Wrong number or type of arguments for function 'Function_call'.")
+
+    monkeypatch.setattr(pipeline, "run_study", interrupted)
+    monkeypatch.setitem(pipeline.STOP, "requested", False)
+    with pytest.raises(SystemExit) as exc:
+        main(["lattice", "--plant", "mfd", "--out", str(tmp_path / "run"), "--quiet"])
+    assert exc.value.code == 128 + signal.SIGTERM
+    # without a stop request the error is the error
+    monkeypatch.setitem(pipeline.STOP, "requested", False)
+    monkeypatch.setattr(pipeline, "run_study", lambda *a, **k: (_ for _ in ()).throw(NotImplementedError("bug")))
+    with pytest.raises(NotImplementedError, match="bug"):
+        main(["lattice", "--plant", "mfd", "--out", str(tmp_path / "run"), "--quiet"])

@@ -162,7 +162,11 @@ def main(argv=None) -> int:
     _exit_on_sigterm()
     from .pipeline import format_table, run_study
 
-    summary = run_study(settings, args.out, scenarios=scenarios, controllers=ctrls)
+    try:
+        summary = run_study(settings, args.out, scenarios=scenarios, controllers=ctrls)
+    except Exception:
+        _stopped()
+        raise
     print(format_table(summary))
     sumo = ", sumo/<scenario>/<controller>/" if (Path(args.out) / "sumo").is_dir() else ""
     print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, fig3.png, mfd.png{sumo} "
@@ -235,11 +239,25 @@ def _sweep(args, argv) -> int:
             client = stack.enter_context(dask_client(args.scheduler, timeout=args.timeout)) if args.scheduler else None
             sweep = run_sweep(args.out, **kw, client=client, workers=args.workers, progress=not args.quiet)
         except (ValueError, TypeError) as exc:
+            _stopped()
             return _fail(exc, args.verbose)
+        except Exception:
+            _stopped()
+            raise
     print(_report(sweep.table))
     print(f"\n{len(sweep.runs)} runs: {sweep.computed} computed, {sweep.reused} read back, {sweep.failed} failed "
           f"(their rows say why); wrote {sweep.path}")
     return 1 if sweep.failed else 0
+
+
+def _stopped() -> None:
+    """Exit as the SIGTERM did when one was requested: its ``SystemExit``, raised inside a C
+    extension's call (a CasADi function), can come out as another exception (SWIG's
+    ``NotImplementedError``); the run then stopped because of the signal, not of that error."""
+    from .pipeline import STOP
+
+    if STOP["requested"]:
+        raise SystemExit(128 + signal.SIGTERM) from None
 
 
 def _exit_on_sigterm() -> None:
