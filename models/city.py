@@ -17,8 +17,9 @@ SUMO network (:func:`city_network`) and given for the Bad Hersfeld network shipp
   whose program in the network file has at least two green stages (a light with one stage,
   e.g. a pedestrian crossing, has no split to set; sumolib reads no program for some
   lights, which are left out too).
-* **Cycle**: one duty cycle for every controlled light (``meta["cycle"]``, 90 s: the cycle
-  of every program in the Bad Hersfeld file): the plant samples once per cycle.
+* **Cycle**: the plant's duty cycle (``meta["cycle"]``, 90 s: the cycle of every program in
+  the Bad Hersfeld file): the plant samples once per cycle. A light whose program runs
+  another cycle keeps its own and is re-timed in phase.
 * **Demand**: as on the lattice, from every outer road to a random inner road, with a
   triangular profile (:class:`models.demand.TriangularDemand`).
 
@@ -127,7 +128,8 @@ def city_network(net_file, radius: float = 1000.0, centre=None, light_margin: fl
     light_margin : float
         Lights up to ``radius + light_margin`` from the centre are controlled.
     cycle : float
-        Duty cycle (s) every controlled light is re-timed to.
+        The plant's duty cycle (s): it samples and holds the green ratios once per cycle. A
+        light whose program runs another cycle keeps its own (:class:`models.sumo.SumoPlant`).
     inner_region : {"hull", "circle"}
         The inner region: the convex hull of the controlled lights, or the circle of ``radius``.
     name : str, optional

@@ -128,6 +128,9 @@ __all__ = ["SumoPlant", "AGGREGATES"]
 
 logger = logging.getLogger(__name__)
 
+CYCLE_TOL = 1e-3
+"""A light's program is on the plant's cycle when their lengths differ by at most this (s)."""
+
 _LIBSUMO_OWNER = None  # weakref to the SumoPlant whose libsumo run is open (one per process)
 
 
@@ -174,9 +177,14 @@ class SumoPlant(Plant):
         For a scenario: any multiple of the step length; default the longest
         cycle of the controlled lights (module docstring).
     cycle : float, optional
-        Cycle length (s) kept by the re-timing. Default: the network's
-        program cycle (``network.meta["cycle"]`` or the first light's program).
-        Not used with a scenario (each light keeps its own cycle).
+        The plant's cycle (s): it samples once per cycle (or ``cycle / dt`` times) and holds
+        the green ratios over it. Default: the network's program cycle (``network.meta["cycle"]``
+        or the first light's program). A static light whose program has this cycle is re-timed
+        at the plant's cycle boundaries (restarted at phase 0, in step with the others); a
+        light whose program has another cycle keeps its own, and an actuated one its
+        actuation: both are re-timed in phase (the current phase ends when it would have,
+        the new durations apply from the next). No control runs every program as loaded. With
+        a scenario each light is re-timed at its own cycle boundary.
     lambda_min, lambda_max : float
         Bounds of the green ratios.
     seed : int
@@ -657,8 +665,13 @@ class SumoPlant(Plant):
                 if int(logic.type) not in (STATIC_TYPE,) + ACTUATED_TYPES:
                     raise PlantError(f"traffic light {lid} runs program {logic.programID!r} of type {logic.type} "
                                      "(rail signal or crossing, NEMA...): not re-timed")
-            self._plans[lid] = read_plan(tl, lid, region_of, None if own else self.cycle,
-                                         self.lambda_stage, into=own)
+            plan = read_plan(tl, lid, region_of, None, self.lambda_stage, into=own)
+            if not own and abs(plan["cycle0"] - self.cycle) <= CYCLE_TOL:
+                plan = read_plan(tl, lid, region_of, self.cycle, self.lambda_stage)  # exactly the plant's cycle
+            elif not own:
+                logger.info("light %s keeps its own %g s cycle (the plant's is %g s): re-timed in phase",
+                            lid, plan["cycle0"], self.cycle)
+            self._plans[lid] = plan
             self._uncontrolled.pop(lid, None)
         except PlantError as exc:
             self._plans.pop(lid, None)
@@ -693,8 +706,11 @@ class SumoPlant(Plant):
             lam = float(u[i])
             if abs(lam - self._applied[i]) < 1e-12 or lid not in self._plans:
                 continue
-            actuated = int(self._plans[lid]["logic"].type) in ACTUATED_TYPES
-            apply_durations(tl, lid, self._plans[lid], self.phase_durations(lid, lam), restart=not actuated,
+            plan = self._plans[lid]
+            # a static program on the plant's cycle restarts at this boundary (the cycles stay in step);
+            # an actuated one, or one on its own cycle, stays in its phase
+            in_step = int(plan["logic"].type) not in ACTUATED_TYPES and plan["cycle"] == self.cycle
+            apply_durations(tl, lid, plan, self.phase_durations(lid, lam), restart=in_step,
                             keep_actuation=True, now=now)
             self._applied[i] = lam
 
@@ -815,10 +831,6 @@ class SumoPlant(Plant):
             if not self._plans:
                 raise PlantError(f"none of the {self.n_inputs} controlled lights can be re-timed: "
                                  f"{self._uncontrolled}")
-            first = next(iter(self._plans.values()))
-            if self.scenario is None and abs(self.cycle - first["cycle0"]) > 1e-9:
-                self._applied[:] = np.nan
-                self._retime(self.u_nominal)
             tl = self._sim.trafficlight
             self._program = {lid: tl.getProgram(lid) for lid in self.input_names}
             self._waiting, self._phase = {}, {}

@@ -142,24 +142,88 @@ def test_a_retimed_actuated_light_stays_actuated(city):
         plant.close()
 
 
+def _wiggled(amp, **kw):
+    """Finish figures of an uncongested run (seed 0) whose ratios alternate between nominal -/+ ``amp``."""
+    plant = city_plant("uncongested", seed=0, **kw)
+    try:
+        plant.reset(0)
+        k = 0
+        while not plant.done() and k < 200:
+            plant.step(np.clip(plant.u_nominal + (amp if k % 2 else -amp), plant.u_min, plant.u_max))
+            k += 1
+        return plant.finish()
+    finally:
+        plant.close()
+
+
 def test_retiming_every_cycle_does_not_perturb_actuated_lights(city):
     """A ratio that changes every cycle by a hair leaves the travel time where no control has it.
 
     (Before, the generated-demand plant restarted a re-timed light at phase 0 at each change: with
     actuated lights, whose cycle is not the plant's, that alone cost 9% of travel time here.)
     """
-    def run(amp):
-        plant = city_plant("uncongested", seed=0, network=city)
-        try:
-            plant.reset(0)
-            k = 0
-            while not plant.done() and k < 200:
-                plant.step(np.clip(plant.u_nominal + (amp if k % 2 else -amp), plant.u_min, plant.u_max))
-                k += 1
-            return plant.finish()
-        finally:
-            plant.close()
-
-    base, wiggle = run(0.0), run(0.001)
+    base, wiggle = _wiggled(0.0, network=city), _wiggled(0.001, network=city)
     assert wiggle["vehicles"] == base["vehicles"]
+    assert abs(wiggle["travel_time_min"] / base["travel_time_min"] - 1) < 0.02
+
+
+@pytest.fixture(scope="module")
+def mixed_cycles(tmp_path_factory):
+    """A 4 x 4 grid of static lights on 90 s cycles, but one, whose program runs 60 s."""
+    import subprocess
+    import xml.etree.ElementTree as ET
+
+    from models.networks import sumo_home
+
+    d = tmp_path_factory.mktemp("cycles")
+    res = subprocess.run([str(sumo_home() / "bin" / "netgenerate"), "--grid", "--grid.number", "4",
+                          "--grid.length", "200", "--grid.attach-length", "100",
+                          "--default-junction-type", "traffic_light", "--default.lanenumber", "1",
+                          "--tls.cycle.time", "90", "-o", str(d / "grid.net.xml"), "--no-warnings"],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    tree = ET.parse(d / "grid.net.xml")
+    logics = sorted(tree.getroot().iter("tlLogic"), key=lambda e: e.get("id"))
+    assert all(sum(float(p.get("duration")) for p in lg.iter("phase")) == 90.0 for lg in logics)
+    short = next(lg for lg in logics if lg.get("id") == "B1")
+    for ph in short.iter("phase"):
+        ph.set("duration", f"{float(ph.get('duration')) * 2 / 3:g}")
+    tree.write(d / "grid.net.xml")
+    return city_network(d / "grid.net.xml", radius=250.0)
+
+
+def test_a_light_on_another_cycle_keeps_it(mixed_cycles):
+    """The generated-demand plant re-times a light on its own cycle, not the plant's.
+
+    (Before, a light whose program ran another cycle than the plant's was stretched to the
+    plant's cycle as soon as its ratio changed, while no control kept it on its own: a
+    comparison of two different programs.)
+    """
+    from models.sumo_tls import running_logic
+
+    net = mixed_cycles
+    assert "B1" in net.controlled_lights and len(net.controlled_lights) >= 4
+    plant = city_plant("uncongested", seed=0, network=net, peak_total=1500.0, cap=900.0)
+    try:
+        assert plant.cycle == 90.0
+        plant.reset(0)
+        tl = plant._sim.trafficlight
+        u = np.clip(plant.u_nominal + 0.1, plant.u_min, plant.u_max)
+        for _ in range(3):
+            plant.step(u)
+        for i, lid in enumerate(plant.input_names):
+            own = 60.0 if lid == "B1" else 90.0
+            assert plant.phase_durations(lid, u[i]).sum() == pytest.approx(own)
+            running = [ph.duration for ph in running_logic(tl, lid).phases]
+            assert sum(running) == pytest.approx(own, abs=1e-3)
+            assert np.allclose(running, plant.phase_durations(lid, u[i]), atol=1e-3)
+    finally:
+        plant.close()
+
+
+def test_retiming_a_light_on_its_own_cycle_does_no_harm(mixed_cycles):
+    """A ratio wiggling by a hair every cycle leaves the light on its own cycle where no control has it."""
+    kw = dict(network=mixed_cycles, peak_total=1500.0)
+    base, wiggle = _wiggled(0.0, **kw), _wiggled(0.001, **kw)
+    assert base["vehicles"] > 50 and wiggle["vehicles"] == base["vehicles"]
     assert abs(wiggle["travel_time_min"] / base["travel_time_min"] - 1) < 0.02
