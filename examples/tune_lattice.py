@@ -23,7 +23,10 @@ controller, each with its ``sweep.csv``; the runs of one seed share their excita
 nothing that finished.
 
 Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101 --write``
-(``--only deepc mpc`` tunes those controllers only).
+(``--only deepc mpc`` tunes those controllers only). The scenarios are the case study's: a
+user's city is tuned on its own ``scale_<S>`` scenarios with ``--plant city --set
+sumocfg=FILE --set demand_scales=1,2`` (without ``--write``, which would store the values in the
+``"city"`` entry every city reads: pass the printed best point with ``--set`` instead).
 """
 from __future__ import annotations
 
@@ -34,7 +37,6 @@ from pathlib import Path
 import numpy as np
 
 from toolbox.studies.casestudy import INT_FIELDS, write_tuned_values
-from toolbox.studies.lattice import SCENARIOS
 from toolbox.studies.pipeline import CONTROLLER_KEYS, unfinished_excess
 from toolbox.studies.settings import PLANTS, parse_overrides
 from toolbox.studies.sweep import dask_client, plan_sweep, run_sweep
@@ -124,20 +126,21 @@ def main(argv=None):
         fixed = {**({"tracking": args.tracking} if args.tracking else {}), **parse_overrides(args.set),
                  "data_cache": str(out.absolute() / "data")}
         for kind in kinds:
-            plan_sweep(args.plant, args.seeds, SCENARIOS, (kind,), dict(zip(KNOBS[kind], GRIDS[kind])), fixed)
+            plan_sweep(args.plant, args.seeds, None, (kind,), dict(zip(KNOBS[kind], GRIDS[kind])), fixed)
     except ValueError as exc:
         ap.error(str(exc))
     with dask_client(args.scheduler, args.workers) as client:
-        ref_sweep = run_sweep(out / "none", args.plant, args.seeds, SCENARIOS, ("none",), None, fixed, client=client)
+        ref_sweep = run_sweep(out / "none", args.plant, args.seeds, None, ("none",), None, fixed, client=client)
         ref = {(r["seed"], r["scenario"]): r for r in ref_sweep.table if r["status"] == "ok"}
         for seed in args.seeds:
             print(f"seed {seed} no control (travel time / time in system, min): "
                   + "  ".join(f"{sc}: {ref[seed, sc]['travel_time_min']:.2f}/{ref[seed, sc][SCORE]:.2f}"
-                              for sc in SCENARIOS if (seed, sc) in ref), flush=True)
+                              for sc in dict.fromkeys(r["scenario"] for r in ref_sweep.table) if (seed, sc) in ref),
+                  flush=True)
         rows, tuned = [], {}
         for kind in kinds:
             grid = {name: [str(v) for v in values] for name, values in zip(KNOBS[kind], GRIDS[kind])}
-            sweep = run_sweep(out / kind, args.plant, args.seeds, SCENARIOS, (kind,), grid, fixed, client=client)
+            sweep = run_sweep(out / kind, args.plant, args.seeds, None, (kind,), grid, fixed, client=client)
             scored = score_table(sweep.table, kind, ref)
             for a, b, score, cells in scored:
                 rows.append((kind, a, b, score, cells))

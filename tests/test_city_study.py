@@ -122,3 +122,26 @@ def test_case_studies_share_one_plant_interface(folder):  # noqa: F811
     net = case_study(LatticeSettings(plant="city", net_file=str(folder / "grid.net.xml")))
     assert net.name == "grid" and set(net.scenarios) == {"uncongested", "congested"} and net.dt(s) == 90.0
     assert case_study(LatticeSettings(plant="mfd")).oracle and not study.oracle
+
+
+def test_a_sumocfg_city_is_swept_over_its_own_scenarios(folder, tmp_path, capsys):  # noqa: F811
+    """``deepc-traffic sweep --plant city --set sumocfg=...`` runs the city's scale_<S> scenarios (the
+    tuning procedure's sweep); a scenario the city does not have is refused before anything runs."""
+    from toolbox.studies.sweep import read_table
+
+    city = ["--plant", "city", "--set", f"sumocfg={folder / 'city.sumocfg'}", "--set", "demand_scales=1,2"]
+    out = tmp_path / "sweep"
+    rc = main(["sweep", *city, "--seeds", "0", "--controllers", "deepc,none", "--grid", "R=20,300",
+               "--workers", "1", "--out", str(out), *SMALL])
+    assert rc == 0
+    rows = read_table(out / "sweep.csv")
+    assert {(r["R"], r["scenario"], r["controller"]) for r in rows} == {
+        (R, s, c) for R in ("20", "300") for s in ("scale_1", "scale_2") for c in ("deepc", "no_control")}
+    assert all(r["status"] == "ok" for r in rows)
+    assert len(list((out / "data").glob("data-*.h5"))) == 1  # the grid points share their data runs
+    capsys.readouterr()
+    rc = main(["sweep", *city, "--scenario", "congested", "--seeds", "0", "--controllers", "none",
+               "--out", str(tmp_path / "bad"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "congested" in err and "scale_1" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()

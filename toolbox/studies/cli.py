@@ -102,7 +102,9 @@ def _sweep_parser(sub) -> None:
                                     "a run failed (its rows say why), 2 on bad input.")
     sw.__class__ = _OneLineParser  # its own usage errors in one line; the lattice parser is left as it was
     sw.add_argument("--plant", choices=list(PLANTS), default="sumo")
-    sw.add_argument("--scenario", choices=["uncongested", "congested", "both"], default="both")
+    sw.add_argument("--scenario", nargs="+", metavar="NAME", default=None,
+                    help="scenarios of every run (default, or 'both': all of the case study's: uncongested and "
+                         "congested, or scale_<S> of a city given by --set sumocfg=FILE --set demand_scales=S,...)")
     sw.add_argument("--seeds", type=int, nargs="+", metavar="S", help="seeds of the runs (required unless --report)")
     sw.add_argument("--controllers", default="deepc,mpc,none",
                     help="comma-separated, as for `deepc-traffic lattice` (default: deepc,mpc,none)")
@@ -225,7 +227,7 @@ def _sweep(args, argv) -> int:
     from .settings import parse_overrides
 
     ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    scenarios = ("uncongested", "congested") if args.scenario == "both" else (args.scenario,)
+    scenarios = None if args.scenario in (None, ["both"]) else tuple(args.scenario)
     if args.workers is not None and args.workers < 1:
         return _fail(ValueError(f"--workers must be at least 1, got {args.workers}"), args.verbose)
     _exit_on_sigterm()

@@ -43,7 +43,7 @@ import numpy as np
 
 from .lattice import SCENARIOS
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
-from .settings import STUDY_FIELDS, LatticeSettings, parse_overrides
+from .settings import STUDY_FIELDS, LatticeSettings, case_study, parse_overrides
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
                           paired_differences, read_table, summarize, t_interval, write_table)
 
@@ -246,7 +246,9 @@ def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Se
     defaults = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in STUDY_FIELDS}
     fields = {k: v for k, v in dataclasses.asdict(settings).items()
               if k not in ("jobs", "progress", "data_cache") and not (k in defaults and v == defaults[k])}
-    spec = {"settings": fields, "scenarios": [s for s in SCENARIOS if s in scenarios],
+    # the lattice's in their order (the keys of earlier sweeps), a city's scale_<S> sorted after them
+    spec = {"settings": fields, "scenarios": [s for s in SCENARIOS if s in scenarios]
+            + sorted(s for s in scenarios if s not in SCENARIOS),
             "controllers": sorted(controllers)}
     return _digest(spec)
 
@@ -264,8 +266,8 @@ def _check_lists(seeds, scenarios, controllers) -> None:
         raise ValueError(f"seeds must be non-negative integers, got {bad}")
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds must differ, got {list(seeds)}")
-    if not scenarios or any(s not in SCENARIOS for s in scenarios) or len(set(scenarios)) != len(scenarios):
-        raise ValueError(f"scenarios must be taken once each from {', '.join(SCENARIOS)}, got {list(scenarios)}")
+    if scenarios is not None and (not scenarios or len(set(scenarios)) != len(scenarios)):
+        raise ValueError(f"scenarios must be given once each (or None: the case study's), got {list(scenarios)}")
     unknown = [c for c in controllers if c not in CONTROLLERS]
     if not controllers or unknown:
         raise ValueError(f"unknown controller(s) {unknown}; choose from {', '.join(CONTROLLERS)}")
@@ -273,7 +275,7 @@ def _check_lists(seeds, scenarios, controllers) -> None:
         raise ValueError(f"controllers must differ, got {list(controllers)}")
 
 
-def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] = SCENARIOS,
+def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] | None = None,
                controllers: Sequence[str] = ("deepc", "mpc", "none"),
                grid: Mapping[str, Sequence] | Sequence[Mapping] | None = None,
                fixed: Mapping[str, Any] | None = None) -> list[SweepRun]:
@@ -285,8 +287,10 @@ def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] = SCEN
         The plant.
     seeds : sequence of int
         Seeds (non-negative, distinct).
-    scenarios : sequence of str
-        Scenarios of every run.
+    scenarios : sequence of str, optional
+        Scenarios of every run, among the case study's (``uncongested``, ``congested`` on the
+        lattice, the MFD plant and the generated-demand cities; ``scale_<S>`` for a ``sumocfg``
+        city); None: all of the case study's.
     controllers : sequence of str
         Controllers of every run (``toolbox.studies.pipeline.CONTROLLERS`` names).
     grid : mapping, sequence of mappings, or None
@@ -308,7 +312,7 @@ def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] = SCEN
         in ``grid`` and ``fixed``, or the oracle on another plant than ``"mfd"``.
     """
     seeds = [int(s) if isinstance(s, np.integer) else s for s in seeds]
-    scenarios, controllers = tuple(scenarios), tuple(controllers)
+    scenarios, controllers = None if scenarios is None else tuple(scenarios), tuple(controllers)
     _check_lists(seeds, scenarios, controllers)
     if "oracle" in controllers and plant != "mfd":
         raise ValueError(f"the oracle uses the plant's own equations: it needs plant='mfd', not {plant!r}")
@@ -319,7 +323,7 @@ def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] = SCEN
     both = sorted({n for p in points for n in p} & set(fixed))
     if both:
         raise ValueError(f"{', '.join(both)} both in the grid and in the fixed settings (--set); give it once")
-    runs = []
+    planned = []  # (seed, point, settings or None, the run's scenarios or the refusal)
     for point in points:
         typed = _typed(point)
         for seed in seeds:
@@ -327,13 +331,32 @@ def plan_sweep(plant: str, seeds: Sequence[int], scenarios: Sequence[str] = SCEN
                 settings = LatticeSettings(**{**fixed, **typed, "plant": plant, "seed": seed, "jobs": 1,
                                               "progress": False})
             except (ValueError, TypeError) as exc:
-                key = _digest({"plant": plant, "seed": seed, "point": point, "fixed": fixed,
-                               "scenarios": scenarios, "controllers": sorted(controllers)})
-                runs.append(SweepRun(key, seed, point, scenarios, controllers, None, _one_line(exc)))
+                planned.append((seed, point, None, _one_line(exc)))
             else:
-                runs.append(SweepRun(run_key(settings, scenarios, controllers), seed, point, scenarios,
-                                     controllers, settings))
+                planned.append((seed, point, settings, _study_scenarios(settings, scenarios)))
+    # a refused point's rows name the scenarios given, else those of the sweep's other runs
+    found = [scen for _, _, settings, scen in planned if settings is not None]
+    default = scenarios if scenarios is not None else (found[0] if found else SCENARIOS)
+    runs = []
+    for seed, point, settings, scen in planned:
+        if settings is None:
+            key = _digest({"plant": plant, "seed": seed, "point": point, "fixed": fixed,
+                           "scenarios": default, "controllers": sorted(controllers)})
+            runs.append(SweepRun(key, seed, point, default, controllers, None, scen))
+        else:
+            runs.append(SweepRun(run_key(settings, scen, controllers), seed, point, scen, controllers, settings))
     return runs
+
+
+def _study_scenarios(settings: LatticeSettings, scenarios: tuple | None) -> tuple:
+    """The scenarios a run takes: ``scenarios`` checked against its case study's, or all of them."""
+    known = tuple(case_study(settings).scenarios)
+    if scenarios is None:
+        return known
+    unknown = [s for s in scenarios if s not in known]
+    if unknown:
+        raise ValueError(f"scenario(s) {unknown} are not the case study's; choose from {', '.join(known)}")
+    return scenarios
 
 
 def _one_line(exc: BaseException) -> str:
@@ -430,7 +453,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, timeou
         quiet.setLevel(level)
 
 
-def run_sweep(out, plant: str = "sumo", seeds: Sequence[int] = (0,), scenarios: Sequence[str] = SCENARIOS,
+def run_sweep(out, plant: str = "sumo", seeds: Sequence[int] = (0,), scenarios: Sequence[str] | None = None,
               controllers: Sequence[str] = ("deepc", "mpc", "none"),
               grid: Mapping[str, Sequence] | Sequence[Mapping] | None = None, fixed: Mapping[str, Any] | None = None,
               *, client=None, workers: int | None = None, progress: bool = True, table: str = TABLE) -> Sweep:
