@@ -35,6 +35,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from toolbox.studies.casestudy import INT_FIELDS, write_tuned_values
 from toolbox.studies.pipeline import CONTROLLER_KEYS, unfinished_excess
@@ -75,9 +76,11 @@ def score_table(table, kind: str, ref: dict) -> list:
     Returns
     -------
     list of tuple
-        ``(first knob value, second knob value, score, cells)`` per grid point: the score is the
-        mean over seeds and scenarios of the time in the system relative to no control's (inf
-        when a run of the point failed).
+        ``(first knob value, second knob value, score, half width, cells)`` per grid point: the
+        score is the mean over seeds and scenarios of the time in the system relative to no
+        control's (inf when a run of the point failed), the half width that of its t-based 95%
+        interval over those cells (congested SUMO runs are chaotic: the plan barely moved by
+        a large input weight still lands 10% either side of no control on some seeds).
     """
     first, second = KNOBS[kind]
     points = {}
@@ -97,7 +100,9 @@ def score_table(table, kind: str, ref: dict) -> list:
             held = unfinished_excess(row, base)  # vehicles held out beyond no control's
             rel.append(row[SCORE] / base[SCORE])
             cells.append(f"{row['travel_time_min']:.2f}/{row[SCORE]:.2f}" + (f" (+{held:.0f} unfinished)" if held else ""))
-        out.append((a, b, float(np.mean(rel)), cells))
+        half = (float(stats.t.ppf(0.975, len(rel) - 1) * np.std(rel, ddof=1) / np.sqrt(len(rel)))
+                if len(rel) > 1 and np.all(np.isfinite(rel)) else float("nan"))
+        out.append((a, b, float(np.mean(rel)), half, cells))
     return out
 
 
@@ -142,11 +147,11 @@ def main(argv=None):
             grid = {name: [str(v) for v in values] for name, values in zip(KNOBS[kind], GRIDS[kind])}
             sweep = run_sweep(out / kind, args.plant, args.seeds, None, (kind,), grid, fixed, client=client)
             scored = score_table(sweep.table, kind, ref)
-            for a, b, score, cells in scored:
+            for a, b, score, half, cells in scored:
                 rows.append((kind, a, b, score, cells))
-                print(f"{kind:7s} {KNOBS[kind][0]}={a:<6g} {KNOBS[kind][1]}={b:<5g} score={score:.3f}  "
+                print(f"{kind:7s} {KNOBS[kind][0]}={a:<6g} {KNOBS[kind][1]}={b:<5g} score={score:.3f}+-{half:.3f}  "
                       + "  ".join(cells), flush=True)
-            a, b, score, _ = min(scored, key=lambda r: r[2])
+            a, b, score, _, _ = min(scored, key=lambda r: r[2])
             print(f"best {kind}: {KNOBS[kind][0]}={a:g}, {KNOBS[kind][1]}={b:g}, score {score:.3f}", flush=True)
             tuned.update({KNOBS[kind][0]: a, KNOBS[kind][1]: int(b) if KNOBS[kind][1] in INT_FIELDS else b})
     if args.write:
