@@ -717,7 +717,8 @@ class SumoPlant(Plant):
     def _retime_light(self, tl, i: int, lid: str, lam: float) -> None:
         """Scenario plants: install ``lam`` at a light's cycle boundary and read it back."""
         durs = self.phase_durations(lid, lam)
-        apply_durations(tl, lid, self._plans[lid], durs, keep_actuation=True)
+        # the light entered phase 0 during the step just simulated: the time it has spent there counts
+        apply_durations(tl, lid, self._plans[lid], durs, keep_actuation=True, elapsed=tl.getSpentDuration(lid))
         check_program(tl, lid, self._plans[lid], durs)
         self._applied[i] = lam
 

@@ -241,7 +241,7 @@ def plan_durations(plan: dict, lam: float) -> np.ndarray:
 
 
 def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: bool = True,
-                    keep_actuation: bool = False, now: float | None = None) -> None:
+                    keep_actuation: bool = False, now: float | None = None, elapsed: float = 0.0) -> None:
     """Install a program with the given phase durations (same program id, states and type).
 
     Parameters
@@ -264,6 +264,12 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
         travel time in Bad Hersfeld with a ratio that barely moved).
     now : float, optional
         The simulation time (s); needed with ``restart=False``.
+    elapsed : float
+        With ``restart``: how long (s) the light has already been in phase 0, which is then
+        shortened by as much, so the cycle keeps its length. The scenario plants see a light's
+        boundary one simulation step after it (the light entered phase 0 during the step):
+        restarting phase 0 in full added that step to every re-timed cycle, which alone cost
+        1.9% of travel time on a 7 x 7 grid with a ratio wiggling by 0.001.
     keep_actuation : bool
         For an actuated or delay-based program (``ACTUATED_TYPES``; the scenario plants):
         scale each phase's minimum and maximum duration by the same factor as its duration,
@@ -282,7 +288,7 @@ def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: 
     if restart:
         tl.setProgramLogic(light, tl.Logic(logic.programID, logic.type, 0, phases))
         tl.setPhase(light, 0)
-        tl.setPhaseDuration(light, float(durations[0]))
+        tl.setPhaseDuration(light, max(float(durations[0]) - float(elapsed), 0.0))
         return
     # where the light is now: the same phase, ending when it would have (the new durations from
     # the next phase on); for actuated programs, re-timed whenever the plant's ratio changes

@@ -224,6 +224,32 @@ def test_fixed_plan_is_plain_sumo_and_lights_are_retimed_as_they_run(scenario, n
         plant.close()
 
 
+def test_retiming_keeps_each_light_on_its_cycle(scenario, network):
+    """Re-timed every cycle by a hair, each light switches when no control has it switch.
+
+    (Before, the plant re-timed a light one simulation step after it entered phase 0 and
+    restarted that phase in full: every re-timed cycle grew by a step, and on a 7 x 7 grid a
+    ratio wiggling by 0.001 cost 1.9% of travel time.)
+    """
+    import libsumo
+
+    def switches(amp):
+        with SumoPlant(network, scenario=scenario, seed=0) as plant:
+            plant.reset(0)
+            for k in range(8):
+                plant.step(np.clip(plant.u_nominal + (amp if k % 2 else -amp), plant.u_min, plant.u_max))
+            tl = libsumo.trafficlight
+            return {lid: (tl.getPhase(lid), tl.getNextSwitch(lid)) for lid in plant.input_names
+                    if lid in plant._plans}
+
+    base, wiggled = switches(0.0), switches(0.001)
+    assert base.keys() == wiggled.keys() and len(base) >= 4
+    for lid, (phase, at) in base.items():
+        # SUMO switches at whole steps (1 s here): a fractional duration moves a switch by up to one
+        # step, once; it does not add up (the old fault put some lights a whole phase off)
+        assert wiggled[lid][0] == phase and abs(wiggled[lid][1] - at) < 1.1, (lid, base[lid], wiggled[lid])
+
+
 def test_scale_two_doubles_the_vehicles(scenario, network):
     counts = {}
     for scale in (1.0, 2.0):
