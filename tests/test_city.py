@@ -199,6 +199,8 @@ def test_a_light_on_another_cycle_keeps_it(mixed_cycles):
     plant's cycle as soon as its ratio changed, while no control kept it on its own: a
     comparison of two different programs.)
     """
+    import libsumo
+
     from models.sumo_tls import running_logic
 
     net = mixed_cycles
@@ -207,7 +209,7 @@ def test_a_light_on_another_cycle_keeps_it(mixed_cycles):
     try:
         assert plant.cycle == 90.0
         plant.reset(0)
-        tl = plant._sim.trafficlight
+        tl = libsumo.trafficlight  # the plant runs embedded
         u = np.clip(plant.u_nominal + 0.1, plant.u_min, plant.u_max)
         for _ in range(3):
             plant.step(u)

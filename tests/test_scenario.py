@@ -240,7 +240,7 @@ def test_retiming_keeps_each_light_on_its_cycle(scenario, network):
                 plant.step(np.clip(plant.u_nominal + (amp if k % 2 else -amp), plant.u_min, plant.u_max))
             tl = libsumo.trafficlight
             return {lid: (tl.getPhase(lid), tl.getNextSwitch(lid)) for lid in plant.input_names
-                    if lid in plant._plans}
+                    if lid not in plant.uncontrolled_lights}
 
     base, wiggled = switches(0.0), switches(0.001)
     assert base.keys() == wiggled.keys() and len(base) >= 4
