@@ -2,6 +2,7 @@
 that survives any controller fault, the plateau critical density, checks before any simulation,
 output folders written as a unit."""
 import json
+import signal
 
 import numpy as np
 import pytest
@@ -308,3 +309,61 @@ def test_a_sigterm_mangled_by_a_c_extension_still_exits_as_the_sigterm(tmp_path,
     monkeypatch.setattr(pipeline, "run_study", lambda *a, **k: (_ for _ in ()).throw(NotImplementedError("bug")))
     with pytest.raises(NotImplementedError, match="bug"):
         main(["lattice", "--plant", "mfd", "--out", str(tmp_path / "run"), "--quiet"])
+
+
+def test_a_stop_request_mangled_inside_a_controller_still_ends_the_run(tmp_path, monkeypatch):
+    """A SIGTERM whose SystemExit comes out of a CasADi call as another exception (SWIG's
+    NotImplementedError) is a failed solve for ``closed_loop``: the run must still end at the
+    next sample, not after the whole scenario (a scenario worker stopped by its pool did)."""
+    from toolbox.deepc import DeePC
+    from toolbox.lattice import run_lattice
+    from toolbox.studies import pipeline
+
+    monkeypatch.setitem(pipeline.STOP, "requested", False)
+    calls = []
+
+    def stopped_inside(self, *a, **k):
+        calls.append(1)
+        pipeline.STOP["requested"] = True  # what the CLI's handler sets before raising
+        raise NotImplementedError("Wrong number or type of arguments for overloaded function")
+
+    monkeypatch.setattr(DeePC, "solve", stopped_inside)
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False, jobs=1)
+    with pytest.raises(SystemExit) as err:
+        run_lattice(s, tmp_path / "run", scenarios=("congested",), controllers=("deepc", "none"))
+    assert err.value.code == 128 + signal.SIGTERM and len(calls) == 1
+    assert not (tmp_path / "run").exists() and not list(tmp_path.glob(".run.partial-*"))
+
+
+
+def test_a_stop_swallowed_before_the_scenario_workers_fork_ends_the_run(tmp_path, monkeypatch):
+    """A stop request whose SystemExit was swallowed in the parent before the scenarios fork (STOP
+    set, the run going on): the workers inherit it and end at their first sample, so the parent
+    must end the run too, not wait for the pool's lost tasks for ever (as a wait without timeout
+    did, once the workers checked for stops; the alarm turns such a hang into a failure)."""
+    from toolbox.lattice import run_lattice
+    from toolbox.studies import pipeline
+
+    monkeypatch.setitem(pipeline.STOP, "requested", False)
+    real = pipeline.build_controllers
+
+    def swallowed(*a, **k):
+        out = real(*a, **k)
+        pipeline.STOP["requested"] = True  # the handler ran; its SystemExit did not come out
+        return out
+
+    def too_long(signum, frame):
+        raise TimeoutError("the stopped run did not end within 60 s")
+
+    monkeypatch.setattr(pipeline, "build_controllers", swallowed)
+    old = signal.signal(signal.SIGALRM, too_long)
+    signal.alarm(60)
+    try:
+        with pytest.raises(SystemExit) as err:
+            run_lattice(LatticeSettings(plant="mfd", data_runs=4, progress=False, jobs=2), tmp_path / "run",
+                        controllers=("deepc", "none"))
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert err.value.code == 128 + signal.SIGTERM
+    assert not (tmp_path / "run").exists() and not list(tmp_path.glob(".run.partial-*"))

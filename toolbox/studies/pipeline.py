@@ -302,7 +302,7 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         t0 = time.perf_counter()
         try:
             rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref="nominal", apply=1, seed=settings.seed,
-                              progress=settings.progress, until_done=until_done)
+                              progress=settings.progress, until_done=until_done, on_step=_stop_point)
             metrics = plant.finish()  # on until empty or the plant's cap (the study sets it from settings.cap)
             road = plant.road_data()
         finally:
@@ -381,7 +381,15 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     try:
         with pool:
-            return dict(zip(scenarios, pool.map(_scenario_job, scenarios)))
+            pending = pool.map_async(_scenario_job, scenarios)
+            # wait in short slices, checking for a stop request: a SIGTERM whose SystemExit was
+            # swallowed (inside a C call, before the fork) leaves STOP set in the workers too, which
+            # then end at their first sample (:func:`_stop_point`) and the pool replaces them without
+            # ever finishing the map; a wait without timeout then waited for ever (a CI run)
+            while not pending.ready():
+                _stop_point()  # a stop swallowed before the fork: the workers end at once
+                pending.wait(0.2)
+            return dict(zip(scenarios, pending.get()))
     finally:
         _FORKED.clear()
 
@@ -394,6 +402,18 @@ STOP = {"requested": False}
 """Set by a signal handler (the CLI's SIGTERM handler) when the run must stop: :func:`run_folder`
 then refuses to replace the output even if the ``SystemExit`` was swallowed on the way (Python
 ignores exceptions raised in some callbacks, e.g. at-fork handlers and finalisers)."""
+
+
+def _stop_point(k=None, plant=None) -> None:
+    """``closed_loop``'s ``on_step`` (and a check between stages): end the run when a stop was requested.
+
+    The SIGTERM's ``SystemExit`` can be raised inside a controller's CasADi call, which turns it
+    into another exception (SWIG's ``NotImplementedError``), and ``closed_loop`` counts that as
+    a failed solve and goes on. A scenario worker stopped by its pool then ran its whole
+    scenario before exiting, and the stopped run waited for it (a CI run took over 60 s).
+    """
+    if STOP["requested"]:
+        raise SystemExit(128 + signal.SIGTERM)
 
 
 def regime_figures(rec, road, names, region: str = "inner") -> dict:
