@@ -380,16 +380,24 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     try:
-        with pool:
-            pending = pool.map_async(_scenario_job, scenarios)
-            # wait in short slices, checking for a stop request: a SIGTERM whose SystemExit was
-            # swallowed (inside a C call, before the fork) leaves STOP set in the workers too, which
-            # then end at their first sample (:func:`_stop_point`) and the pool replaces them without
-            # ever finishing the map; a wait without timeout then waited for ever (a CI run)
-            while not pending.ready():
-                _stop_point()  # a stop swallowed before the fork: the workers end at once
-                pending.wait(0.2)
-            return dict(zip(scenarios, pending.get()))
+        pending = pool.map_async(_scenario_job, scenarios)
+        # wait in short slices, checking for a stop request: a SIGTERM whose SystemExit was
+        # swallowed (inside a C call, before the fork) leaves STOP set in the workers too, which
+        # then end at their first sample (:func:`_stop_point`) and the pool replaces them without
+        # ever finishing the map; a wait without timeout then waited for ever (a CI run)
+        while not pending.ready():
+            _stop_point()  # a stop swallowed before the fork: the workers end at once
+            pending.wait(0.2)
+        results = pending.get()
+        # done: the workers leave on the pool's own sentinels. terminate() (what ``with pool``
+        # does) signals them instead, and a worker on the task queue's lock once never left: a
+        # CI run hung there
+        pool.close()
+        pool.join()
+        return dict(zip(scenarios, results))
+    except BaseException:
+        pool.terminate()
+        raise
     finally:
         _FORKED.clear()
 
