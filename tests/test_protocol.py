@@ -367,3 +367,33 @@ def test_a_stop_swallowed_before_the_scenario_workers_fork_ends_the_run(tmp_path
         signal.signal(signal.SIGALRM, old)
     assert err.value.code == 128 + signal.SIGTERM
     assert not (tmp_path / "run").exists() and not list(tmp_path.glob(".run.partial-*"))
+
+
+def test_a_scenario_worker_ended_while_drawing_its_bar_leaves_the_parents_bars_free():
+    """A scenario worker that ends holding its progress-bar lock (terminated mid-draw) must not
+    block the parent: tqdm's default lock is shared with forked children, and a CI run hung in a
+    later test's first bar after a worker had died holding it."""
+    import io
+    import multiprocessing
+    import os
+    import threading
+
+    from tqdm.auto import tqdm
+
+    from toolbox.studies import pipeline
+
+    tqdm.get_lock()  # the parent's lock exists before the fork, as after any bar
+
+    def worker():
+        pipeline._worker_init()
+        tqdm.get_lock().acquire()  # ended mid-draw: never released
+        os._exit(0)
+
+    proc = multiprocessing.get_context("fork").Process(target=worker)
+    proc.start()
+    proc.join(30)
+    assert proc.exitcode == 0
+    bar = threading.Thread(target=lambda: tqdm(total=1, file=io.StringIO()).close(), daemon=True)
+    bar.start()
+    bar.join(10)
+    assert not bar.is_alive(), "the parent's progress bar waits for a lock its dead worker held"

@@ -376,7 +376,7 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     # SystemExit it raises: hold it until the workers exist (they unblock it themselves)
     held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
     try:
-        pool = multiprocessing.get_context("fork").Pool(jobs, initializer=_unblock_signals)
+        pool = multiprocessing.get_context("fork").Pool(jobs, initializer=_worker_init)
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     try:
@@ -402,7 +402,22 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
         _FORKED.clear()
 
 
-def _unblock_signals() -> None:
+def _worker_init() -> None:
+    """Start of a scenario worker: SIGTERM and SIGINT unblocked, and a progress-bar lock of its own.
+
+    tqdm's default write lock holds a ``multiprocessing.RLock`` that forked processes share
+    with their parent. A worker ended (``terminate()``, a signal) while drawing its bar left
+    it held, and the parent's next bar waited for it for ever: a CI run hung in a later test's
+    ``closed_loop``. A lock local to the worker cannot block anyone else (its bars may
+    interleave with the other worker's).
+    """
+    import threading
+
+    from tqdm import std
+    from tqdm.auto import tqdm as auto_tqdm
+
+    for cls in {std.tqdm, auto_tqdm}:
+        cls.set_lock(threading.RLock())
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
 
 
