@@ -122,7 +122,7 @@ from models.sumo_metrics import parse_statistics, parse_tripinfo
 from models.sumo_run import (make_temp_run_dir, read_edgedata, register_exit_hook,
                              remove_temp_run_dir, run_command, scenario_command)
 from models.sumo_tls import (ACTUATED_TYPES, STATIC_TYPE, apply_durations, check_program,
-                             network_cycle, plan_durations, read_plan, running_logic)
+                             network_cycle, plan_durations, read_plan, running_logic, step_durations)
 
 __all__ = ["SumoPlant", "AGGREGATES"]
 
@@ -691,13 +691,24 @@ class SumoPlant(Plant):
         Returns
         -------
         numpy.ndarray
-            One duration per phase of the light's program; sums to ``cycle``.
+            One duration per phase of the light's program; sums to ``cycle``. The switch
+            times are whole simulation steps (:func:`models.sumo_tls.step_durations`): the
+            ratio's resolution is one step of the light's green (1 s of 59 s on the lattice),
+            and a ratio that rounds to the light's own plan gives that plan as it is.
         """
         if self._plans is None:
             raise PlantError("phase plans are read at reset(); call reset() first")
         if light in self._uncontrolled:
             raise PlantError(f"light {light} is uncontrolled: {self._uncontrolled[light]}")
-        return plan_durations(self._plans[light], lam)
+        plan = self._plans[light]
+        durs = step_durations(plan_durations(plan, lam), plan["fixed"], self.step_length)
+        own = step_durations(plan_durations(plan, plan["lambda0"]), plan["fixed"], self.step_length)
+        return plan["durs"].copy() if np.allclose(durs, own, rtol=0.0, atol=1e-9) else durs
+
+    def _unchanged(self, lid: str, durs: np.ndarray) -> bool:
+        """Whether ``durs`` are the durations the light runs already (nothing to install)."""
+        now = self._installed.get(lid)
+        return now is not None and now.shape == durs.shape and np.allclose(now, durs, rtol=0.0, atol=1e-9)
 
     def _retime(self, u: np.ndarray):
         tl = self._sim.trafficlight
@@ -707,11 +718,13 @@ class SumoPlant(Plant):
             if abs(lam - self._applied[i]) < 1e-12 or lid not in self._plans:
                 continue
             plan = self._plans[lid]
-            # a static program on the plant's cycle restarts at this boundary (the cycles stay in step);
-            # an actuated one, or one on its own cycle, stays in its phase
-            in_step = int(plan["logic"].type) not in ACTUATED_TYPES and plan["cycle"] == self.cycle
-            apply_durations(tl, lid, plan, self.phase_durations(lid, lam), restart=in_step,
-                            keep_actuation=True, now=now)
+            durs = self.phase_durations(lid, lam)
+            if not self._unchanged(lid, durs):
+                # a static program on the plant's cycle restarts at this boundary (the cycles stay in
+                # step); an actuated one, or one on its own cycle, stays in its phase
+                in_step = int(plan["logic"].type) not in ACTUATED_TYPES and plan["cycle"] == self.cycle
+                apply_durations(tl, lid, plan, durs, restart=in_step, keep_actuation=True, now=now)
+                self._installed[lid] = durs
             self._applied[i] = lam
 
     def _retime_light(self, tl, i: int, lid: str, lam: float) -> None:
@@ -720,6 +733,7 @@ class SumoPlant(Plant):
         # the light entered phase 0 during the step just simulated: the time it has spent there counts
         apply_durations(tl, lid, self._plans[lid], durs, keep_actuation=True, elapsed=tl.getSpentDuration(lid))
         check_program(tl, lid, self._plans[lid], durs)
+        self._installed[lid] = durs
         self._applied[i] = lam
 
     def _queue_changes(self, u: np.ndarray) -> None:
@@ -730,6 +744,9 @@ class SumoPlant(Plant):
                 continue
             if abs(float(u[i]) - self._applied[i]) < 1e-12:
                 self._waiting.pop(lid, None)
+            elif self._unchanged(lid, self.phase_durations(lid, float(u[i]))):
+                self._waiting.pop(lid, None)  # the same plan to the step: nothing to install
+                self._applied[i] = float(u[i])
             else:
                 if lid not in self._waiting:
                     self._phase[lid] = tl.getPhase(lid)
@@ -749,6 +766,9 @@ class SumoPlant(Plant):
             self._read_light(tl, lid)
             self._program[lid] = new
             self._waiting.pop(lid, None)
+            self._installed.pop(lid, None)
+            if lid in self._plans:
+                self._installed[lid] = self._plans[lid]["durs"].copy()
             if lid in self._plans:
                 self._applied[i] = self._plans[lid]["lambda0"]
                 if abs(self._pending[i] - self._applied[i]) > 1e-12:
@@ -835,6 +855,7 @@ class SumoPlant(Plant):
             tl = self._sim.trafficlight
             self._program = {lid: tl.getProgram(lid) for lid in self.input_names}
             self._waiting, self._phase = {}, {}
+            self._installed = {lid: plan["durs"].copy() for lid, plan in self._plans.items()}
         except PlantError:
             self._abort()
             raise

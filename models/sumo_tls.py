@@ -29,8 +29,9 @@ light's own cycle). :func:`check_program` reads a light back after a change: the
 program running is still the one re-timed and its phase durations are the ones set.
 
 :func:`read_plan` classifies a light's phases once per network (a *plan*),
-:func:`plan_durations` gives the phase durations for a ratio and
-:func:`apply_durations` installs them in the running simulation;
+:func:`plan_durations` gives the phase durations for a ratio, :func:`step_durations` rounds
+them to whole simulation steps and :func:`apply_durations` installs them in the running
+simulation;
 :func:`network_cycle` is the cycle kept by default.
 """
 from __future__ import annotations
@@ -45,7 +46,7 @@ STATIC_TYPE = 0
 ACTUATED_TYPES = (3, 5)
 
 __all__ = ["network_cycle", "classify_phases", "read_plan", "running_logic", "plan_durations",
-           "apply_durations", "check_program"]
+           "step_durations", "apply_durations", "check_program"]
 
 
 def network_cycle(network) -> float:
@@ -238,6 +239,53 @@ def plan_durations(plan: dict, lam: float) -> np.ndarray:
     green = plan["green"]
     return np.where(plan["fixed"], plan["durs"],
                     lam * green * plan["share_p"] + (1 - lam) * green * plan["share_o"])
+
+
+def step_durations(durations: np.ndarray, fixed: np.ndarray, step: float) -> np.ndarray:
+    """Phase durations rounded to whole simulation steps, their sum kept.
+
+    SUMO switches a light at the first step at or after a phase's end, so a fractional
+    phase lasts up to a step longer than asked, the delays add up over the cycle, and a
+    light restarted at the cycle boundary loses them from its last phase (a yellow).
+    Measured on the lattice: a ratio moved by 1e-4 from the nominal plan lengthened a green
+    by 1 s and cut the following yellow by 1 s, and the congested run's time in system moved
+    from 88.6 to 127.8 or 76.5 min depending on the sign. Rounding the switch times instead
+    (the cumulative sums of the variable phases to the nearest step) gives every ratio a plan
+    SUMO runs exactly; the ratio's resolution is then one step of the light's green.
+
+    Parameters
+    ----------
+    durations : numpy.ndarray
+        One duration (s) per phase.
+    fixed : numpy.ndarray of bool
+        The phases the ratio does not change (yellow, all-red); kept as they are.
+    step : float
+        SUMO's step length (s).
+
+    Returns
+    -------
+    numpy.ndarray
+        The rounded durations; ``durations`` unchanged when the fixed phases or the total are
+        not whole steps, or when rounding would empty a phase that was not empty.
+    """
+    d = np.asarray(durations, float)
+    fixed = np.asarray(fixed, bool)
+
+    def whole(x):
+        q = np.asarray(x, float) / step
+        return np.all(np.abs(q - np.round(q)) < 1e-9)
+
+    var = ~fixed
+    if step <= 0 or not var.any() or not whole(d[fixed]) or not whole(d.sum()):
+        return d.copy()
+    cum = np.cumsum(d[var]) / step
+    total = int(round(cum[-1]))
+    q = np.diff(np.concatenate([[0.0], np.minimum(np.round(cum), total)])) * step
+    if np.any((q <= 0) & (d[var] > 0)):
+        return d.copy()
+    out = d.copy()
+    out[var] = q
+    return out
 
 
 def apply_durations(tl, light: str, plan: dict, durations: np.ndarray, restart: bool = True,

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
 
 from models.base import PlantError
 from models.demand import TriangularDemand
@@ -60,11 +61,12 @@ def test_retiming_and_lambda_effect(net):
         # program of a boundary light: inflow stage (phase 2 at n2_3) gets lambda of the green
         d = p.phase_durations("n2_3", 0.1)
         assert d.sum() == pytest.approx(60.0)
-        assert d[2] == pytest.approx(0.1 * (60.0 - 6.0)) and d[1] == d[3] == 3.0
+        # 0.1 of the 54 s of green is 5.4 s, rounded to the 1 s step (switch times SUMO keeps)
+        assert d[2] == pytest.approx(5.0) and d[0] == pytest.approx(49.0) and d[1] == d[3] == 3.0
         assert p._plans["n3_2"]["is_p"][0] and p._plans["n2_3"]["is_p"][2]
         logic = p._sim.trafficlight.getAllProgramLogics("n2_3")[0]
         assert sum(ph.duration for ph in logic.phases) == pytest.approx(60.0)
-        assert min(ph.duration for ph in logic.phases if "y" not in ph.state) == pytest.approx(5.4)
+        assert min(ph.duration for ph in logic.phases if "y" not in ph.state) == pytest.approx(5.0)
         y_hi = run(p, p.u_max, 360)
     inner_lo, inner_hi = y_lo[:, 0].mean(), y_hi[:, 0].mean()
     # more green for the inflow lets more vehicles into the inner region
@@ -252,3 +254,50 @@ def test_outputs_under_a_relative_out_dir(net, tmp_path, monkeypatch):
         plant.close()
     assert m["vehicles"] > 0
     assert list((tmp_path / "out" / "rel").rglob("edgedata.xml"))
+
+
+def test_step_durations_round_the_switch_times_and_keep_the_cycle():
+    from models.sumo_tls import step_durations
+
+    fixed = np.array([False, True, False, True])
+    d = step_durations(np.array([29.0059, 3.0, 29.9941, 3.0]), fixed, 1.0)
+    assert_allclose(d, [29.0, 3.0, 30.0, 3.0])
+    d = step_durations(np.array([26.4, 3.0, 32.6, 3.0]), fixed, 1.0)
+    assert_allclose(d, [26.0, 3.0, 33.0, 3.0])
+    d = step_durations(np.array([10.3, 10.3, 10.4, 3.0]), np.array([False, False, False, True]), 1.0)
+    assert_allclose(d, [10.0, 11.0, 10.0, 3.0])  # cumulative: 10.3, 20.6, 31 -> 10, 21, 31
+    assert d.sum() == pytest.approx(34.0)
+    assert_allclose(step_durations(np.array([20.25, 3.0, 20.25, 3.0]), fixed, 0.5), [20.0, 3.0, 20.5, 3.0])
+    # left as they are: a fixed phase or a total that is not whole steps, a phase rounded away
+    odd = np.array([29.3, 2.5, 30.2, 3.0])
+    assert_allclose(step_durations(odd, fixed, 1.0), odd)
+    tiny = np.array([0.3, 3.0, 58.7, 3.0])
+    assert_allclose(step_durations(tiny, fixed, 1.0), tiny)
+
+
+def test_a_ratio_within_half_a_step_of_the_plan_runs_the_plan_itself(net):
+    """A controller whose ratios sit a hair off the nominal plan must run the nominal plan: the
+    fractional durations used to lengthen a green by a step and cut the next yellow at the
+    restart (on the lattice that alone moved a congested run's time in system by +44% or -14%)."""
+    with make(net) as p:
+        p.reset(0)
+        nominal = np.asarray(p.u_nominal, float)
+        y0 = run(p, nominal, 600)
+        m0 = p.metrics()
+        for eps in (1e-4, -1e-4):
+            y = run(p, nominal + eps, 600)
+            assert_allclose(y, y0, rtol=0, atol=0)
+            assert p.metrics()["travel_time_min"] == m0["travel_time_min"]
+        # a whole step away is a different plan, and it is installed
+        lid = p.input_names[0]
+        green = p._plans[lid]["green"]
+        u = nominal.copy()
+        u[0] += 2.0 / green
+        p.reset(0)
+        p.step(u)
+        logic = [lg for lg in p._sim.trafficlight.getAllProgramLogics(lid)
+                 if lg.programID == p._plans[lid]["program"]][0]
+        durs = np.array([ph.duration for ph in logic.phases])
+        assert_allclose(durs, p.phase_durations(lid, u[0]))
+        assert not np.allclose(durs, p._plans[lid]["durs"])
+        assert_allclose(durs, np.round(durs))
