@@ -87,6 +87,18 @@ def test_lattice_seeds_example_pairs_the_seeds(tmp_path, capsys):
         load_example("lattice_seeds").main(["--controllers", "mpc,none"])  # DeePC is what is compared
 
 
+def test_plan_sensitivity_example_runs_the_plan_itself_for_a_hair_of_a_shift(capsys):
+    out = load_example("plan_sensitivity").main(["--scenario", "uncongested", "--seeds", "100", "--eps", "1e-4",
+                                                  "0.1", "--set", "cap=1800"])
+    text = capsys.readouterr().out
+    assert "time in system" in text and "+0.0%" in text
+    base, hair, moved = (out[("uncongested", 100, e)] for e in (0.0, 1e-4, 0.1))
+    assert hair["time_in_system_min"] == base["time_in_system_min"]  # below half a step: the same plan
+    assert hair["travel_time_min"] == base["travel_time_min"]
+    assert moved["time_in_system_min"] != base["time_in_system_min"]  # 6 s of green: another run
+    assert base["vehicles"] > 100
+
+
 def test_sphinx_docs_build_without_warnings(tmp_path):
     for mod in ("sphinx", "numpydoc"):
         if importlib.util.find_spec(mod) is None:

@@ -1,0 +1,85 @@
+"""How far no control itself moves when its plan is shifted a little: the floor of a comparison.
+
+Runs a study's plant with the fixed plan shifted by ``eps`` on every light (``u_nominal +
+eps``), for each seed and scenario, to the empty network or the cap, and prints the time in
+system of every vehicle of the demand, the completed-trip travel time and the unfinished
+vehicles, with each shift's change against the unshifted plan. A controller whose gain over no
+control is of the size of these changes, on as many seeds, has not shown a gain: the plant
+answers that much to a plan nobody chose. A shift below half a step of green (SUMO's 1 s of
+the lattice's 59 s, ``eps < 0.0085``) must give the unshifted run exactly
+(:func:`models.sumo_tls.step_durations`).
+
+Run: ``python examples/plan_sensitivity.py --seeds 100 101 --eps 0 1e-4 0.017 -0.017``
+(the SUMO lattice, congested; ``--plant city --set net_file=...`` for a city; tuning seeds,
+never the reported 0-9, when the figures are used to choose anything).
+"""
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from toolbox.studies.settings import LatticeSettings, PLANTS, case_study, parse_overrides
+
+
+def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float) -> dict:
+    """Metrics of one run of the study's plant with the fixed plan shifted by ``eps``.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The study (plant, options, cap).
+    scenario : str
+        One of the study's scenarios.
+    seed : int
+        Trip seed of the run.
+    eps : float
+        Shift of every green ratio (clipped to the plant's bounds).
+
+    Returns
+    -------
+    dict
+        The plant's metrics (``time_in_system_min``, ``travel_time_min``, ``unfinished``...).
+    """
+    study = case_study(settings)
+    plant = study.make_plant(settings, scenario, seed)
+    try:
+        plant.reset(seed)
+        u = np.clip(np.asarray(plant.u_nominal, float) + eps, plant.u_min, plant.u_max)
+        plant.step(u)
+        return dict(plant.finish())  # the shifted plan held until the network is empty or the cap
+    finally:
+        plant.close()
+
+
+def main(argv=None) -> dict:
+    """Command line; returns ``{(scenario, seed, eps): metrics}``."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plant", choices=[p for p in PLANTS if p != "mfd"], default="sumo")
+    ap.add_argument("--scenario", nargs="+", default=["congested"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[100])
+    ap.add_argument("--eps", type=float, nargs="+", default=[0.0, 1e-4, -1e-4])
+    ap.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[])
+    args = ap.parse_args(argv)
+    settings = LatticeSettings(plant=args.plant, progress=False, **parse_overrides(args.set))
+    study = case_study(settings)
+    for scen in args.scenario:
+        study.check_scenario(scen)
+    eps = [0.0] + [e for e in args.eps if e != 0.0]
+    out = {}
+    runs = [(s, k, e) for s in args.scenario for k in args.seeds for e in eps]
+    for scen, seed, e in tqdm(runs, desc="runs", unit="run"):
+        out[(scen, seed, e)] = shifted_run(settings, scen, seed, e)
+    print(f"{'scenario':<12} {'seed':>4} {'eps':>9} {'time in system':>15} {'change':>8} "
+          f"{'travel time':>12} {'unfinished':>10}")
+    for scen, seed, e in runs:
+        m, base = out[(scen, seed, e)], out[(scen, seed, 0.0)]
+        change = 100.0 * (m["time_in_system_min"] / base["time_in_system_min"] - 1.0)
+        print(f"{scen:<12} {seed:>4} {e:>9.4g} {m['time_in_system_min']:>15.2f} {change:>+7.1f}% "
+              f"{m['travel_time_min']:>12.2f} {int(m['unfinished']):>10d}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
