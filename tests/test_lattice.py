@@ -121,7 +121,8 @@ def test_grouped_plant_nominal_is_every_members_nominal():
 
 
 def test_default_tracking_is_the_case_studys():
-    assert LatticeSettings().tracking == "two_sided" and LatticeSettings(plant="mfd").tracking == "two_sided"
+    assert LatticeSettings().tracking == "upper" and LatticeSettings(plant="mfd").tracking == "two_sided"
+    assert LatticeSettings(tracking="two_sided").tracking == "two_sided"  # the paper's cost, on request
     assert LatticeSettings(plant="city").tracking == "upper"  # Bad Hersfeld
     assert LatticeSettings(plant="city", tracking="two_sided").tracking == "two_sided"
     with pytest.raises(ValueError, match="tracking"):

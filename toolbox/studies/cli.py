@@ -39,7 +39,7 @@ def _parser():
     lat.add_argument("--forecast-bias", type=float, default=1.0, help="multiplier of the demand forecast")
     lat.add_argument("--tracking", choices=["two_sided", "upper"], default=None,
                      help="density tracking: the paper's two-sided cost, or only densities above critical "
-                          "(default: the case study's, two-sided on the lattice, upper on the cities)")
+                          "(default: the case study's: upper on the SUMO lattice and the cities, two-sided on the MFD plant)")
     lat.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[],
                      help="override any toolbox.lattice.LatticeSettings field, e.g. --set horizon=6 (repeatable)")
     lat.add_argument("--quiet", action="store_true", help="no progress bars")

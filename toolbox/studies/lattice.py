@@ -58,6 +58,11 @@ class SumoLattice(_Lattice):
     name = "sumo-lattice"
     tuned = "sumo"
     sumo_options = "--meso-jam-threshold 0.6"
+    # only densities above the critical one cost (perimeter control's aim: keep the inner region
+    # off the congested branch). With the paper's two-sided cost every DeePC point that moves the
+    # plan scored worse than no control on the tuning seeds, the best 1.013 +- 0.102; with this
+    # one the best scores 0.988 +- 0.012 (docs/lattice.rst, "Tuning after the fix")
+    tracking = "upper"
     cycle = LATTICE_CYCLE
 
     def make_plant(self, settings, scenario, seed, scale=1.0, sensors=True, out_dir=None):

@@ -89,9 +89,11 @@ class LatticeSettings:
     tracking: str | None = None
     """Density tracking of both controllers: ``"two_sided"`` (the paper) or ``"upper"`` (only
     densities above the critical one are penalised). None: the case study's
-    (:attr:`CaseStudy.tracking`): the paper's two-sided cost on the lattice, ``"upper"`` on the
-    cities, where the two-sided cost, pushing an uncongested centre up to its critical density,
-    costs 7-34% of travel time on a test grid (``docs/city.rst``)."""
+    (:attr:`CaseStudy.tracking`): the paper's two-sided cost on the MFD plant, ``"upper"`` on the
+    SUMO lattice (with the two-sided cost no tuned DeePC point beat no control on the tuning seeds,
+    ``docs/lattice.rst``) and on the cities, where the two-sided cost, pushing an uncongested
+    centre up to its critical density, costs 7-34% of travel time on a test grid
+    (``docs/city.rst``)."""
     tracking_outer: str | None = None
     """Tracking mode of the outer region alone (None: ``tracking``); e.g. ``"upper"`` with
     ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
