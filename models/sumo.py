@@ -82,6 +82,12 @@ with a warning. If SUMO switches a light to another program during the run (a WA
 plant logs a warning, records it (``metrics()["program_switches"]``) and controls the new
 program from then on (or leaves the light uncontrolled if it cannot be split).
 
+Every backend installs phase durations whose switch times are whole SUMO steps
+(:func:`models.sumo_tls.step_durations`), and installs nothing when a ratio rounds to the plan
+running (a ratio that rounds to a light's own plan runs that plan as it is): the ratio's
+resolution is one step of the light's green. Fractional durations used to run up to a step long
+each, and a light restarted at its cycle boundary lost the delays from its last phase (a yellow).
+
 Exogenous inputs of a scenario plant: ``d_into_<region>`` (veh/h), the flow entering each
 region: vehicles departing on its roads plus vehicles moving onto one of its roads from a
 road outside it (through traffic included). Measured every SUMO step (departures from
