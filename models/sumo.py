@@ -677,6 +677,8 @@ class SumoPlant(Plant):
             elif not own:
                 logger.info("light %s keeps its own %g s cycle (the plant's is %g s): re-timed in phase",
                             lid, plan["cycle0"], self.cycle)
+            # the light's own plan rounded to the step: a ratio that rounds to it runs the plan itself
+            plan["own_steps"] = step_durations(plan_durations(plan, plan["lambda0"]), plan["fixed"], self.step_length)
             self._plans[lid] = plan
             self._uncontrolled.pop(lid, None)
         except PlantError as exc:
@@ -708,8 +710,7 @@ class SumoPlant(Plant):
             raise PlantError(f"light {light} is uncontrolled: {self._uncontrolled[light]}")
         plan = self._plans[light]
         durs = step_durations(plan_durations(plan, lam), plan["fixed"], self.step_length)
-        own = step_durations(plan_durations(plan, plan["lambda0"]), plan["fixed"], self.step_length)
-        return plan["durs"].copy() if np.allclose(durs, own, rtol=0.0, atol=1e-9) else durs
+        return plan["durs"].copy() if np.allclose(durs, plan["own_steps"], rtol=0.0, atol=1e-9) else durs
 
     def _unchanged(self, lid: str, durs: np.ndarray) -> bool:
         """Whether ``durs`` are the durations the light runs already (nothing to install)."""
@@ -775,7 +776,6 @@ class SumoPlant(Plant):
             self._installed.pop(lid, None)
             if lid in self._plans:
                 self._installed[lid] = self._plans[lid]["durs"].copy()
-            if lid in self._plans:
                 self._applied[i] = self._plans[lid]["lambda0"]
                 if abs(self._pending[i] - self._applied[i]) > 1e-12:
                     self._phase[lid] = tl.getPhase(lid)

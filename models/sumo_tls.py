@@ -248,10 +248,11 @@ def step_durations(durations: np.ndarray, fixed: np.ndarray, step: float) -> np.
     phase lasts up to a step longer than asked, the delays add up over the cycle, and a
     light restarted at the cycle boundary loses them from its last phase (a yellow).
     Measured on the lattice: a ratio moved by 1e-4 from the nominal plan lengthened a green
-    by 1 s and cut the following yellow by 1 s, and the congested run's time in system (seed 100,
-    run until the network was empty) moved from 88.6 to 127.8 or 76.5 min depending on the sign. Rounding the switch times instead
-    (the cumulative sums of the variable phases to the nearest step) gives every ratio a plan
-    SUMO runs exactly; the ratio's resolution is then one step of the light's green.
+    by 1 s and cut the following yellow by 1 s, and the congested run's time in system (seed
+    100, run until the network was empty) moved from 88.6 to 127.8 or 76.5 min depending on
+    the sign. Rounding the switch times instead (the cumulative sums of the variable phases to
+    the nearest step) gives every ratio a plan SUMO runs exactly; the ratio's resolution is
+    then one step of the light's green.
 
     Parameters
     ----------
