@@ -87,6 +87,7 @@ Every backend installs phase durations whose switch times are whole SUMO steps
 running (a ratio that rounds to a light's own plan runs that plan as it is): the ratio's
 resolution is one step of the light's green. Fractional durations used to run up to a step long
 each, and a light restarted at its cycle boundary lost the delays from its last phase (a yellow).
+The reading and re-timing live in :mod:`models.sumo_lights` (:class:`~models.sumo_lights.LightPrograms`).
 
 Exogenous inputs of a scenario plant: ``d_into_<region>`` (veh/h), the flow entering each
 region: vehicles departing on its roads plus vehicles moving onto one of its roads from a
@@ -124,18 +125,16 @@ from models.base import (Plant, PlantError, as_vector,  # noqa: F401 (as_vector 
 from models.demand import LATTICE_DEMAND_SCALE, RouteDemand, TriangularDemand
 from models.networks import LATTICE_CYCLE, Network, lattice
 from models.scenario import ScenarioError, SumoScenario
+from models.sumo_lights import CYCLE_TOL, LightPrograms  # noqa: F401 (CYCLE_TOL re-exported)
 from models.sumo_metrics import parse_statistics, parse_tripinfo
 from models.sumo_run import (make_temp_run_dir, read_edgedata, register_exit_hook,
                              remove_temp_run_dir, run_command, scenario_command)
-from models.sumo_tls import (ACTUATED_TYPES, STATIC_TYPE, apply_durations, check_program,
-                             network_cycle, plan_durations, read_plan, running_logic, step_durations)
+from models.sumo_tls import network_cycle
 
 __all__ = ["SumoPlant", "AGGREGATES"]
 
 logger = logging.getLogger(__name__)
 
-CYCLE_TOL = 1e-3
-"""A light's program is on the plant's cycle when their lengths differ by at most this (s)."""
 
 _LIBSUMO_OWNER = None  # weakref to the SumoPlant whose libsumo run is open (one per process)
 
@@ -168,7 +167,7 @@ def _agg_length_weighted(density: np.ndarray, lane_km: np.ndarray) -> float:
 AGGREGATES = {"mean": _agg_mean, "length_weighted": _agg_length_weighted}
 
 
-class SumoPlant(Plant):
+class SumoPlant(LightPrograms, Plant):
     """Mesoscopic SUMO plant with green-ratio inputs and region-density outputs.
 
     Parameters
@@ -646,142 +645,6 @@ class SumoPlant(Plant):
             tail = (self._run_dir / "sumo.log").read_text(errors="replace").strip().splitlines()[-5:]
             log = ("; SUMO log: " + " | ".join(tail)) if tail else ""
         raise PlantError(f"SUMO failed while {what} at t={t:g} s: {exc}{log}") from exc
-
-    # -- light programs --------------------------------------------------------
-    def _build_plans(self):
-        """Read every controlled light's running program and classify its phases.
-
-        Once per net for the generated-demand plants (every run loads the same programs); at
-        every reset for a scenario. A light that cannot be split is left uncontrolled (listed,
-        with a warning).
-        """
-        tl = self._sim.trafficlight
-        self._plans = {}
-        self._uncontrolled = {}
-        for lid in self.input_names:
-            self._read_light(tl, lid)
-
-    def _read_light(self, tl, lid: str) -> None:
-        """Read one light's running program into ``_plans`` or list it as uncontrolled."""
-        region_of = self.network.region_of()
-        own = self.scenario is not None
-        try:
-            if own:
-                logic = running_logic(tl, lid)
-                if int(logic.type) not in (STATIC_TYPE,) + ACTUATED_TYPES:
-                    raise PlantError(f"traffic light {lid} runs program {logic.programID!r} of type {logic.type} "
-                                     "(rail signal or crossing, NEMA...): not re-timed")
-            plan = read_plan(tl, lid, region_of, None, self.lambda_stage, into=own)
-            if not own and abs(plan["cycle0"] - self.cycle) <= CYCLE_TOL:
-                plan = read_plan(tl, lid, region_of, self.cycle, self.lambda_stage)  # exactly the plant's cycle
-            elif not own:
-                logger.info("light %s keeps its own %g s cycle (the plant's is %g s): re-timed in phase",
-                            lid, plan["cycle0"], self.cycle)
-            # the light's own plan rounded to the step: a ratio that rounds to it runs the plan itself
-            plan["own_steps"] = step_durations(plan_durations(plan, plan["lambda0"]), plan["fixed"], self.step_length)
-            self._plans[lid] = plan
-            self._uncontrolled.pop(lid, None)
-        except PlantError as exc:
-            self._plans.pop(lid, None)
-            self._uncontrolled[lid] = str(exc)
-            logger.warning("light %s left uncontrolled (its input is ignored): %s", lid, exc)
-
-    def phase_durations(self, light: str, lam: float) -> np.ndarray:
-        """Phase durations (s) the re-timing gives ``light`` for ratio ``lam``.
-
-        Parameters
-        ----------
-        light : str
-            Controlled light id.
-        lam : float
-            Green ratio of the primary stage.
-
-        Returns
-        -------
-        numpy.ndarray
-            One duration per phase of the light's program; sums to ``cycle``. The switch
-            times are whole simulation steps (:func:`models.sumo_tls.step_durations`): the
-            ratio's resolution is one step of the light's green (1 s of 59 s on the lattice),
-            and a ratio that rounds to the light's own plan gives that plan as it is.
-        """
-        if self._plans is None:
-            raise PlantError("phase plans are read at reset(); call reset() first")
-        if light in self._uncontrolled:
-            raise PlantError(f"light {light} is uncontrolled: {self._uncontrolled[light]}")
-        plan = self._plans[light]
-        durs = step_durations(plan_durations(plan, lam), plan["fixed"], self.step_length)
-        return plan["durs"].copy() if np.allclose(durs, plan["own_steps"], rtol=0.0, atol=1e-9) else durs
-
-    def _unchanged(self, lid: str, durs: np.ndarray) -> bool:
-        """Whether ``durs`` are the durations the light runs already (nothing to install)."""
-        now = self._installed.get(lid)
-        return now is not None and now.shape == durs.shape and np.allclose(now, durs, rtol=0.0, atol=1e-9)
-
-    def _retime(self, u: np.ndarray):
-        tl = self._sim.trafficlight
-        now = self._sim.simulation.getTime()
-        for i, lid in enumerate(self.input_names):
-            lam = float(u[i])
-            if abs(lam - self._applied[i]) < 1e-12 or lid not in self._plans:
-                continue
-            plan = self._plans[lid]
-            durs = self.phase_durations(lid, lam)
-            if not self._unchanged(lid, durs):
-                # a static program on the plant's cycle restarts at this boundary (the cycles stay in
-                # step); an actuated one, or one on its own cycle, stays in its phase
-                in_step = int(plan["logic"].type) not in ACTUATED_TYPES and plan["cycle"] == self.cycle
-                apply_durations(tl, lid, plan, durs, restart=in_step, keep_actuation=True, now=now)
-                self._installed[lid] = durs
-            self._applied[i] = lam
-
-    def _retime_light(self, tl, i: int, lid: str, lam: float) -> None:
-        """Scenario plants: install ``lam`` at a light's cycle boundary and read it back."""
-        durs = self.phase_durations(lid, lam)
-        # the light entered phase 0 during the step just simulated: the time it has spent there counts
-        apply_durations(tl, lid, self._plans[lid], durs, keep_actuation=True, elapsed=tl.getSpentDuration(lid))
-        check_program(tl, lid, self._plans[lid], durs)
-        self._installed[lid] = durs
-        self._applied[i] = lam
-
-    def _queue_changes(self, u: np.ndarray) -> None:
-        """Scenario plants: lights whose ratio changes wait for their next cycle boundary."""
-        tl = self._sim.trafficlight
-        for i, lid in enumerate(self.input_names):
-            if lid not in self._plans:
-                continue
-            if abs(float(u[i]) - self._applied[i]) < 1e-12:
-                self._waiting.pop(lid, None)
-            elif self._unchanged(lid, self.phase_durations(lid, float(u[i]))):
-                self._waiting.pop(lid, None)  # the same plan to the step: nothing to install
-                self._applied[i] = float(u[i])
-            else:
-                if lid not in self._waiting:
-                    self._phase[lid] = tl.getPhase(lid)
-                self._waiting[lid] = (i, float(u[i]))
-
-    def _check_programs(self) -> None:
-        """Scenario plants: follow (loudly) a light SUMO switched to another program."""
-        tl = self._sim.trafficlight
-        for i, lid in enumerate(self.input_names):
-            old = self._plans[lid]["program"] if lid in self._plans else self._program.get(lid)
-            new = tl.getProgram(lid)
-            if old is None or new == old:
-                continue
-            self._switches.append((self._t, lid, old, new))
-            logger.warning("light %s: SUMO switched from program %r to %r at t=%g s (a WAUT?); the plant "
-                           "now re-times %r", lid, old, new, self._t, new)
-            self._read_light(tl, lid)
-            self._program[lid] = new
-            self._waiting.pop(lid, None)
-            self._installed.pop(lid, None)
-            if lid in self._plans:
-                self._installed[lid] = self._plans[lid]["durs"].copy()
-                self._applied[i] = self._plans[lid]["lambda0"]
-                if abs(self._pending[i] - self._applied[i]) > 1e-12:
-                    self._phase[lid] = tl.getPhase(lid)
-                    self._waiting[lid] = (i, float(self._pending[i]))
-            else:
-                self._applied[i] = np.nan
 
     # -- life cycle ------------------------------------------------------------
     def reset(self, seed: int | None = None) -> np.ndarray:
