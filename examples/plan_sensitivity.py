@@ -11,7 +11,9 @@ the lattice's 59 s, ``eps < 0.0085``) must give the unshifted run exactly
 
 Run: ``python examples/plan_sensitivity.py --seeds 100 101 --eps 0 1e-4 0.017 -0.017``
 (the SUMO lattice, congested; ``--plant city --set net_file=...`` for a city; tuning seeds,
-never the reported 0-9, when the figures are used to choose anything).
+never the reported 0-9, when the figures are used to choose anything). ``--inputs boundary``
+shifts the lattice's gates alone: with larger shifts (``--eps 0.1 0.2``) the runs measure how
+much a constant plan other than the network's own gains, the room a controller has.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ from tqdm.auto import tqdm
 from toolbox.studies.settings import LatticeSettings, PLANTS, case_study, parse_overrides
 
 
-def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float) -> dict:
+def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float, inputs=None) -> dict:
     """Metrics of one run of the study's plant with the fixed plan shifted by ``eps``.
 
     Parameters
@@ -35,18 +37,31 @@ def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float)
     seed : int
         Trip seed of the run.
     eps : float
-        Shift of every green ratio (clipped to the plant's bounds).
+        Shift of the green ratios (clipped to the plant's bounds).
+    inputs : sequence of str, optional
+        Names of the inputs shifted (``plant.input_names``, e.g. ``["boundary"]`` on the
+        lattice: the gates alone); the others keep their plan. Default: every input.
 
     Returns
     -------
     dict
         The plant's metrics (``time_in_system_min``, ``travel_time_min``, ``unfinished``...).
+
+    Raises
+    ------
+    ValueError
+        If ``inputs`` names an input the plant does not have.
     """
     study = case_study(settings)
     plant = study.make_plant(settings, scenario, seed)
     try:
         plant.reset(seed)
-        u = np.clip(np.asarray(plant.u_nominal, float) + eps, plant.u_min, plant.u_max)
+        names = list(plant.input_names)
+        unknown = sorted(set(inputs or ()) - set(names))
+        if unknown:
+            raise ValueError(f"inputs {unknown} are not inputs of the plant (it has {names})")
+        shift = np.array([eps if inputs is None or n in inputs else 0.0 for n in names])
+        u = np.clip(np.asarray(plant.u_nominal, float) + shift, plant.u_min, plant.u_max)
         plant.step(u)
         return dict(plant.finish())  # the shifted plan held until the network is empty or the cap
     finally:
@@ -60,6 +75,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--scenario", nargs="+", default=["congested"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[100])
     ap.add_argument("--eps", type=float, nargs="+", default=[0.0, 1e-4, -1e-4])
+    ap.add_argument("--inputs", nargs="+", default=None, metavar="NAME",
+                    help="shift these inputs only (e.g. boundary: the lattice's gates); default every input")
     ap.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[])
     args = ap.parse_args(argv)
     settings = LatticeSettings(plant=args.plant, progress=False, **parse_overrides(args.set))
@@ -70,7 +87,7 @@ def main(argv=None) -> dict:
     out = {}
     runs = [(s, k, e) for s in args.scenario for k in args.seeds for e in eps]
     for scen, seed, e in tqdm(runs, desc="runs", unit="run"):
-        out[(scen, seed, e)] = shifted_run(settings, scen, seed, e)
+        out[(scen, seed, e)] = shifted_run(settings, scen, seed, e, args.inputs)
     print(f"{'scenario':<12} {'seed':>4} {'eps':>9} {'time in system':>15} {'change':>8} "
           f"{'travel time':>12} {'unfinished':>10}")
     for scen, seed, e in runs:

@@ -99,6 +99,18 @@ def test_plan_sensitivity_example_runs_the_plan_itself_for_a_hair_of_a_shift(cap
     assert base["vehicles"] > 100
 
 
+def test_plan_sensitivity_shifts_only_the_inputs_named_and_refuses_unknown_ones():
+    mod = load_example("plan_sensitivity")
+    settings = mod.LatticeSettings(plant="sumo", progress=False, cap=900.0)
+    base = mod.shifted_run(settings, "uncongested", 100, 0.0)
+    gates = mod.shifted_run(settings, "uncongested", 100, 0.2, ["boundary"])
+    both = mod.shifted_run(settings, "uncongested", 100, 0.2)
+    assert gates["time_in_system_min"] != base["time_in_system_min"]
+    assert gates["time_in_system_min"] != both["time_in_system_min"]  # the interior lights kept their plan
+    with pytest.raises(ValueError, match=r"\['gate'\] are not inputs of the plant"):
+        mod.shifted_run(settings, "uncongested", 100, 0.1, ["gate"])
+
+
 def test_sphinx_docs_build_without_warnings(tmp_path):
     for mod in ("sphinx", "numpydoc"):
         if importlib.util.find_spec(mod) is None:
