@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import os
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from .networks import Network, _sumo_tool, cached_net_file, netconvert_binary, sumo_home
 
-__all__ = ["synthetic_city", "synthetic_city_network", "CITY_SCALE"]
+__all__ = ["synthetic_city", "synthetic_city_network", "CITY_SCALE", "grid_scenario", "GRID_CITY"]
 
 logger = logging.getLogger(__name__)
 
@@ -152,3 +153,90 @@ def synthetic_city_network(net_file=None, ring: float = CITY_SCALE["ring"], **kw
     radius = float(np.max(np.hypot(*(pos - centre).T)))
     return city_network(path, radius=radius, centre=centre, light_margin=1.0, outer_radius=ring * radius,
                         name="city-scale")
+
+
+GRID_CITY = {"n": 7, "block": 200.0, "trips": 4000, "depart_end": 3600.0, "end": 7200.0,
+             "fringe_factor": 5.0, "seed": 1}
+"""The defaults of :func:`grid_scenario`: the 7 x 7 test city of ``docs/city.rst``."""
+
+_GRID_CFG = """<configuration>
+    <input>
+        <net-file value="grid.net.xml"/>
+        <route-files value="routes.rou.xml"/>
+    </input>
+    <time>
+        <begin value="0"/>
+        <end value="{end:g}"/>
+    </time>
+</configuration>
+"""
+
+
+def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["block"],
+                  trips: int = GRID_CITY["trips"], depart_end: float = GRID_CITY["depart_end"],
+                  end: float = GRID_CITY["end"], fringe_factor: float = GRID_CITY["fringe_factor"],
+                  seed: int = GRID_CITY["seed"]) -> Path:
+    """Write a user-style SUMO scenario: a grid of lights, random routes and a ``.sumocfg``.
+
+    The city of ``deepc-traffic city --sumocfg`` tests and docs: an ``n`` x ``n`` ``netgenerate``
+    grid (``block`` m blocks, one lane, a static light at every junction, netconvert's own
+    programs), ``trips`` routes from SUMO's ``randomTrips.py`` departing uniformly over
+    ``[0, depart_end)`` s, starting and ending mostly at the fringe (``--fringe-factor``), and a
+    configuration whose window ends at ``end`` s. Nothing here is known to the plant: it reads
+    the files as any user's scenario (:class:`models.scenario.SumoScenario`).
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path
+        Folder written (created if needed): ``grid.net.xml``, ``routes.rou.xml``,
+        ``city.sumocfg``.
+    n : int
+        Junctions per side, at least 2.
+    block : float
+        Block length (m), positive.
+    trips : int
+        Number of routes, at least 1.
+    depart_end : float
+        Departures run uniformly from 0 to this (s), positive.
+    end : float
+        End of the scenario's window (s), at least ``depart_end``.
+    fringe_factor : float
+        ``randomTrips.py --fringe-factor`` (1: trips start and end anywhere).
+    seed : int
+        Seed of ``randomTrips.py``.
+
+    Returns
+    -------
+    pathlib.Path
+        The ``city.sumocfg`` written.
+
+    Raises
+    ------
+    ValueError
+        For a parameter out of range.
+    RuntimeError
+        If a SUMO tool fails (its output is in the message).
+    """
+    if int(n) != n or n < 2:
+        raise ValueError(f"n must be an integer of at least 2, got {n!r}")
+    if int(trips) != trips or trips < 1:
+        raise ValueError(f"trips must be a positive integer, got {trips!r}")
+    for name, v in (("block", block), ("depart_end", depart_end), ("fringe_factor", fringe_factor)):
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{name} must be a positive number, got {v!r}")
+    if not np.isfinite(end) or end < depart_end:
+        raise ValueError(f"end ({end!r}) must be at least depart_end ({depart_end!r})")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out, prefix=".grid-") as tmp:  # written whole, then moved in
+        t = Path(tmp)
+        _run([_sumo_tool("netgenerate"), "--grid", "--grid.number", int(n), "--grid.length", float(block),
+              "--grid.attach-length", float(block) / 2, "--default-junction-type", "traffic_light",
+              "--default.lanenumber", 1, "--no-warnings", "-o", t / "grid.net.xml"], "netgenerate")
+        _run([sys.executable, sumo_home() / "tools" / "randomTrips.py", "-n", t / "grid.net.xml", "-b", 0,
+              "-e", float(depart_end), "-p", float(depart_end) / int(trips), "--fringe-factor", float(fringe_factor), "--seed", int(seed),
+              "-o", t / "trips.xml", "-r", t / "routes.rou.xml"], "randomTrips.py")
+        (t / "city.sumocfg").write_text(_GRID_CFG.format(end=float(end)))
+        for name in ("grid.net.xml", "routes.rou.xml", "city.sumocfg"):
+            os.replace(t / name, out / name)
+    return out / "city.sumocfg"

@@ -329,3 +329,16 @@ def test_departures_of_vehicles_trips_and_flows(folder):
     assert [by_id[f"f.{k}"][0] for k in range(4)] == [0.0, 25.0, 50.0, 75.0]
     assert [by_id[f"g.{k}"][0] for k in range(2)] == [0.0, 30.0] and "p" not in by_id
     assert [t for _, t, _ in deps] == sorted(t for _, t, _ in deps)
+
+
+def test_grid_scenario_writes_a_user_style_city(tmp_path):
+    from models.citygen import grid_scenario
+
+    cfg = grid_scenario(tmp_path / "g", n=3, trips=40, depart_end=400.0, end=900.0, seed=3)
+    sc = SumoScenario.from_sumocfg(cfg)
+    assert sc.end == 900.0 and sc.net_file.name == "grid.net.xml"
+    assert sc.route_files[0].read_text().count("<vehicle ") == 40
+    assert sorted(p.name for p in (tmp_path / "g").iterdir()) == ["city.sumocfg", "grid.net.xml", "routes.rou.xml"]
+    for kw, msg in ((dict(n=1), "n must be"), (dict(trips=0), "trips must be"), (dict(end=10.0), "end")):
+        with pytest.raises(ValueError, match=msg):
+            grid_scenario(tmp_path / "bad", **kw)
