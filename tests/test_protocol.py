@@ -1,6 +1,7 @@
 """The evaluation protocol: control until the network is empty, measured exogenous input, a loop
 that survives any controller fault, the plateau critical density, checks before any simulation,
 output folders written as a unit."""
+import dataclasses
 import json
 import signal
 
@@ -210,6 +211,25 @@ def test_scenarios_in_parallel_processes_give_the_serial_results():
         for k in ser[scen]:
             assert_allclose(par[scen][k][1].y, ser[scen][k][1].y)
             assert par[scen][k][0]["travel_time_min"] == ser[scen][k][0]["travel_time_min"]
+
+
+def test_the_reference_is_the_share_of_the_critical_density_every_controller_steers_to():
+    from toolbox.lattice import build_controllers, collect_data, fit_lattice_mfd, region_names, run_scenario
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False)
+    data, road = collect_data(s)
+    probe = make_plant(s, "congested", 0)
+    fits = fit_lattice_mfd(road, region_names(probe), method="binned")
+    _, ref1, info1 = build_controllers(s, data, fits, probe, ("gating",))
+    low = dataclasses.replace(s, reference_share=0.8)
+    ctrls, ref08, info08 = build_controllers(low, data, fits, probe, ("gating",))
+    assert_allclose(ref1, info1["rho_cr"])
+    assert_allclose(ref08, 0.8 * np.asarray(info08["rho_cr"]))
+    assert_allclose(info08["rho_ref"], ref08)
+    run = run_scenario(low, "congested", ctrls, ref08)["gating"][1]
+    assert_allclose(run.y_ref[:, 0], ref08[0])  # what the loop steered to
+    with pytest.raises(ValueError, match="reference_share must be in"):
+        LatticeSettings(plant="mfd", reference_share=0.0)
 
 
 def test_a_controlled_period_that_ends_before_the_demand_is_refused(tmp_path):

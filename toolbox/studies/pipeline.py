@@ -160,7 +160,8 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     """The controllers to compare, all with the same cost, constraints and horizon.
 
     ``road`` (the data runs' road data of :func:`collect_data`) is needed by the controllers
-    built on the MFD region model (``mpc_mfd``, ``nmpc``).
+    built on the MFD region model (``mpc_mfd``, ``nmpc``). Returns ``(controllers, reference,
+    info)``: the reference is ``settings.reference_share`` times each region's critical density.
     """
     us, ys = [t.u for t in data[:-1]], [t.y for t in data[:-1]]
     names = region_names(plant)
@@ -224,7 +225,10 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     if "none" in which:
         # the network's own fixed-time plan: the loop reads it from the plant after the reset
         ctrls["none"] = ConstantController(None, horizon=settings.horizon, T_ini=settings.T_ini)
-    return ctrls, rho_cr, info
+    # the reference every tracker and the gating steer to: the critical density, or a share of it
+    rho_ref = settings.reference_share * rho_cr
+    info["rho_ref"] = rho_ref.tolist()
+    return ctrls, rho_ref, info
 
 
 def _region_model(settings, data, road, plant, names):

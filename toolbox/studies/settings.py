@@ -147,6 +147,10 @@ class LatticeSettings:
     mfd_plateau_share: float = 0.95
     """Binned MFD: bins whose mean flow is at least this share of the capacity, next to the
     best bin, make the plateau."""
+    reference_share: float = 1.0
+    """Each region's density reference is this share of its critical density, for every
+    controller that tracks one (DeePC, the MPCs, the gating's set point). 1: the critical density
+    itself, as in the paper; below 1 a margin for predictions that miss how fast a region fills."""
     mfd_degree: int = 2
     """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
     density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
@@ -228,6 +232,8 @@ class LatticeSettings:
         check(self.exogenous in ("inflow", "schedule"), f"exogenous must be 'inflow' or 'schedule', got {self.exogenous!r}")
         check(self.mfd_method in ("binned", "polynomial"),
               f"mfd_method must be 'binned' or 'polynomial', got {self.mfd_method!r}")
+        check(is_num(self.reference_share) and 0 < self.reference_share <= 2,
+              f"reference_share must be in (0, 2], got {self.reference_share!r}")
         check(is_num(self.mfd_plateau_share) and 0 < self.mfd_plateau_share <= 1,
               f"mfd_plateau_share must be in (0, 1], got {self.mfd_plateau_share!r}")
         check(self.duration is None or (is_num(self.duration) and self.duration > 0),
