@@ -25,7 +25,8 @@ def test_every_excluded_field_is_a_setting():
 
 def test_the_key_follows_the_data_not_the_controllers(tmp_path):
     base = _settings(tmp_path)
-    assert data_key(base) == data_key(dataclasses.replace(base, R=1e4, lambda_g=5.0, T_ini=3, horizon=4))
+    assert data_key(base) == data_key(dataclasses.replace(base, R=1e4, lambda_g=5.0, T_ini=3, horizon=4,
+                                                          reference_share=0.8))
     for change in ({"data_runs": 4}, {"seed": 1}, {"peak_flow": 100.0}, {"exogenous": "schedule"},
                    {"excitation_cycles": 2}):
         assert data_key(dataclasses.replace(base, **change)) != data_key(base), change

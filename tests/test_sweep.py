@@ -239,3 +239,15 @@ def test_scheduler_started_by_hand_gives_the_same_table(local, scheduler, tmp_pa
     assert status["1800", "deepc"][0] == "error" and "too little data" in status["1800", "deepc"][1]
     assert status["", "deepc"] == ("ok", "")
     assert (failing.computed, failing.reused, failing.failed) == (2, 0, 1)
+
+
+def test_a_setting_added_later_keeps_the_keys_of_earlier_runs_at_its_default():
+    import dataclasses
+
+    from toolbox.studies.settings import LatticeSettings
+    from toolbox.studies.sweep import run_key
+
+    s = LatticeSettings(plant="mfd", seed=3)
+    scen, ctrls = ["uncongested", "congested"], ["deepc", "none"]
+    assert run_key(s, scen, ctrls) == "c45afd0c59a1"  # the key before reference_share existed
+    assert run_key(dataclasses.replace(s, reference_share=0.8), scen, ctrls) != run_key(s, scen, ctrls)

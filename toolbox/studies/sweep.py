@@ -220,11 +220,17 @@ def grid_points(grid: Mapping[str, Sequence] | Sequence[Mapping] | None) -> list
     return points or [{}]
 
 
+KEYED_IF_SET = STUDY_FIELDS + ("reference_share",)
+"""Settings left out of a run's key at their defaults: a scenario city's, and those added after
+sweeps were first keyed (so the folders of earlier sweeps and tunings still resume)."""
+
+
 def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Sequence[str]) -> str:
     """Short hash of a run: its resolved settings (less ``jobs``, ``progress`` and ``data_cache``), scenarios and controllers.
 
     The settings that describe a scenario city (:data:`~toolbox.studies.settings.STUDY_FIELDS`)
-    are left out at their defaults, so the keys of earlier lattice sweeps stay what they were.
+    and those added since (:data:`KEYED_IF_SET`) are left out at their defaults, so the keys of
+    earlier lattice sweeps stay what they were.
 
     The settings are hashed after :class:`LatticeSettings` has filled in its defaults and the
     values tuned for the plant, so re-tuning a plant (``toolbox/tuned.json``) gives new keys.
@@ -243,7 +249,7 @@ def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Se
     str
         12 hexadecimal digits.
     """
-    defaults = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in STUDY_FIELDS}
+    defaults = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in KEYED_IF_SET}
     fields = {k: v for k, v in dataclasses.asdict(settings).items()
               if k not in ("jobs", "progress", "data_cache") and not (k in defaults and v == defaults[k])}
     # the lattice's in their order (the keys of earlier sweeps), a city's scale_<S> sorted after them
