@@ -84,7 +84,8 @@ def main(argv=None) -> dict:
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, ("none", "deepc"), road=road)
     t_build = time.perf_counter() - t0
     probe.close()
-    log.info("data %.0f s, DeePC build %.2f s, rho_cr %s veh/km", t_data, t_build, np.round(rho_cr, 1).tolist())
+    log.info("data %.0f s, DeePC build %.2f s, rho_cr %s veh/km, reference %s veh/km", t_data, t_build,
+             np.round(info["rho_cr"], 1).tolist(), np.round(rho_cr, 1).tolist())
 
     runs = run_scenario(settings, args.scenario, ctrls, rho_cr)
     m_none, m_deepc = runs["no_control"][0], runs["deepc"][0]

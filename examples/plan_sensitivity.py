@@ -57,6 +57,8 @@ def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float,
     try:
         plant.reset(seed)
         names = list(plant.input_names)
+        if isinstance(inputs, str):
+            raise ValueError(f"inputs must be a sequence of input names, got the string {inputs!r}")
         unknown = sorted(set(inputs or ()) - set(names))
         if unknown:
             raise ValueError(f"inputs {unknown} are not inputs of the plant (it has {names})")

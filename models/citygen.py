@@ -180,7 +180,8 @@ def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["bl
 
     The city of ``deepc-traffic city --sumocfg`` tests and docs: an ``n`` x ``n`` ``netgenerate``
     grid (``block`` m blocks, one lane, a static light at every junction, netconvert's own
-    programs), ``trips`` routes from SUMO's ``randomTrips.py`` departing uniformly over
+    programs: the dead ends of the fringe get single-stage lights, which the plant leaves
+    uncontrolled and lists), ``trips`` routes from SUMO's ``randomTrips.py`` departing uniformly over
     ``[0, depart_end)`` s, starting and ending mostly at the fringe (``--fringe-factor``), and a
     configuration whose window ends at ``end`` s. Nothing here is known to the plant: it reads
     the files as any user's scenario (:class:`models.scenario.SumoScenario`).
@@ -216,9 +217,13 @@ def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["bl
         For a parameter out of range.
     RuntimeError
         If a SUMO tool fails (its output is in the message).
+    FileNotFoundError
+        If SUMO's ``netgenerate`` is missing.
     """
     if int(n) != n or n < 2:
         raise ValueError(f"n must be an integer of at least 2, got {n!r}")
+    if isinstance(seed, bool) or int(seed) != seed:
+        raise ValueError(f"seed must be an integer, got {seed!r}")
     if int(trips) != trips or trips < 1:
         raise ValueError(f"trips must be a positive integer, got {trips!r}")
     for name, v in (("block", block), ("depart_end", depart_end), ("fringe_factor", fringe_factor)):
@@ -228,7 +233,9 @@ def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["bl
         raise ValueError(f"end ({end!r}) must be at least depart_end ({depart_end!r})")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out, prefix=".grid-") as tmp:  # written whole, then moved in
+    # written in a temporary folder, then moved in with the configuration last: a failed build
+    # leaves no new file, and a configuration only names files already in place
+    with tempfile.TemporaryDirectory(dir=out, prefix=".grid-") as tmp:
         t = Path(tmp)
         _run([_sumo_tool("netgenerate"), "--grid", "--grid.number", int(n), "--grid.length", float(block),
               "--grid.attach-length", float(block) / 2, "--default-junction-type", "traffic_light",

@@ -1,8 +1,11 @@
 """Light programs of a SUMO plant: read each controlled light's running plan, re-time it.
 
 :class:`LightPrograms` is the part of :class:`models.sumo.SumoPlant` that touches the lights
-(a mixin: the plant holds the simulation, ``input_names``, ``cycle``, ``step_length`` and the
-bookkeeping attributes it sets at :meth:`~models.sumo.SumoPlant.reset`).
+(a mixin: the plant holds the simulation ``_sim``, ``network``, ``scenario``, ``input_names``,
+``lambda_stage``, ``cycle``, ``step_length``, the time ``_t`` and the bookkeeping it sets at
+:meth:`~models.sumo.SumoPlant.reset`: ``_plans``, ``_uncontrolled``, ``_installed``, ``_applied``,
+``_pending``, ``_waiting``, ``_phase``, ``_program``, ``_switches``). Its warnings are logged
+under ``models.sumo_lights``.
 
 * Reading: each controlled light's running program (a scenario's: ``trafficlight.getProgram``;
   the generated lattice's: its one static program) is split into green stages and fixed phases

@@ -266,7 +266,7 @@ def test_unsplittable_light_is_listed_and_program_switch_is_followed(folder, sce
     # a fringe light (one green stage) among the controlled ones: left uncontrolled, listed
     net = Network.from_files(network.net_file, network.regions, list(network.controlled_lights) + ["left0"],
                              name="grid+fringe")
-    with SumoPlant(net, scenario=scenario) as plant, caplog.at_level(logging.WARNING, "models.sumo"):
+    with SumoPlant(net, scenario=scenario) as plant, caplog.at_level(logging.WARNING, "models"):
         plant.reset(0)
         assert list(plant.uncontrolled_lights) == ["left0"] and "single green stage" in plant.uncontrolled_lights["left0"]
         assert any("left0" in r.message for r in caplog.records)
@@ -277,7 +277,7 @@ def test_unsplittable_light_is_listed_and_program_switch_is_followed(folder, sce
     # a WAUT switches C2 from "evening" to "morning" at t = 300 s: the plant follows it, loudly
     waut = SumoScenario.from_sumocfg(folder / "waut.sumocfg")
     wnet = scenario_network(waut, inner=network.regions["inner"])
-    with SumoPlant(wnet, scenario=waut) as plant, caplog.at_level(logging.WARNING, "models.sumo"):
+    with SumoPlant(wnet, scenario=waut) as plant, caplog.at_level(logging.WARNING, "models"):
         plant.reset(0)
         i = list(plant.input_names).index("C2")
         u = plant.u_nominal.copy()

@@ -283,7 +283,8 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
     ctrls : dict
         Controller name (:data:`CONTROLLERS`) -> controller (or a factory taking the plant).
     rho_cr : array_like
-        The output reference (each region's critical density).
+        The output reference: each region's critical density times ``settings.reference_share``
+        (the reference :func:`build_controllers` returns).
     out : pathlib.Path, optional
         The run's output folder: a SUMO plant's own outputs of each run are kept in
         ``out/sumo/<scenario>/<controller key>/`` (:data:`KEPT_SUMO_FILES`).
@@ -497,7 +498,7 @@ def plot_fig3(results, rho_cr, path):
             if key != "no_control":
                 for i in range(rec.u.shape[1]):
                     axes[2, j].step(t, rec.u[:, i], where="post", label=f"{key}: {('boundary', 'interior')[i]}")
-        axes[0, j].axhline(rho_cr[s][0], color="k", ls="--", lw=1, label=r"$\rho_{cr}$")
+        axes[0, j].axhline(rho_cr[s][0], color="k", ls="--", lw=1, label="reference")
         axes[0, j].set_title(f"{s}: (a) density, inner region")
         axes[0, j].set_ylabel("density (veh/km)")
         axes[1, j].set_title("(b) flow, inner region")

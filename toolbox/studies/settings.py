@@ -149,8 +149,10 @@ class LatticeSettings:
     best bin, make the plateau."""
     reference_share: float = 1.0
     """Each region's density reference is this share of its critical density, for every
-    controller that tracks one (DeePC, the MPCs, the gating's set point). 1: the critical density
-    itself, as in the paper; below 1 a margin for predictions that miss how fast a region fills."""
+    controller that tracks one (DeePC, the ARX MPC and ``mpc_mfd``, the gating's set point). 1:
+    the critical density itself, as in the paper; below 1 a margin for predictions that miss how
+    fast a region fills (at most 2). ``mpc_mfd`` stays linearised at ``mpc_mfd_density`` times the
+    critical density; nmpc and the oracle minimise the total time spent and take no reference."""
     mfd_degree: int = 2
     """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
     density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
