@@ -507,6 +507,7 @@ class SumoPlant(LightPrograms, Plant):
 
     def _clear_records(self):
         self._times, self._y, self._u, self._d, self._dens, self._dm = [], [], [], [], [], []
+        self._u_run = []
 
     def _clear_inflow(self):
         """Forget the trips' OD pairs and the insertion counts (before a run)."""
@@ -879,6 +880,7 @@ class SumoPlant(LightPrograms, Plant):
         self._times.append(self._t)
         self._y.append(y)
         self._u.append(self._applied.copy())
+        self._u_run.append(self.ratios_running())
         self._d.append(d)
         self._dm.append(self.measured_exogenous())
         self._dens.append(dens)
@@ -1134,7 +1136,9 @@ class SumoPlant(LightPrograms, Plant):
         -------
         dict
             ``time`` (T,), ``u`` (T, n_inputs) ratios in force at the end of
-            each sample (NaN for a light left uncontrolled),
+            each sample, as requested (NaN for a light left uncontrolled), ``u_run``
+            (T, n_inputs) the ratios the lights' installed durations run then, rounded to
+            whole steps of green (:meth:`ratios_running`),
             ``d`` (T, n_exogenous) scheduled demand, ``d_measured``
             (T, n_exogenous) :meth:`measured_exogenous` after each sample,
             ``y`` (T, n_outputs) densities.
@@ -1142,6 +1146,7 @@ class SumoPlant(LightPrograms, Plant):
         T = len(self._times)
         return {"time": np.array(self._times),
                 "u": np.array(self._u).reshape(T, self.n_inputs),
+                "u_run": np.array(self._u_run).reshape(T, self.n_inputs),
                 "d": np.array(self._d).reshape(T, self.n_exogenous),
                 "d_measured": np.array(self._dm).reshape(T, self.n_exogenous),
                 "y": np.array(self._y).reshape(T, self.n_outputs)}

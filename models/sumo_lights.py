@@ -28,8 +28,8 @@ import logging
 import numpy as np
 
 from models.base import PlantError
-from models.sumo_tls import (ACTUATED_TYPES, STATIC_TYPE, apply_durations, check_program, plan_durations,
-                             read_plan, running_logic, step_durations)
+from models.sumo_tls import (ACTUATED_TYPES, STATIC_TYPE, apply_durations, check_program, durations_ratio,
+                             plan_durations, read_plan, running_logic, step_durations)
 
 __all__ = ["LightPrograms", "CYCLE_TOL"]
 
@@ -105,6 +105,19 @@ class LightPrograms:
         plan = self._plans[light]
         durs = step_durations(plan_durations(plan, lam), plan["fixed"], self.step_length)
         return plan["durs"].copy() if np.allclose(durs, plan["own_steps"], rtol=0.0, atol=1e-9) else durs
+
+    def ratios_running(self) -> np.ndarray:
+        """The green ratio each controlled light runs now (NaN for a light left uncontrolled).
+
+        The ratio of the durations installed (:func:`models.sumo_tls.durations_ratio`): a requested
+        ratio rounded to whole steps of green, and a light's own plan ratio until a change is
+        installed (a scenario light installs at its own next cycle boundary).
+        """
+        out = np.full(len(self.input_names), np.nan)
+        for i, lid in enumerate(self.input_names):
+            if lid in self._plans:
+                out[i] = durations_ratio(self._plans[lid], self._installed.get(lid, self._plans[lid]["durs"]))
+        return out
 
     def _unchanged(self, lid: str, durs: np.ndarray) -> bool:
         """Whether ``durs`` are the durations the light runs already (nothing to install)."""

@@ -46,7 +46,7 @@ STATIC_TYPE = 0
 ACTUATED_TYPES = (3, 5)
 
 __all__ = ["network_cycle", "classify_phases", "read_plan", "running_logic", "plan_durations",
-           "step_durations", "apply_durations", "check_program"]
+           "step_durations", "durations_ratio", "apply_durations", "check_program"]
 
 
 def network_cycle(network) -> float:
@@ -239,6 +239,29 @@ def plan_durations(plan: dict, lam: float) -> np.ndarray:
     green = plan["green"]
     return np.where(plan["fixed"], plan["durs"],
                     lam * green * plan["share_p"] + (1 - lam) * green * plan["share_o"])
+
+
+def durations_ratio(plan: dict, durations: np.ndarray) -> float:
+    """The green ratio a light's phase durations run: the primary stage's share of the green.
+
+    The inverse of :func:`plan_durations` (``durations_ratio(plan, plan_durations(plan, lam)) ==
+    lam``), and defined the same way as the program's own ratio (``plan["lambda0"]``), so it also
+    gives the ratio of durations rounded to the step (:func:`step_durations`).
+
+    Parameters
+    ----------
+    plan : dict
+        A plan from :func:`read_plan`.
+    durations : numpy.ndarray
+        One duration (s) per phase of the plan's program.
+
+    Returns
+    -------
+    float
+        Green of the primary stage over the green of every stage.
+    """
+    d = np.asarray(durations, dtype=float)
+    return float(d[plan["is_p"]].sum() / d[~plan["fixed"]].sum())
 
 
 def step_durations(durations: np.ndarray, fixed: np.ndarray, step: float) -> np.ndarray:

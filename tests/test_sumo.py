@@ -301,3 +301,26 @@ def test_a_ratio_within_half_a_step_of_the_plan_runs_the_plan_itself(net):
         assert_allclose(durs, p.phase_durations(lid, u[0]))
         assert not np.allclose(durs, p._plans[lid]["durs"])
         assert_allclose(durs, np.round(durs))
+
+
+def test_history_records_the_ratio_the_lights_run_beside_the_one_requested(net):
+    from models.sumo_tls import durations_ratio, plan_durations
+
+    with make(net) as p:
+        p.reset(0)
+        nominal = np.asarray(p.u_nominal, float)
+        lid = p.input_names[0]
+        plan = p._plans[lid]
+        assert durations_ratio(plan, plan_durations(plan, 0.37)) == pytest.approx(0.37)
+        assert durations_ratio(plan, plan["durs"]) == pytest.approx(plan["lambda0"])
+        green = plan["green"]
+        u = nominal.copy()
+        u[0] += 0.3 / green  # a third of a step of green: the plan itself runs
+        u[1] += 2.3 / green  # 2.3 s more green: 2 s of it run
+        run(p, u, 300)
+        h = p.history()
+        assert_allclose(h["u"][-1], u)  # as requested
+        assert h["u_run"][-1, 0] == pytest.approx(durations_ratio(plan, plan["durs"]))
+        lam1 = durations_ratio(p._plans[p.input_names[1]], p._plans[p.input_names[1]]["durs"])
+        assert h["u_run"][-1, 1] == pytest.approx(lam1 + 2.0 / p._plans[p.input_names[1]]["green"], abs=1e-9)
+        assert np.all(np.abs(h["u_run"][-1] - u) <= 0.5 / green + 1e-9)  # within half a step of green
