@@ -232,6 +232,24 @@ def test_the_reference_is_the_share_of_the_critical_density_every_controller_ste
         LatticeSettings(plant="mfd", reference_share=0.0)
 
 
+def test_gates_only_leaves_the_interior_lights_at_their_plan(tmp_path):
+    s = LatticeSettings(plant="mfd", gates_only=True, progress=False)
+    plant = make_plant(s, "congested", 0)
+    assert plant.input_names == ("boundary",)
+    assert make_plant(LatticeSettings(plant="mfd"), "congested", 0).input_names == ("boundary", "interior")
+    plant.reset(0)
+    plant.step([0.2])
+    inner = plant.plant  # the wrapped MFD plant: every interior light kept its nominal ratio
+    u = inner.history()["u"][-1]
+    names = list(inner.input_names)
+    from toolbox.studies.lattice import INTERIOR
+    for lid in INTERIOR:
+        assert u[names.index(lid)] == pytest.approx(inner.u_nominal[names.index(lid)])
+    with pytest.raises(ValueError, match="with gates_only=True only deepc"):
+        check_run(s, tmp_path / "o", controllers=("deepc", "nmpc", "none"))
+    check_run(s, tmp_path / "o", controllers=("deepc", "mpc", "gating", "none"))
+
+
 def test_a_controlled_period_that_ends_before_the_demand_is_refused(tmp_path):
     # the lattice's trips depart from 1,400 s to 2,200 s: a period of 900 s would only freeze an input
     with pytest.raises(ValueError, match="ends before the last departures"):

@@ -245,9 +245,14 @@ class CaseStudy(abc.ABC):
                     sumo_args=tuple(shlex.split(settings.sumo_options)),
                     sample_interval=5.0 if float(dt / 5.0).is_integer() else dt, out_dir=out_dir)
 
-    def group(self, plant, gates, others) -> "models.wrappers.GroupedPlant":
-        """``plant`` with its lights in the groups ``boundary`` (``gates``) and ``interior`` (``others``)."""
+    def group(self, plant, gates, others, settings=None) -> "models.wrappers.GroupedPlant":
+        """``plant`` with its lights in the groups ``boundary`` (``gates``) and ``interior`` (``others``).
+
+        With ``settings.gates_only`` the interior lights are no input: they keep their plan.
+        """
         from models.wrappers import GroupedPlant
 
+        if settings is not None and settings.gates_only:
+            others = ()
         groups = {"boundary": tuple(gates), "interior": tuple(others)} if len(others) else {"boundary": tuple(gates)}
         return GroupedPlant(plant, groups, exogenous=[self.exogenous])

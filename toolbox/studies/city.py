@@ -139,7 +139,7 @@ class NetCity(CaseStudy):
         peak = (self.scenarios[scenario] if settings.peak_flow is None else settings.peak_flow) * scale
         plant = city_plant(scenario, network=self.network, peak_total=peak, demand_base=self.demand_base,
                            **self.sumo_kwargs(settings, seed, sensors, out_dir))
-        return self.group(plant, *gate_lights(self.network))
+        return self.group(plant, *gate_lights(self.network), settings)
 
 
 @dataclass(eq=False)
@@ -223,7 +223,7 @@ class ScenarioCity(CaseStudy):
         self.check_scenario(scenario)
         plant = scenario_plant(self.scenario, network=self.network, demand_scale=self.scenarios[scenario] * scale,
                                **self.sumo_kwargs(settings, seed, sensors, out_dir))
-        return self.group(plant, self.network.meta["gates"], self.network.meta["interior"])
+        return self.group(plant, self.network.meta["gates"], self.network.meta["interior"], settings)
 
     def describe(self) -> dict:
         """:meth:`CaseStudy.describe` with the configuration and the network's regions and lights."""

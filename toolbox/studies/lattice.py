@@ -71,7 +71,7 @@ class SumoLattice(_Lattice):
 
         scale = LATTICE_DEMAND_SCALE * scale * self.peak_ratio(settings, scenario)
         plant = SumoPlant.lattice(scenario, demand_scale=scale, **self.sumo_kwargs(settings, seed, sensors, out_dir))
-        return self.group(plant, BOUNDARY, INTERIOR)
+        return self.group(plant, BOUNDARY, INTERIOR, settings)
 
 
 class MFDLattice(_Lattice):
@@ -108,4 +108,4 @@ class MFDLattice(_Lattice):
                                        dt=MFD_DT, cycle=MFD_DT, sensor_failures=self.failures(settings, sensors), sensor_seed=seed,
                                        exogenous_mode=settings.exogenous)
         plant.cap = settings.cap
-        return self.group(plant, BOUNDARY, INTERIOR)
+        return self.group(plant, BOUNDARY, INTERIOR, settings)

@@ -631,6 +631,10 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
         raise ValueError(f"scenarios must be taken from {', '.join(study.scenarios)}, got {list(scenarios)}")
     if not controllers or any(c not in CONTROLLERS for c in controllers):
         raise ValueError(f"controllers must be taken from {', '.join(CONTROLLERS)}, got {list(controllers)}")
+    region = sorted({"mpc_mfd", "nmpc", "oracle"} & set(controllers))
+    if settings.gates_only and region:
+        raise ValueError(f"{', '.join(region)} control both light groups of the region model; with "
+                         "gates_only=True only deepc, mpc, gating and none run")
     if "oracle" in controllers and not study.oracle:
         raise ValueError(f"the oracle uses the plant's own equations, which {study.name} does not give: it needs "
                          f"plant='mfd', not {settings.plant!r}")

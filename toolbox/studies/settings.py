@@ -63,6 +63,10 @@ class LatticeSettings:
     actually entered the network over each past sample, with the schedule (at least the last
     inflow while vehicles wait to enter) as the forecast; ``"schedule"``, the scheduled demand
     (the earlier protocol: in congestion it is 0 while thousands of vehicles still enter)."""
+    gates_only: bool = False
+    """The controllers' inputs: one green ratio for the gates (the ``boundary`` group) and one for
+    the other controlled lights (``interior``), or, with True, the gates' alone, the other lights
+    keeping their plan (one input: the same excitation in fewer directions)."""
     samples_per_cycle: int = 1
     """Samples per light cycle (SUMO plant): the sampling time is ``cycle / samples_per_cycle``
     and the green ratios are held over the cycle (the paper's duty cycle: ``hold`` in the
@@ -259,6 +263,7 @@ class LatticeSettings:
         check(self.tracking_outer in (None, "two_sided", "upper"),
               f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
         check(isinstance(self.progress, bool), f"progress must be True or False, got {self.progress!r}")
+        check(isinstance(self.gates_only, bool), f"gates_only must be True or False, got {self.gates_only!r}")
         check(is_int(self.jobs) and self.jobs >= 0, f"jobs must be a non-negative integer, got {self.jobs!r}")
         try:
             opts = shlex.split(self.sumo_options) if isinstance(self.sumo_options, str) else None

@@ -220,7 +220,7 @@ def grid_points(grid: Mapping[str, Sequence] | Sequence[Mapping] | None) -> list
     return points or [{}]
 
 
-KEYED_IF_SET = STUDY_FIELDS + ("reference_share",)
+KEYED_IF_SET = STUDY_FIELDS + ("reference_share", "gates_only")
 """Settings left out of a run's key at their defaults: a scenario city's, and those added after
 sweeps were first keyed (so the folders of earlier sweeps and tunings still resume)."""
 
