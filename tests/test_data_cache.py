@@ -32,6 +32,12 @@ def test_the_key_follows_the_data_not_the_controllers(tmp_path):
         assert data_key(dataclasses.replace(base, **change)) != data_key(base), change
 
 
+def test_a_setting_added_later_keeps_the_data_keys_of_earlier_caches_at_its_default():
+    s = LatticeSettings(plant="mfd", seed=3)
+    assert data_key(s) == "d8b87ee40dd63e76"  # the key before gates_only existed
+    assert data_key(dataclasses.replace(s, gates_only=True)) != data_key(s)  # other data runs
+
+
 def test_a_second_run_reads_the_data_back(tmp_path, monkeypatch):
     s = _settings(tmp_path)
     trajs, road = collect_data(s)

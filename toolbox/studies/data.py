@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 from identification.datasets import CorruptDatasetError, Dataset, Trajectory, load_dataset, save_dataset
 
 from .casestudy import CaseStudy
-from .settings import LatticeSettings, case_study
+from .settings import ADDED_FIELDS, LatticeSettings, case_study
 
 __all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "CONTROLLER_FIELDS"]
 
@@ -42,6 +42,9 @@ out of :func:`data_key`. Every other setting is in the key, so a setting added l
 def data_key(settings: LatticeSettings) -> str:
     """Short hash of what the data runs depend on: every setting but :data:`CONTROLLER_FIELDS`.
 
+    Settings added since the first keys (:data:`~toolbox.studies.settings.ADDED_FIELDS`) are left
+    out at their defaults, so earlier caches stay valid.
+
     Parameters
     ----------
     settings : LatticeSettings
@@ -52,7 +55,9 @@ def data_key(settings: LatticeSettings) -> str:
     str
         16 hexadecimal digits.
     """
-    fields = {k: v for k, v in dataclasses.asdict(settings).items() if k not in CONTROLLER_FIELDS}
+    added = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in ADDED_FIELDS}
+    fields = {k: v for k, v in dataclasses.asdict(settings).items()
+              if k not in CONTROLLER_FIELDS and not (k in added and v == added[k])}
     text = json.dumps({"fields": fields, "version": 1}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

@@ -17,11 +17,16 @@ import numpy as np
 
 from .casestudy import CaseStudy
 
-__all__ = ["LatticeSettings", "parse_overrides", "case_study", "check_timing", "PLANTS", "STUDY_FIELDS"]
+__all__ = ["LatticeSettings", "parse_overrides", "case_study", "check_timing", "PLANTS", "STUDY_FIELDS",
+           "ADDED_FIELDS"]
 
 PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
+
+ADDED_FIELDS = ("reference_share", "gates_only")
+"""Settings added after data caches and sweeps were first keyed: left out of their keys at their
+defaults, so the caches and sweep folders made before them still resume."""
 
 
 @dataclass

@@ -43,7 +43,7 @@ import numpy as np
 
 from .lattice import SCENARIOS
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
-from .settings import STUDY_FIELDS, LatticeSettings, case_study, parse_overrides
+from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, parse_overrides
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
                           paired_differences, read_table, summarize, t_interval, write_table)
 
@@ -220,9 +220,10 @@ def grid_points(grid: Mapping[str, Sequence] | Sequence[Mapping] | None) -> list
     return points or [{}]
 
 
-KEYED_IF_SET = STUDY_FIELDS + ("reference_share", "gates_only")
+KEYED_IF_SET = STUDY_FIELDS + ADDED_FIELDS
 """Settings left out of a run's key at their defaults: a scenario city's, and those added after
-sweeps were first keyed (so the folders of earlier sweeps and tunings still resume)."""
+sweeps were first keyed (:data:`~toolbox.studies.settings.ADDED_FIELDS`: the folders of earlier
+sweeps and tunings still resume)."""
 
 
 def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Sequence[str]) -> str:
