@@ -209,14 +209,15 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
     if not is_o.any():
         raise PlantError(f"traffic light {light} has a single green stage in its program "
                          f"{logic.programID!r}; cannot split it")
-    lam0 = float(durs[is_p].sum() / durs[~fixed].sum())
-    return {"logic": logic, "program": logic.programID, "states": states, "durs": durs, "fixed": fixed,
+    plan = {"logic": logic, "program": logic.programID, "states": states, "durs": durs, "fixed": fixed,
             "min_durs": np.array([float(p.minDur) for p in logic.phases]),
             "max_durs": np.array([float(p.maxDur) for p in logic.phases]),
             "is_p": is_p, "is_o": is_o,
             "share_p": durs * is_p / durs[is_p].sum(),
             "share_o": durs * is_o / durs[is_o].sum(),
-            "green": green, "cycle": keep, "lambda0": lam0, "cycle0": cyc}
+            "green": green, "cycle": keep, "cycle0": cyc}
+    plan["lambda0"] = durations_ratio(plan, durs)  # the program's own ratio
+    return plan
 
 
 def plan_durations(plan: dict, lam: float) -> np.ndarray:
@@ -245,8 +246,8 @@ def durations_ratio(plan: dict, durations: np.ndarray) -> float:
     """The green ratio a light's phase durations run: the primary stage's share of the green.
 
     The inverse of :func:`plan_durations` (``durations_ratio(plan, plan_durations(plan, lam)) ==
-    lam``), and defined the same way as the program's own ratio (``plan["lambda0"]``), so it also
-    gives the ratio of durations rounded to the step (:func:`step_durations`).
+    lam``); of the program's own durations it is ``plan["lambda0"]``, and of durations rounded to
+    the step (:func:`step_durations`) the ratio they run.
 
     Parameters
     ----------

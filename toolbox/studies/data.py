@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 from identification.datasets import CorruptDatasetError, Dataset, Trajectory, load_dataset, save_dataset
 
 from .casestudy import CaseStudy
-from .settings import ADDED_FIELDS, LatticeSettings, case_study
+from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
 __all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "CONTROLLER_FIELDS"]
 
@@ -55,9 +55,7 @@ def data_key(settings: LatticeSettings) -> str:
     str
         16 hexadecimal digits.
     """
-    added = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in ADDED_FIELDS}
-    fields = {k: v for k, v in dataclasses.asdict(settings).items()
-              if k not in CONTROLLER_FIELDS and not (k in added and v == added[k])}
+    fields = key_fields(settings, CONTROLLER_FIELDS, ADDED_FIELDS)
     text = json.dumps({"fields": fields, "version": 1}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

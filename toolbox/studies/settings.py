@@ -18,7 +18,7 @@ import numpy as np
 from .casestudy import CaseStudy
 
 __all__ = ["LatticeSettings", "parse_overrides", "case_study", "check_timing", "PLANTS", "STUDY_FIELDS",
-           "ADDED_FIELDS"]
+           "ADDED_FIELDS", "key_fields"]
 
 PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
@@ -27,6 +27,29 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 ADDED_FIELDS = ("reference_share", "gates_only")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
+
+
+def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -> dict:
+    """The settings as the fields of a cache or run key.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The resolved settings.
+    leave_out : collection of str
+        Fields never in the key.
+    unset_at_default : collection of str
+        Fields in the key only where they differ from their defaults (those added after the
+        first keys, :data:`ADDED_FIELDS`, and the like): earlier keys stay what they were.
+
+    Returns
+    -------
+    dict
+        Field name -> value.
+    """
+    defaults = {f.name: f.default for f in dataclasses.fields(settings) if f.name in unset_at_default}
+    return {k: v for k, v in dataclasses.asdict(settings).items()
+            if k not in leave_out and not (k in defaults and v == defaults[k])}
 
 
 @dataclass

@@ -43,7 +43,7 @@ import numpy as np
 
 from .lattice import SCENARIOS
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
-from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, parse_overrides
+from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, key_fields, parse_overrides
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
                           paired_differences, read_table, summarize, t_interval, write_table)
 
@@ -250,9 +250,7 @@ def run_key(settings: LatticeSettings, scenarios: Sequence[str], controllers: Se
     str
         12 hexadecimal digits.
     """
-    defaults = {f.name: f.default for f in dataclasses.fields(LatticeSettings) if f.name in KEYED_IF_SET}
-    fields = {k: v for k, v in dataclasses.asdict(settings).items()
-              if k not in ("jobs", "progress", "data_cache") and not (k in defaults and v == defaults[k])}
+    fields = key_fields(settings, ("jobs", "progress", "data_cache"), KEYED_IF_SET)
     # the lattice's in their order (the keys of earlier sweeps), a city's scale_<S> sorted after them
     spec = {"settings": fields, "scenarios": [s for s in SCENARIOS if s in scenarios]
             + sorted(s for s in scenarios if s not in SCENARIOS),
