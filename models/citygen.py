@@ -36,9 +36,9 @@ CITY_SCALE = {"junctions": 6000, "lights": 120, "seed": 1, "cycle": 90.0, "ring"
 """The defaults of the generated Zurich-sized city (:func:`synthetic_city`)."""
 
 
-def _run(cmd, what: str) -> None:
+def _run(cmd, what: str, cwd=None) -> None:
     env = dict(os.environ, SUMO_HOME=str(sumo_home()))
-    res = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env)
+    res = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env, cwd=cwd)
     if res.returncode != 0:
         raise RuntimeError(f"{what} failed (exit {res.returncode}):\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}")
 
@@ -237,12 +237,13 @@ def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["bl
     # leaves no new file, and a configuration only names files already in place
     with tempfile.TemporaryDirectory(dir=out, prefix=".grid-") as tmp:
         t = Path(tmp)
+        # relative names, run in the folder: the files' headers name no temporary path
         _run([_sumo_tool("netgenerate"), "--grid", "--grid.number", int(n), "--grid.length", float(block),
               "--grid.attach-length", float(block) / 2, "--default-junction-type", "traffic_light",
-              "--default.lanenumber", 1, "--no-warnings", "-o", t / "grid.net.xml"], "netgenerate")
-        _run([sys.executable, sumo_home() / "tools" / "randomTrips.py", "-n", t / "grid.net.xml", "-b", 0,
-              "-e", float(depart_end), "-p", float(depart_end) / int(trips), "--fringe-factor", float(fringe_factor), "--seed", int(seed),
-              "-o", t / "trips.xml", "-r", t / "routes.rou.xml"], "randomTrips.py")
+              "--default.lanenumber", 1, "--no-warnings", "-o", "grid.net.xml"], "netgenerate", cwd=t)
+        _run([sys.executable, sumo_home() / "tools" / "randomTrips.py", "-n", "grid.net.xml", "-b", 0,
+              "-e", float(depart_end), "-p", float(depart_end) / int(trips), "--fringe-factor", float(fringe_factor),
+              "--seed", int(seed), "-o", "trips.xml", "-r", "routes.rou.xml"], "randomTrips.py", cwd=t)
         (t / "city.sumocfg").write_text(_GRID_CFG.format(end=float(end)))
         for name in ("grid.net.xml", "routes.rou.xml", "city.sumocfg"):
             os.replace(t / name, out / name)

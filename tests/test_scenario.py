@@ -8,13 +8,13 @@ from __future__ import annotations
 import logging
 import os
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from models.base import PlantError
 from models.city import (BAD_HERSFELD_NET, plot_regions, read_inner, scenario_network, scenario_plant)
+from models.citygen import grid_scenario
 from models.demand import RouteDemand
 from models.networks import Network, sumo_home
 from models.scenario import ScenarioError, SumoScenario
@@ -71,13 +71,10 @@ def folder(tmp_path_factory):
     """Grid net, routes, light programs and configurations."""
     d = tmp_path_factory.mktemp("scenario")
     home = sumo_home()
-    _tool(home / "bin" / "netgenerate", "--grid", "--grid.number", "4", "--grid.length", "200",
-          "--grid.attach-length", "100", "--default-junction-type", "traffic_light",
-          "--default.lanenumber", "1", "-o", "grid.net.xml", "--no-warnings", cwd=d)
+    # grid.net.xml and routes.rou.xml: a 4 x 4 grid of lights, 300 random routes over 600 s
+    grid_scenario(d, n=4, block=200.0, trips=300, depart_end=600.0, end=900.0, fringe_factor=1.0, seed=1)
     _tool(home / "bin" / "netgenerate", "--grid", "--grid.number", "3", "--grid.length", "200",
           "--default-junction-type", "priority", "-o", "nolights.net.xml", "--no-warnings", cwd=d)
-    _tool(sys.executable, home / "tools" / "randomTrips.py", "-n", "grid.net.xml", "-e", "600", "-p", "2",
-          "--seed", "1", "-o", "trips.xml", "-r", "routes.rou.xml", cwd=d)
     (d / "tls.add.xml").write_text(f"<additional>\n{B1_USER}</additional>\n")
     (d / "two.add.xml").write_text(f"<additional>\n{C2_TWO}</additional>\n")
     (d / "waut.add.xml").write_text(f"<additional>\n{WAUT}</additional>\n")
@@ -332,8 +329,6 @@ def test_departures_of_vehicles_trips_and_flows(folder):
 
 
 def test_grid_scenario_writes_a_user_style_city(tmp_path):
-    from models.citygen import grid_scenario
-
     cfg = grid_scenario(tmp_path / "g", n=3, trips=40, depart_end=400.0, end=900.0, seed=3)
     sc = SumoScenario.from_sumocfg(cfg)
     assert sc.end == 900.0 and sc.net_file.name == "grid.net.xml"
