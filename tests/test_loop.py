@@ -128,3 +128,23 @@ def test_nominal_reference_is_read_after_the_reset():
         ConstantController(None).solve(np.zeros((1, 1)), np.zeros((1, 1)), [0.0])
     with pytest.raises(ValueError, match="'nominal'"):
         closed_loop(plant, ConstantController([0.1]), 4, [0.0], u_ref="fixed", progress=False)
+
+
+def test_a_callable_reference_is_read_from_the_reset_plant():
+    sys_ = (np.array([[0.5]]), np.array([[1.0]]), np.array([[1.0]]), np.array([[0.0]]))
+    plant = LTIPlant(sys_, u_nominal=0.5)
+    seen = []
+
+    def ref(p):
+        seen.append(float(p.u_nominal[0]))
+        return p.u_nominal + 0.2
+    rec = closed_loop(plant, ConstantController(None, horizon=2, T_ini=1), 6, [0.0], u_ref=ref, progress=False)
+    assert seen == [0.5]  # called once, after the reset
+    assert_allclose(rec.u[1:, 0], 0.7)  # ConstantController(None) applies the reference it is given
+    assert_allclose(rec.u[0, 0], 0.5)  # the warm-up runs the plan
+    with pytest.raises(ValueError, match=r"u_ref\(plant\) must return finite values shaped \(1,\)"):
+        closed_loop(plant, ConstantController(None, horizon=2, T_ini=1), 6, [0.0], u_ref=lambda p: [0.1, 0.2],
+                    progress=False)
+    with pytest.raises(ValueError, match="finite"):
+        closed_loop(plant, ConstantController(None, horizon=2, T_ini=1), 6, [0.0], u_ref=lambda p: [np.nan],
+                    progress=False)

@@ -250,6 +250,33 @@ def test_gates_only_leaves_the_interior_lights_at_their_plan(tmp_path):
     check_run(s, tmp_path / "o", controllers=("deepc", "mpc", "gating", "none"))
 
 
+def test_gate_reference_moves_the_gates_reference_alone():
+    from toolbox.studies.pipeline import input_reference
+    assert input_reference(LatticeSettings(plant="mfd")) == "nominal"
+    s = LatticeSettings(plant="mfd", gate_reference=0.7, progress=False)
+    plant = make_plant(s, "uncongested", 0)
+    plant.reset(0)
+    u = input_reference(s)(plant)
+    names = list(plant.input_names)
+    assert u[names.index("boundary")] == 0.7
+    assert u[names.index("interior")] == pytest.approx(plant.u_nominal[names.index("interior")])
+    # no control and a constant controller given the reference: the loop hands it on
+    rec = closed_loop(plant, ConstantController(None, horizon=2, T_ini=2), 10, [30.0, 30.0],
+                      u_ref=input_reference(s), apply=1, progress=False)
+    assert_allclose(rec.u[2:, names.index("boundary")], 0.7)
+    # but no control runs the plan: its table row is the same with or without the reference
+    from toolbox.studies.pipeline import run_scenario
+    short = dataclasses.replace(s, duration=1800.0)
+    ctrls = {"none": ConstantController(None, horizon=s.horizon, T_ini=s.T_ini)}
+    none = run_scenario(short, "uncongested", ctrls, np.array([30.0, 30.0]))["no_control"][1]
+    assert_allclose(none.u[:, names.index("boundary")], plant.u_nominal[names.index("boundary")])
+    with pytest.raises(ValueError, match="gate_reference must be None"):
+        LatticeSettings(plant="mfd", gate_reference=1.5)
+    low = LatticeSettings(plant="mfd", gate_reference=0.01)  # a ratio, but below the gates' bounds
+    with pytest.raises(ValueError, match="outside the gates' bounds"):
+        input_reference(low)(plant)
+
+
 def test_a_controlled_period_that_ends_before_the_demand_is_refused(tmp_path):
     # the lattice's trips depart from 1,400 s to 2,200 s: a period of 900 s would only freeze an input
     with pytest.raises(ValueError, match="ends before the last departures"):

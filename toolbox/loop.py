@@ -213,10 +213,12 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
     y_ref : array_like or callable
         Output reference: ``(p,)``, ``(T, p)`` indexed by sample, or a function of
         time in seconds returning ``(p,)``.
-    u_ref : array_like or "nominal", optional
+    u_ref : array_like, "nominal" or callable, optional
         Input reference passed to the controller (``(m_c,)`` or ``(horizon, m_c)``).
         ``"nominal"``: the plant's ``u_nominal`` read after the reset (a SUMO plant learns
-        its lights' own plans when the simulation starts).
+        its lights' own plans when the simulation starts); a callable is called as
+        ``u_ref(plant)`` after the reset and returns the reference (e.g. the plan with some
+        inputs moved).
     apply : int, optional
         Inputs applied per solve (``j`` in Algorithm 1); default ``plant.hold``.
     seed : int, optional
@@ -267,8 +269,13 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
             controller.reset()
     if isinstance(u_ref, str):
         if u_ref != "nominal":
-            raise ValueError(f"u_ref must be an array or 'nominal', got {u_ref!r}")
+            raise ValueError(f"u_ref must be an array, 'nominal' or a callable, got {u_ref!r}")
         u_ref = np.asarray(plant.u_nominal, dtype=float).copy()
+    elif callable(u_ref):
+        u_ref = np.asarray(u_ref(plant), dtype=float)
+        if u_ref.shape[-1:] != (mc,) or u_ref.ndim > 2 or not np.all(np.isfinite(u_ref)):
+            raise ValueError(f"u_ref(plant) must return finite values shaped ({mc},) or (horizon, {mc}), "
+                             f"got shape {u_ref.shape}")
     U = np.zeros((steps, mc))
     Dx = np.zeros((steps, ne))
     Y = np.zeros((steps, p))

@@ -72,7 +72,7 @@ from .settings import LatticeSettings, case_study, check_timing
 __all__ = ["run_lattice", "check_run", "make_plant", "collect_data", "fit_lattice_mfd",
            "build_controllers", "run_scenario", "run_scenarios", "regime_figures", "format_table", "run_folder",
            "save_json", "region_names", "deepc_validation_error", "unfinished_excess", "plot_fig3",
-           "run_study", "data_steps", "region_lane_km", "region_columns", "keep_run_files",
+           "run_study", "input_reference", "data_steps", "region_lane_km", "region_columns", "keep_run_files",
            "METRIC_KEYS", "CONTROLLER_KEYS", "CONTROLLERS", "TABLE_ORDER", "JAM_DENSITY", "KEPT_SUMO_FILES"]
 
 log = logging.getLogger(__name__)
@@ -271,6 +271,39 @@ def deepc_validation_error(ctrl: DeePC, traj, horizon):
 
 
 # -- 4. runs ----------------------------------------------------------------------
+def input_reference(settings):
+    """The input reference of a run (``closed_loop``'s ``u_ref``): the plan, or with
+    ``settings.gate_reference`` the plan with the gates (the ``boundary`` group) at that ratio.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings.
+
+    Returns
+    -------
+    str or callable
+        ``"nominal"``, or a function of the (reset) plant returning its reference ``(m_c,)``.
+    """
+    g = settings.gate_reference
+    if g is None:
+        return "nominal"
+
+    def gates_at(plant):
+        names = list(plant.input_names)
+        if "boundary" not in names:
+            raise ValueError(f"gate_reference needs an input named 'boundary' (the gates); the plant's inputs "
+                             f"are {names}")
+        u = np.asarray(plant.u_nominal, dtype=float).copy()
+        i = names.index("boundary")
+        if not plant.u_min[i] <= g <= plant.u_max[i]:
+            raise ValueError(f"gate_reference {g:g} is outside the gates' bounds [{plant.u_min[i]:g}, "
+                             f"{plant.u_max[i]:g}]")
+        u[i] = g
+        return u
+    return gates_at
+
+
 def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
     """Run every controller on one scenario.
 
@@ -306,7 +339,9 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         steps = int(np.floor((settings.cap if until_done else settings.duration) / plant.dt + 1e-9))
         t0 = time.perf_counter()
         try:
-            rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref="nominal", apply=1, seed=settings.seed,
+            # no control runs the plan whatever reference the controllers are given
+            u_ref = "nominal" if name == "none" else input_reference(settings)
+            rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref=u_ref, apply=1, seed=settings.seed,
                               progress=settings.progress, until_done=until_done, on_step=_stop_point)
             metrics = plant.finish()  # on until empty or the plant's cap (the study sets it from settings.cap)
             road = plant.road_data()

@@ -24,7 +24,7 @@ PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
-ADDED_FIELDS = ("reference_share", "gates_only")
+ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -185,6 +185,15 @@ class LatticeSettings:
     the critical density itself, as in the paper; below 1 a margin for predictions that miss how
     fast a region fills (at most 2). ``mpc_mfd`` stays linearised at ``mpc_mfd_density`` times the
     critical density; nmpc and the oracle minimise the total time spent and take no reference."""
+    gate_reference: float | None = None
+    """The gates' input reference (a green ratio) in the input cost of every controller that has
+    one (DeePC, the ARX MPC, ``mpc_mfd``, nmpc, the oracle): their input weight pulls the gates
+    (the ``boundary`` group) towards it instead of towards the plan, the other lights staying
+    pulled to theirs. None: the plan. Perimeter control's "open unless the centre fills": with the
+    one-sided cost (``tracking="upper"``) an uncongested prediction costs nothing and the gates go to
+    this value, a prediction above the critical density closes them. The gating and no control
+    do not use it. On the lattice's tuning seeds (0.6) DeePC did no better than holding it
+    (``docs/lattice.rst``)."""
     mfd_degree: int = 2
     """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
     density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
@@ -268,6 +277,8 @@ class LatticeSettings:
               f"mfd_method must be 'binned' or 'polynomial', got {self.mfd_method!r}")
         check(is_num(self.reference_share) and 0 < self.reference_share <= 2,
               f"reference_share must be in (0, 2], got {self.reference_share!r}")
+        check(self.gate_reference is None or (is_num(self.gate_reference) and 0 < self.gate_reference < 1),
+              f"gate_reference must be None (the plan) or a green ratio in (0, 1), got {self.gate_reference!r}")
         check(is_num(self.mfd_plateau_share) and 0 < self.mfd_plateau_share <= 1,
               f"mfd_plateau_share must be in (0, 1], got {self.mfd_plateau_share!r}")
         check(self.duration is None or (is_num(self.duration) and self.duration > 0),
