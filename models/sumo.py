@@ -121,14 +121,15 @@ from typing import Callable, Sequence
 import numpy as np
 
 from models.base import (Plant, PlantError, as_vector,  # noqa: F401 (as_vector re-exported)
-                         check_exogenous_mode, draw_failed_sensors, inflow_forecast)
+                         check_exogenous_mode, draw_failed_sensors)
 from models.demand import LATTICE_DEMAND_SCALE, RouteDemand, TriangularDemand
 from models.networks import LATTICE_CYCLE, Network, lattice
 from models.scenario import ScenarioError, SumoScenario
+from models.sumo_exogenous import ExogenousSignals
 from models.sumo_lights import CYCLE_TOL, LightPrograms  # noqa: F401 (CYCLE_TOL re-exported)
-from models.sumo_metrics import parse_statistics, parse_tripinfo
-from models.sumo_run import (make_temp_run_dir, read_edgedata, register_exit_hook,
-                             remove_temp_run_dir, run_command, scenario_command)
+from models.sumo_outputs import RunOutputs
+from models.sumo_run import (make_temp_run_dir, register_exit_hook, remove_temp_run_dir, run_command,
+                             scenario_command)
 from models.sumo_tls import network_cycle
 
 __all__ = ["SumoPlant", "AGGREGATES"]
@@ -167,7 +168,7 @@ def _agg_length_weighted(density: np.ndarray, lane_km: np.ndarray) -> float:
 AGGREGATES = {"mean": _agg_mean, "length_weighted": _agg_length_weighted}
 
 
-class SumoPlant(LightPrograms, Plant):
+class SumoPlant(LightPrograms, ExogenousSignals, RunOutputs, Plant):
     """Mesoscopic SUMO plant with green-ratio inputs and region-density outputs.
 
     Parameters
@@ -895,52 +896,6 @@ class SumoPlant(LightPrograms, Plant):
                 y[r] = float(self._aggregate(dens[m], self._lane_km[m]))
         return y
 
-    def exogenous(self) -> np.ndarray:
-        """Scheduled demand (veh/h) over the coming sample, flattened row-major ``(p*p,)``.
-
-        What is known in advance, in either ``exogenous_mode``; what entered is
-        :meth:`measured_exogenous` after the step.
-
-        Returns
-        -------
-        numpy.ndarray
-            Mean of the demand profile over ``[t, t + dt]``; for a scenario the
-            scheduled inflow into each region, ``(p,)`` (:class:`models.demand.RouteDemand`).
-        """
-        t = getattr(self, "_t", 0.0)
-        return self.demand.mean_rate(t, t + self.dt).reshape(-1)
-
-    def backlog(self) -> np.ndarray:
-        """Vehicles due by the schedule but not yet inserted, per OD pair.
-
-        Returns
-        -------
-        numpy.ndarray
-            ``(p*p,)`` vehicles, row-major ``d_ij``: trips whose departure time
-            is at most the current time minus those SUMO has inserted (0 before
-            a run). For a scenario ``(p,)``: the entries into each region scheduled
-            so far (free flow, times the scale) minus those measured.
-        """
-        if self.scenario is not None:  # scheduled entries into each region so far minus the measured ones
-            return np.maximum(self.demand.entries_until(self._t + 1e-9) - self._inserted, 0.0)
-        due = np.bincount(self._trip_pair[self._due_departs <= self._t + 1e-9],
-                          minlength=self.n_exogenous).astype(float)
-        return np.maximum(due - self._inserted, 0.0)
-
-    def measured_exogenous(self) -> np.ndarray:
-        """Exogenous input that acted over the last completed sample, ``(p*p,)`` veh/h.
-
-        ``exogenous_mode="inflow"``: the vehicles SUMO inserted during the
-        sample per OD pair, divided by ``dt`` in hours; ``"schedule"``: the
-        scheduled demand of the sample (:meth:`exogenous` before it). Zeros
-        before any step.
-
-        Returns
-        -------
-        numpy.ndarray
-        """
-        return super().measured_exogenous()
-
     def done(self) -> bool:
         """Whether the run can end: ``t >= demand.duration`` and no vehicle is left (or the scenario's end).
 
@@ -968,188 +923,6 @@ class SumoPlant(LightPrograms, Plant):
         except Exception as exc:  # noqa: BLE001
             self._fail(exc, "querying the vehicle count")
         return left == 0 and self._t >= self.demand.duration
-
-    def forecast(self, horizon: int, bias: float | None = None) -> np.ndarray:
-        """Forecast of the demand over the next ``horizon`` samples.
-
-        The scheduled demand of each sample; with ``exogenous_mode="inflow"``,
-        an OD pair with a :meth:`backlog` gets ``max(schedule, last measured
-        inflow)`` in every sample instead (:func:`models.base.inflow_forecast`).
-        Either way times ``bias``.
-
-        Parameters
-        ----------
-        horizon : int
-            Number of samples.
-        bias : float, optional
-            Multiplicative forecast error (1.1 = 10 % too high); default
-            ``forecast_bias``.
-
-        Returns
-        -------
-        numpy.ndarray
-            Shape ``(horizon, p*p)``, veh/h, row-major ``d_ij`` per sample.
-        """
-        bias = self.forecast_bias if bias is None else float(bias)
-        t = getattr(self, "_t", 0.0)
-        rows = [self.demand.mean_rate(t + k * self.dt, t + (k + 1) * self.dt).reshape(-1)
-                for k in range(int(horizon))]
-        rows = np.array(rows).reshape(int(horizon), self.n_exogenous)
-        if self.exogenous_mode == "inflow":
-            return inflow_forecast(rows, self.backlog(), self._inflow, bias)
-        return bias * rows
-
-    def finish(self, cap: float | None = None, *, until_empty: bool = True) -> dict:
-        """End the run: simulate on with the last inputs, close SUMO, parse metrics.
-
-        The signature every plant shares (:meth:`models.mfd.MFDRegionPlant.finish`,
-        :class:`models.wrappers.GroupedPlant`): on until empty or the cap; a ``cap`` at
-        or before the present time ends the run where it is.
-
-        Parameters
-        ----------
-        cap : float, optional
-            Simulation time (s) at which to stop at the latest; default the
-            plant's :attr:`cap`.
-        until_empty : bool
-            If True, keep stepping (holding the last inputs) until every
-            vehicle of the demand has arrived or the cap is reached; if False,
-            stop now (the same as a ``cap`` already passed).
-
-        Returns
-        -------
-        dict
-            :meth:`metrics`.
-
-        Raises
-        ------
-        PlantError
-            If the run was closed by something else, SUMO fails or its output
-            cannot be parsed.
-        """
-        self._check_alive()
-        if not self._running:
-            return dict(self._metrics)
-        u = np.clip(self._last_u, self.u_min, self.u_max)
-        limit = self.cap if cap is None else float(cap)
-        if until_empty:
-            while self._t + self.dt <= limit + 1e-9:
-                if self.done():
-                    break
-                self.step(u)
-        end = self._t
-        sim = self._detach()
-        self._finished = True
-        try:
-            sim.close()
-        except Exception as exc:  # noqa: BLE001
-            raise PlantError(f"SUMO failed while closing at t={end:g} s: {exc}") from exc
-        wall = time.perf_counter() - self._wall
-        try:
-            m = parse_tripinfo(self._run_dir / "tripinfo.xml")
-        except (OSError, ValueError) as exc:
-            raise PlantError(f"cannot read SUMO's trip output: {exc}") from exc
-        stats = parse_statistics(self._run_dir / "statistics.xml")
-        m["teleports"] = int(stats.get("teleports", 0))
-        if self.scenario is None:
-            due = int(np.sum(self._departs <= end))
-            m.update(demand=len(self._trips), demand_due=due, inserted=int(self._inserted.sum()))
-        else:  # SUMO's --scale draws the vehicles: count what its tripinfo lists
-            m.update(demand=int(round(self.demand.total())), demand_due=m["vehicles"] + m["unfinished"],
-                     inserted=int(self._n_departed), entered=self._inserted.tolist())
-        m.update(end_time_s=end, wall_s=wall, seed=self._seed, failed_sensors=len(self.failed_sensors),
-                 regions_without_sensors=self.regions_without_sensors,
-                 uncontrolled_lights=sorted(self._uncontrolled), program_switches=len(self._switches))
-        self._metrics = m
-        self._edge_flow = self._read_edgedata()
-        return dict(m)
-
-    def metrics(self) -> dict:
-        """Run metrics; finishes the run first if it is still open.
-
-        Returns
-        -------
-        dict
-            Keys documented in :mod:`models.sumo_metrics` (``travel_time_min``,
-            ``waiting_time_min``, ``time_loss_min``, ``depart_delay_min``,
-            ``co_kg`` ... ``nox_kg``, ``co_total_kg`` ... ``nox_total_kg``,
-            ``vehicles``, ``running``, ``never_inserted``, ``unfinished``,
-            ``teleports``) plus ``demand``, ``demand_due``, ``end_time_s``,
-            ``wall_s``, ``seed``, ``failed_sensors`` (count), ``inserted``
-            (vehicles SUMO inserted, counted by the plant) and
-            ``regions_without_sensors`` (list of region names that had no
-            working sensor), ``uncontrolled_lights`` (ids of controlled lights left
-            uncontrolled) and ``program_switches`` (programs SUMO switched during the
-            run). A scenario plant's ``demand`` is the route files' vehicles times the
-            scale, ``demand_due`` the vehicles SUMO's tripinfo lists (completed and
-            unfinished), ``entered`` the measured entries into each region. Empty
-            before any run.
-
-        Raises
-        ------
-        PlantError
-            If the run was closed by something else (its metrics are lost).
-        """
-        self._check_alive()
-        if self._running:
-            return self.finish()
-        return dict(self._metrics)
-
-    def _read_edgedata(self):
-        return read_edgedata(getattr(self, "_edgedata_file", None), self.edges, self._lane_km)
-
-    def road_data(self) -> dict:
-        """Per-road density and flow of the run, time-major.
-
-        Returns
-        -------
-        dict
-            ``time`` (T,) end of each sample (s); ``edges`` (n,) road ids;
-            ``region`` (n,) region name of each road; ``density`` (T, n)
-            sensor density (veh/km per lane, NaN for failed sensors);
-            ``flow`` (T, n) Edie flow (distance travelled / (lane length x
-            sample time), veh/h per lane) and ``outflow`` (T, n) vehicles
-            leaving the road (veh/h), both from SUMO's edgeData output, so
-            available after :meth:`finish` (NaN before, and NaN for failed
-            sensors); ``lane_km`` (n,).
-        """
-        T, n = len(self._times), len(self.edges)
-        flow = np.full((T, n), np.nan)
-        outflow = np.full((T, n), np.nan)
-        if self._edge_flow:
-            ends = {round(t, 6): (q, o) for t, q, o in self._edge_flow}
-            for k, t in enumerate(self._times):
-                if round(t, 6) in ends:
-                    flow[k], outflow[k] = ends[round(t, 6)]
-        flow[:, ~self._ok] = np.nan
-        outflow[:, ~self._ok] = np.nan
-        names = self.network.region_names
-        return {"time": np.array(self._times), "edges": list(self.edges),
-                "region": [names[r] for r in self._region_idx],
-                "density": np.array(self._dens).reshape(T, n), "flow": flow,
-                "outflow": outflow, "lane_km": self._lane_km.copy()}
-
-    def history(self) -> dict:
-        """Sampled signals of the run, time-major.
-
-        Returns
-        -------
-        dict
-            ``time`` (T,), ``u`` (T, n_inputs) ratios in force at the end of
-            each sample, as requested (NaN for a light left uncontrolled), ``u_run``
-            (T, n_inputs) the ratios the lights' installed durations run then, rounded to
-            whole steps of green (:meth:`ratios_running`),
-            ``d`` (T, n_exogenous) scheduled demand, ``d_measured``
-            (T, n_exogenous) :meth:`measured_exogenous` after each sample,
-            ``y`` (T, n_outputs) densities.
-        """
-        T = len(self._times)
-        return {"time": np.array(self._times),
-                "u": np.array(self._u).reshape(T, self.n_inputs),
-                "u_run": np.array(self._u_run).reshape(T, self.n_inputs),
-                "d": np.array(self._d).reshape(T, self.n_exogenous),
-                "d_measured": np.array(self._dm).reshape(T, self.n_exogenous),
-                "y": np.array(self._y).reshape(T, self.n_outputs)}
 
     def close(self) -> None:
         """Close any open simulation (without finishing it) and delete temp files."""
