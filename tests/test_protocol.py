@@ -434,6 +434,38 @@ def test_a_stop_swallowed_before_the_scenario_workers_fork_ends_the_run(tmp_path
     assert not (tmp_path / "run").exists() and not list(tmp_path.glob(".run.partial-*"))
 
 
+def test_a_scenario_worker_killed_on_its_own_is_an_error_not_a_hang(monkeypatch):
+    """multiprocessing's pool replaces a worker that dies and never ends its task: the parent
+    must notice the lost worker and say so, not wait for ever."""
+    import os
+    import time
+
+    from toolbox.studies import pipeline
+
+    def fake_run_scenario(settings, scenario, ctrls, rho_cr, out=None):
+        if scenario == "congested":
+            os.kill(os.getpid(), signal.SIGKILL)  # the out-of-memory killer, say
+        return {"no_control": scenario}
+
+    monkeypatch.setattr(pipeline, "run_scenario", fake_run_scenario)
+    old = signal.signal(signal.SIGALRM, lambda *a: pytest.fail("run_scenarios hung on a killed worker"))
+    signal.alarm(60)
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(RuntimeError, match=r"scenario 'congested' \(pid \d+\) ended without a result"):
+            pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False),
+                                   ("uncongested", "congested"), {}, np.zeros(2))
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert time.monotonic() - t0 < 30
+    # the same fake without the kill runs through the same pool
+    monkeypatch.setattr(pipeline, "run_scenario", lambda st, sc, c, r, out=None: {"no_control": sc})
+    got = pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False), ("uncongested", "congested"),
+                                 {}, np.zeros(2))
+    assert got == {"uncongested": {"no_control": "uncongested"}, "congested": {"no_control": "congested"}}
+
+
 def test_a_scenario_worker_ended_while_drawing_its_bar_leaves_the_parents_bars_free():
     """A scenario worker that ends holding its progress-bar lock (terminated mid-draw) must not
     block the parent: tqdm's default lock is shared with forked children, and a CI run hung in a

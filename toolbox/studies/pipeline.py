@@ -385,9 +385,20 @@ def keep_run_files(folder: Path) -> None:
 _FORKED = {}  # what the scenario processes inherit (controllers are not pickled)
 
 
-def _scenario_job(scenario):
+def _scenario_job(i, scenario):
     settings, ctrls, rho_cr, out = _FORKED["state"]
+    _FORKED["pids"][i] = os.getpid()  # the parent watches it: a worker that dies loses its task
     return run_scenario(settings, scenario, ctrls, rho_cr, out)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process now holds the number: ours is gone
+        return False
+    return True
 
 
 def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
@@ -404,6 +415,12 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     -------
     dict
         ``{scenario: {key: (metrics, record, road)}}`` as :func:`run_scenario` gives them.
+
+    Raises
+    ------
+    RuntimeError
+        When a scenario's process ended without its result (killed by a signal or the
+        out-of-memory killer): the other workers are terminated, nothing waits for ever.
     """
     import multiprocessing
 
@@ -412,6 +429,8 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return {scen: run_scenario(settings, scen, ctrls, rho_cr, out) for scen in scenarios}
     _FORKED["state"] = (settings, ctrls, rho_cr, out)
+    # each job writes its worker's pid here (shared memory, no lock a killed worker could hold)
+    _FORKED["pids"] = multiprocessing.get_context("fork").RawArray("l", len(scenarios))
     # a SIGTERM during the fork would land in an at-fork handler, where Python ignores the
     # SystemExit it raises: hold it until the workers exist (they unblock it themselves)
     held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
@@ -420,15 +439,25 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     try:
-        pending = pool.map_async(_scenario_job, scenarios)
+        pending = [pool.apply_async(_scenario_job, (i, scen)) for i, scen in enumerate(scenarios)]
         # wait in short slices, checking for a stop request: a SIGTERM whose SystemExit was
         # swallowed (inside a C call, before the fork) leaves STOP set in the workers too, which
         # then end at their first sample (:func:`_stop_point`) and the pool replaces them without
-        # ever finishing the map; a wait without timeout then waited for ever (a CI run)
-        while not pending.ready():
+        # ever finishing the map; a wait without timeout then waited for ever (a CI run). A worker
+        # killed on its own (a signal, the out-of-memory killer) loses its task the same way: the
+        # pool replaces it and the task never ends, so a started task whose worker is gone is an error
+        pids = _FORKED["pids"]
+        while not all(r.ready() for r in pending):
             _stop_point()  # a stop swallowed before the fork: the workers end at once
-            pending.wait(0.2)
-        results = pending.get()
+            for i, r in enumerate(pending):
+                if not r.ready() and pids[i] and not _alive(pids[i]):
+                    r.wait(0.5)  # it may have ended with its result just now
+                    if not r.ready():
+                        raise RuntimeError(f"the process running scenario {scenarios[i]!r} (pid {pids[i]}) "
+                                           f"ended without a result: killed by a signal or out of memory? "
+                                           f"(run with --set jobs=1 to keep every scenario in this process)")
+            pending[0].wait(0.2)
+        results = [r.get() for r in pending]
         # done: the workers leave on the pool's own sentinels. terminate() (what ``with pool``
         # does) signals them instead, and a worker on the task queue's lock once never left: a
         # CI run hung there
