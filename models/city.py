@@ -463,10 +463,9 @@ def road_load(scenario, duration: float = 1800.0, seed: int = 0) -> dict:
     RuntimeError
         If SUMO fails (its log tail is included).
     """
-    import subprocess
     import xml.etree.ElementTree as ET
 
-    from .networks import sumo_home
+    from .networks import run_tool
     from .sumo_run import make_temp_run_dir, remove_temp_run_dir, scenario_command
 
     end = scenario.begin + float(duration)
@@ -480,13 +479,7 @@ def road_load(scenario, duration: float = 1800.0, seed: int = 0) -> dict:
             cmd[cmd.index("--end") + 1] = f"{end:g}"
         else:
             cmd += ["--end", f"{end:g}"]
-        env = dict(__import__("os").environ, SUMO_HOME=str(sumo_home()))
-        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
-        if res.returncode != 0 or not Path(out).is_file():
-            log = run_dir / "sumo.log"
-            tail = log.read_text(errors="replace").strip().splitlines()[-5:] if log.is_file() else []
-            raise RuntimeError(f"SUMO failed (exit {res.returncode}) in the no-control run of {scenario.name}: "
-                               f"{' | '.join(tail) or res.stderr.strip()[-500:]}")
+        run_tool(cmd, f"SUMO in the no-control run of {scenario.name}", log=run_dir / "sumo.log", output=out)
         load = {}
         for _, el in ET.iterparse(str(out), events=("end",)):
             if el.tag == "edge":

@@ -19,14 +19,13 @@ from __future__ import annotations
 
 import logging
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .networks import Network, _sumo_tool, cached_net_file, netconvert_binary, sumo_home
+from .networks import Network, _sumo_tool, cached_net_file, netconvert_binary, run_tool, sumo_home
 
 __all__ = ["synthetic_city", "synthetic_city_network", "CITY_SCALE", "grid_scenario", "GRID_CITY"]
 
@@ -34,13 +33,6 @@ logger = logging.getLogger(__name__)
 
 CITY_SCALE = {"junctions": 6000, "lights": 120, "seed": 1, "cycle": 90.0, "ring": 2.5}
 """The defaults of the generated Zurich-sized city (:func:`synthetic_city`)."""
-
-
-def _run(cmd, what: str, cwd=None) -> None:
-    env = dict(os.environ, SUMO_HOME=str(sumo_home()))
-    res = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env, cwd=cwd)
-    if res.returncode != 0:
-        raise RuntimeError(f"{what} failed (exit {res.returncode}):\n{res.stdout[-2000:]}\n{res.stderr[-2000:]}")
 
 
 def synthetic_city(out_dir=None, junctions: int = CITY_SCALE["junctions"], lights: int = CITY_SCALE["lights"],
@@ -97,12 +89,12 @@ def synthetic_city(out_dir=None, junctions: int = CITY_SCALE["junctions"], light
     with tempfile.TemporaryDirectory(prefix="city-build-", dir=str(folder)) as tmp:
         raw, out = Path(tmp) / "raw.net.xml", Path(tmp) / "city.net.xml"
         logger.info("generating a random city of %d junctions (seed %d)", junctions, seed)
-        _run([netgenerate, "--rand", "--rand.grid", "--rand.iterations", int(junctions),
+        run_tool([netgenerate, "--rand", "--rand.grid", "--rand.iterations", int(junctions),
               "--rand.min-distance", 100, "--rand.max-distance", 250, "--rand.connectivity", 0.95,
               "--rand.neighbor-dist1", 0, "--rand.neighbor-dist2", 10, "--rand.neighbor-dist3", 3,
               "--rand.neighbor-dist4", 0.5, "--seed", int(seed), "--no-warnings", "true", "-o", raw], "netgenerate")
         ids = _central_junctions(raw, int(lights))
-        _run([netconvert, "-s", raw, "--tls.set", ",".join(ids), "--tls.cycle.time", f"{cycle:g}",
+        run_tool([netconvert, "-s", raw, "--tls.set", ",".join(ids), "--tls.cycle.time", f"{cycle:g}",
               "--no-warnings", "true", "-o", out], "netconvert")
         os.replace(out, net_file)
     return net_file
@@ -238,10 +230,10 @@ def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["bl
     with tempfile.TemporaryDirectory(dir=out, prefix=".grid-") as tmp:
         t = Path(tmp)
         # relative names, run in the folder: the files' headers name no temporary path
-        _run([_sumo_tool("netgenerate"), "--grid", "--grid.number", int(n), "--grid.length", float(block),
+        run_tool([_sumo_tool("netgenerate"), "--grid", "--grid.number", int(n), "--grid.length", float(block),
               "--grid.attach-length", float(block) / 2, "--default-junction-type", "traffic_light",
               "--default.lanenumber", 1, "--no-warnings", "-o", "grid.net.xml"], "netgenerate", cwd=t)
-        _run([sys.executable, sumo_home() / "tools" / "randomTrips.py", "-n", "grid.net.xml", "-b", 0,
+        run_tool([sys.executable, sumo_home() / "tools" / "randomTrips.py", "-n", "grid.net.xml", "-b", 0,
               "-e", float(depart_end), "-p", float(depart_end) / int(trips), "--fringe-factor", float(fringe_factor),
               "--seed", int(seed), "-o", "trips.xml", "-r", "routes.rou.xml"], "randomTrips.py", cwd=t)
         (t / "city.sumocfg").write_text(_GRID_CFG.format(end=float(end)))

@@ -39,6 +39,7 @@ __all__ = [
     "lattice_layout",
     "netconvert_binary",
     "sumo_home",
+    "run_tool",
     "LATTICE_LIGHTS",
     "LATTICE_CYCLE",
 ]
@@ -82,6 +83,42 @@ def sumo_home() -> Path:
             "the eclipse-sumo package is not installed (pip install eclipse-sumo); "
             "it provides SUMO_HOME with the sumo and netconvert binaries") from exc
     return Path(sumo.SUMO_HOME)
+
+
+def run_tool(cmd, what: str, cwd=None, log=None, output=None) -> None:
+    """Run a SUMO program or tool (``netconvert``, ``sumo``, ``randomTrips.py`` ...) to its end.
+
+    Parameters
+    ----------
+    cmd : sequence
+        The command line (items converted with ``str``).
+    what : str
+        What the command does, for the error message (e.g. ``"netconvert building net.xml"``).
+    cwd : str or pathlib.Path, optional
+        Folder to run it in.
+    log : str or pathlib.Path, optional
+        A log file the command writes (SUMO's ``--log``): its last lines go into the error.
+    output : str or pathlib.Path, optional
+        A file the command must have written: its absence is a failure too.
+
+    Raises
+    ------
+    RuntimeError
+        If the command exits with an error or does not write ``output``; the message holds
+        its exit code and the tail of its output (or of ``log``).
+    FileNotFoundError
+        If the ``eclipse-sumo`` package is not installed (:func:`sumo_home`).
+    """
+    env = dict(os.environ, SUMO_HOME=str(sumo_home()))
+    res = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env, cwd=cwd)
+    if res.returncode == 0 and (output is None or Path(output).is_file()):
+        return
+    tail = ""
+    if log is not None and Path(log).is_file():
+        tail = "\n".join(Path(log).read_text(errors="replace").strip().splitlines()[-5:])
+    tail = tail or f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}".strip()
+    why = f"exit {res.returncode}" if res.returncode else f"no {Path(output).name} written"
+    raise RuntimeError(f"{what} failed ({why}):\n{tail}")
 
 
 def _sumo_tool(name: str) -> Path:
@@ -470,9 +507,5 @@ def _build_lattice(layout: dict, net_file: Path, params: dict) -> None:
                "--tls.yellow.time", f"{params['yellow']:g}", "--no-warnings", "true",
                "--offset.disable-normalization", "true"]
         logger.info("building lattice network: %s", " ".join(cmd))
-        env = dict(os.environ, SUMO_HOME=str(sumo_home()))
-        res = subprocess.run(cmd, capture_output=True, text=True, env=env)
-        if res.returncode != 0 or not out.is_file():
-            raise RuntimeError(f"netconvert failed (exit {res.returncode}) building "
-                               f"{net_file}:\n{res.stdout}\n{res.stderr}")
+        run_tool(cmd, f"netconvert building {net_file}", output=out)
         os.replace(out, net_file)

@@ -132,3 +132,17 @@ def test_trips_deterministic(net, tmp_path):
     assert p1.read_bytes() == p2.read_bytes()
     with pytest.raises(ValueError, match="origin edges"):
         TriangularDemand(180.0, n_origins=10).sample_trips(net)
+
+
+def test_run_tool_names_the_failure_and_the_missing_output(tmp_path):
+    import sys
+
+    from models.networks import run_tool
+
+    run_tool([sys.executable, "-c", "print('fine')"], "a fine tool")  # no error
+    with pytest.raises(RuntimeError, match=r"netconvert building x failed \(exit 3\):\nboom"):
+        run_tool([sys.executable, "-c", "import sys; print('boom'); sys.exit(3)"], "netconvert building x")
+    log = tmp_path / "sumo.log"
+    log.write_text("line 1\nError: the net is broken\n")
+    with pytest.raises(RuntimeError, match=r"no out.xml written\):\nline 1\nError: the net is broken"):
+        run_tool([sys.executable, "-c", "pass"], "sumo", log=log, output=tmp_path / "out.xml")

@@ -6,8 +6,7 @@ randomTrips routes, light programs from additional files.
 from __future__ import annotations
 
 import logging
-import os
-import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from models.base import PlantError
 from models.city import (BAD_HERSFELD_NET, plot_regions, read_inner, scenario_network, scenario_plant)
 from models.citygen import grid_scenario
 from models.demand import RouteDemand
-from models.networks import Network, sumo_home
+from models.networks import Network, run_tool, sumo_home
 from models.scenario import ScenarioError, SumoScenario
 from models.sumo import SumoPlant
 from models.sumo_metrics import parse_tripinfo
@@ -61,9 +60,7 @@ CFG = """<configuration>
 
 
 def _tool(*args, cwd):
-    env = dict(os.environ, SUMO_HOME=str(sumo_home()))
-    res = subprocess.run([str(a) for a in args], cwd=cwd, capture_output=True, text=True, env=env)
-    assert res.returncode == 0, res.stdout + res.stderr
+    run_tool(args, f"{Path(str(args[0])).name} in the test folder", cwd=cwd)
 
 
 @pytest.fixture(scope="module")
