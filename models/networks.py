@@ -113,10 +113,10 @@ def run_tool(cmd, what: str, cwd=None, log=None, output=None) -> None:
     res = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, env=env, cwd=cwd)
     if res.returncode == 0 and (output is None or Path(output).is_file()):
         return
-    tail = ""
-    if log is not None and Path(log).is_file():
-        tail = "\n".join(Path(log).read_text(errors="replace").strip().splitlines()[-5:])
-    tail = tail or f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}".strip()
+    tail = f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}".strip()
+    if log is not None and Path(log).is_file():  # the log's tail, and what was printed before it opened
+        logged = "\n".join(Path(log).read_text(errors="replace").strip().splitlines()[-5:])
+        tail = "\n".join(t for t in (logged, res.stderr.strip()[-500:]) if t)
     why = f"exit {res.returncode}" if res.returncode else f"no {Path(output).name} written"
     raise RuntimeError(f"{what} failed ({why}):\n{tail}")
 

@@ -388,6 +388,7 @@ class SumoPlant(LightPrograms, ExogenousSignals, RunOutputs, Plant):
         self._lost = False
         self._finished = False
         self._trips = []
+        self._edge_flow = None  # SUMO's edgeData, read at finish(): road_data() is NaN until then
         self._clear_records()
         self._clear_inflow()
         self._reset_missing()

@@ -19,7 +19,11 @@ __all__ = ["ExogenousSignals"]
 
 
 class ExogenousSignals:
-    """Schedule, backlog, measured inflow and forecast of a :class:`models.sumo.SumoPlant` (a mixin)."""
+    """Schedule, backlog, measured inflow and forecast of a :class:`models.sumo.SumoPlant` (a mixin).
+
+    It stands before :class:`models.base.Plant` in the plant's bases: :meth:`measured_exogenous`
+    is the plant interface's own, documented for SUMO.
+    """
 
     def exogenous(self) -> np.ndarray:
         """Scheduled demand (veh/h) over the coming sample, flattened row-major ``(p*p,)``.

@@ -36,6 +36,7 @@ def test_a_setting_added_later_keeps_the_data_keys_of_earlier_caches_at_its_defa
     s = LatticeSettings(plant="mfd", seed=3)
     assert data_key(s) == "d8b87ee40dd63e76"  # the key before gates_only existed
     assert data_key(dataclasses.replace(s, gates_only=True)) != data_key(s)  # other data runs
+    assert data_key(dataclasses.replace(s, gate_reference=0.6)) == data_key(s)  # the controllers' alone
 
 
 def test_a_second_run_reads_the_data_back(tmp_path, monkeypatch):

@@ -148,3 +148,6 @@ def test_a_callable_reference_is_read_from_the_reset_plant():
     with pytest.raises(ValueError, match="finite"):
         closed_loop(plant, ConstantController(None, horizon=2, T_ini=1), 6, [0.0], u_ref=lambda p: [np.nan],
                     progress=False)
+    with pytest.raises(ValueError, match=r"\(horizon, 1\) = \(2, 1\), got shape \(3, 1\)"):
+        closed_loop(plant, ConstantController(None, horizon=2, T_ini=1), 6, [0.0], u_ref=lambda p: np.zeros((3, 1)),
+                    progress=False)

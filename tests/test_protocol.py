@@ -250,7 +250,7 @@ def test_gates_only_leaves_the_interior_lights_at_their_plan(tmp_path):
     check_run(s, tmp_path / "o", controllers=("deepc", "mpc", "gating", "none"))
 
 
-def test_gate_reference_moves_the_gates_reference_alone():
+def test_gate_reference_moves_the_gates_reference_alone(tmp_path):
     from toolbox.studies.pipeline import input_reference
     assert input_reference(LatticeSettings(plant="mfd")) == "nominal"
     s = LatticeSettings(plant="mfd", gate_reference=0.7, progress=False)
@@ -267,14 +267,20 @@ def test_gate_reference_moves_the_gates_reference_alone():
     # but no control runs the plan: its table row is the same with or without the reference
     from toolbox.studies.pipeline import run_scenario
     short = dataclasses.replace(s, duration=1800.0)
-    ctrls = {"none": ConstantController(None, horizon=s.horizon, T_ini=s.T_ini)}
-    none = run_scenario(short, "uncongested", ctrls, np.array([30.0, 30.0]))["no_control"][1]
+    ctrls = {"none": ConstantController(None, horizon=s.horizon, T_ini=s.T_ini),
+             "deepc": ConstantController(None, horizon=s.horizon, T_ini=s.T_ini)}  # a controller holding u_ref
+    runs = run_scenario(short, "uncongested", ctrls, np.array([30.0, 30.0]))
+    none, held = runs["no_control"][1], runs["deepc"][1]
     assert_allclose(none.u[:, names.index("boundary")], plant.u_nominal[names.index("boundary")])
+    assert_allclose(held.u[s.T_ini:, names.index("boundary")], 0.7)  # the controllers are given the reference
+    assert_allclose(held.u[:, names.index("interior")], plant.u_nominal[names.index("interior")])
     with pytest.raises(ValueError, match="gate_reference must be None"):
         LatticeSettings(plant="mfd", gate_reference=1.5)
     low = LatticeSettings(plant="mfd", gate_reference=0.01)  # a ratio, but below the gates' bounds
     with pytest.raises(ValueError, match="outside the gates' bounds"):
         input_reference(low)(plant)
+    with pytest.raises(ValueError, match="outside the gates' bounds"):  # before any simulation
+        check_run(low, tmp_path / "o")
 
 
 def test_a_controlled_period_that_ends_before_the_demand_is_refused(tmp_path):
@@ -452,18 +458,23 @@ def test_a_scenario_worker_killed_on_its_own_is_an_error_not_a_hang(monkeypatch)
     signal.alarm(60)
     t0 = time.monotonic()
     try:
-        with pytest.raises(RuntimeError, match=r"scenario 'congested' \(pid \d+\) ended without a result"):
+        with pytest.raises(RuntimeError, match=r"ended without its result .*no results for .*'congested'"):
             pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False),
                                    ("uncongested", "congested"), {}, np.zeros(2))
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, old)
     assert time.monotonic() - t0 < 30
-    # the same fake without the kill runs through the same pool
-    monkeypatch.setattr(pipeline, "run_scenario", lambda st, sc, c, r, out=None: {"no_control": sc})
+    # the same fake without the kill runs through the same pool; the parent waits without spinning
+    def slow(st, sc, c, r, out=None):
+        time.sleep(1.5 if sc == "congested" else 0.0)
+        return {"no_control": sc}
+    monkeypatch.setattr(pipeline, "run_scenario", slow)
+    cpu = time.process_time()
     got = pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False), ("uncongested", "congested"),
                                  {}, np.zeros(2))
     assert got == {"uncongested": {"no_control": "uncongested"}, "congested": {"no_control": "congested"}}
+    assert time.process_time() - cpu < 0.5  # 1.5 s of waiting, not 1.5 s of a core
 
 
 def test_a_scenario_worker_ended_while_drawing_its_bar_leaves_the_parents_bars_free():

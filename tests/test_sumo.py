@@ -324,3 +324,12 @@ def test_history_records_the_ratio_the_lights_run_beside_the_one_requested(net):
         lam1 = durations_ratio(p._plans[p.input_names[1]], p._plans[p.input_names[1]]["durs"])
         assert h["u_run"][-1, 1] == pytest.approx(lam1 + 2.0 / p._plans[p.input_names[1]]["green"], abs=1e-9)
         assert np.all(np.abs(h["u_run"][-1] - u) <= 0.5 / green + 1e-9)  # within half a step of green
+
+
+def test_road_data_before_any_run_is_empty_not_an_error():
+    plant = SumoPlant.lattice("uncongested", seed=0)
+    try:
+        road = plant.road_data()
+        assert road["density"].shape == (0, len(plant.edges)) and road["flow"].shape == (0, len(plant.edges))
+    finally:
+        plant.close()

@@ -251,3 +251,4 @@ def test_a_setting_added_later_keeps_the_keys_of_earlier_runs_at_its_default():
     scen, ctrls = ["uncongested", "congested"], ["deepc", "none"]
     assert run_key(s, scen, ctrls) == "c45afd0c59a1"  # the key before reference_share existed
     assert run_key(dataclasses.replace(s, reference_share=0.8), scen, ctrls) != run_key(s, scen, ctrls)
+    assert run_key(dataclasses.replace(s, gate_reference=0.6), scen, ctrls) != run_key(s, scen, ctrls)

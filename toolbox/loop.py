@@ -273,9 +273,9 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
         u_ref = np.asarray(plant.u_nominal, dtype=float).copy()
     elif callable(u_ref):
         u_ref = np.asarray(u_ref(plant), dtype=float)
-        if u_ref.shape[-1:] != (mc,) or u_ref.ndim > 2 or not np.all(np.isfinite(u_ref)):
-            raise ValueError(f"u_ref(plant) must return finite values shaped ({mc},) or (horizon, {mc}), "
-                             f"got shape {u_ref.shape}")
+        if u_ref.shape not in ((mc,), (horizon, mc)) or not np.all(np.isfinite(u_ref)):
+            raise ValueError(f"u_ref(plant) must return finite values shaped ({mc},) or (horizon, {mc}) = "
+                             f"({horizon}, {mc}), got shape {u_ref.shape}")
     U = np.zeros((steps, mc))
     Dx = np.zeros((steps, ne))
     Y = np.zeros((steps, p))

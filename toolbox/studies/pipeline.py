@@ -307,6 +307,10 @@ def input_reference(settings):
 def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
     """Run every controller on one scenario.
 
+    Every controller is given the input reference of :func:`input_reference` (the plan, or the
+    plan with the gates at ``settings.gate_reference``); no control (``"none"``) always runs the
+    plan itself.
+
     Parameters
     ----------
     settings : LatticeSettings
@@ -385,20 +389,9 @@ def keep_run_files(folder: Path) -> None:
 _FORKED = {}  # what the scenario processes inherit (controllers are not pickled)
 
 
-def _scenario_job(i, scenario):
+def _scenario_job(scenario):
     settings, ctrls, rho_cr, out = _FORKED["state"]
-    _FORKED["pids"][i] = os.getpid()  # the parent watches it: a worker that dies loses its task
     return run_scenario(settings, scenario, ctrls, rho_cr, out)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's process now holds the number: ours is gone
-        return False
-    return True
 
 
 def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
@@ -420,55 +413,62 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     ------
     RuntimeError
         When a scenario's process ended without its result (killed by a signal or the
-        out-of-memory killer): the other workers are terminated, nothing waits for ever.
+        out-of-memory killer): the other scenario processes are killed and the error names the
+        scenarios left without results.
     """
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     jobs = settings.jobs or min(len(scenarios), os.cpu_count() or 1)
     jobs = min(jobs, len(scenarios))
     if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return {scen: run_scenario(settings, scen, ctrls, rho_cr, out) for scen in scenarios}
     _FORKED["state"] = (settings, ctrls, rho_cr, out)
-    # each job writes its worker's pid here (shared memory, no lock a killed worker could hold)
-    _FORKED["pids"] = multiprocessing.get_context("fork").RawArray("l", len(scenarios))
     # a SIGTERM during the fork would land in an at-fork handler, where Python ignores the
-    # SystemExit it raises: hold it until the workers exist (they unblock it themselves)
+    # SystemExit it raises: hold it until the workers exist (they unblock it themselves). The
+    # executor forks its workers at the first submit.
     held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
     try:
-        pool = multiprocessing.get_context("fork").Pool(jobs, initializer=_worker_init)
+        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"), initializer=_worker_init)
+        futures = [pool.submit(_scenario_job, scen) for scen in scenarios]
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, held)
     try:
-        pending = [pool.apply_async(_scenario_job, (i, scen)) for i, scen in enumerate(scenarios)]
         # wait in short slices, checking for a stop request: a SIGTERM whose SystemExit was
         # swallowed (inside a C call, before the fork) leaves STOP set in the workers too, which
-        # then end at their first sample (:func:`_stop_point`) and the pool replaces them without
-        # ever finishing the map; a wait without timeout then waited for ever (a CI run). A worker
-        # killed on its own (a signal, the out-of-memory killer) loses its task the same way: the
-        # pool replaces it and the task never ends, so a started task whose worker is gone is an error
-        pids = _FORKED["pids"]
-        while not all(r.ready() for r in pending):
+        # then end at their first sample (:func:`_stop_point`, their SystemExit comes back as the
+        # task's result). multiprocessing.Pool, used before, replaced a worker that died (a
+        # signal, the out-of-memory killer) and never ended its task, and the run waited for ever;
+        # the executor fails every pending task then (BrokenProcessPool)
+        while wait(futures, timeout=0.2).not_done:
             _stop_point()  # a stop swallowed before the fork: the workers end at once
-            for i, r in enumerate(pending):
-                if not r.ready() and pids[i] and not _alive(pids[i]):
-                    r.wait(0.5)  # it may have ended with its result just now
-                    if not r.ready():
-                        raise RuntimeError(f"the process running scenario {scenarios[i]!r} (pid {pids[i]}) "
-                                           f"ended without a result: killed by a signal or out of memory? "
-                                           f"(run with --set jobs=1 to keep every scenario in this process)")
-            pending[0].wait(0.2)
-        results = [r.get() for r in pending]
-        # done: the workers leave on the pool's own sentinels. terminate() (what ``with pool``
-        # does) signals them instead, and a worker on the task queue's lock once never left: a
-        # CI run hung there
-        pool.close()
-        pool.join()
+        _stop_point()  # the parent's own stop first (a worker's SystemExit comes back without its code)
+        try:
+            results = [f.result() for f in futures]
+        except SystemExit as exc:  # a worker stopped (a signal of its own): the run stops too
+            code = exc.code if exc.code is not None else (exc.args[0] if exc.args else 1)
+            raise SystemExit(code) from exc
+        except BrokenProcessPool as exc:
+            lost = [scen for scen, f in zip(scenarios, futures) if not f.done() or f.exception() is not None]
+            raise RuntimeError(f"a scenario process ended without its result (killed by a signal or out of "
+                               f"memory?); no results for {', '.join(map(repr, lost))} (run with --set jobs=1 "
+                               f"to keep every scenario in this process)") from exc
+        pool.shutdown(wait=True)
         return dict(zip(scenarios, results))
     except BaseException:
-        pool.terminate()
+        _kill_workers(pool)
         raise
     finally:
         _FORKED.clear()
+
+
+def _kill_workers(pool) -> None:
+    """End an executor's worker processes at once (a stop, an error), then shut it down."""
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):  # no public handle before 3.14
+        with contextlib.suppress(Exception):
+            proc.kill()
+    pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _worker_init() -> None:
@@ -714,6 +714,9 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     try:
         m, p = probe.n_inputs + probe.n_exogenous, probe.n_outputs
         demand = getattr(probe.plant, "demand", None)
+        reference = input_reference(settings)
+        if callable(reference):
+            reference(probe)  # a gate reference outside the gates' bounds fails now
     finally:
         probe.close()
     L = settings.T_ini + settings.horizon
