@@ -426,27 +426,6 @@ class SumoPlant(LightPrograms, ExogenousSignals, RunOutputs, Plant):
                                            scale=demand_scale)
         return cls(net, demand, cycle=cycle, seed=seed, **kw)
 
-    @classmethod
-    def from_scenario(cls, scenario, inner=None, **kw) -> "SumoPlant":
-        """Plant of a user's scenario with automatic (or given) regions: see :func:`models.city.scenario_plant`.
-
-        Parameters
-        ----------
-        scenario : models.scenario.SumoScenario or str or pathlib.Path
-            The scenario, or the path of its ``.sumocfg``.
-        inner : optional
-            Inner-region override (:func:`models.city.scenario_network`).
-        **kw
-            Passed to :func:`models.city.scenario_plant`.
-
-        Returns
-        -------
-        SumoPlant
-        """
-        from models.city import scenario_plant
-
-        return scenario_plant(scenario, inner=inner, **kw)
-
     # -- helpers -------------------------------------------------------------
     def _check_scenario(self, scenario, demand, scale):
         """Validate the scenario / demand combination before any run."""

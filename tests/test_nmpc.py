@@ -10,7 +10,8 @@ from identification.mfd_fit import fit_mfd
 from identification.mfd_model import RegionModel, RegionStructure, fit_region_model, lattice_structure
 from models import LTIPlant
 from models.mfd import MFDRegionPlant
-from models.mfd_symbolic import OracleController, mfd_casadi_step, mfd_state
+from models.mfd_symbolic import mfd_casadi_step, mfd_state
+from toolbox.studies.oracle import OracleController
 from models.wrappers import GroupedPlant
 from toolbox import ConstantController, LinearMPC, closed_loop
 from toolbox.lattice import LatticeSettings, make_plant

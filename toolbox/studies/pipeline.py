@@ -248,7 +248,7 @@ def _region_model(settings, data, road, plant, names):
 
 
 def _oracle(plant, settings):
-    from models.mfd_symbolic import OracleController
+    from .oracle import OracleController
 
     return OracleController(plant, settings.oracle_horizon, R=settings.oracle_R, objective="tts")
 
