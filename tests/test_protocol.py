@@ -283,6 +283,29 @@ def test_gate_reference_moves_the_gates_reference_alone(tmp_path):
         check_run(low, tmp_path / "o")
 
 
+@pytest.mark.filterwarnings("ignore:inputs not persistently exciting")  # the few windows above the split
+def test_deepc_regimes_builds_one_predictor_per_side_of_the_split():
+    from toolbox.lattice import build_controllers, collect_data, fit_lattice_mfd, region_names
+    from toolbox.regime import RegimeDeePC
+    from toolbox.studies.data import data_key
+
+    s = LatticeSettings(plant="mfd", deepc_regimes=0.8, progress=False)
+    assert data_key(s) == data_key(LatticeSettings(plant="mfd", progress=False))  # the same data runs
+    data, road = collect_data(s)
+    probe = make_plant(s, "congested", 0)
+    fits = fit_lattice_mfd(road, region_names(probe), method="binned")
+    ctrls, rho_ref, info = build_controllers(s, data, fits, probe, ("deepc", "none"))
+    ctrl = ctrls["deepc"]
+    assert isinstance(ctrl, RegimeDeePC) and len(ctrl.regimes) == 2
+    assert_allclose(info["deepc_regimes"]["edges"], [0.8 * info["rho_cr"][0]])
+    assert sum(info["deepc_regimes"]["columns"]) == sum(len(t.y) - s.T_ini - s.horizon + 1 for t in data[:-1])
+    assert len(info["pe"]) == 2
+    with pytest.raises(ValueError, match="deepc_regimes and deepc_online cannot be combined"):
+        LatticeSettings(plant="mfd", deepc_regimes=1.0, deepc_online=5)
+    with pytest.raises(ValueError, match="deepc_regimes must be None or a positive share"):
+        LatticeSettings(plant="mfd", deepc_regimes=0.0)
+
+
 def test_a_controlled_period_that_ends_before_the_demand_is_refused(tmp_path):
     # the lattice's trips depart from 1,400 s to 2,200 s: a period of 900 s would only freeze an input
     with pytest.raises(ValueError, match="ends before the last departures"):

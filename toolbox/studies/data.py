@@ -33,7 +33,7 @@ CONTROLLER_FIELDS = frozenset({
     "T_ini", "horizon", "Q", "Q_outer", "tracking", "tracking_outer", "R", "R_mpc", "R_delta", "lambda_g",
     "lambda_y", "deepc_online", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "reference_share",
-    "gate_reference",
+    "gate_reference", "deepc_regimes",
     "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache"})
 """Settings the data runs do not depend on (the controllers', the MFD fit's, the evaluation's): left

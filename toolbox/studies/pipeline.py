@@ -65,6 +65,7 @@ from ..loop import ConstantController, closed_loop
 from ..mpc import LinearMPC
 from ..nmpc import region_nmpc
 from ..online import OnlineDeePC
+from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import collect_data, data_steps, region_lane_km
 from .settings import LatticeSettings, case_study, check_timing
@@ -182,11 +183,19 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}
     if "deepc" in which:
-        deepc = functools.partial(OnlineDeePC, every=settings.deepc_online) if settings.deepc_online else DeePC
-        ctrls["deepc"] = deepc(us, ys, settings.T_ini, settings.horizon, Q=Q, R=settings.R,
-                               lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y,
-                               pe_check="warn", **common)
-        info["pe"] = ctrls["deepc"].pe_report.summary()
+        kw = dict(Q=Q, R=settings.R, lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y,
+                  pe_check="warn", **common)
+        if settings.deepc_regimes is not None:
+            # data chosen near the operating region: one predictor per side of the inner density's split
+            edge = settings.deepc_regimes * rho_cr[names.index("inner")]
+            ctrls["deepc"] = RegimeDeePC(us, ys, settings.T_ini, settings.horizon, output_index=names.index("inner"),
+                                         edges=[edge], **kw)
+            info["pe"] = [r.pe_report.summary() for r in ctrls["deepc"].regimes]
+            info["deepc_regimes"] = {"edges": [float(edge)], "columns": ctrls["deepc"].columns}
+        else:
+            deepc = functools.partial(OnlineDeePC, every=settings.deepc_online) if settings.deepc_online else DeePC
+            ctrls["deepc"] = deepc(us, ys, settings.T_ini, settings.horizon, **kw)
+            info["pe"] = ctrls["deepc"].pe_report.summary()
     if "mpc" in which:
         model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
         sys = model.to_state_space(minimal=True)

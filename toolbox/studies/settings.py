@@ -24,7 +24,7 @@ PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
-ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference")
+ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -147,6 +147,11 @@ class LatticeSettings:
     """Online data updates of DeePC (:class:`toolbox.online.OnlineDeePC`): every this many solves,
     DeePC is rebuilt on the data runs plus the samples of the run so far; 0 (default): the data
     runs only, as in the paper."""
+    deepc_regimes: float | None = None
+    """DeePC with one predictor per regime (:class:`toolbox.regime.RegimeDeePC`): the data windows
+    split at this share of the inner region's critical density, one DeePC from the windows below,
+    one from those above, the one used chosen by the inner density of the last sample. None
+    (default): one predictor from all the data, as in the paper."""
     arx_order: int | None = None
     """Lags of the ARX model identified for MPC; None: the value tuned for the plant."""
     gating_kp: float | None = None
@@ -264,6 +269,10 @@ class LatticeSettings:
                      "oracle_horizon"):
             v = getattr(self, name)
             check(is_int(v) and v >= 1, f"{name} must be a positive integer, got {v!r}")
+        check(self.deepc_regimes is None or (is_num(self.deepc_regimes) and self.deepc_regimes > 0),
+              f"deepc_regimes must be None or a positive share of the critical density, got {self.deepc_regimes!r}")
+        check(not (self.deepc_regimes is not None and self.deepc_online),
+              "deepc_regimes and deepc_online cannot be combined (the online rebuild keeps one predictor)")
         check(is_int(self.deepc_online) and self.deepc_online >= 0,
               f"deepc_online must be a non-negative integer (solves between rebuilds, 0: off), got {self.deepc_online!r}")
         check(is_int(self.data_runs) and self.data_runs >= 2,
