@@ -116,7 +116,7 @@ def run_tool(cmd, what: str, cwd=None, log=None, output=None) -> None:
     tail = f"{res.stdout[-2000:]}\n{res.stderr[-2000:]}".strip()
     if log is not None and Path(log).is_file():  # the log's tail, and what was printed before it opened
         logged = "\n".join(Path(log).read_text(errors="replace").strip().splitlines()[-5:])
-        tail = "\n".join(t for t in (logged, res.stderr.strip()[-500:]) if t)
+        tail = "\n".join(t for t in (logged, res.stdout.strip()[-500:], res.stderr.strip()[-500:]) if t)
     why = f"exit {res.returncode}" if res.returncode else f"no {Path(output).name} written"
     raise RuntimeError(f"{what} failed ({why}):\n{tail}")
 

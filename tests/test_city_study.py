@@ -46,7 +46,7 @@ def test_city_cli_runs_every_scale_as_a_scenario(city_run):
     info = res["info"]
     assert info["regions"] == ["inner", "outer"] and info["case_study"]["gates"]
     assert info["case_study"]["scenarios"] == {"scale_1": 1.0, "scale_2": 2.0}
-    assert "rank" in json.dumps(info["pe"]) or info["pe"]  # DeePC's persistency-of-excitation report
+    assert isinstance(info["pe"], str) and "rank H_L(u)" in info["pe"]  # DeePC's persistency-of-excitation report
     assert res["paper"] == {}
 
 

@@ -283,7 +283,6 @@ def test_gate_reference_moves_the_gates_reference_alone(tmp_path):
         check_run(low, tmp_path / "o")
 
 
-@pytest.mark.filterwarnings("ignore:inputs not persistently exciting")  # the few windows above the split
 def test_deepc_regimes_builds_one_predictor_per_side_of_the_split():
     from toolbox.lattice import build_controllers, collect_data, fit_lattice_mfd, region_names
     from toolbox.regime import RegimeDeePC
@@ -294,9 +293,17 @@ def test_deepc_regimes_builds_one_predictor_per_side_of_the_split():
     data, road = collect_data(s)
     probe = make_plant(s, "congested", 0)
     fits = fit_lattice_mfd(road, region_names(probe), method="binned")
-    ctrls, rho_ref, info = build_controllers(s, data, fits, probe, ("deepc", "none"))
+    with pytest.warns(RuntimeWarning, match=r"regime 1 \(y\[0\] >= .*data windows\): inputs not persistently"):
+        ctrls, rho_ref, info = build_controllers(s, data, fits, probe, ("deepc", "none"))  # the few windows above
     ctrl = ctrls["deepc"]
     assert isinstance(ctrl, RegimeDeePC) and len(ctrl.regimes) == 2
+    assert info["deepc_regimes"]["inputs_exciting"] == [True, False]
+    assert list(info["pe"]) == [ctrl.describe(0), ctrl.describe(1)]
+    # it runs in the loop, its solves named by regime
+    from toolbox.studies.pipeline import run_scenario
+    runs = run_scenario(dataclasses.replace(s, duration=3000.0), "congested", {"deepc": ctrl}, rho_ref)
+    statuses = set(runs["deepc"][1].statuses)
+    assert any(st.startswith("regime 0") for st in statuses) and any(st.startswith("regime 1") for st in statuses)
     assert_allclose(info["deepc_regimes"]["edges"], [0.8 * info["rho_cr"][0]])
     assert sum(info["deepc_regimes"]["columns"]) == sum(len(t.y) - s.T_ini - s.horizon + 1 for t in data[:-1])
     assert len(info["pe"]) == 2
@@ -481,7 +488,7 @@ def test_a_scenario_worker_killed_on_its_own_is_an_error_not_a_hang(monkeypatch)
     signal.alarm(60)
     t0 = time.monotonic()
     try:
-        with pytest.raises(RuntimeError, match=r"ended without its result .*no results for .*'congested'"):
+        with pytest.raises(RuntimeError, match=r"scenario 'congested' ended \(killed by signal 9\) without its result"):
             pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False),
                                    ("uncongested", "congested"), {}, np.zeros(2))
     finally:
@@ -498,6 +505,56 @@ def test_a_scenario_worker_killed_on_its_own_is_an_error_not_a_hang(monkeypatch)
                                  {}, np.zeros(2))
     assert got == {"uncongested": {"no_control": "uncongested"}, "congested": {"no_control": "congested"}}
     assert time.process_time() - cpu < 0.5  # 1.5 s of waiting, not 1.5 s of a core
+
+
+def test_a_failing_or_stopped_scenario_ends_the_others_at_once(monkeypatch):
+    """A scenario's error (or a stop in its process, or a SIGTERM to the parent) ends the run
+    now: the other scenario processes are killed, none is left behind."""
+    import multiprocessing
+    import os
+    import threading
+    import time
+
+    from toolbox.studies import pipeline
+
+    def fake(kind):
+        def run(settings, scenario, ctrls, rho_cr, out=None):
+            if scenario == "uncongested":
+                if kind == "error":
+                    raise ValueError("a bad scenario")
+                if kind == "stop":
+                    raise SystemExit(143)
+            time.sleep(30)
+            return {}
+        return run
+
+    settings = LatticeSettings(plant="mfd", jobs=2, progress=False)
+    for kind, expected in (("error", ValueError), ("stop", SystemExit)):
+        monkeypatch.setattr(pipeline, "run_scenario", fake(kind))
+        t0 = time.monotonic()
+        with pytest.raises(expected) as err:
+            pipeline.run_scenarios(settings, ("uncongested", "congested"), {}, np.zeros(2))
+        assert time.monotonic() - t0 < 10, kind  # not after the 30 s sibling
+        assert not multiprocessing.active_children(), kind
+        if kind == "stop":
+            assert err.value.code == 143
+        else:
+            assert "a bad scenario" in str(err.value) and "in the process of scenario 'uncongested'" in str(
+                err.value.__cause__)
+    # a SIGTERM to the parent while it waits
+    monkeypatch.setattr(pipeline, "run_scenario", fake("sleep"))
+    old = signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(SystemExit(143)))
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    t0 = time.monotonic()
+    try:
+        timer.start()
+        with pytest.raises(SystemExit):
+            pipeline.run_scenarios(settings, ("uncongested", "congested"), {}, np.zeros(2))
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGTERM, old)
+    assert time.monotonic() - t0 < 10
+    assert not multiprocessing.active_children()
 
 
 def test_a_scenario_worker_ended_while_drawing_its_bar_leaves_the_parents_bars_free():

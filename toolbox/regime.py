@@ -11,6 +11,7 @@ operating region. Every regime keeps its own warm start; all share the cost and 
 """
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -54,8 +55,15 @@ class RegimeDeePC:
     ------
     ValueError
         Bad ``edges`` or ``output_index``, a regime with no data window, or a regime whose
-        windows are too few or not persistently exciting (the message names the regime and
-        its range), and every error of :class:`~toolbox.deepc.DeePC`.
+        windows are too few (or not persistently exciting, with ``pe_check="error"``, the
+        default of :class:`~toolbox.deepc.DeePC`), the message naming the regime and its range,
+        and every error of :class:`~toolbox.deepc.DeePC`.
+
+    Warns
+    -----
+    RuntimeWarning
+        A regime's DeePC warnings (e.g. ``pe_check="warn"`` on data not persistently
+        exciting), prefixed with the regime.
     """
 
     def __init__(self, u_data: ArrayLike | Sequence[ArrayLike], y_data: ArrayLike | Sequence[ArrayLike],
@@ -81,10 +89,15 @@ class RegimeDeePC:
                 raise ValueError(f"regime {k} ({self.describe(k)}) has no data window of depth {L}: the data never "
                                  f"reach it; collect data there or move the edges")
             try:
-                self.regimes.append(DeePC([w[0] for w in win], [w[1] for w in win], self.T_ini, self.horizon,
-                                          **deepc_options))
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    self.regimes.append(DeePC([w[0] for w in win], [w[1] for w in win], self.T_ini, self.horizon,
+                                              **deepc_options))
             except ValueError as exc:
                 raise ValueError(f"regime {k} ({self.describe(k)}, {len(win)} data windows): {exc}") from exc
+            for w in caught:  # say which regime's data a warning is about (e.g. not persistently exciting)
+                warnings.warn(f"regime {k} ({self.describe(k)}, {len(win)} data windows): {w.message}", w.category,
+                              stacklevel=2)
         first = self.regimes[0]
         self.dt, self.m = first.dt, first.m
 

@@ -7,7 +7,8 @@ the settings, :class:`~toolbox.studies.casestudy.CaseStudy`):
    ``[lambda_min, lambda_max]``, a new value every duty cycle) at the study's demand levels
    (:attr:`CaseStudy.data_levels`) and seeds; ``u = (lambda, d)``, ``y`` = mean region
    densities, one sample per cycle. Kept as HDF5 (``data.h5``); the last run is held out for
-   validation. DeePC's persistency-of-excitation report is kept in ``results.json`` (``info.pe``).
+   validation. DeePC's persistency-of-excitation report is kept in ``results.json`` (``info.pe``;
+   with ``deepc_regimes`` one report per regime, keyed by its range).
 2. **MFD.** Each region's MFD fitted to the region means of the road sensors of the data runs
    (``Plant.road_data()``: a column per road, or per region for the MFD plant). By default
    (``mfd_method="binned"``) the mean flow in density bins: the capacity ``q_max`` is the
@@ -190,8 +191,10 @@ def build_controllers(settings, data, fits, plant, which, road=None):
             edge = settings.deepc_regimes * rho_cr[names.index("inner")]
             ctrls["deepc"] = RegimeDeePC(us, ys, settings.T_ini, settings.horizon, output_index=names.index("inner"),
                                          edges=[edge], **kw)
-            info["pe"] = [r.pe_report.summary() for r in ctrls["deepc"].regimes]
-            info["deepc_regimes"] = {"edges": [float(edge)], "columns": ctrls["deepc"].columns}
+            regimes = ctrls["deepc"]
+            info["pe"] = {regimes.describe(k): r.pe_report.summary() for k, r in enumerate(regimes.regimes)}
+            info["deepc_regimes"] = {"edges": [float(edge)], "columns": regimes.columns,
+                                     "inputs_exciting": [bool(r.pe_report.inputs_exciting) for r in regimes.regimes]}
         else:
             deepc = functools.partial(OnlineDeePC, every=settings.deepc_online) if settings.deepc_online else DeePC
             ctrls["deepc"] = deepc(us, ys, settings.T_ini, settings.horizon, **kw)
@@ -403,13 +406,49 @@ def _scenario_job(scenario):
     return run_scenario(settings, scenario, ctrls, rho_cr, out)
 
 
+def _scenario_process(scenario, path) -> None:
+    """Body of one forked scenario process: run it, write ``("ok", result)`` or ``("error", exc)``."""
+    import pickle
+    import traceback
+
+    _worker_init()
+    try:
+        outcome = ("ok", _scenario_job(scenario))
+    except SystemExit as exc:  # a stop: its code as a number (an unpickled SystemExit can lose it)
+        outcome = ("exit", exc.code)
+    except BaseException as exc:  # noqa: BLE001 - the parent re-raises it
+        outcome = ("error", exc, traceback.format_exc())
+    tmp = f"{path}.partial"
+    try:
+        with open(tmp, "wb") as fh:
+            pickle.dump(outcome, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # noqa: BLE001 - an exception that does not pickle: its text instead
+        with open(tmp, "wb") as fh:
+            pickle.dump(("error", RuntimeError(f"scenario {scenario!r} failed: {outcome[1]!r}"),
+                         outcome[-1] if outcome[0] == "error" else ""), fh)
+    os.replace(tmp, path)  # the parent reads a whole file or none
+
+
+def _start_held(proc) -> None:
+    """Fork ``proc`` with SIGTERM and SIGINT held: a signal in the fork would land in an at-fork
+    handler, where Python ignores the SystemExit it raises (the child unblocks them itself)."""
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
+    try:
+        proc.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, held)
+
+
 def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     """Run every controller on every scenario, the scenarios in parallel processes.
 
-    ``settings.jobs`` processes (0: one per scenario, at most the CPU count) are forked
-    after the controllers are built, so each inherits them; each process runs its scenario's
-    simulations one after another (libsumo: one simulation per process). Where ``fork`` is
-    not available, or with one job, everything runs in this process.
+    ``settings.jobs`` processes (0: one per scenario, at most the CPU count) at a time, each
+    forked after the controllers are built, so it inherits them, and running one scenario's
+    simulations one after another (libsumo: one simulation per process). Each writes its result
+    to a file of its own; the parent waits on the processes themselves, so a process that dies
+    (a signal, the out-of-memory killer) is seen at once, as is a scenario that fails: the others
+    are then killed. No queue or lock is shared, so no dead process can leave one held. Where
+    ``fork`` is not available, or with one job, everything runs in this process.
 
     ``out`` is the run's output folder, as for :func:`run_scenario`.
 
@@ -421,63 +460,68 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     Raises
     ------
     RuntimeError
-        When a scenario's process ended without its result (killed by a signal or the
-        out-of-memory killer): the other scenario processes are killed and the error names the
-        scenarios left without results.
+        When a scenario's process ended without its result (killed by a signal or out of
+        memory); the error names the scenario and how it ended.
+    Exception
+        A scenario's own error, re-raised in this process (its traceback in the message's cause).
     """
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
+    import pickle
+    import tempfile
+    from multiprocessing.connection import wait
 
     jobs = settings.jobs or min(len(scenarios), os.cpu_count() or 1)
     jobs = min(jobs, len(scenarios))
     if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return {scen: run_scenario(settings, scen, ctrls, rho_cr, out) for scen in scenarios}
+    ctx = multiprocessing.get_context("fork")
+    tmp = Path(tempfile.mkdtemp(prefix="deepc-scenarios-"))
     _FORKED["state"] = (settings, ctrls, rho_cr, out)
-    # a SIGTERM during the fork would land in an at-fork handler, where Python ignores the
-    # SystemExit it raises: hold it until the workers exist (they unblock it themselves). The
-    # executor forks its workers at the first submit.
-    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
+    todo = list(enumerate(scenarios))
+    running, results, procs = {}, {}, []
     try:
-        pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("fork"), initializer=_worker_init)
-        futures = [pool.submit(_scenario_job, scen) for scen in scenarios]
+        while todo or running:
+            while todo and len(running) < jobs:
+                i, scen = todo.pop(0)
+                proc = ctx.Process(target=_scenario_process, args=(scen, tmp / f"{i}.pkl"), daemon=True)
+                procs.append(proc)  # before the fork: a stop raised as it ends still finds it
+                _start_held(proc)
+                running[proc.sentinel] = (i, scen, proc)
+            # short slices, checking for a stop request: a SIGTERM whose SystemExit was swallowed
+            # (inside a C call, before the fork) leaves STOP set in the workers too, which then end
+            # at their first sample (:func:`_stop_point`) and report the SystemExit
+            _stop_point()
+            for sentinel in wait(list(running), timeout=0.2):
+                i, scen, proc = running.pop(sentinel)
+                proc.join()
+                path = tmp / f"{i}.pkl"
+                if not path.is_file():
+                    how = (f"killed by signal {-proc.exitcode}" if proc.exitcode and proc.exitcode < 0
+                           else f"exit code {proc.exitcode}")
+                    raise RuntimeError(f"the process running scenario {scen!r} ended ({how}) without its result: "
+                                       f"killed or out of memory? (run with --set jobs=1 to keep every scenario "
+                                       f"in this process)")
+                with open(path, "rb") as fh:
+                    outcome = pickle.load(fh)
+                path.unlink()
+                if outcome[0] == "ok":
+                    results[i] = outcome[1]
+                    continue
+                _stop_point()  # the parent's own stop first
+                if outcome[0] == "exit":  # the scenario stopped: the run stops
+                    raise SystemExit(outcome[1])
+                exc, text = outcome[1], outcome[2]
+                raise exc from RuntimeError(f"in the process of scenario {scen!r}:\n{text}")
+        return {scen: results[i] for i, scen in enumerate(scenarios)}
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, held)
-    try:
-        # wait in short slices, checking for a stop request: a SIGTERM whose SystemExit was
-        # swallowed (inside a C call, before the fork) leaves STOP set in the workers too, which
-        # then end at their first sample (:func:`_stop_point`, their SystemExit comes back as the
-        # task's result). multiprocessing.Pool, used before, replaced a worker that died (a
-        # signal, the out-of-memory killer) and never ended its task, and the run waited for ever;
-        # the executor fails every pending task then (BrokenProcessPool)
-        while wait(futures, timeout=0.2).not_done:
-            _stop_point()  # a stop swallowed before the fork: the workers end at once
-        _stop_point()  # the parent's own stop first (a worker's SystemExit comes back without its code)
-        try:
-            results = [f.result() for f in futures]
-        except SystemExit as exc:  # a worker stopped (a signal of its own): the run stops too
-            code = exc.code if exc.code is not None else (exc.args[0] if exc.args else 1)
-            raise SystemExit(code) from exc
-        except BrokenProcessPool as exc:
-            lost = [scen for scen, f in zip(scenarios, futures) if not f.done() or f.exception() is not None]
-            raise RuntimeError(f"a scenario process ended without its result (killed by a signal or out of "
-                               f"memory?); no results for {', '.join(map(repr, lost))} (run with --set jobs=1 "
-                               f"to keep every scenario in this process)") from exc
-        pool.shutdown(wait=True)
-        return dict(zip(scenarios, results))
-    except BaseException:
-        _kill_workers(pool)
-        raise
-    finally:
+        live = [proc for proc in procs if proc.pid is not None and proc.exitcode is None]
+        for proc in live:  # a stop or an error: the others end now
+            with contextlib.suppress(Exception):
+                proc.kill()
+        for proc in live:
+            proc.join(10)
         _FORKED.clear()
-
-
-def _kill_workers(pool) -> None:
-    """End an executor's worker processes at once (a stop, an error), then shut it down."""
-    for proc in list((getattr(pool, "_processes", None) or {}).values()):  # no public handle before 3.14
-        with contextlib.suppress(Exception):
-            proc.kill()
-    pool.shutdown(wait=True, cancel_futures=True)
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _worker_init() -> None:
