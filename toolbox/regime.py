@@ -49,6 +49,8 @@ class RegimeDeePC:
         One controller per regime, in the order of ``edges``.
     columns : list of int
         Data windows (columns) of each regime.
+    last_regime : int or None
+        The regime of the last solve or prediction.
     T_ini, horizon, dt, m, p
 
     Raises
@@ -100,6 +102,8 @@ class RegimeDeePC:
                               stacklevel=2)
         first = self.regimes[0]
         self.dt, self.m = first.dt, first.m
+        self.last_regime = None
+        """The regime of the last :meth:`solve` or :meth:`predict` (None before the first)."""
 
     def regime_of(self, value: float) -> int:
         """The regime of a scheduling value."""
