@@ -568,12 +568,12 @@ def test_a_scenario_worker_ended_while_drawing_its_bar_leaves_the_parents_bars_f
 
     from tqdm.auto import tqdm
 
-    from toolbox.studies import pipeline
+    from toolbox.studies.processes import worker_init
 
     tqdm.get_lock()  # the parent's lock exists before the fork, as after any bar
 
     def worker():
-        pipeline._worker_init()
+        worker_init()
         tqdm.get_lock().acquire()  # ended mid-draw: never released
         os._exit(0)
 

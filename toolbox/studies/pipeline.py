@@ -53,7 +53,6 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from tqdm.auto import tqdm
 
 from identification.atomic import atomic_path, write_text_atomic
 from identification.datasets import Dataset, Trajectory, save_dataset
@@ -69,6 +68,7 @@ from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import collect_data, data_steps, region_lane_km
+from .processes import fork_map
 from .settings import LatticeSettings, case_study, check_timing
 
 __all__ = ["run_lattice", "check_run", "make_plant", "collect_data", "fit_lattice_mfd",
@@ -398,57 +398,16 @@ def keep_run_files(folder: Path) -> None:
         shutil.rmtree(run, ignore_errors=True)
 
 
-_FORKED = {}  # what the scenario processes inherit (controllers are not pickled)
-
-
-def _scenario_job(scenario):
-    settings, ctrls, rho_cr, out = _FORKED["state"]
-    return run_scenario(settings, scenario, ctrls, rho_cr, out)
-
-
-def _scenario_process(scenario, path) -> None:
-    """Body of one forked scenario process: run it, write ``("ok", result)`` or ``("error", exc)``."""
-    import pickle
-    import traceback
-
-    _worker_init()
-    try:
-        outcome = ("ok", _scenario_job(scenario))
-    except SystemExit as exc:  # a stop: its code as a number (an unpickled SystemExit can lose it)
-        outcome = ("exit", exc.code)
-    except BaseException as exc:  # noqa: BLE001 - the parent re-raises it
-        outcome = ("error", exc, traceback.format_exc())
-    tmp = f"{path}.partial"
-    try:
-        with open(tmp, "wb") as fh:
-            pickle.dump(outcome, fh, protocol=pickle.HIGHEST_PROTOCOL)
-    except Exception:  # noqa: BLE001 - an exception that does not pickle: its text instead
-        with open(tmp, "wb") as fh:
-            pickle.dump(("error", RuntimeError(f"scenario {scenario!r} failed: {outcome[1]!r}"),
-                         outcome[-1] if outcome[0] == "error" else ""), fh)
-    os.replace(tmp, path)  # the parent reads a whole file or none
-
-
-def _start_held(proc) -> None:
-    """Fork ``proc`` with SIGTERM and SIGINT held: a signal in the fork would land in an at-fork
-    handler, where Python ignores the SystemExit it raises (the child unblocks them itself)."""
-    held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM, signal.SIGINT})
-    try:
-        proc.start()
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, held)
-
-
 def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     """Run every controller on every scenario, the scenarios in parallel processes.
 
     ``settings.jobs`` processes (0: one per scenario, at most the CPU count) at a time, each
     forked after the controllers are built, so it inherits them, and running one scenario's
-    simulations one after another (libsumo: one simulation per process). Each writes its result
-    to a file of its own; the parent waits on the processes themselves, so a process that dies
-    (a signal, the out-of-memory killer) is seen at once, as is a scenario that fails: the others
-    are then killed. No queue or lock is shared, so no dead process can leave one held. Where
-    ``fork`` is not available, or with one job, everything runs in this process.
+    simulations one after another (libsumo: one simulation per process):
+    :func:`~toolbox.studies.processes.fork_map`. A scenario's process that dies (a signal, the
+    out-of-memory killer) is an error at once, as is a scenario that fails or stops: the others
+    are then killed. Where ``fork`` is not available, or with one job, everything runs in this
+    process.
 
     ``out`` is the run's output folder, as for :func:`run_scenario`.
 
@@ -465,82 +424,13 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     Exception
         A scenario's own error, re-raised in this process (its traceback in the message's cause).
     """
-    import multiprocessing
-    import pickle
-    import tempfile
-    from multiprocessing.connection import wait
-
     jobs = settings.jobs or min(len(scenarios), os.cpu_count() or 1)
-    jobs = min(jobs, len(scenarios))
-    if jobs <= 1 or "fork" not in multiprocessing.get_all_start_methods():
-        return {scen: run_scenario(settings, scen, ctrls, rho_cr, out) for scen in scenarios}
-    ctx = multiprocessing.get_context("fork")
-    tmp = Path(tempfile.mkdtemp(prefix="deepc-scenarios-"))
-    _FORKED["state"] = (settings, ctrls, rho_cr, out)
-    todo = list(enumerate(scenarios))
-    running, results, procs = {}, {}, []
-    try:
-        while todo or running:
-            while todo and len(running) < jobs:
-                i, scen = todo.pop(0)
-                proc = ctx.Process(target=_scenario_process, args=(scen, tmp / f"{i}.pkl"), daemon=True)
-                procs.append(proc)  # before the fork: a stop raised as it ends still finds it
-                _start_held(proc)
-                running[proc.sentinel] = (i, scen, proc)
-            # short slices, checking for a stop request: a SIGTERM whose SystemExit was swallowed
-            # (inside a C call, before the fork) leaves STOP set in the workers too, which then end
-            # at their first sample (:func:`_stop_point`) and report the SystemExit
-            _stop_point()
-            for sentinel in wait(list(running), timeout=0.2):
-                i, scen, proc = running.pop(sentinel)
-                proc.join()
-                path = tmp / f"{i}.pkl"
-                if not path.is_file():
-                    how = (f"killed by signal {-proc.exitcode}" if proc.exitcode and proc.exitcode < 0
-                           else f"exit code {proc.exitcode}")
-                    raise RuntimeError(f"the process running scenario {scen!r} ended ({how}) without its result: "
-                                       f"killed or out of memory? (run with --set jobs=1 to keep every scenario "
-                                       f"in this process)")
-                with open(path, "rb") as fh:
-                    outcome = pickle.load(fh)
-                path.unlink()
-                if outcome[0] == "ok":
-                    results[i] = outcome[1]
-                    continue
-                _stop_point()  # the parent's own stop first
-                if outcome[0] == "exit":  # the scenario stopped: the run stops
-                    raise SystemExit(outcome[1])
-                exc, text = outcome[1], outcome[2]
-                raise exc from RuntimeError(f"in the process of scenario {scen!r}:\n{text}")
-        return {scen: results[i] for i, scen in enumerate(scenarios)}
-    finally:
-        live = [proc for proc in procs if proc.pid is not None and proc.exitcode is None]
-        for proc in live:  # a stop or an error: the others end now
-            with contextlib.suppress(Exception):
-                proc.kill()
-        for proc in live:
-            proc.join(10)
-        _FORKED.clear()
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _worker_init() -> None:
-    """Start of a scenario worker: SIGTERM and SIGINT unblocked, and a progress-bar lock of its own.
-
-    tqdm's default write lock holds a ``multiprocessing.RLock`` that forked processes share
-    with their parent. A worker ended (``terminate()``, a signal) while drawing its bar left
-    it held, and the parent's next bar waited for it for ever: a CI run hung in a later test's
-    ``closed_loop``. A lock local to the worker cannot block anyone else (its bars may
-    interleave with the other worker's).
-    """
-    import threading
-
-    from tqdm import std
-    from tqdm.auto import tqdm as auto_tqdm
-
-    for cls in {std.tqdm, auto_tqdm}:
-        cls.set_lock(threading.RLock())
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM, signal.SIGINT})
+    # a SIGTERM whose SystemExit was swallowed (inside a C call, before the fork) leaves STOP set
+    # in the children too, which then end at their first sample (:func:`_stop_point`) and report it
+    results = fork_map(lambda scen: run_scenario(settings, scen, ctrls, rho_cr, out), scenarios,
+                       min(jobs, len(scenarios)), check=_stop_point, label="scenario",
+                       hint="run with --set jobs=1 to keep every scenario in this process")
+    return dict(zip(scenarios, results))
 
 
 STOP = {"requested": False}
