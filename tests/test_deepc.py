@@ -401,3 +401,32 @@ def test_input_increment_cost_bad_input(lti_data):
     # with exogenous inputs the weight may be given for all inputs or the chosen ones only
     ctrl = DeePC(u, y, T_INI, N, Q=1.0, R=0.1, R_delta=[2.0, 0.0], exogenous=[1])
     assert_allclose(ctrl.R_delta, [[2.0]])
+
+
+@pytest.mark.parametrize("cls", ["deepc", "mpc"])
+def test_below_weight_interpolates_upper_and_two_sided(lti_data, cls):
+    """``below_weight`` w: w Q (y - r)^2 below the reference, Q (y - r)^2 above it."""
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+
+    def make(**kw):
+        base = {**dict(Q=[1.0, 2.0], R=0.1, u_min=-0.5, u_max=0.5), **kw}
+        if cls == "deepc":
+            return DeePC(u, y, T_INI, N, **base)
+        return LinearMPC(sys, N, **base)
+
+    below = [3.0, 3.0]  # both outputs stay below: the term is w times the two-sided one
+    w1 = make(tracking="upper", below_weight=1.0).solve(ui, yi, below)
+    two = make().solve(ui, yi, below)
+    assert w1.success and two.success
+    assert_allclose(w1.u, two.u, atol=1e-5)
+    quarter = make(tracking="upper", below_weight=0.25).solve(ui, yi, below)
+    assert_allclose(quarter.u, make(Q=[0.25, 0.5]).solve(ui, yi, below).u, atol=1e-5)
+    up = make(tracking="upper").solve(ui, yi, below)
+    assert np.abs(up.u).max() < 1e-4 < np.abs(quarter.u).max() < np.abs(two.u).max()
+    above = [-5.0, -5.0]  # above the reference the full weight acts, whatever w
+    assert_allclose(make(tracking="upper", below_weight=0.25).solve(ui, yi, above).u,
+                    make().solve(ui, yi, above).u, atol=1e-5)
+    for bad in (-0.1, 1.5, np.nan, "half", True):
+        with pytest.raises(ValueError, match="below_weight"):
+            make(tracking="upper", below_weight=bad)

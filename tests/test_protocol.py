@@ -232,6 +232,17 @@ def test_the_reference_is_the_share_of_the_critical_density_every_controller_ste
         LatticeSettings(plant="mfd", reference_share=0.0)
 
 
+def test_tracking_below_reaches_every_tracker():
+    from toolbox.lattice import build_controllers, collect_data, fit_lattice_mfd, region_names
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False, tracking="upper", tracking_below=0.25)
+    data, road = collect_data(s)
+    probe = make_plant(s, "congested", 0)
+    fits = fit_lattice_mfd(road, region_names(probe), method="binned")
+    ctrls, _, _ = build_controllers(s, data, fits, probe, ("deepc", "mpc", "mpc_mfd"), road=road)
+    assert {k: c.options.below_weight for k, c in ctrls.items()} == {"deepc": 0.25, "mpc": 0.25, "mpc_mfd": 0.25}
+
+
 def test_gates_only_leaves_the_interior_lights_at_their_plan(tmp_path):
     s = LatticeSettings(plant="mfd", gates_only=True, progress=False)
     plant = make_plant(s, "congested", 0)

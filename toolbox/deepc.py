@@ -151,6 +151,9 @@ class DeePC(PredictiveController):
         Indices of the measured, not chosen, inputs (:attr:`PredictiveOptions.exogenous`).
     tracking : str or sequence of str
         ``"two_sided"`` or ``"upper"``, or one per output (:attr:`PredictiveOptions.tracking`).
+    below_weight : float
+        On ``"upper"`` outputs, the relative weight below the reference, in [0, 1]
+        (:attr:`PredictiveOptions.below_weight`).
     solver : str, optional
         QP solver (:attr:`PredictiveOptions.solver`).
     solver_options : mapping, optional
@@ -192,7 +195,7 @@ class DeePC(PredictiveController):
                  T_ini: int, horizon: int, Q: Weight, R: Weight, *, dt: float | None = None,
                  u_min: Bound = -np.inf, u_max: Bound = np.inf, y_min: Bound = -np.inf, y_max: Bound = np.inf,
                  y_soft: float | None = None, R_delta: Weight = 0.0, hold: int = 1, exogenous: Sequence[int] = (),
-                 tracking: str | Sequence[str] = "two_sided", solver: str | None = None,
+                 tracking: str | Sequence[str] = "two_sided", below_weight: float = 0.0, solver: str | None = None,
                  solver_options: Mapping[str, Any] | None = None, lambda_g: float = 0.0, g_norm: str = "l2",
                  lambda_y: float = 0.0, slack_norm: str = "l2", formulation: str = "auto", rank_tol: float = 1e-9,
                  pe_check: str = "error", order: int | None = None):

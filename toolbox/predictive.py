@@ -78,6 +78,11 @@ class PredictiveOptions:
     only outputs above the reference, ``||max(y - y_ref, 0)||_Q^2`` (through slacks), e.g. to
     keep a region's density from exceeding its critical value without pushing it up to it.
     A sequence gives one mode per output. ``"upper"`` on any output needs a diagonal ``Q``."""
+    below_weight: float = 0.0
+    """On ``"upper"`` outputs, the weight of a prediction below its reference relative to one
+    above it: the cost is ``Q (y - y_ref)^2`` above and ``below_weight Q (y - y_ref)^2`` below.
+    0 (the default) is the pure upper cost, 1 the two-sided one; in between, a region below its
+    critical density is pulled up to it gently and one above it pushed down at full weight."""
     solver: str | None = None
     """QP solver: a CasADi conic plugin or ``"daqp-native"``; see :data:`toolbox.solvers.SOLVERS`.
     None picks :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp-native"``) for the small dense QPs of
@@ -239,6 +244,11 @@ class PredictiveController:
             # with off-diagonal weights the slacks s >= max(y - y_ref, 0) could grow to lower s'Qs
             raise ValueError("upper tracking (on any output) needs a diagonal Q")
         self._upper = np.array([md == "upper" for md in modes])
+        bw = opts.below_weight
+        if not (isinstance(bw, (int, float, np.integer, np.floating)) and not isinstance(bw, bool)
+                and np.isfinite(bw) and 0.0 <= bw <= 1.0):
+            raise ValueError(f"below_weight must be a number in [0, 1], got {bw!r}")
+        self._below = float(bw)
         self.n_blocks = -(-N // self.hold)
         self.options = opts
         self.solver = opts.solver or DEFAULT_SOLVER
@@ -363,7 +373,11 @@ class PredictiveController:
             parts.append(s_up)
             lbx.append(np.zeros(ru.size))
             ubx.append(np.full(ru.size, np.inf))
-            squares.append((1.0, Wu, s_up))
+            # w (y - yref)^2 + (1 - w) s^2 with s >= max(y - yref, 0): weight 1 above, w below
+            if self._below > 0.0:
+                squares.append((self._below, Wu, err_u))
+            if self._below < 1.0:
+                squares.append((1.0 - self._below, Wu, s_up))
             g.append(err_u - s_up)
             lbg = np.concatenate([lbg if lbg is not None else np.zeros(0), np.full(ru.size, -np.inf)])
             ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), np.zeros(ru.size)])

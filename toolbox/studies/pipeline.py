@@ -175,7 +175,7 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     modes = tuple(settings.tracking if (r == "inner" or settings.tracking_outer is None) else settings.tracking_outer
                   for r in names)
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
-                  exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft,
+                  below_weight=settings.tracking_below, exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft,
                   R_delta=settings.R_delta)
     info = {"regions": names, "rho_cr": rho_cr.tolist(), "q_max": [float(fits[r].capacity) for r in names],
             "rho_max": rho_max.tolist(), "mfd_method": settings.mfd_method,

@@ -130,6 +130,11 @@ class LatticeSettings:
     """Tracking mode of the outer region alone (None: ``tracking``); e.g. ``"upper"`` with
     ``Q_outer > 0`` keeps the outer region from exceeding its critical density without
     rewarding vehicles held in it."""
+    tracking_below: float = 0.0
+    """With ``"upper"`` tracking, the weight of a density below the critical one relative to one
+    above it (:attr:`~toolbox.predictive.PredictiveOptions.below_weight`): 0 (the default) leaves
+    an uncongested prediction free, 1 is the two-sided cost; in between, an uncongested region is
+    pulled up gently and a congested one pushed down at full weight."""
     R: float | None = None
     """DeePC's weight of the green-ratio deviation from the nominal plan. None: the value tuned
     for the plant (:meth:`CaseStudy.tuned_values`, written by ``examples/tune_lattice.py --write``)."""
@@ -310,6 +315,8 @@ class LatticeSettings:
         check(self.tracking in ("two_sided", "upper"), f"tracking must be 'two_sided' or 'upper', got {self.tracking!r}")
         check(self.tracking_outer in (None, "two_sided", "upper"),
               f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
+        check(is_num(self.tracking_below) and 0 <= self.tracking_below <= 1,
+              f"tracking_below must be a number in [0, 1], got {self.tracking_below!r}")
         check(isinstance(self.progress, bool), f"progress must be True or False, got {self.progress!r}")
         check(isinstance(self.gates_only, bool), f"gates_only must be True or False, got {self.gates_only!r}")
         check(is_int(self.jobs) and self.jobs >= 0, f"jobs must be a non-negative integer, got {self.jobs!r}")
