@@ -38,8 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from identification.atomic import write_text_atomic
-from toolbox.studies.pipeline import (build_controllers, collect_data, fit_lattice_mfd, plot_fig3, region_names,
-                                      run_scenario)
+from toolbox.studies.pipeline import build_controllers, collect_data, fit_lattice_mfd, region_names, run_scenario
+from toolbox.studies.report import plot_fig3
 from toolbox.studies.settings import LatticeSettings, case_study
 
 log = logging.getLogger("bench_city_scale")

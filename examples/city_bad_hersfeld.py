@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from models.city import CITY_PEAK, bad_hersfeld, city_plant, plot_regions
-from toolbox.studies.pipeline import save_json
+from toolbox.studies.report import save_json
 
 log = logging.getLogger("city_bad_hersfeld")
 KEYS = ("travel_time_min", "depart_delay_min", "waiting_time_min", "co2_kg", "vehicles", "unfinished", "teleports")

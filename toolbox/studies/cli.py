@@ -162,7 +162,8 @@ def main(argv=None) -> int:
     except (ValueError, TypeError, OSError) as exc:
         return _fail(exc, args.verbose, f"deepc-traffic {args.command}")
     _exit_on_sigterm()
-    from .pipeline import format_table, run_study
+    from .pipeline import run_study
+    from .report import format_table
 
     try:
         summary = run_study(settings, args.out, scenarios=scenarios, controllers=ctrls)

@@ -24,7 +24,7 @@ PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
-ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes")
+ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 

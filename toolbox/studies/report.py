@@ -1,0 +1,176 @@
+"""What a study's run reports: the results table, Fig. 3, the regime figures, JSON written atomically.
+
+Read by :mod:`toolbox.studies.pipeline` (which re-exports these names) and by the scripts that
+report a sweep or a city run; nothing here simulates.
+"""
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+
+from identification.atomic import atomic_path, write_text_atomic
+
+__all__ = ["format_table", "json_value", "plot_fig3", "regime_figures", "region_columns", "save_json", "unfinished_excess",
+           "TABLE_ORDER"]
+
+TABLE_ORDER = ("deepc", "mpc", "mpc_mfd", "nmpc", "gating", "oracle", "no_control")  # the table's column order
+
+
+def region_columns(names, regions) -> dict:
+    """Region -> the indices of its columns in road data whose columns are labelled ``names``."""
+    return {r: [i for i, n in enumerate(names) if n == r] for r in regions}
+
+
+def regime_figures(rec, road, names, region: str = "inner") -> dict:
+    """Peak density of a region over a run and its mean flow at that sample.
+
+    Parameters
+    ----------
+    rec : ClosedLoopResult
+        The run (its outputs ``y`` are the region densities, in the order of ``names``).
+    road : dict
+        The plant's ``road_data()`` (per-road or per-region flows, time-major).
+    names : sequence of str
+        Region names in output order.
+    region : str
+        The region.
+
+    Returns
+    -------
+    dict
+        ``inner_density_peak_veh_km`` and ``inner_flow_at_peak_veh_h`` (NaN where the flow of
+        that sample is not known), for ``region="inner"``.
+    """
+    y = np.asarray(rec.y, float)[:, list(names).index(region)]
+    k = int(np.nanargmax(y)) if np.isfinite(y).any() else 0
+    flow = _inner_flow(road, region)
+    q = float(flow[k]) if k < len(flow) and np.isfinite(flow[k]) else float("nan")
+    return {f"{region}_density_peak_veh_km": float(y[k]), f"{region}_flow_at_peak_veh_h": q}
+
+
+def _inner_flow(road, region="inner"):
+    """Mean flow over the columns of a region of ``road_data()`` (NaN where none is known)."""
+    flow = np.asarray(road["flow"], float)[:, region_columns(road["region"], [region])[region]]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a sample without a valid column is NaN
+        return np.nanmean(flow, axis=1)
+
+
+def plot_fig3(results, rho_cr, path):
+    """Density and flow of the inner region and the control inputs, per scenario (like Fig. 3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scen = list(results)
+    fig, axes = plt.subplots(3, len(scen), figsize=(6 * len(scen), 9), squeeze=False, sharex="col")
+    for j, s in enumerate(scen):
+        for key, (metrics, rec, road) in results[s].items():
+            t = rec.t / 60
+            axes[0, j].plot(t, rec.y[:, 0], label=key)
+            fl = _inner_flow(road)
+            axes[1, j].plot(t, fl[:len(t)] if len(fl) >= len(t) else np.pad(fl, (0, len(t) - len(fl)),
+                                                                             constant_values=np.nan), label=key)
+            if key != "no_control":
+                for i in range(rec.u.shape[1]):
+                    axes[2, j].step(t, rec.u[:, i], where="post", label=f"{key}: {('boundary', 'interior')[i]}")
+        axes[0, j].axhline(rho_cr[s][0], color="k", ls="--", lw=1, label="reference")
+        axes[0, j].set_title(f"{s}: (a) density, inner region")
+        axes[0, j].set_ylabel("density (veh/km)")
+        axes[1, j].set_title("(b) flow, inner region")
+        axes[1, j].set_ylabel("flow (veh/h)")
+        axes[2, j].set_title("(c) green ratios")
+        axes[2, j].set_ylabel(r"$\lambda$")
+        axes[2, j].set_xlabel("time (min)")
+        for a in axes[:, j]:
+            if a.get_legend_handles_labels()[0]:  # (no green ratios to show for no control alone)
+                a.legend(fontsize=7)
+            a.grid(alpha=0.3)
+    fig.tight_layout()
+    _atomic_save(fig, path)
+    plt.close(fig)
+
+
+def _atomic_save(fig, path):
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+
+
+def save_json(obj, path):
+    """Write ``obj`` as JSON (NumPy values converted) atomically."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=json_value))
+
+
+def json_value(o):
+    """A NumPy scalar or array as a JSON value (a list for an array); anything else as its ``str``."""
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def _change(gain_percent: float) -> str:
+    return f"{abs(gain_percent):.1f}% {'lower' if gain_percent >= 0 else 'higher'}"
+
+
+def unfinished_excess(m, base, share: float = 0.01) -> float:
+    """Vehicles left unfinished beyond no control's, when above ``share`` of the demand (else 0)."""
+    total = float(base.get("vehicles", 0)) + float(base.get("unfinished", 0))
+    extra = float(m.get("unfinished", 0)) - float(base.get("unfinished", 0))
+    return extra if total > 0 and extra > share * total else 0.0
+
+
+def format_table(results_json) -> str:
+    """Tables I/II layout: measured beside the paper's values (``results_json["paper"]``, where the study has them)."""
+    lines = []
+    rows = [("Travel time (min)", "travel_time_min"), ("  + insertion delay (min)", "travel_time_with_delay_min"),
+            ("Time in system, all (min)", "time_in_system_min"),
+            ("Waiting time (min)", "waiting_time_min"), ("Time loss (min)", "time_loss_min"),
+            ("CO (kg)", "co_kg"), ("CO2 (kg)", "co2_kg"), ("HC (1e-4 kg)", "hc_kg"), ("PMx (1e-4 kg)", "pmx_kg"),
+            ("NOx (1e-4 kg)", "nox_kg"), ("Vehicles completed", "vehicles"), ("Unfinished", "unfinished"),
+            ("Solve time median (ms)", "solve_time_median_ms"), ("Solver failures", "solver_failures")]
+    paper = results_json.get("paper") or {}
+    for scen, ctrls in results_json["scenarios"].items():
+        keys = [k for k in TABLE_ORDER if k in ctrls]
+        lines.append(f"\n{scen.capitalize()} scenario (measured | paper)" if paper else f"\n{scen.capitalize()} scenario")
+        lines.append(f"{'':28s}" + "".join(f"{k:>22s}" for k in keys))
+        for label, key in rows:
+            cells = []
+            for k in keys:
+                v = ctrls[k].get(key, np.nan)
+                if key in ("hc_kg", "pmx_kg", "nox_kg"):
+                    v = v * 1e4
+                pv = paper.get(scen, {}).get(k, {}).get(key)
+                cell = f"{v:10.3f}" if isinstance(v, float) else f"{v:10}"
+                cell += f" | {pv:7.3f}" if pv is not None else " |        "
+                cells.append(f"{cell:>22s}")
+            lines.append(f"{label:28s}" + "".join(cells))
+        if "no_control" in ctrls:
+            base = ctrls["no_control"]["travel_time_min"]
+            for k in keys:
+                if k != "no_control":
+                    gain = 100 * (1 - ctrls[k]["travel_time_min"] / base)
+                    bd = ctrls["no_control"]["travel_time_with_delay_min"]
+                    gd = 100 * (1 - ctrls[k]["travel_time_with_delay_min"] / bd)
+                    line = (f"  {k}: travel time {_change(gain)} than no control "
+                            f"(with the insertion delay added: {_change(gd)}")
+                    bt = ctrls["no_control"].get("time_in_system_min")
+                    if bt and np.isfinite(bt) and "time_in_system_min" in ctrls[k]:
+                        line += f"; time in system of every vehicle: {_change(100 * (1 - ctrls[k]['time_in_system_min'] / bt))}"
+                    line += ")"
+                    extra = unfinished_excess(ctrls[k], ctrls["no_control"])
+                    if extra:
+                        line += (f"; NOT COMPARABLE on completed trips: {extra:.0f} more vehicles than with no control "
+                                 "never finished (the completed-trip averages leave them out; the time in system "
+                                 "counts them)")
+                    lines.append(line)
+    unmeasured = [r for r, ok in (results_json.get("info") or {}).get("mfd_capacity_observed", {}).items() if not ok]
+    if unmeasured:
+        lines.append(f"\nNOTE: the data runs end before the MFD's flow falls past its maximum in region(s) "
+                     f"{', '.join(unmeasured)}: their critical density (the reference) is not measured "
+                     "(info.mfd_capacity_observed; raise the data runs' demand)")
+    return "\n".join(lines)
