@@ -60,6 +60,9 @@ def test_sumo_outputs_are_kept_beside_each_other(city_run):
             assert not list(run.glob("run-*"))  # one run per folder, its files moved up
     manifest = json.loads((out / "manifest.json").read_text())
     assert "sumo/scale_2/no_control/tripinfo.xml" in manifest["files"]
+    # the region map of the user's network beside the other figures, listed in results.json
+    assert (out / "regions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "regions.png" in manifest["files"]
+    assert json.loads((out / "results.json").read_text())["info"]["figures"] == ["fig3.png", "mfd.png", "regions.png"]
     assert not list(out.parent.glob(".out.partial-*"))
 
 

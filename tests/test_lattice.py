@@ -38,6 +38,7 @@ def test_outputs_written(mfd_run):
     out, _ = mfd_run
     for name in ("fig3.png", "mfd.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (out / "regions.png").exists()  # the lattice has no map of its own
     data = load_dataset(out / "data.h5")
     assert len(data) == 4 and data[0].u.shape[1] == 3
     runs = load_dataset(out / "trajectories.h5")

@@ -231,6 +231,21 @@ class CaseStudy(abc.ABC):
         return {"name": self.name, "regions": list(self.regions), "scenarios": dict(self.scenarios),
                 "demand_unit": self.demand_unit, "tuned": self.tuned}
 
+    def write_figures(self, folder) -> list:
+        """Figures of the study's own network written into a run's folder (none by default).
+
+        Parameters
+        ----------
+        folder : pathlib.Path
+            The run's folder (:func:`toolbox.studies.pipeline.run_folder`).
+
+        Returns
+        -------
+        list of str
+            The names of the files written.
+        """
+        return []
+
     # -- helpers of the SUMO studies -------------------------------------------------------
     @staticmethod
     def failures(settings, sensors: bool) -> float | None:

@@ -96,6 +96,14 @@ CITY_SCALE_BASE = 3000.0
 """Base (s) of the city-scale demand's triangle (peak at 1,800 s)."""
 
 
+def _region_map(network, folder) -> list:
+    """The network's region map as ``regions.png`` in ``folder`` (:func:`models.city.plot_regions`)."""
+    from models.city import plot_regions
+
+    plot_regions(network, Path(folder) / "regions.png")
+    return ["regions.png"]
+
+
 class NetCity(CaseStudy):
     """A SUMO network with generated inbound demand (default Bad Hersfeld, ``models.city.city_plant``).
 
@@ -140,6 +148,10 @@ class NetCity(CaseStudy):
         plant = city_plant(scenario, network=self.network, peak_total=peak, demand_base=self.demand_base,
                            **self.sumo_kwargs(settings, seed, sensors, out_dir))
         return self.group(plant, *gate_lights(self.network), settings)
+
+    def write_figures(self, folder) -> list:
+        """The region map, ``regions.png``: roads by region, gates, interior lights (:meth:`CaseStudy.write_figures`)."""
+        return _region_map(self.network, folder)
 
 
 @dataclass(eq=False)
@@ -232,6 +244,10 @@ class ScenarioCity(CaseStudy):
                 "inner_region": meta.get("inner_region"), "gates": list(meta.get("gates", ())),
                 "interior": list(meta.get("interior", ())),
                 "roads": {r: len(v) for r, v in self.network.regions.items()}}
+
+    def write_figures(self, folder) -> list:
+        """The region map, ``regions.png``: roads by region, gates, interior lights (:meth:`CaseStudy.write_figures`)."""
+        return _region_map(self.network, folder)
 
 
 class CityScale(NetCity):

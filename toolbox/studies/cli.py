@@ -172,7 +172,8 @@ def main(argv=None) -> int:
         raise
     print(format_table(summary))
     sumo = ", sumo/<scenario>/<controller>/" if (Path(args.out) / "sumo").is_dir() else ""
-    print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, fig3.png, mfd.png{sumo} "
+    figures = ", ".join(summary["info"].get("figures", ["fig3.png", "mfd.png"]))
+    print(f"\nwrote {args.out}/results.json, trajectories.h5, data.h5, {figures}{sumo} "
           f"in {summary['wall_s']:.0f} s")
     return 0
 

@@ -32,7 +32,8 @@ the settings, :class:`~toolbox.studies.casestudy.CaseStudy`):
    (``exogenous="inflow"``: the flow that actually entered the network); over the
    horizon, the schedule (while vehicles wait to enter, at least the last inflow).
 5. **Outputs.** ``results.json``, ``trajectories.h5``, ``data.h5``, ``fig3.png``, ``mfd.png``
-   and, for SUMO plants, each evaluation run's own SUMO outputs (``tripinfo.xml``,
+   (and the study's own figures, :meth:`CaseStudy.write_figures`: a city's ``regions.png``;
+   ``info.figures`` lists them all) and, for SUMO plants, each evaluation run's own SUMO outputs (``tripinfo.xml``,
    ``statistics.xml``, ``sumo.log``) in ``sumo/<scenario>/<controller>/``, all written into a
    folder that replaces the output folder whole at the end (:func:`run_folder`).
 """
@@ -533,8 +534,9 @@ def run_study(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     beside ``out`` that replaces ``out`` only when the run is complete, with a
     ``manifest.json`` (run id, files, SHA-256) written last: an interrupted run leaves the
     earlier ``out`` as it was, and a folder never mixes two runs. ``out`` holds
-    ``results.json``, ``trajectories.h5``, ``data.h5``, ``fig3.png``, ``mfd.png`` and, for a
-    SUMO plant, ``sumo/<scenario>/<controller>/`` (:data:`KEPT_SUMO_FILES`).
+    ``results.json``, ``trajectories.h5``, ``data.h5``, ``fig3.png``, ``mfd.png``, the study's own
+    figures (a city's region map ``regions.png``) and, for a SUMO plant,
+    ``sumo/<scenario>/<controller>/`` (:data:`KEPT_SUMO_FILES`).
 
     Parameters
     ----------
@@ -578,6 +580,7 @@ def _run_study(settings, out, scenarios, controllers):
     if "deepc" in ctrls:
         info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)
     info["case_study"] = study.describe()
+    info["figures"] = ["fig3.png", "mfd.png", *study.write_figures(out)]
     log.info("MFD: rho_cr %s, rho_max %s (veh/km)", info["rho_cr"], info["rho_max"])
     summary = {"scenarios": {}, "settings": dataclasses.asdict(settings), "info": info, "paper": study.paper}
     trajs = []
