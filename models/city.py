@@ -30,7 +30,7 @@ routes and light programs:
 * **Roads**: every edge open to passenger cars, and every edge a route of the scenario uses
   (so the roads where its trips start and end are kept, in a region).
 * **Inner region**, automatic (``inner=None``): the loaded centre. A short no-control run of
-  the scenario (``probe`` seconds from its begin, a ``sumo`` subprocess, meso) gives each
+  the scenario (``probe`` seconds from its begin, a ``sumo`` subprocess, its traffic model) gives each
   road's vehicle-km; the densest area is the road whose surroundings (midpoints within
   ``kernel`` times the network's diagonal) carry the most vehicle-km; the inner region is the
   disc around it, as small as possible, holding ``share`` of the network's vehicle-km (every
@@ -442,7 +442,7 @@ def read_inner(inner, net, roads: Sequence[str]) -> tuple:
 
 
 def road_load(scenario, duration: float = 1800.0, seed: int = 0) -> dict:
-    """Vehicle-km of every road in a short no-control run of a scenario (a ``sumo`` subprocess, meso).
+    """Vehicle-km of every road in a short no-control run of a scenario (a ``sumo`` subprocess, its traffic model).
 
     Parameters
     ----------

@@ -32,11 +32,13 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Iterable, Sequence
 
-__all__ = ["SumoScenario", "ScenarioError", "parse_time", "split_files"]
+__all__ = ["SumoScenario", "ScenarioError", "parse_time", "split_files", "TRAFFIC_MODELS"]
 
 logger = logging.getLogger(__name__)
 
 #: Option names (and their short forms) of the files the scenario is made of.
+TRAFFIC_MODELS = ("scenario", "meso", "micro")
+"""SUMO traffic models a scenario can be run with (:attr:`SumoScenario.traffic_model`)."""
 FILE_OPTIONS = {"net-file": ("net-file", "n"), "route-files": ("route-files", "r"),
                 "additional-files": ("additional-files", "a")}
 #: Option names of the time window.
@@ -147,13 +149,20 @@ class SumoScenario:
         The configuration the scenario was read from (then it is run with ``-c``).
     name : str, optional
         Label; default the configuration's or the network's stem.
+    traffic_model : {"scenario", "meso", "micro"}
+        SUMO's traffic model the plant runs the scenario with. ``"scenario"`` (default): the
+        configuration's own, mesoscopic when it sets ``mesosim`` (then always with
+        ``--meso-junction-control``: without it meso ignores the lights), microscopic
+        otherwise, so that no control is plain SUMO on the configuration. ``"meso"``: the
+        mesoscopic model with junction control (the paper's; several times faster).
+        ``"micro"``: the microscopic model.
 
     Raises
     ------
     FileNotFoundError
         If a file is missing (the message names the file and its option).
     ScenarioError
-        If ``end <= begin`` or the step length is not positive.
+        If ``end <= begin``, the step length is not positive or the traffic model unknown.
     """
 
     net_file: Path
@@ -165,9 +174,13 @@ class SumoScenario:
     options: dict = dataclasses.field(default_factory=dict)
     config_file: Path | None = None
     name: str = ""
+    traffic_model: str = "scenario"
 
     def __post_init__(self):
         set_ = object.__setattr__
+        if self.traffic_model not in TRAFFIC_MODELS:
+            raise ScenarioError(f"traffic_model must be one of {', '.join(map(repr, TRAFFIC_MODELS))}, "
+                                f"got {self.traffic_model!r}")
         set_(self, "net_file", Path(self.net_file))
         set_(self, "route_files", tuple(Path(p) for p in _as_list(self.route_files)))
         set_(self, "additional_files", tuple(Path(p) for p in _as_list(self.additional_files)))
@@ -194,7 +207,7 @@ class SumoScenario:
 
     # -- construction --------------------------------------------------------
     @classmethod
-    def from_sumocfg(cls, path) -> "SumoScenario":
+    def from_sumocfg(cls, path, traffic_model: str = "scenario") -> "SumoScenario":
         """Read a SUMO configuration (``.sumocfg``).
 
         Parameters
@@ -204,6 +217,8 @@ class SumoScenario:
             ``additional-files`` are resolved relative to its folder; ``begin``,
             ``end`` and ``step-length`` give the time window; every other option is
             kept in :attr:`options`.
+        traffic_model : {"scenario", "meso", "micro"}
+            SUMO's traffic model the plant runs it with (:class:`SumoScenario`).
 
         Returns
         -------
@@ -241,7 +256,8 @@ class SumoScenario:
         used = {n for names in list(FILE_OPTIONS.values()) + list(TIME_OPTIONS.values()) for n in names}
         rest = {k: v for k, v in opts.items() if k not in used}
         return cls(files["net-file"][0], tuple(files["route-files"]), tuple(files["additional-files"]),
-                   begin=begin, end=end, step_length=step, options=rest, config_file=path.resolve())
+                   begin=begin, end=end, step_length=step, options=rest, config_file=path.resolve(),
+                   traffic_model=traffic_model)
 
     # -- queries ---------------------------------------------------------------
     def option(self, name: str, default=None):
@@ -259,6 +275,13 @@ class SumoScenario:
         str or object
         """
         return self.options.get(name, default)
+
+    @property
+    def mesoscopic(self) -> bool:
+        """Whether the plant runs the scenario mesoscopically (:attr:`traffic_model`)."""
+        if self.traffic_model != "scenario":
+            return self.traffic_model == "meso"
+        return str(self.options.get("mesosim", "false")).strip().lower() in ("true", "1", "yes", "on", "x")
 
     @property
     def scale(self) -> float:

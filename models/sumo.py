@@ -1,10 +1,11 @@
-"""SUMO (mesoscopic) traffic plant: green ratios in, region densities out.
+"""SUMO traffic plant: green ratios in, region densities out.
 
 :class:`SumoPlant` wraps a SUMO run of a :class:`~models.networks.Network`
 under a :class:`~models.demand.TriangularDemand` behind the
 :class:`~models.base.Plant` interface. SUMO runs in process through libsumo
 (default) or over TraCI, with ``--mesosim --meso-junction-control`` (without
-junction control, meso ignores the lights).
+junction control, meso ignores the lights); a user's scenario runs in its own
+traffic model instead (:attr:`models.scenario.SumoScenario.traffic_model`).
 
 Inputs
 ------

@@ -253,7 +253,8 @@ def scenario_command(scenario, run_dir: Path, *, period: float, seed: int, step_
     route files are given with ``-n`` / ``-r`` and its window with ``--begin`` /
     ``--end``. The plant adds, without clashing: one ``-a`` with the scenario's
     additional files (absolute, in order) and the plant's ``edgeData`` file after
-    them; the meso options; ``--seed``; ``--step-length``; ``--scale`` (the
+    them; the traffic model (:attr:`~models.scenario.SumoScenario.mesoscopic`: the meso
+    options with junction control, else ``--mesosim false``); ``--seed``; ``--step-length``; ``--scale`` (the
     configuration's scale times ``scale``, only when ``scale != 1``);
     ``--time-to-teleport`` only when the configuration does not set it; the plant's
     outputs (tripinfo with unfinished and undeparted vehicles, statistics, log), which
@@ -308,7 +309,8 @@ def scenario_command(scenario, run_dir: Path, *, period: float, seed: int, step_
             cmd += ["-r", ",".join(str(Path(r).resolve()) for r in scenario.route_files)]
         if scenario.end is not None:
             cmd += ["--end", f"{scenario.end:g}"]
-    cmd += ["-a", adds, *MESO_ARGS, "--step-length", f"{step_length:g}", "--seed", str(int(seed))]
+    model = MESO_ARGS if scenario.mesoscopic else ("--mesosim", "false")
+    cmd += ["-a", adds, *model, "--step-length", f"{step_length:g}", "--seed", str(int(seed))]
     if scale != 1.0:
         cmd += ["--scale", f"{scenario.scale * scale:.12g}"]
     if scenario.option("time-to-teleport") is None:

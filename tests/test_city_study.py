@@ -66,6 +66,19 @@ def test_sumo_outputs_are_kept_beside_each_other(city_run):
     assert not list(out.parent.glob(".out.partial-*"))
 
 
+def test_traffic_model_is_the_configurations_unless_chosen(city_run, folder, tmp_path):  # noqa: F811
+    _, out = city_run
+    res = json.loads((out / "results.json").read_text())
+    assert res["info"]["case_study"]["traffic_model"] == "micro"  # the test configuration sets no mesosim
+    assert main(["city", "--sumocfg", str(folder / "city.sumocfg"), "--traffic-model", "meso", "--controllers",
+                 "none", "--out", str(tmp_path / "meso"), *SMALL]) == 0
+    meso = json.loads((tmp_path / "meso" / "results.json").read_text())
+    assert meso["info"]["case_study"]["traffic_model"] == "meso" and meso["settings"]["traffic_model"] == "meso"
+    a = res["scenarios"]["scale_1"]["no_control"]["travel_time_min"]
+    b = meso["scenarios"]["scale_1"]["no_control"]["travel_time_min"]
+    assert a != b  # two different traffic models on the same files
+
+
 @pytest.mark.parametrize("case, message", [
     ("missing", "nowhere.add.xml"),
     ("absent", "not found"),

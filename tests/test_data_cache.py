@@ -37,6 +37,10 @@ def test_a_setting_added_later_keeps_the_data_keys_of_earlier_caches_at_its_defa
     assert data_key(s) == "d8b87ee40dd63e76"  # the key before gates_only existed
     assert data_key(dataclasses.replace(s, gates_only=True)) != data_key(s)  # other data runs
     assert data_key(dataclasses.replace(s, gate_reference=0.6)) == data_key(s)  # the controllers' alone
+    assert data_key(dataclasses.replace(s, tracking_below=0.2)) == data_key(s)
+    # a scenario city's traffic model changes its data runs
+    city = dataclasses.replace(s, plant="city", sumocfg="city.sumocfg")
+    assert data_key(dataclasses.replace(city, traffic_model="meso")) != data_key(city)
 
 
 def test_a_second_run_reads_the_data_back(tmp_path, monkeypatch):

@@ -19,6 +19,7 @@ from models.networks import Network, run_tool, sumo_home
 from models.scenario import ScenarioError, SumoScenario
 from models.sumo import SumoPlant
 from models.sumo_metrics import parse_tripinfo
+from models.sumo_run import scenario_command
 
 B1_USER = """    <tlLogic id="B1" type="static" programID="user" offset="5">
         <phase duration="30" state="GGggrrrrGGggrrrr"/>
@@ -160,13 +161,44 @@ def test_inner_override_from_edges_and_polygon(folder, scenario, network):
     assert sorted(roads) == sorted(pnet.regions["inner"])
 
 
-def _plain_sumo(scenario, out, seed=0):
-    """SUMO itself on the same files with the plant's simulation options."""
-    cmd = [sumo_home() / "bin" / "sumo", "-c", scenario.config_file, "--mesosim", "true",
-           "--meso-junction-control", "true", "--seed", str(seed), "--time-to-teleport", "300",
+def _plain_sumo(scenario, out, seed=0, meso=False):
+    """SUMO itself on the configuration as it is (or with the meso options the plant's ``"meso"`` adds)."""
+    model = ["--mesosim", "true", "--meso-junction-control", "true"] if meso else []
+    cmd = [sumo_home() / "bin" / "sumo", "-c", scenario.config_file, *model, "--seed", str(seed),
            "--tripinfo-output", out, "--no-step-log", "true", "--no-warnings", "true"]
     _tool(*cmd, cwd=out.parent)
     return parse_tripinfo(out)
+
+
+def _plan_run(network, scenario):
+    with SumoPlant(network, scenario=scenario, seed=0) as plant:
+        plant.reset(0)
+        while not plant.done():
+            plant.step(plant.u_nominal)
+        return plant.finish()
+
+
+@pytest.mark.parametrize("model", ["scenario", "meso"])
+def test_no_control_is_plain_sumo_in_either_traffic_model(scenario, network, tmp_path, model):
+    """The configuration's own model (microscopic here) by default; the meso option is SUMO's meso."""
+    import dataclasses
+
+    sc = dataclasses.replace(scenario, traffic_model=model)
+    assert sc.mesoscopic == (model == "meso")
+    m = _plan_run(network, sc)
+    ref = _plain_sumo(sc, tmp_path / "plain.xml", meso=model == "meso")
+    assert m["vehicles"] == ref["vehicles"] == 300
+    assert m["travel_time_min"] == pytest.approx(ref["travel_time_min"], rel=1e-9)
+    assert m["time_loss_min"] == pytest.approx(ref["time_loss_min"], rel=1e-9)
+    meso = dict(scenario.options, mesosim="true")  # a configuration that asks for meso gets junction control
+    asks = dataclasses.replace(scenario, options=meso)
+    assert asks.mesoscopic
+    cmd, _ = scenario_command(asks, tmp_path, period=90.0, seed=0, step_length=1.0, time_to_teleport=300.0)
+    assert cmd[cmd.index("--meso-junction-control") + 1] == "true"
+    cmd, _ = scenario_command(scenario, tmp_path, period=90.0, seed=0, step_length=1.0, time_to_teleport=300.0)
+    assert cmd[cmd.index("--mesosim") + 1] == "false" and "--meso-junction-control" not in cmd
+    with pytest.raises(ScenarioError, match="traffic_model"):
+        dataclasses.replace(scenario, traffic_model="cellular")
 
 
 def test_fixed_plan_is_plain_sumo_and_lights_are_retimed_as_they_run(scenario, network, tmp_path):

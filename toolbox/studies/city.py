@@ -50,7 +50,7 @@ def net_city_network(net_file: str | None):
 
 
 @functools.lru_cache(maxsize=4)
-def scenario_city_network(sumocfg: str, inner: str | None):
+def scenario_city_network(sumocfg: str, inner: str | None, traffic_model: str = "scenario"):
     """The scenario and its two-region network, built once per process.
 
     Parameters
@@ -59,6 +59,9 @@ def scenario_city_network(sumocfg: str, inner: str | None):
         The ``.sumocfg``.
     inner : str or None
         A file overriding the automatic inner region (:func:`models.city.read_inner`).
+    traffic_model : {"scenario", "meso", "micro"}
+        SUMO's traffic model (:attr:`models.scenario.SumoScenario.traffic_model`), of the
+        plant and of the no-control run that finds the loaded centre.
 
     Returns
     -------
@@ -76,7 +79,7 @@ def scenario_city_network(sumocfg: str, inner: str | None):
     from models.city import scenario_network
     from models.scenario import SumoScenario
 
-    scenario = SumoScenario.from_sumocfg(sumocfg)
+    scenario = SumoScenario.from_sumocfg(sumocfg, traffic_model=traffic_model)
     return scenario, scenario_network(scenario, inner=inner)
 
 
@@ -173,11 +176,15 @@ class ScenarioCity(CaseStudy):
         :func:`models.city.read_inner`).
     demand_scales : tuple of float
         The scenarios' demand scales (> 0).
+    traffic_model : {"scenario", "meso", "micro"}
+        SUMO's traffic model (:attr:`models.scenario.SumoScenario.traffic_model`; default the
+        configuration's own).
     """
 
     sumocfg: str
     inner: str | None = None
     demand_scales: tuple = (1.0,)
+    traffic_model: str = "scenario"
     tuned = "city"
     tracking = "upper"
     demand_unit = "SUMO --scale of the configuration's demand"
@@ -201,12 +208,12 @@ class ScenarioCity(CaseStudy):
     @property
     def scenario(self):
         """The :class:`models.scenario.SumoScenario` (:func:`scenario_city_network`)."""
-        return scenario_city_network(self.sumocfg, self.inner)[0]
+        return scenario_city_network(self.sumocfg, self.inner, self.traffic_model)[0]
 
     @property
     def network(self):
         """The two-region network (:func:`scenario_city_network`)."""
-        return scenario_city_network(self.sumocfg, self.inner)[1]
+        return scenario_city_network(self.sumocfg, self.inner, self.traffic_model)[1]
 
     @property
     def window(self) -> float | None:
@@ -241,6 +248,7 @@ class ScenarioCity(CaseStudy):
         """:meth:`CaseStudy.describe` with the configuration and the network's regions and lights."""
         meta = self.network.meta
         return {**super().describe(), "sumocfg": str(self.sumocfg), "inner": self.inner,
+                "traffic_model": "meso" if self.scenario.mesoscopic else "micro",
                 "inner_region": meta.get("inner_region"), "gates": list(meta.get("gates", ())),
                 "interior": list(meta.get("interior", ())),
                 "roads": {r: len(v) for r, v in self.network.regions.items()}}

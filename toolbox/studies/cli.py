@@ -71,6 +71,9 @@ def _city_parser(sub) -> None:
     city.add_argument("--inner", metavar="FILE", default=None,
                       help="--sumocfg only: the inner region, a file of edge ids or a polygon (default: the loaded "
                            "centre, found by a short no-control run)")
+    city.add_argument("--traffic-model", choices=["scenario", "meso", "micro"], default=None,
+                      help="--sumocfg only: SUMO's traffic model (default scenario: the configuration's own, "
+                           "microscopic unless it sets mesosim; meso: mesoscopic with junction control, faster)")
     city.add_argument("--controllers", default="deepc,mpc,none",
                       help="comma-separated, as for `deepc-traffic lattice` (default: deepc,mpc,none)")
     city.add_argument("--seed", type=int, default=0)
@@ -147,6 +150,8 @@ def main(argv=None) -> int:
                 given["demand_scales"] = tuple(args.demand_scale)
             if args.duration is not None:
                 given["cap"] = args.duration
+            if args.traffic_model is not None:
+                given["traffic_model"] = args.traffic_model
             settings = LatticeSettings(**{**given, **over})
             scenarios = None if args.scenario is None else tuple(args.scenario)
         else:

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.scenario import TRAFFIC_MODELS
+
 from .casestudy import CaseStudy
 
 __all__ = ["LatticeSettings", "parse_overrides", "case_study", "check_timing", "PLANTS", "STUDY_FIELDS",
@@ -24,7 +26,7 @@ PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
-ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below")
+ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -74,6 +76,11 @@ class LatticeSettings:
     (:func:`models.city.read_inner`); None: the loaded centre, found by a short no-control run."""
     demand_scales: tuple[float, ...] = (1.0,)
     """``sumocfg`` only: the demand scales (SUMO's ``--scale``), one scenario ``scale_<S>`` each."""
+    traffic_model: str = "scenario"
+    """``sumocfg`` only: SUMO's traffic model (:attr:`models.scenario.SumoScenario.traffic_model`):
+    ``"scenario"`` the configuration's own (microscopic unless it sets ``mesosim``), so that no
+    control is plain SUMO on the configuration; ``"meso"`` the mesoscopic model with junction
+    control, as the lattice and the generated cities run (several times faster); ``"micro"``."""
     seed: int = 0
     """Seed of the evaluation runs (data runs use seeds derived from it)."""
     peak_flow: float | None = None
@@ -261,6 +268,11 @@ class LatticeSettings:
         check(self.inner is None or self.sumocfg is not None,
               "inner applies to a scenario city (sumocfg); a network with generated demand takes the hull "
               "of its controlled lights as the inner region")
+        check(self.traffic_model in TRAFFIC_MODELS,
+              f"traffic_model must be one of {', '.join(map(repr, TRAFFIC_MODELS))}, got {self.traffic_model!r}")
+        check(self.traffic_model == "scenario" or self.sumocfg is not None,
+              "traffic_model applies to a scenario city (sumocfg); the lattice and the generated cities run "
+              "SUMO's mesoscopic model")
         study = case_study(self)
         if self.sumo_options is None:
             self.sumo_options = study.sumo_options
@@ -393,11 +405,12 @@ def case_study(settings: LatticeSettings) -> CaseStudy:
         :class:`~toolbox.studies.lattice.SumoLattice`, :class:`~toolbox.studies.lattice.MFDLattice`,
         :class:`~toolbox.studies.city.ScenarioCity` or :class:`~toolbox.studies.city.NetCity`.
     """
-    return _study(settings.plant, settings.sumocfg, settings.net_file, settings.inner, tuple(settings.demand_scales))
+    return _study(settings.plant, settings.sumocfg, settings.net_file, settings.inner, tuple(settings.demand_scales),
+                  settings.traffic_model)
 
 
 @functools.lru_cache(maxsize=16)
-def _study(plant, sumocfg, net_file, inner, demand_scales) -> CaseStudy:
+def _study(plant, sumocfg, net_file, inner, demand_scales, traffic_model="scenario") -> CaseStudy:
     from .city import CityScale, NetCity, ScenarioCity
     from .lattice import MFDLattice, SumoLattice
 
@@ -410,7 +423,7 @@ def _study(plant, sumocfg, net_file, inner, demand_scales) -> CaseStudy:
     if plant != "city":
         raise ValueError(f"plant must be one of {', '.join(map(repr, PLANTS))}, got {plant!r}")
     if sumocfg is not None:
-        return ScenarioCity(str(sumocfg), inner=inner, demand_scales=demand_scales)
+        return ScenarioCity(str(sumocfg), inner=inner, demand_scales=demand_scales, traffic_model=traffic_model)
     return NetCity(net_file)
 
 
