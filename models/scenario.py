@@ -36,9 +36,11 @@ __all__ = ["SumoScenario", "ScenarioError", "parse_time", "split_files", "TRAFFI
 
 logger = logging.getLogger(__name__)
 
-#: Option names (and their short forms) of the files the scenario is made of.
 TRAFFIC_MODELS = ("scenario", "meso", "micro")
 """SUMO traffic models a scenario can be run with (:attr:`SumoScenario.traffic_model`)."""
+_TRUE, _FALSE = ("1", "yes", "true", "on", "x", "t"), ("0", "no", "false", "off", "-", "f")
+"""SUMO's spellings of a boolean option (case-insensitive)."""
+#: Option names (and their short forms) of the files the scenario is made of.
 FILE_OPTIONS = {"net-file": ("net-file", "n"), "route-files": ("route-files", "r"),
                 "additional-files": ("additional-files", "a")}
 #: Option names of the time window.
@@ -281,7 +283,11 @@ class SumoScenario:
         """Whether the plant runs the scenario mesoscopically (:attr:`traffic_model`)."""
         if self.traffic_model != "scenario":
             return self.traffic_model == "meso"
-        return str(self.options.get("mesosim", "false")).strip().lower() in ("true", "1", "yes", "on", "x")
+        value = str(self.options.get("mesosim", "false")).strip().lower()
+        if value not in _TRUE + _FALSE:
+            raise ScenarioError(f"{self.config_file or self.name}: option 'mesosim' is {value!r}, not a boolean SUMO "
+                                "reads (true/false, on/off, yes/no, 1/0, x/-, t/f)")
+        return value in _TRUE
 
     @property
     def scale(self) -> float:

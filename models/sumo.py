@@ -150,7 +150,7 @@ AGGREGATES = {"mean": _agg_mean, "length_weighted": _agg_length_weighted}
 
 
 class SumoPlant(SumoSession, LightPrograms, ExogenousSignals, RunOutputs, Plant):
-    """Mesoscopic SUMO plant with green-ratio inputs and region-density outputs.
+    """SUMO plant (mesoscopic, or a scenario's own model) with green-ratio inputs and region-density outputs.
 
     Parameters
     ----------

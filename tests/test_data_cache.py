@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 
 from toolbox.studies import data as data_mod
 from toolbox.studies.data import CONTROLLER_FIELDS, collect_data, data_key
-from toolbox.studies.settings import LatticeSettings
+from toolbox.studies.settings import LatticeSettings, key_fields
 
 
 def _settings(tmp_path, **kw):
@@ -37,10 +37,31 @@ def test_a_setting_added_later_keeps_the_data_keys_of_earlier_caches_at_its_defa
     assert data_key(s) == "d8b87ee40dd63e76"  # the key before gates_only existed
     assert data_key(dataclasses.replace(s, gates_only=True)) != data_key(s)  # other data runs
     assert data_key(dataclasses.replace(s, gate_reference=0.6)) == data_key(s)  # the controllers' alone
-    assert data_key(dataclasses.replace(s, tracking_below=0.2)) == data_key(s)
-    # a scenario city's traffic model changes its data runs
-    city = dataclasses.replace(s, plant="city", sumocfg="city.sumocfg")
-    assert data_key(dataclasses.replace(city, traffic_model="meso")) != data_key(city)
+    assert data_key(dataclasses.replace(s, tracking="upper", tracking_below=0.2)) == \
+        data_key(dataclasses.replace(s, tracking="upper"))
+
+
+def test_a_scenario_citys_data_are_keyed_by_the_traffic_model_that_runs(tmp_path):
+    for name in ("a.net.xml", "r.rou.xml"):
+        (tmp_path / name).write_text("<x/>")  # only their existence is read here
+
+    def config(extra=""):
+        path = tmp_path / f"c{len(extra)}.sumocfg"
+        path.write_text(f'<configuration><input><net-file value="a.net.xml"/><route-files value="r.rou.xml"/>'
+                        f'</input>{extra}</configuration>')
+        return str(path)
+
+    micro = LatticeSettings(plant="city", sumocfg=config())
+    meso_cfg = LatticeSettings(plant="city", sumocfg=config('<mesoscopic><mesosim value="t"/></mesoscopic>'))
+    # before the model was the configuration's every scenario ran meso: "meso" keeps those keys
+    assert "traffic_model" not in key_fields(dataclasses.replace(micro, traffic_model="meso"), ("progress",))
+    assert key_fields(micro, ("progress",))["traffic_model"] == "micro"
+    assert data_key(dataclasses.replace(micro, traffic_model="meso")) != data_key(micro)
+    assert data_key(dataclasses.replace(micro, traffic_model="micro")) == data_key(micro)
+    assert "traffic_model" not in key_fields(meso_cfg)  # SUMO's "t": the configuration asks for meso
+    bad = LatticeSettings(plant="city", sumocfg=config('<mesoscopic><mesosim value="maybe"/></mesoscopic>'))
+    with pytest.raises(ValueError, match="mesosim"):
+        data_key(bad)
 
 
 def test_a_second_run_reads_the_data_back(tmp_path, monkeypatch):

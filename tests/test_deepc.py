@@ -430,3 +430,8 @@ def test_below_weight_interpolates_upper_and_two_sided(lti_data, cls):
     for bad in (-0.1, 1.5, np.nan, "half", True):
         with pytest.raises(ValueError, match="below_weight"):
             make(tracking="upper", below_weight=bad)
+    with pytest.raises(ValueError, match="none is"):  # no output tracked 'upper': the weight would do nothing
+        make(below_weight=0.5)
+    # mixed modes: the weight acts on the 'upper' output alone
+    mixed = make(tracking=("upper", "two_sided"), below_weight=0.25).solve(ui, yi, below)
+    assert_allclose(mixed.u, make(Q=[0.25, 2.0]).solve(ui, yi, below).u, atol=1e-5)

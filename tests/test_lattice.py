@@ -83,6 +83,7 @@ def test_settings_overrides_are_typed_and_checked(capsys):
                      (dict(plant="vissim"), "plant"), (dict(sensor_failure=1.0), "sensor_failure"),
                      (dict(R_delta=-1.0), "R_delta"), (dict(R=-1.0), "R must"), (dict(R_mpc=-5.0), "R_mpc"),
                      (dict(tracking_below=1.5), "tracking_below"), (dict(tracking_below="x"), "tracking_below"),
+                     (dict(plant="mfd", tracking_below=0.1), "applies to densities tracked 'upper'"),
                      (dict(traffic_model="meso"), "traffic_model applies to a scenario city"),
                      (dict(traffic_model="cellular"), "traffic_model must be one of")):
         with pytest.raises(ValueError, match=msg):

@@ -248,7 +248,11 @@ class PredictiveController:
         if not (isinstance(bw, (int, float, np.integer, np.floating)) and not isinstance(bw, bool)
                 and np.isfinite(bw) and 0.0 <= bw <= 1.0):
             raise ValueError(f"below_weight must be a number in [0, 1], got {bw!r}")
+        if bw > 0 and not self._upper.any():
+            raise ValueError(f"below_weight {bw!r} applies to outputs tracked 'upper', and none is")
         self._below = float(bw)
+        if self._below == 1.0:
+            self._upper[:] = False  # the full weight below too: the two-sided cost, without slacks
         self.n_blocks = -(-N // self.hold)
         self.options = opts
         self.solver = opts.solver or DEFAULT_SOLVER

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from models.scenario import TRAFFIC_MODELS
+from models.scenario import TRAFFIC_MODELS, SumoScenario
 
 from .casestudy import CaseStudy
 
@@ -47,11 +47,19 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
     Returns
     -------
     dict
-        Field name -> value.
+        Field name -> value. ``traffic_model`` is keyed by the model that runs, not by the
+        setting: a scenario city run microscopically has ``"micro"``, one run mesoscopically (as
+        every scenario ran before the model became the configuration's) none, so the keys of
+        earlier meso runs stay theirs and never name a micro run.
     """
     defaults = {f.name: f.default for f in dataclasses.fields(settings) if f.name in unset_at_default}
-    return {k: v for k, v in dataclasses.asdict(settings).items()
-            if k not in leave_out and not (k in defaults and v == defaults[k])}
+    out = {k: v for k, v in dataclasses.asdict(settings).items()
+           if k not in leave_out and not (k in defaults and v == defaults[k])}
+    if "traffic_model" not in leave_out:
+        out.pop("traffic_model", None)
+        if settings.sumocfg is not None and not _runs_meso(settings.sumocfg, settings.traffic_model):
+            out["traffic_model"] = "micro"
+    return out
 
 
 @dataclass
@@ -329,6 +337,9 @@ class LatticeSettings:
               f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
         check(is_num(self.tracking_below) and 0 <= self.tracking_below <= 1,
               f"tracking_below must be a number in [0, 1], got {self.tracking_below!r}")
+        check(self.tracking_below == 0 or "upper" in (self.tracking, self.tracking_outer),
+              f"tracking_below={self.tracking_below!r} applies to densities tracked 'upper' (tracking or "
+              f"tracking_outer), and tracking is {self.tracking!r}")
         check(isinstance(self.progress, bool), f"progress must be True or False, got {self.progress!r}")
         check(isinstance(self.gates_only, bool), f"gates_only must be True or False, got {self.gates_only!r}")
         check(is_int(self.jobs) and self.jobs >= 0, f"jobs must be a non-negative integer, got {self.jobs!r}")
@@ -407,6 +418,12 @@ def case_study(settings: LatticeSettings) -> CaseStudy:
     """
     return _study(settings.plant, settings.sumocfg, settings.net_file, settings.inner, tuple(settings.demand_scales),
                   settings.traffic_model)
+
+
+@functools.lru_cache(maxsize=16)
+def _runs_meso(sumocfg, traffic_model) -> bool:
+    """Whether a scenario city runs mesoscopically (its configuration read alone, no network built)."""
+    return SumoScenario.from_sumocfg(sumocfg, traffic_model=traffic_model).mesoscopic
 
 
 @functools.lru_cache(maxsize=16)
