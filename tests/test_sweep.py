@@ -112,6 +112,21 @@ def test_rerun_recomputes_nothing(local):
     assert again.table == sweep.table
 
 
+def test_a_second_sweep_in_a_held_folder_is_refused_and_a_killed_runs_leftovers_go(local):
+    from toolbox.studies.sweep import folder_lock
+
+    out, sweep, _ = local
+    left = [out / "runs" / ".0123456789ab.partial-feedfacecafe", out / "runs" / ".0123456789ab.old-feedfacecafe"]
+    for d in left:
+        (d / "sumo").mkdir(parents=True)  # what a run killed mid-write leaves
+    with folder_lock(out):
+        with pytest.raises(ValueError, match=f"in use by another sweep \\(pid {os.getpid()}\\)"):
+            run_sweep(out, **SWEEP, workers=2, progress=False)
+        assert all(not d.exists() for d in left)
+    again = run_sweep(out, **SWEEP, workers=2, progress=False)  # released: the folder is usable again
+    assert (again.computed, again.reused) == (0, 4) and again.table == sweep.table
+
+
 def test_paired_differences_by_hand():
     rows = []
     for seed, (d, n) in enumerate([(11.0, 10.0), (12.0, 10.0), (14.0, 10.0)]):

@@ -34,6 +34,7 @@ import itertools
 import json
 import logging
 import os
+import shutil
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,7 +48,7 @@ from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, k
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
                           paired_differences, read_table, summarize, t_interval, write_table)
 
-__all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "dask_client",
+__all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock", "dask_client",
            "finished_results", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
            "t_interval", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS", "RESERVED"]
 
@@ -59,6 +60,7 @@ RESERVED = {"plant": "the sweep's plant", "seed": "the sweep's seeds", "jobs": "
 TABLE = "sweep.csv"
 RUNS = "runs"
 DATA = "data"
+LOCK = ".sweep.lock"
 """The sweep's data cache (``LatticeSettings.data_cache``): runs that differ only in their controllers'
 settings, e.g. the points of a tuning grid on one seed, share one set of excitation runs."""
 
@@ -458,6 +460,47 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, timeou
         quiet.setLevel(level)
 
 
+@contextlib.contextmanager
+def folder_lock(out: Path):
+    """Hold a sweep folder for this process: refuse a second sweep in it, clear what a killed one left.
+
+    The lock is an exclusive ``flock`` on ``out/.sweep.lock`` (released by the system when the
+    process ends, however it ends). Once it is held, the run folders a killed run left half
+    written (``runs/.<key>.partial-*``, ``runs/.<key>.old-*``, see
+    :func:`toolbox.studies.pipeline.run_folder`) can belong to no live run and are removed.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The sweep's folder (it exists).
+
+    Raises
+    ------
+    ValueError
+        If another process holds the folder (the message names its pid).
+    """
+    import fcntl
+
+    with open(out / LOCK, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.seek(0)
+            who = f.read().strip() or "a process"
+            raise ValueError(f"sweep folder {out} is in use by another sweep ({who}): wait for it to end, "
+                             "or give another folder") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()}\n")
+        f.flush()
+        stale = sorted(p for pattern in (".*.partial-*", ".*.old-*") for p in (out / RUNS).glob(pattern))
+        for p in stale:
+            shutil.rmtree(p, ignore_errors=True)
+        if stale:
+            log.info("sweep %s: removed %d run folder(s) a killed run left half written", out, len(stale))
+        yield
+
+
 def run_sweep(out, plant: str = "sumo", seeds: Sequence[int] = (0,), scenarios: Sequence[str] | None = None,
               controllers: Sequence[str] = ("deepc", "mpc", "none"),
               grid: Mapping[str, Sequence] | Sequence[Mapping] | None = None, fixed: Mapping[str, Any] | None = None,
@@ -491,7 +534,8 @@ def run_sweep(out, plant: str = "sumo", seeds: Sequence[int] = (0,), scenarios: 
     Raises
     ------
     ValueError
-        Bad input (:func:`plan_sweep`), or an output folder that cannot be made.
+        Bad input (:func:`plan_sweep`), an output folder that cannot be made, or one another
+        sweep is running in (:func:`folder_lock`).
     """
     runs = plan_sweep(plant, seeds, scenarios, controllers, grid, fixed)
     out = Path(out)
@@ -499,6 +543,12 @@ def run_sweep(out, plant: str = "sumo", seeds: Sequence[int] = (0,), scenarios: 
         (out / RUNS).mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ValueError(f"sweep folder {out}: {_one_line(exc)}") from None
+    with folder_lock(out):
+        return _sweep(out, runs, table, client, workers, progress)
+
+
+def _sweep(out: Path, runs: list, table: str, client, workers, progress) -> Sweep:
+    """:func:`run_sweep` with its folder held: read back what finished, compute the rest."""
     path = out / table
     results, errors = {}, {r.key: r.error for r in runs if r.settings is None}
     todo = []
