@@ -178,15 +178,16 @@ def _plan_run(network, scenario):
         return plant.finish()
 
 
-@pytest.mark.parametrize("model", ["scenario", "meso"])
-def test_no_control_is_plain_sumo_in_either_traffic_model(scenario, network, tmp_path, model):
-    """The configuration's own model (microscopic here) by default; the meso option is SUMO's meso."""
+def test_no_control_is_plain_sumo_in_the_meso_model_too(scenario, network, tmp_path):
+    """The configuration's own model (microscopic here) is the default (the next test pins it);
+    the meso option is SUMO's meso with junction control."""
     import dataclasses
 
-    sc = dataclasses.replace(scenario, traffic_model=model)
-    assert sc.mesoscopic == (model == "meso")
+    assert not scenario.mesoscopic
+    sc = dataclasses.replace(scenario, traffic_model="meso")
+    assert sc.mesoscopic
     m = _plan_run(network, sc)
-    ref = _plain_sumo(sc, tmp_path / "plain.xml", meso=model == "meso")
+    ref = _plain_sumo(sc, tmp_path / "plain.xml", meso=True)
     assert m["vehicles"] == ref["vehicles"] == 300
     assert m["travel_time_min"] == pytest.approx(ref["travel_time_min"], rel=1e-9)
     assert m["time_loss_min"] == pytest.approx(ref["time_loss_min"], rel=1e-9)
