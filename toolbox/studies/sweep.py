@@ -48,8 +48,8 @@ from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, k
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
                           paired_differences, read_table, summarize, t_interval, write_table)
 
-__all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock", "dask_client",
-           "finished_results", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
+__all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock",
+           "dask_client", "finished_results", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
            "t_interval", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS", "RESERVED"]
 
 log = logging.getLogger(__name__)
@@ -60,9 +60,10 @@ RESERVED = {"plant": "the sweep's plant", "seed": "the sweep's seeds", "jobs": "
 TABLE = "sweep.csv"
 RUNS = "runs"
 DATA = "data"
-LOCK = ".sweep.lock"
 """The sweep's data cache (``LatticeSettings.data_cache``): runs that differ only in their controllers'
 settings, e.g. the points of a tuning grid on one seed, share one set of excitation runs."""
+LOCK = ".sweep.lock"
+"""The file whose ``flock`` holds a sweep's folder (:func:`folder_lock`)."""
 
 
 @dataclass(frozen=True)
