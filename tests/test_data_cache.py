@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from models.scenario import SumoScenario
 from toolbox.studies import data as data_mod
 from toolbox.studies.data import CONTROLLER_FIELDS, collect_data, data_key
 from toolbox.studies.settings import LatticeSettings, key_fields
@@ -61,7 +62,11 @@ def test_a_scenario_citys_data_are_keyed_by_the_traffic_model_that_runs(tmp_path
     assert "traffic_model" not in key_fields(meso_cfg)  # SUMO's "t": the configuration asks for meso
     bad = LatticeSettings(plant="city", sumocfg=config('<mesoscopic><mesosim value="maybe"/></mesoscopic>'))
     with pytest.raises(ValueError, match="mesosim"):
-        data_key(bad)
+        SumoScenario.from_sumocfg(bad.sumocfg).mesoscopic
+    # an unreadable configuration still has a key (its run fails and says why)
+    missing = LatticeSettings(plant="city", sumocfg=str(tmp_path / "nowhere.sumocfg"))
+    assert data_key(missing) == data_key(missing) and key_fields(missing)["traffic_model"] == "scenario"
+    assert data_key(bad) == data_key(bad)
 
 
 def test_a_second_run_reads_the_data_back(tmp_path, monkeypatch):

@@ -57,8 +57,12 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
            if k not in leave_out and not (k in defaults and v == defaults[k])}
     if "traffic_model" not in leave_out:
         out.pop("traffic_model", None)
-        if settings.sumocfg is not None and not _runs_meso(settings.sumocfg, settings.traffic_model):
-            out["traffic_model"] = "micro"
+        if settings.sumocfg is not None:
+            try:
+                if not _runs_meso(settings.sumocfg, settings.traffic_model):
+                    out["traffic_model"] = "micro"
+            except (OSError, ValueError):  # an unreadable configuration: its run fails and says why
+                out["traffic_model"] = settings.traffic_model
     return out
 
 
