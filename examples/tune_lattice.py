@@ -25,8 +25,9 @@ nothing that finished.
 Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101 --write``
 (``--only deepc mpc`` tunes those controllers only). The scenarios are the case study's: a
 user's city is tuned on its own ``scale_<S>`` scenarios with ``--plant city --set
-sumocfg=FILE --set demand_scales=1,2`` (without ``--write``, which would store the values in the
-``"city"`` entry every city reads: pass the printed best point with ``--set`` instead).
+sumocfg=FILE --set demand_scales=1,2``; there ``--write`` stores the values beside the
+configuration (``city.sumocfg`` -> ``city.tuned.json``, :attr:`toolbox.studies.city.ScenarioCity.tuned_file`),
+which every later run of that scenario reads over the ``"city"`` entry of ``toolbox/tuned.json``.
 """
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ from scipy import stats
 from toolbox.studies.casestudy import INT_FIELDS, write_tuned_values
 from toolbox.studies.pipeline import CONTROLLER_KEYS
 from toolbox.studies.report import unfinished_excess
-from toolbox.studies.settings import PLANTS, parse_overrides
+from toolbox.studies.settings import PLANTS, LatticeSettings, case_study, parse_overrides
 from toolbox.studies.sweep import dask_client, plan_sweep, run_sweep
 
 log = logging.getLogger("tune_lattice")
@@ -159,7 +160,8 @@ def main(argv=None):
         command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
                    + (f" --only {' '.join(args.only)}" if args.only else "")
                    + (f" --set {' --set '.join(args.set)}" if args.set else ""))
-        path = write_tuned_values(args.plant, tuned, kinds, command)
+        own = getattr(case_study(LatticeSettings(plant=args.plant, **parse_overrides(args.set))), "tuned_file", None)
+        path = write_tuned_values(args.plant, tuned, kinds, command, path=own)  # a scenario's own file, else ours
         print(f"wrote the tuned {', '.join(sorted(tuned))} for plant {args.plant!r} to {path}")
     return rows
 

@@ -79,6 +79,25 @@ def test_traffic_model_is_the_configurations_unless_chosen(city_run, folder, tmp
     assert a != b  # two different traffic models on the same files
 
 
+def test_a_scenario_reads_its_own_tuned_values_beside_its_configuration(folder):  # noqa: F811
+    from toolbox.studies.casestudy import tuned_values, write_tuned_values
+
+    cfg = str(folder / "city.sumocfg")
+    study = case_study(LatticeSettings(plant="city", sumocfg=cfg))
+    assert study.tuned_file == folder / "city.tuned.json" and not study.tuned_file.exists()
+    city = tuned_values("city")
+    assert LatticeSettings(plant="city", sumocfg=cfg).R == city["R"]  # none of its own: the "city" entry
+    try:
+        write_tuned_values("city", {"R": 7.0, "lambda_g": 11.0}, ["deepc"], "a test", path=study.tuned_file)
+        s = LatticeSettings(plant="city", sumocfg=cfg)
+        assert (s.R, s.lambda_g, s.R_mpc) == (7.0, 11.0, city["R_mpc"])  # its own over the city's, the rest kept
+        assert LatticeSettings(plant="city", sumocfg=cfg, R=5.0).R == 5.0  # a setting given wins
+        assert study.describe()["tuned_file"] == str(study.tuned_file)
+        assert LatticeSettings(plant="city").R == city["R"]  # other cities untouched
+    finally:
+        study.tuned_file.unlink(missing_ok=True)
+
+
 @pytest.mark.parametrize("case, message", [
     ("missing", "nowhere.add.xml"),
     ("absent", "not found"),

@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CaseStudy", "tuned_values", "TUNED_FILE", "TUNED_FIELDS", "INT_FIELDS", "GROUPS"]
+__all__ = ["CaseStudy", "tuned_values", "tuned_overrides", "write_tuned_values", "TUNED_FILE", "TUNED_FIELDS", "INT_FIELDS", "GROUPS"]
 
 TUNED_FILE = Path(__file__).resolve().parents[1] / "tuned.json"
 """Controller settings tuned per case study (``examples/tune_lattice.py --write`` writes them)."""
@@ -62,6 +62,36 @@ def tuned_values(entry: str, path=None) -> dict:
     if missing:
         raise ValueError(f"{file.name}: no tuned {', '.join(missing)} for plant {entry!r}")
     return {f: _tuned_value(f, found[f]) for f in TUNED_FIELDS}
+
+
+def tuned_overrides(path, entry: str) -> dict:
+    """The tuned fields a file holds for an entry, those it holds only (none for a missing file).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A tuned file (written by :func:`write_tuned_values`), e.g. a scenario's own.
+    entry : str
+        Its entry.
+
+    Returns
+    -------
+    dict
+        Field name -> value, for the fields of :data:`TUNED_FIELDS` the entry has.
+
+    Raises
+    ------
+    ValueError
+        If the file is not readable JSON.
+    """
+    file = Path(path)
+    if not file.is_file():
+        return {}
+    try:
+        found = json.loads(file.read_text()).get(entry) or {}
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise ValueError(f"{file}: not a tuned-values file ({exc})") from None
+    return {f: _tuned_value(f, found[f]) for f in TUNED_FIELDS if f in found}
 
 
 def _tuned_value(field: str, value):
@@ -102,7 +132,7 @@ def write_tuned_values(entry: str, values: dict, kinds, source: str, path=None) 
     if unknown:
         raise ValueError(f"not tuned fields: {', '.join(unknown)}; tuned fields: {', '.join(TUNED_FIELDS)}")
     file = Path(TUNED_FILE if path is None else path)
-    table = json.loads(file.read_text())
+    table = json.loads(file.read_text()) if file.is_file() else {}  # a scenario's own file starts empty
     found = dict(table.get(entry, {}))
     found.update({k: _tuned_value(k, v) for k, v in values.items()})
     found["sources"] = {**found.get("sources", {}), **{k: source for k in kinds}}

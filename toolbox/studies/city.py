@@ -228,6 +228,20 @@ class ScenarioCity(CaseStudy):
 
         return float(SumoPlant(self.network, scenario=self.scenario).dt)
 
+    @property
+    def tuned_file(self) -> Path:
+        """The scenario's own tuned values, beside its configuration (``city.sumocfg`` ->
+        ``city.tuned.json``, written by ``examples/tune_lattice.py --plant city --set sumocfg=...
+        --write``)."""
+        path = Path(self.sumocfg)
+        return path.with_name(path.name.split(".")[0] + ".tuned.json")
+
+    def tuned_values(self) -> dict:
+        """The ``"city"`` entry of ``toolbox/tuned.json``, with what :attr:`tuned_file` holds over it."""
+        from .casestudy import tuned_overrides
+
+        return {**super().tuned_values(), **tuned_overrides(self.tuned_file, self.tuned)}
+
     def sumo_kwargs(self, settings, seed, sensors, out_dir=None) -> dict:
         """:meth:`CaseStudy.sumo_kwargs` with the cap counted from the scenario's begin; the plant
         picks its own density sampling (it must divide the lights' cycles)."""
@@ -249,6 +263,7 @@ class ScenarioCity(CaseStudy):
         meta = self.network.meta
         return {**super().describe(), "sumocfg": str(self.sumocfg), "inner": self.inner,
                 "traffic_model": "meso" if self.scenario.mesoscopic else "micro",
+                "tuned_file": str(self.tuned_file) if self.tuned_file.is_file() else None,
                 "inner_region": meta.get("inner_region"), "gates": list(meta.get("gates", ())),
                 "interior": list(meta.get("interior", ())),
                 "roads": {r: len(v) for r, v in self.network.regions.items()}}
