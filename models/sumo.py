@@ -713,8 +713,12 @@ class SumoPlant(SumoSession, LightPrograms, ExogenousSignals, RunOutputs, Plant)
         n_samples = 0
         into = np.zeros(self.n_exogenous)
         on_entry = self._on_entry
+        n_sub = self._n_sub
+        end = self.scenario.end
+        if end is not None:  # the last sample stops where the configuration ends, as plain SUMO does
+            n_sub = max(1, min(n_sub, int(round((end - self._t) / self.step_length))))
         try:
-            for s in range(1, self._n_sub + 1):
+            for s in range(1, n_sub + 1):
                 sim.simulationStep()
                 new = set(departed())
                 self._n_departed += len(new)
@@ -741,6 +745,9 @@ class SumoPlant(SumoSession, LightPrograms, ExogenousSignals, RunOutputs, Plant)
                 if s % self._sample_every == 0:
                     acc += [edge_num(e) for e in read]
                     n_samples += 1
+            if n_samples == 0:  # a last sample shorter than the sensors' interval: read at its end
+                acc += [edge_num(e) for e in read]
+                n_samples = 1
             self._check_programs()
         except PlantError:
             self._abort()
@@ -748,10 +755,12 @@ class SumoPlant(SumoSession, LightPrograms, ExogenousSignals, RunOutputs, Plant)
         except Exception as exc:  # noqa: BLE001
             self._fail(exc, "simulating")
         self._inserted += into
-        self._inflow = into * (3600.0 / self.dt)
+        self._inflow = into * (3600.0 / (n_sub * self.step_length))
         self._record_exogenous(self._inflow if self.exogenous_mode == "inflow" else d)
         self._k += 1
         self._t = self._begin + self._k * self.dt
+        if n_sub < self._n_sub:
+            self._t = float(end)  # the run ends with the configuration, a part of a sample early
         return self._record_sample(u, d, acc, n_samples)
 
     def _record_sample(self, u, d, acc, n_samples) -> np.ndarray:

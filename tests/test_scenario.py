@@ -178,6 +178,22 @@ def _plan_run(network, scenario):
         return plant.finish()
 
 
+def test_a_window_that_ends_mid_sample_ends_the_run_where_plain_sumo_ends(folder, network, tmp_path):
+    """500 s is not a whole number of the plant's 90 s samples: the last sample is cut at 500 s."""
+    (folder / "short.sumocfg").write_text(CFG.format(adds="tls.add.xml, two.add.xml").replace('"900"', '"500"'))
+    short = SumoScenario.from_sumocfg(folder / "short.sumocfg")
+    with SumoPlant(network, scenario=short, seed=0) as plant:
+        plant.reset(0)
+        while not plant.done():
+            plant.step(plant.u_nominal)
+        times = plant.history()["time"]
+        m = plant.finish()
+    assert times.tolist() == [90.0, 180.0, 270.0, 360.0, 450.0, 500.0] and m["end_time_s"] == 500.0
+    ref = _plain_sumo(short, tmp_path / "plain.xml")
+    assert m["vehicles"] == ref["vehicles"] and 0 < ref["vehicles"] < 300  # trips still running at 500 s
+    assert m["travel_time_min"] == pytest.approx(ref["travel_time_min"], rel=1e-9)
+
+
 def test_no_control_is_plain_sumo_in_the_meso_model_too(scenario, network, tmp_path):
     """The configuration's own model (microscopic here) is the default (the next test pins it);
     the meso option is SUMO's meso with junction control."""
