@@ -160,7 +160,7 @@ def main(argv=None):
         command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
                    + (f" --only {' '.join(args.only)}" if args.only else "")
                    + (f" --set {' --set '.join(args.set)}" if args.set else ""))
-        own = getattr(case_study(LatticeSettings(plant=args.plant, **parse_overrides(args.set))), "tuned_file", None)
+        own = getattr(case_study(LatticeSettings(plant=args.plant, **fixed)), "tuned_file", None)
         path = write_tuned_values(args.plant, tuned, kinds, command, path=own)  # a scenario's own file, else ours
         print(f"wrote the tuned {', '.join(sorted(tuned))} for plant {args.plant!r} to {path}")
     return rows

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 
 __all__ = ["as_vector", "check_int", "numerical_rank", "rank_and_gap", "as_weight", "as_bounds",
            "check_bound_order", "as_array", "chosen_weight", "check_exogenous", "check_positive_weight",
-           "references", "previous_input", "check_sampling_time"]
+           "check_fraction", "references", "previous_input", "check_sampling_time"]
 
 
 def as_vector(value: ArrayLike, size: int, name: str) -> np.ndarray:
@@ -369,6 +369,31 @@ def check_positive_weight(value: object, name: str, kind: str = "weight") -> flo
     if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real)
             or not (np.isfinite(value) and value > 0)):
         raise ValueError(f"{name} must be None or a positive {kind}, got {value!r}")
+    return float(value)
+
+
+def check_fraction(value: object, name: str) -> float:
+    """A finite number in ``[0, 1]`` (booleans and strings rejected).
+
+    Parameters
+    ----------
+    value : object
+        The number.
+    name : str
+        Name used in error messages.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        If ``value`` is not a number in ``[0, 1]``.
+    """
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real)
+            or not (np.isfinite(value) and 0.0 <= value <= 1.0)):
+        raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
     return float(value)
 
 

@@ -26,7 +26,7 @@ from scipy import sparse
 from .controller import ControlResult
 from .qp import ParametricQP
 from .solvers import DEFAULT_SOLVER
-from .validation import (as_bounds, as_weight, check_bound_order, check_exogenous, check_int,
+from .validation import (as_bounds, as_weight, check_bound_order, check_exogenous, check_fraction, check_int,
                          check_positive_weight, check_sampling_time, chosen_weight, previous_input, references)
 
 __all__ = ["PredictiveOptions", "PredictiveResult", "PredictiveController", "as_weight", "Bound", "Weight"]
@@ -244,13 +244,9 @@ class PredictiveController:
             # with off-diagonal weights the slacks s >= max(y - y_ref, 0) could grow to lower s'Qs
             raise ValueError("upper tracking (on any output) needs a diagonal Q")
         self._upper = np.array([md == "upper" for md in modes])
-        bw = opts.below_weight
-        if not (isinstance(bw, (int, float, np.integer, np.floating)) and not isinstance(bw, bool)
-                and np.isfinite(bw) and 0.0 <= bw <= 1.0):
-            raise ValueError(f"below_weight must be a number in [0, 1], got {bw!r}")
-        if bw > 0 and not self._upper.any():
-            raise ValueError(f"below_weight {bw!r} applies to outputs tracked 'upper', and none is")
-        self._below = float(bw)
+        self._below = check_fraction(opts.below_weight, "below_weight")
+        if self._below > 0 and not self._upper.any():
+            raise ValueError(f"below_weight {opts.below_weight!r} applies to outputs tracked 'upper', and none is")
         if self._below == 1.0:
             self._upper[:] = False  # the full weight below too: the two-sided cost, without slacks
         self.n_blocks = -(-N // self.hold)

@@ -99,15 +99,19 @@ CITY_SCALE_BASE = 3000.0
 """Base (s) of the city-scale demand's triangle (peak at 1,800 s)."""
 
 
-def _region_map(network, folder) -> list:
-    """The network's region map as ``regions.png`` in ``folder`` (:func:`models.city.plot_regions`)."""
-    from models.city import plot_regions
+class _RegionMap:
+    """The figure of a city case study: its region map (a mixin of a :class:`CaseStudy` with a ``network``)."""
 
-    plot_regions(network, Path(folder) / "regions.png")
-    return ["regions.png"]
+    def write_figures(self, folder) -> list:
+        """The region map, ``regions.png``: roads by region, gates, interior lights
+        (:meth:`CaseStudy.write_figures`, :func:`models.city.plot_regions`)."""
+        from models.city import plot_regions
+
+        plot_regions(self.network, Path(folder) / "regions.png")
+        return ["regions.png"]
 
 
-class NetCity(CaseStudy):
+class NetCity(_RegionMap, CaseStudy):
     """A SUMO network with generated inbound demand (default Bad Hersfeld, ``models.city.city_plant``).
 
     Parameters
@@ -152,13 +156,9 @@ class NetCity(CaseStudy):
                            **self.sumo_kwargs(settings, seed, sensors, out_dir))
         return self.group(plant, *gate_lights(self.network), settings)
 
-    def write_figures(self, folder) -> list:
-        """The region map, ``regions.png``: roads by region, gates, interior lights (:meth:`CaseStudy.write_figures`)."""
-        return _region_map(self.network, folder)
-
 
 @dataclass(eq=False)
-class ScenarioCity(CaseStudy):
+class ScenarioCity(_RegionMap, CaseStudy):
     """A user's SUMO scenario (``.sumocfg``) run with its own routes and light programs.
 
     Its net, route and additional files are the ones the configuration names, its time window
@@ -267,10 +267,6 @@ class ScenarioCity(CaseStudy):
                 "inner_region": meta.get("inner_region"), "gates": list(meta.get("gates", ())),
                 "interior": list(meta.get("interior", ())),
                 "roads": {r: len(v) for r, v in self.network.regions.items()}}
-
-    def write_figures(self, folder) -> list:
-        """The region map, ``regions.png``: roads by region, gates, interior lights (:meth:`CaseStudy.write_figures`)."""
-        return _region_map(self.network, folder)
 
 
 class CityScale(NetCity):
