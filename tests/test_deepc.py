@@ -435,3 +435,33 @@ def test_below_weight_interpolates_upper_and_two_sided(lti_data, cls):
     # mixed modes: the weight acts on the 'upper' output alone
     mixed = make(tracking=("upper", "two_sided"), below_weight=0.25).solve(ui, yi, below)
     assert_allclose(mixed.u, make(Q=[0.25, 2.0]).solve(ui, yi, below).u, atol=1e-5)
+
+
+@pytest.mark.parametrize("cls", ["deepc", "mpc"])
+def test_linear_output_cost_shifts_the_reference(lti_data, cls):
+    """``y_linear`` c: Q (y - r)^2 + c y = Q (y - (r - c / 2Q))^2 + const, so the economic term on
+    the two-sided cost is a shifted reference, the cost differing by that constant."""
+    sys, u, y = lti_data
+    ui, yi = window(sys, u)
+    Q, c, r = np.array([1.0, 2.0]), np.array([0.4, -0.6]), np.array([0.3, -0.2])
+
+    def make(**kw):
+        base = {**dict(Q=Q, R=0.1, u_min=-0.5, u_max=0.5), **kw}
+        if cls == "deepc":
+            return DeePC(u, y, T_INI, N, **base)
+        return LinearMPC(sys, N, **base)
+
+    econ = make(y_linear=c).solve(ui, yi, r)
+    shifted = make().solve(ui, yi, r - c / (2 * Q))
+    plain = make().solve(ui, yi, r)
+    assert econ.success and shifted.success
+    assert_allclose(econ.u, shifted.u, atol=1e-5)
+    assert_allclose(econ.y, shifted.y, atol=1e-5)
+    assert np.abs(econ.u - plain.u).max() > 1e-2  # the term acts
+    assert_allclose(econ.cost - shifted.cost, N * np.sum(c * r - c ** 2 / (4 * Q)), rtol=1e-5, atol=1e-6)
+    # a scalar weighs every output alike; 0 is the default cost
+    assert_allclose(make(y_linear=0.4).solve(ui, yi, r).u, make().solve(ui, yi, r - 0.4 / (2 * Q)).u, atol=1e-5)
+    assert_allclose(make(y_linear=0.0).solve(ui, yi, r).u, plain.u, atol=1e-9)
+    for bad, why in (([1.0, 2.0, 3.0], "2 entries"), ([np.nan, 0.0], "NaN"), ([np.inf, 0.0], "finite")):
+        with pytest.raises(ValueError, match=f"y_linear.*{why}|{why}.*y_linear" if why != "NaN" else "y_linear contains NaN"):
+            make(y_linear=bad)

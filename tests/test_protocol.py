@@ -243,6 +243,29 @@ def test_tracking_below_reaches_every_tracker():
     assert {k: c.options.below_weight for k, c in ctrls.items()} == {"deepc": 0.25, "mpc": 0.25, "mpc_mfd": 0.25}
 
 
+def test_tts_weight_is_the_lane_weighted_mean_density_in_every_tracker():
+    from toolbox.lattice import build_controllers, collect_data, fit_lattice_mfd, region_names
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False, tts_weight=2.0)
+    data, road = collect_data(s)
+    probe = make_plant(s, "congested", 0)
+    names = region_names(probe)
+    fits = fit_lattice_mfd(road, names, method="binned")
+    ctrls, _, _ = build_controllers(s, data, fits, probe, ("deepc", "mpc", "mpc_mfd"), road=road)
+    lane = np.array([road["region_lane_km"][r] for r in names])
+    for k, c in ctrls.items():
+        assert_allclose(c.y_linear, 2.0 * lane / lane.sum(), err_msg=k)
+    assert lane[0] != lane[1]  # the regions' shares differ: the weights are not a plain mean
+    plain, _, _ = build_controllers(LatticeSettings(plant="mfd", data_runs=4, progress=False), data, fits, probe,
+                                    ("deepc",), road=road)
+    assert not np.any(plain["deepc"].y_linear)
+    with pytest.raises(ValueError, match="tts_weight needs the data runs' road data"):
+        build_controllers(s, data, fits, probe, ("deepc",))
+    for bad in (-1.0, np.inf, "x"):
+        with pytest.raises(ValueError, match="tts_weight must be"):
+            LatticeSettings(plant="mfd", tts_weight=bad)
+
+
 def test_gates_only_leaves_the_interior_lights_at_their_plan(tmp_path):
     s = LatticeSettings(plant="mfd", gates_only=True, progress=False)
     plant = make_plant(s, "congested", 0)

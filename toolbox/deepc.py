@@ -154,6 +154,8 @@ class DeePC(PredictiveController):
     below_weight : float
         On ``"upper"`` outputs, the relative weight below the reference, in [0, 1]
         (:attr:`PredictiveOptions.below_weight`).
+    y_linear : float or array_like
+        Linear weight of the predicted outputs, ``sum_k c' y_k`` (:attr:`PredictiveOptions.y_linear`).
     solver : str, optional
         QP solver (:attr:`PredictiveOptions.solver`).
     solver_options : mapping, optional
@@ -195,7 +197,8 @@ class DeePC(PredictiveController):
                  T_ini: int, horizon: int, Q: Weight, R: Weight, *, dt: float | None = None,
                  u_min: Bound = -np.inf, u_max: Bound = np.inf, y_min: Bound = -np.inf, y_max: Bound = np.inf,
                  y_soft: float | None = None, R_delta: Weight = 0.0, hold: int = 1, exogenous: Sequence[int] = (),
-                 tracking: str | Sequence[str] = "two_sided", below_weight: float = 0.0, solver: str | None = None,
+                 tracking: str | Sequence[str] = "two_sided", below_weight: float = 0.0, y_linear: Bound = 0.0,
+                 solver: str | None = None,
                  solver_options: Mapping[str, Any] | None = None, lambda_g: float = 0.0, g_norm: str = "l2",
                  lambda_y: float = 0.0, slack_norm: str = "l2", formulation: str = "auto", rank_tol: float = 1e-9,
                  pe_check: str = "error", order: int | None = None):

@@ -107,7 +107,8 @@ class LinearMPC(PredictiveController):
         (well-posed for unstable models, whose condensed prediction grows like
         ``|eig(A)|^horizon`` and overflows the QP's precision). ``"auto"`` (default):
         sparse when the spectral radius of ``A`` exceeds 1.
-    u_min, u_max, y_min, y_max, y_soft, R_delta, hold, exogenous, tracking, below_weight, solver, solver_options
+    u_min, u_max, y_min, y_max, y_soft, R_delta, hold, exogenous, tracking, below_weight, y_linear, solver,
+    solver_options
         As for :class:`~toolbox.DeePC` (see :class:`~toolbox.predictive.PredictiveOptions`).
 
     Raises
@@ -123,7 +124,8 @@ class LinearMPC(PredictiveController):
                  dt: float | None = None, prediction: str = "auto",
                  u_min: Bound = -np.inf, u_max: Bound = np.inf, y_min: Bound = -np.inf, y_max: Bound = np.inf,
                  y_soft: float | None = None, R_delta: Weight = 0.0, hold: int = 1, exogenous: Sequence[int] = (),
-                 tracking: str | Sequence[str] = "two_sided", below_weight: float = 0.0, solver: str | None = None,
+                 tracking: str | Sequence[str] = "two_sided", below_weight: float = 0.0, y_linear: Bound = 0.0,
+                 solver: str | None = None,
                  solver_options: Mapping[str, Any] | None = None):
         opts = PredictiveOptions.select(locals())
         self.A, self.B, self.C, self.D, model_dt = _as_matrices(model)

@@ -26,7 +26,7 @@ from scipy import sparse
 from .controller import ControlResult
 from .qp import ParametricQP
 from .solvers import DEFAULT_SOLVER
-from .validation import (as_bounds, as_weight, check_bound_order, check_exogenous, check_fraction, check_int,
+from .validation import (as_bounds, as_vector, as_weight, check_bound_order, check_exogenous, check_fraction, check_int,
                          check_positive_weight, check_sampling_time, chosen_weight, previous_input, references)
 
 __all__ = ["PredictiveOptions", "PredictiveResult", "PredictiveController", "as_weight", "Bound", "Weight"]
@@ -83,6 +83,13 @@ class PredictiveOptions:
     above it: the cost is ``Q (y - y_ref)^2`` above and ``below_weight Q (y - y_ref)^2`` below.
     0 (the default) is the pure upper cost, 1 the two-sided one; in between, a region below its
     critical density is pulled up to it gently and one above it pushed down at full weight."""
+    y_linear: Bound = 0.0
+    """Linear weight ``c`` of the predicted outputs: the cost gains ``sum_k c' y_k`` over the
+    horizon (a scalar for every output or one finite value per output; 0, the default, leaves it
+    out). An economic term next to the tracking: with outputs that are densities and ``c`` each
+    region's lane-kilometres, ``c' y`` counts the vehicles in the network, so the term is the total
+    time spent over the horizon (up to the sampling time). A negative entry rewards a larger
+    output; keep such outputs bounded (``y_max``), or the problem may be unbounded."""
     solver: str | None = None
     """QP solver: a CasADi conic plugin or ``"daqp-native"``; see :data:`toolbox.solvers.SOLVERS`.
     None picks :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp-native"``) for the small dense QPs of
@@ -249,6 +256,9 @@ class PredictiveController:
             raise ValueError(f"below_weight {opts.below_weight!r} applies to outputs tracked 'upper', and none is")
         if self._below == 1.0:
             self._upper[:] = False  # the full weight below too: the two-sided cost, without slacks
+        self.y_linear = as_vector(opts.y_linear, p, "y_linear")
+        if not np.all(np.isfinite(self.y_linear)):
+            raise ValueError(f"y_linear must be finite, got {opts.y_linear!r}")
         self.n_blocks = -(-N // self.hold)
         self.options = opts
         self.solver = opts.solver or DEFAULT_SOLVER
@@ -383,6 +393,8 @@ class PredictiveController:
             ubg = np.concatenate([ubg if ubg is not None else np.zeros(0), np.zeros(ru.size)])
         else:
             squares.append((1.0, QN, y - yref))
+        if np.any(self.y_linear):
+            plin = list(plin) + [(np.tile(self.y_linear, N), y)]  # the economic term sum_k c' y_k
         x = ca.vertcat(*parts)
         lbx, ubx = np.concatenate(lbx), np.concatenate(ubx)
         lazy = np.zeros(x.shape[0], dtype=bool)

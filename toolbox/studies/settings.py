@@ -26,7 +26,8 @@ PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
-ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model")
+ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
+                "tts_weight")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -154,6 +155,13 @@ class LatticeSettings:
     above it (:attr:`~toolbox.predictive.PredictiveOptions.below_weight`): 0 (the default) leaves
     an uncongested prediction free, 1 is the two-sided cost; in between, an uncongested region is
     pulled up gently and a congested one pushed down at full weight."""
+    tts_weight: float = 0.0
+    """Economic weight of the vehicles in the network in the cost of DeePC, the ARX MPC and
+    ``mpc_mfd`` (:attr:`~toolbox.predictive.PredictiveOptions.y_linear`): the predicted network
+    mean density, each region's density weighted by its share of the lane-kilometres (veh/km,
+    proportional to the vehicles in the network, whose sum over the horizon is the total time
+    spent), costs this much per veh/km and sample, next to the density tracking. 0 (the default)
+    leaves it out, as in the paper."""
     R: float | None = None
     """DeePC's weight of the green-ratio deviation from the nominal plan. None: the value tuned
     for the plant (:meth:`CaseStudy.tuned_values`, written by ``examples/tune_lattice.py --write``)."""
@@ -341,6 +349,8 @@ class LatticeSettings:
               f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
         check(is_num(self.tracking_below) and 0 <= self.tracking_below <= 1,
               f"tracking_below must be a number in [0, 1], got {self.tracking_below!r}")
+        check(is_num(self.tts_weight) and np.isfinite(self.tts_weight) and self.tts_weight >= 0,
+              f"tts_weight must be a finite number >= 0, got {self.tts_weight!r}")
         check(self.tracking_below == 0 or "upper" in (self.tracking, self.tracking_outer),
               f"tracking_below={self.tracking_below!r} applies to densities tracked 'upper' (tracking or "
               f"tracking_outer), and tracking is {self.tracking!r}")
