@@ -647,12 +647,8 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
             logger.debug("input changed mid-cycle at t=%g s: applied at the next cycle boundary", self._t)
         d = self.exogenous()
         sim = self._sim
-        # libsumo's Python wrapper only forwards to its C function: call that directly (a third
-        # less time for the ~200 reads per sample); TraCI goes through its connection
-        edge_num = getattr(getattr(sim, "_libsumo", None), "edge_getLastStepVehicleNumber",
-                           sim.edge.getLastStepVehicleNumber)
-        departed = getattr(getattr(sim, "_libsumo", None), "simulation_getDepartedIDList",
-                           sim.simulation.getDepartedIDList)
+        edge_num = self._direct("edge", "getLastStepVehicleNumber")
+        departed = self._direct("simulation", "getDepartedIDList")
         pair_of = self._pair_of_id
         read = self._read_edges
         acc = np.zeros(len(read))

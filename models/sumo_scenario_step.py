@@ -43,14 +43,14 @@ class ScenarioSteps:
             self._fail(exc, "reading the lights")
         d = self.exogenous()
         sim = self._sim
-        lib = getattr(sim, "_libsumo", None)
-        edge_num = getattr(lib, "edge_getLastStepVehicleNumber", sim.edge.getLastStepVehicleNumber)
-        edge_ids = getattr(lib, "edge_getLastStepVehicleIDs", sim.edge.getLastStepVehicleIDs)
-        departed = getattr(lib, "simulation_getDepartedIDList", sim.simulation.getDepartedIDList)
-        road_of = getattr(lib, "vehicle_getRoadID", sim.vehicle.getRoadID)
-        route_of = getattr(lib, "vehicle_getRoute", sim.vehicle.getRoute)
-        index_of = getattr(lib, "vehicle_getRouteIndex", sim.vehicle.getRouteIndex)
-        get_phase = getattr(lib, "trafficlight_getPhase", sim.trafficlight.getPhase)
+        direct = self._direct
+        edge_num = direct("edge", "getLastStepVehicleNumber")
+        edge_ids = direct("edge", "getLastStepVehicleIDs")
+        departed = direct("simulation", "getDepartedIDList")
+        road_of = direct("vehicle", "getRoadID")
+        route_of = direct("vehicle", "getRoute")
+        index_of = direct("vehicle", "getRouteIndex")
+        get_phase = direct("trafficlight", "getPhase")
         tl = sim.trafficlight
         region = self._edge_region
         read = self._read_edges

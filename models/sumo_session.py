@@ -43,6 +43,17 @@ register_exit_hook(_close_libsumo_owner)
 class SumoSession:
     """Start, watch and close the SUMO simulation of a plant (libsumo or TraCI; a mixin)."""
 
+    def _direct(self, domain: str, name: str):
+        """The simulation's ``domain.name`` getter, as libsumo's C function when it runs in libsumo.
+
+        libsumo's Python wrapper only forwards to its C function (``edge_getLastStepVehicleNumber``
+        for ``edge.getLastStepVehicleNumber``): calling that directly takes about a third less time
+        in the hot loop of a sample's hundreds of reads. Under TraCI, the connection's method.
+        """
+        sim = self._sim
+        fast = getattr(getattr(sim, "_libsumo", None), f"{domain}_{name}", None)
+        return fast if fast is not None else getattr(getattr(sim, domain), name)
+
     def _command(self, run_dir: Path, routes: Path) -> list:
         cmd, self._edgedata_file = run_command(
             run_dir, routes, net_file=self.network.net_file, period=self.dt, seed=self._seed,
