@@ -19,8 +19,8 @@ for the plant in ``toolbox/tuned.json``, which the settings read
 Every grid is a sweep (:mod:`toolbox.studies.sweep`) on Dask, in ``--out`` (default
 ``out/tune-<plant>``): ``none/`` (no control, once per seed and scenario) and one folder per
 controller, each with its ``sweep.csv``; the runs of one seed share their excitation runs
-(``--out``/``data``, :mod:`toolbox.studies.data`). A rerun of the same command recomputes
-nothing that finished.
+(``--out``/``data``, or the folder of ``--set data_cache=DIR``, :mod:`toolbox.studies.data`). A
+rerun of the same command recomputes nothing that finished.
 
 Run: ``python examples/tune_lattice.py --plant sumo --seeds 100 101 --write``
 (``--only deepc mpc`` tunes those controllers only). The scenarios are the case study's: a
@@ -130,8 +130,9 @@ def main(argv=None):
     out = Path(args.out or f"out/tune-{args.plant}")
     kinds = tuple(args.only or KNOBS)
     try:
-        fixed = {**({"tracking": args.tracking} if args.tracking else {}), **parse_overrides(args.set),
-                 "data_cache": str(out.absolute() / "data")}
+        # the excitation runs are cached in --out unless --set data_cache=DIR names another folder
+        fixed = {**({"tracking": args.tracking} if args.tracking else {}), "data_cache": str(out.absolute() / "data"),
+                 **parse_overrides(args.set)}
         for kind in kinds:
             plan_sweep(args.plant, args.seeds, None, (kind,), dict(zip(KNOBS[kind], GRIDS[kind])), fixed)
     except ValueError as exc:
@@ -157,9 +158,11 @@ def main(argv=None):
             print(f"best {kind}: {KNOBS[kind][0]}={a:g}, {KNOBS[kind][1]}={b:g}, score {score:.3f}", flush=True)
             tuned.update({KNOBS[kind][0]: a, KNOBS[kind][1]: int(b) if KNOBS[kind][1] in INT_FIELDS else b})
     if args.write:
+        # the command that reproduces the values: the data cache's folder is left out (it changes no result)
+        sets = [item for item in args.set or () if item.partition("=")[0] != "data_cache"]
         command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
                    + (f" --only {' '.join(args.only)}" if args.only else "")
-                   + (f" --set {' --set '.join(args.set)}" if args.set else ""))
+                   + (f" --set {' --set '.join(sets)}" if sets else ""))
         own = getattr(case_study(LatticeSettings(plant=args.plant, **fixed)), "tuned_file", None)
         path = write_tuned_values(args.plant, tuned, kinds, command, path=own)  # a scenario's own file, else ours
         print(f"wrote the tuned {', '.join(sorted(tuned))} for plant {args.plant!r} to {path}")

@@ -102,6 +102,29 @@ def test_tuning_runs_on_the_sweep_and_resumes(tmp_path, monkeypatch, capsys):
         tune.main(["--plant", "mfd", "--seeds", "3", "--out", str(tmp_path)])  # a reporting seed
 
 
+def test_tuning_keeps_a_given_data_cache_and_records_the_command_without_it(tmp_path, monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tune_lattice", ROOT / "examples" / "tune_lattice.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    monkeypatch.setitem(tune.GRIDS, "gating", ((1e-5,), (0.0,)))  # one point
+    written = {}
+
+    def record(entry, values, kinds, command, path=None):  # instead of writing toolbox/tuned.json
+        written.update(entry=entry, values=values, command=command)
+        return tmp_path / "tuned.json"
+
+    monkeypatch.setattr(tune, "write_tuned_values", record)
+    cache = tmp_path / "cache"
+    tune.main(["--plant", "mfd", "--seeds", "100", "--only", "gating", "--out", str(tmp_path / "out"), "--workers", "1",
+               "--set", "data_runs=3", "--set", f"data_cache={cache}", "--write"])
+    assert len(list(cache.glob("data-*.h5"))) == 1  # the folder given, not --out's
+    assert not (tmp_path / "out" / "data").exists()
+    assert written["command"] == "examples/tune_lattice.py --plant mfd --seeds 100 --only gating --set data_runs=3"
+    assert written["entry"] == "mfd" and written["values"] == {"gating_ki": 1e-5, "gating_kp": 0.0}
+
+
 def test_rerun_recomputes_nothing(local):
     out, sweep, _ = local
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/results.json")}
