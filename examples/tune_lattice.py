@@ -131,8 +131,11 @@ def main(argv=None):
     kinds = tuple(args.only or KNOBS)
     try:
         # the excitation runs are cached in --out unless --set data_cache=DIR names another folder
+        overrides = parse_overrides(args.set)
+        if overrides.get("data_cache") is not None:  # absolute: the workers of a remote scheduler read it too
+            overrides["data_cache"] = str(Path(overrides["data_cache"]).absolute())
         fixed = {**({"tracking": args.tracking} if args.tracking else {}), "data_cache": str(out.absolute() / "data"),
-                 **parse_overrides(args.set)}
+                 **overrides}
         for kind in kinds:
             plan_sweep(args.plant, args.seeds, None, (kind,), dict(zip(KNOBS[kind], GRIDS[kind])), fixed)
     except ValueError as exc:

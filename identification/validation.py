@@ -47,9 +47,13 @@ def as_vector(value: ArrayLike, size: int, name: str) -> np.ndarray:
     Raises
     ------
     ValueError
-        If the array does not have ``size`` entries along one dimension, or an entry is NaN.
+        If the value is not numeric, the array does not have ``size`` entries along one
+        dimension, or an entry is NaN.
     """
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be numbers, got {value!r}") from exc
     if arr.ndim == 0:
         arr = np.full(size, float(arr))
     elif arr.ndim > 1 and sum(d != 1 for d in arr.shape) <= 1:

@@ -462,6 +462,15 @@ def test_linear_output_cost_shifts_the_reference(lti_data, cls):
     # a scalar weighs every output alike; 0 is the default cost
     assert_allclose(make(y_linear=0.4).solve(ui, yi, r).u, make().solve(ui, yi, r - 0.4 / (2 * Q)).u, atol=1e-5)
     assert_allclose(make(y_linear=0.0).solve(ui, yi, r).u, plain.u, atol=1e-9)
-    for bad, why in (([1.0, 2.0, 3.0], "2 entries"), ([np.nan, 0.0], "NaN"), ([np.inf, 0.0], "finite")):
+    for bad, why in (([1.0, 2.0, 3.0], "2 entries"), ([np.nan, 0.0], "NaN"), ([np.inf, 0.0], "finite"),
+                     ("abc", "numbers")):
         with pytest.raises(ValueError, match=f"y_linear.*{why}|{why}.*y_linear" if why != "NaN" else "y_linear contains NaN"):
             make(y_linear=bad)
+    # the side a weight pushes its output towards must be held: a bound or a tracking cost there
+    with pytest.raises(ValueError, match=r"pushes output\(s\) \[0\] towards a side with no bound"):
+        make(tracking="upper", y_linear=[0.4, 0.0])  # nothing costs output 0 going down
+    with pytest.raises(ValueError, match=r"pushes output\(s\) \[1\]"):
+        make(Q=[1.0, 0.0], y_linear=[0.0, -0.6])  # nor output 1 going up
+    for held in (dict(y_min=-1.0), dict(below_weight=0.5)):
+        assert make(tracking="upper", y_linear=[0.4, 0.0], **held).solve(ui, yi, r).success
+    assert make(Q=[1.0, 0.0], y_linear=[0.0, -0.6], y_max=1.0).solve(ui, yi, r).success

@@ -261,6 +261,7 @@ def test_tts_weight_is_the_lane_weighted_mean_density_in_every_tracker():
     assert not np.any(plain["deepc"].y_linear)
     with pytest.raises(ValueError, match="tts_weight needs the data runs' road data"):
         build_controllers(s, data, fits, probe, ("deepc",))
+    build_controllers(s, data, fits, probe, ("gating", "none"))  # no controller takes it: no road data needed
     for bad in (-1.0, np.inf, "x"):
         with pytest.raises(ValueError, match="tts_weight must be"):
             LatticeSettings(plant="mfd", tts_weight=bad)

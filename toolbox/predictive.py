@@ -88,8 +88,12 @@ class PredictiveOptions:
     horizon (a scalar for every output or one finite value per output; 0, the default, leaves it
     out). An economic term next to the tracking: with outputs that are densities and ``c`` each
     region's lane-kilometres, ``c' y`` counts the vehicles in the network, so the term is the total
-    time spent over the horizon (up to the sampling time). A negative entry rewards a larger
-    output; keep such outputs bounded (``y_max``), or the problem may be unbounded."""
+    time spent over the horizon (up to the sampling time). A positive entry pushes its output down,
+    a negative one up; the side it pushes towards must be held by a bound (``y_min`` for a positive
+    entry, ``y_max`` for a negative one; with ``y_soft``, an entry above ``y_soft`` outweighs the
+    soft bound's marginal cost and pushes predictions past it) or by the tracking cost on that side
+    (a positive entry on an ``"upper"`` output needs ``below_weight > 0``), or the QP may be
+    unbounded: such a weight is refused."""
     solver: str | None = None
     """QP solver: a CasADi conic plugin or ``"daqp-native"``; see :data:`toolbox.solvers.SOLVERS`.
     None picks :data:`~toolbox.solvers.DEFAULT_SOLVER` (``"daqp-native"``) for the small dense QPs of
@@ -259,6 +263,16 @@ class PredictiveController:
         self.y_linear = as_vector(opts.y_linear, p, "y_linear")
         if not np.all(np.isfinite(self.y_linear)):
             raise ValueError(f"y_linear must be finite, got {opts.y_linear!r}")
+        # the side each entry pushes its output towards must be held (bound or quadratic cost there)
+        q = np.diag(self.Q)
+        held_below = np.isfinite(self.y_min) | ((q > 0) & (~self._upper | (self._below > 0)))
+        held_above = np.isfinite(self.y_max) | (q > 0)
+        loose = np.flatnonzero(((self.y_linear > 0) & ~held_below) | ((self.y_linear < 0) & ~held_above))
+        if loose.size:
+            raise ValueError(
+                f"y_linear pushes output(s) {loose.tolist()} towards a side with no bound and no tracking cost: "
+                "the QP may be unbounded (give y_min for a positive entry, y_max for a negative one, or a weight "
+                "Q on that side, e.g. below_weight > 0 with 'upper' tracking)")
         self.n_blocks = -(-N // self.hold)
         self.options = opts
         self.solver = opts.solver or DEFAULT_SOLVER

@@ -153,15 +153,22 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
 
 
 # -- 3. controllers ---------------------------------------------------------------
-def _tts_weights(settings, road, names) -> np.ndarray:
+TRACKERS = ("deepc", "mpc", "mpc_mfd")
+"""The controllers with the shared predictive cost (:class:`~toolbox.predictive.PredictiveOptions`)."""
+
+
+def _tts_weights(settings, road, names, which) -> np.ndarray:
     """The economic output weights of ``settings.tts_weight``: each region's share of the
-    lane-kilometres times the weight, so that ``c' y`` is the network's mean density."""
-    if not settings.tts_weight:
+    lane-kilometres times the weight, so that ``c' y`` is the network's mean density (zeros when
+    the weight is 0 or no controller in ``which`` takes it)."""
+    if not settings.tts_weight or not set(TRACKERS) & set(which):
         return np.zeros(len(names))
     if road is None:
         raise ValueError("tts_weight needs the data runs' road data (the regions' lane-km): "
                          "build_controllers(..., road=road)")
     lane = np.array([road["region_lane_km"][r] for r in names], dtype=float)
+    if not (np.all(np.isfinite(lane)) and lane.sum() > 0):
+        raise ValueError(f"tts_weight needs the regions' lane-km, and they are {dict(zip(names, lane.tolist()))}")
     return settings.tts_weight * lane / lane.sum()
 
 
@@ -183,7 +190,7 @@ def build_controllers(settings, data, fits, plant, which, road=None):
                   for r in names)
     common = dict(u_min=plant.u_min, u_max=plant.u_max, y_min=0.0, y_max=rho_max, tracking=modes,
                   below_weight=settings.tracking_below, exogenous=plant.exogenous_indices, hold=plant.hold, y_soft=settings.y_soft,
-                  R_delta=settings.R_delta, y_linear=_tts_weights(settings, road, names))
+                  R_delta=settings.R_delta, y_linear=_tts_weights(settings, road, names, which))
     info = {"regions": names, "rho_cr": rho_cr.tolist(), "q_max": [float(fits[r].capacity) for r in names],
             "rho_max": rho_max.tolist(), "mfd_method": settings.mfd_method,
             "mfd_methods": {r: fits[r].method for r in names},

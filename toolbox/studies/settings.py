@@ -161,7 +161,8 @@ class LatticeSettings:
     mean density, each region's density weighted by its share of the lane-kilometres (veh/km,
     proportional to the vehicles in the network, whose sum over the horizon is the total time
     spent), costs this much per veh/km and sample, next to the density tracking. 0 (the default)
-    leaves it out, as in the paper."""
+    leaves it out, as in the paper. Above ``y_soft`` divided by a region's lane share, it outweighs
+    the soft density bounds and pushes that region's predictions below 0."""
     R: float | None = None
     """DeePC's weight of the green-ratio deviation from the nominal plan. None: the value tuned
     for the plant (:meth:`CaseStudy.tuned_values`, written by ``examples/tune_lattice.py --write``)."""
