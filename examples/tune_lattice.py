@@ -164,6 +164,7 @@ def main(argv=None):
         # the command that reproduces the values: the data cache's folder is left out (it changes no result)
         sets = [item for item in args.set or () if item.partition("=")[0] != "data_cache"]
         command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
+                   + (f" --tracking {args.tracking}" if args.tracking else "")
                    + (f" --only {' '.join(args.only)}" if args.only else "")
                    + (f" --set {' --set '.join(sets)}" if sets else ""))
         own = getattr(case_study(LatticeSettings(plant=args.plant, **fixed)), "tuned_file", None)

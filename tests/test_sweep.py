@@ -118,10 +118,11 @@ def test_tuning_keeps_a_given_data_cache_and_records_the_command_without_it(tmp_
     monkeypatch.setattr(tune, "write_tuned_values", record)
     cache = tmp_path / "cache"
     tune.main(["--plant", "mfd", "--seeds", "100", "--only", "gating", "--out", str(tmp_path / "out"), "--workers", "1",
-               "--set", "data_runs=3", "--set", f"data_cache={cache}", "--write"])
+               "--set", "data_runs=3", "--set", f"data_cache={cache}", "--tracking", "upper", "--write"])
     assert len(list(cache.glob("data-*.h5"))) == 1  # the folder given, not --out's
     assert not (tmp_path / "out" / "data").exists()
-    assert written["command"] == "examples/tune_lattice.py --plant mfd --seeds 100 --only gating --set data_runs=3"
+    assert written["command"] == ("examples/tune_lattice.py --plant mfd --seeds 100 --tracking upper --only gating "
+                                  "--set data_runs=3")
     assert written["entry"] == "mfd" and written["values"] == {"gating_ki": 1e-5, "gating_kp": 0.0}
 
 
