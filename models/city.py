@@ -336,8 +336,9 @@ def gate_lights(network: Network, inner: str | None = None) -> tuple:
     -------
     tuple of (list of str, list of str)
         ``(gates, others)``, each in the order of ``network.controlled_lights``. At a gate,
-        the plant's ratio is the share of the stage serving the approach from the other
-        region (``lambda_stage="inflow"`` of :class:`models.sumo.SumoPlant`).
+        the plant's ratio is the share of the stage letting the most into the inner region, net
+        of what it lets out (``lambda_stage="inflow"`` of :class:`models.sumo.SumoPlant`,
+        :func:`models.sumo_tls.read_plan`).
     """
     region_of = network.region_of()
     tls = {t.getID(): t for t in network.net.getTrafficLights()}

@@ -9,19 +9,26 @@ the cycle length stays fixed and so do the fixed phases, so the green total is
 light's **primary stage**; the other stages share ``(1 - lambda) G``; within
 a group, phases keep their original proportions. The primary stage is
 
-* ``lambda_stage="inflow"`` (default): for a light with approaches from two
-  regions (for the lattice: the 8 core-boundary lights), the stage that gives
-  green to the approach from the *other* region, i.e. the connection entering
-  the core; for a light inside one region (the 4 interior core lights), the
-  first stage of the program. For the lattice netconvert's first stage serves
-  the north-south approaches, so ``lambda`` is the inflow green share at the
-  8 boundary lights and the north-south green share at the 4 interior ones.
-  Raising every ``lambda`` lets more traffic into the inner region.
+* ``lambda_stage="inflow"`` (default): for a gate, a light with approaches from two
+  regions, the stage whose green lets the most into the ``target`` region (``"inner"``):
+  the most controlled links from a road outside it onto a road of it, net of the links
+  leaving it (ties: more links in, then the earlier stage). For the lattice's 8
+  core-boundary lights that is the stage serving the approach from the outer region; for
+  the 4 interior core lights, inside one region, the first stage of the program (for the
+  lattice netconvert's first stage serves the north-south approaches, so ``lambda`` is the
+  north-south green share there). Raising every ``lambda`` lets more traffic into the inner
+  region. (Until this release the gate's stage was the one serving the approach from the
+  region with fewer approaches. At a light just outside the centre, with one approach from
+  it and three from outside, that is the stage letting traffic *out*: 6 of the 14 gates of
+  the 7 x 7 test grid and 4 of the 7 of Bad Hersfeld were re-timed the wrong way round.) A
+  light between two other regions keeps that rule: the stage serving the approach from the
+  region with fewer approaches. A gate whose stages all let as much in and out (e.g. a grid
+  corner with two-phase lights) has no stage that meters its inflow; the first one is taken.
 * ``lambda_stage="first"``: always the first green stage of the program.
 
 With ``into=True`` (the scenario plants), a light whose approaches all come from one
-region but some of whose links lead into another region is a gate too: its primary stage
-is the one giving green to the most links into the other region.
+region but some of whose links lead into or out of the target region is a gate too, with
+the same stage rule.
 
 The cycle kept is a common one (``cycle``, the lattice: every light re-timed to it) or,
 with ``cycle=None``, each light's own (the scenario plants: the green ratio acts on that
@@ -129,8 +136,45 @@ def running_logic(tl, light: str):
                      "(switched off?)")
 
 
+def _inflow_stage(links, states, fixed, stage, region_of: dict, target: str, into: bool, first: int) -> int:
+    """The primary stage of ``lambda_stage="inflow"`` (module docstring)."""
+    in_edge, out_edge = {}, {}
+    for idx, link in enumerate(links):
+        if link:
+            in_edge[idx] = link[0][0].rsplit("_", 1)[0]
+            out_edge[idx] = link[0][1].rsplit("_", 1)[0]
+    regs = [r for r in (region_of.get(e) for e in set(in_edge.values())) if r is not None]
+    crossing = len(set(regs)) > 1
+    enter = {i for i in in_edge if region_of.get(out_edge[i]) == target and region_of.get(in_edge[i]) != target}
+    leave = {i for i in in_edge if region_of.get(in_edge[i]) == target and region_of.get(out_edge[i]) != target}
+    if (crossing or into) and (enter or leave):
+        # the stage whose green lets the most into the target region, net of what it lets out
+        score = {}
+        for i, s in enumerate(states):
+            if not fixed[i]:
+                green = {j for j in range(len(s)) if s[j] in "Gg"}
+                n_in, n_out = len(green & enter), len(green & leave)
+                old = score.get(stage[i], (0, 0))
+                score[stage[i]] = (old[0] + n_in - n_out, old[1] + n_in)
+        return int(max(score, key=lambda st: (score[st], -st)))
+    # a light between two other regions: the stage serving the approach from the minority region
+    minor_links = set()
+    if crossing:
+        major = max(set(regs), key=regs.count)
+        minor_links = {i for i, e in in_edge.items() if region_of.get(e) not in (None, major)}
+    elif into and regs:
+        minor_links = {i for i, e in out_edge.items() if region_of.get(e) not in (None, regs[0])}
+    if not minor_links:
+        return first
+    score = {}
+    for i, s in enumerate(states):
+        if not fixed[i]:
+            score[stage[i]] = score.get(stage[i], 0) + sum(1 for j in minor_links if j < len(s) and s[j] in "Gg")
+    return int(max(score, key=lambda st: (score[st], -st)))
+
+
 def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage: str,
-              into: bool = False) -> dict:
+              into: bool = False, target: str = "inner") -> dict:
     """Read the program a light is running and classify its phases (see the module docstring).
 
     Parameters
@@ -149,6 +193,8 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
     into : bool
         Also take as a gate a light whose approaches come from one region and whose
         links lead into another (module docstring).
+    target : str
+        The region whose inflow a gate's ratio meters (module docstring).
 
     Returns
     -------
@@ -177,28 +223,7 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
     first = int(stage[np.flatnonzero(~fixed)[0]])
     primary = first
     if lambda_stage == "inflow":
-        links = tl.getControlledLinks(light)
-        in_edge, out_edge = {}, {}
-        for idx, link in enumerate(links):
-            if link:
-                in_edge[idx] = link[0][0].rsplit("_", 1)[0]
-                out_edge[idx] = link[0][1].rsplit("_", 1)[0]
-        regs = [region_of.get(e) for e in set(in_edge.values())]
-        regs = [r for r in regs if r is not None]
-        minor_links = set()
-        if regs and len(set(regs)) > 1:
-            major = max(set(regs), key=regs.count)
-            minor_links = {i for i, e in in_edge.items() if region_of.get(e) not in (None, major)}
-        elif into and regs:
-            home = regs[0]
-            minor_links = {i for i, e in out_edge.items() if region_of.get(e) not in (None, home)}
-        if minor_links:
-            score = {}
-            for i, s in enumerate(states):
-                if not fixed[i]:
-                    score[stage[i]] = score.get(stage[i], 0) + sum(
-                        1 for j in minor_links if j < len(s) and s[j] in "Gg")
-            primary = max(score, key=lambda st: (score[st], -st))
+        primary = _inflow_stage(tl.getControlledLinks(light), states, fixed, stage, region_of, target, into, first)
     cyc = float(durs.sum())
     keep = cyc if cycle is None else float(cycle)
     green = keep - float(durs[fixed].sum())

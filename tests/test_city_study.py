@@ -180,3 +180,32 @@ def test_a_sumocfg_city_is_swept_over_its_own_scenarios(folder, tmp_path, capsys
     err = capsys.readouterr().err
     assert rc == 2 and "congested" in err and "scale_1" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
+
+
+def test_raising_the_gates_ratio_lets_more_into_the_inner_region_at_every_gate(folder):  # noqa: F811
+    from models.sumo_tls import classify_phases, plan_durations
+
+    settings = LatticeSettings(plant="city", sumocfg=str(folder / "city.sumocfg"), progress=False)
+    study = case_study(settings)
+    plant = study.make_plant(settings, "scale_1", 0)
+    plant.reset(0)
+    sumo = plant.plant
+    region_of = sumo.network.region_of()
+    tl = sumo._sim.trafficlight
+    gates = study.network.meta["gates"]
+    assert gates
+    moved = 0
+    for lid in gates:
+        plan = sumo._plans[lid]
+        links = tl.getControlledLinks(lid)
+        road = {j: (l[0][0].rsplit("_", 1)[0], l[0][1].rsplit("_", 1)[0]) for j, l in enumerate(links) if l}
+        sign = {j: (region_of.get(b) == "inner") - (region_of.get(a) == "inner") for j, (a, b) in road.items()}
+        fixed, _ = classify_phases(plan["states"])
+
+        def net_in(lam):  # green seconds into the inner region less those out of it
+            durs = plan_durations(plan, lam)
+            return sum(d * sum(sign.get(j, 0) for j, c in enumerate(s) if c in "Gg")
+                       for d, s, f in zip(durs, plan["states"], fixed) if not f)
+        assert net_in(0.9) >= net_in(0.1) - 1e-9, lid
+        moved += net_in(0.9) > net_in(0.1) + 1e-9
+    assert moved >= len(gates) // 2  # most gates meter their inflow (grid corners cannot)

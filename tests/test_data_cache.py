@@ -110,3 +110,12 @@ def test_no_cache_by_default(tmp_path, monkeypatch):
     assert s.data_cache is None
     collect_data(s)
     assert not list(tmp_path.rglob("data-*.h5"))
+
+
+def test_a_plant_revised_since_the_first_keys_is_keyed_by_its_revision():
+    from toolbox.studies.settings import PLANT_REVISIONS
+
+    city = LatticeSettings(plant="city")
+    assert key_fields(city)["plant_revision"] == PLANT_REVISIONS["city"] >= 2  # cities' gates meter the inflow
+    assert "plant_revision" not in key_fields(LatticeSettings(plant="sumo"))  # the lattice did not change
+    assert "plant_revision" not in key_fields(LatticeSettings(plant="mfd"))

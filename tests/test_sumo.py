@@ -333,3 +333,59 @@ def test_road_data_before_any_run_is_empty_not_an_error():
         assert road["density"].shape == (0, len(plant.edges)) and road["flow"].shape == (0, len(plant.edges))
     finally:
         plant.close()
+
+
+class _Phase:
+    def __init__(self, state, duration):
+        self.state, self.duration, self.minDur, self.maxDur = state, duration, duration, duration
+
+
+class _Logic:
+    def __init__(self, phases):
+        self.programID, self.type, self.phases = "0", 0, phases
+
+
+class _Lights:
+    """A ``trafficlight`` domain with one light: the fields :func:`read_plan` reads."""
+
+    def __init__(self, links, phases):
+        self._links, self._logic = links, _Logic(phases)
+
+    def getProgram(self, light):
+        return "0"
+
+    def getAllProgramLogics(self, light):
+        return [self._logic]
+
+    def getControlledLinks(self, light):
+        return [[(a + "_0", b + "_0", "")] for a, b in self._links]
+
+
+def _primary(links, region_of, into=False):
+    from models.sumo_tls import read_plan
+
+    phases = [_Phase("GGGGrrrr", 40), _Phase("yyyyrrrr", 5), _Phase("rrrrGGGG", 40), _Phase("rrrryyyy", 5)]
+    plan = read_plan(_Lights(links, phases), "J", region_of, None, "inflow", into=into)
+    return 0 if plan["is_p"][0] else 1
+
+
+def test_a_gates_ratio_is_the_green_of_the_stage_letting_the_most_into_the_inner_region():
+    # a light just outside the centre: one approach from it (s_out), three from outside; the
+    # north-south stage lets 1 link in and 3 out, the east-west stage 2 in and none out
+    links = [("n_in", "s_in"), ("s_out", "n_out"), ("s_out", "e_out"), ("s_out", "w_out"),
+             ("e_in", "w_out"), ("w_in", "e_out"), ("e_in", "s_in"), ("w_in", "s_in")]
+    region_of = {e: "outer" for e in ("n_in", "n_out", "e_in", "e_out", "w_in", "w_out")}
+    region_of.update(s_in="inner", s_out="inner")
+    assert _primary(links, region_of) == 1  # the rule before picked 0, the minority approach's, letting traffic out
+    assert _primary(links, region_of, into=True) == 1
+    # the same light inside the centre: its approach from outside (s) is served by north-south
+    flipped = {e: ("inner" if r == "outer" else "outer") for e, r in region_of.items()}
+    assert _primary(links, flipped) == 0
+    # a stage tie (as much in and out in both stages): the first stage
+    tie = [("n_in", "s_in"), ("s_out", "n_out"), ("e_in", "w_out"), ("w_in", "e_out")] * 2
+    assert _primary(tie, {**region_of, "w_out": "inner", "e_in": "inner"}) == 0
+    # a light between two other regions keeps the stage of the approach from the region with fewer
+    ring = {e: ("periphery" if e.startswith("s") else "outer") for e in region_of}
+    assert _primary(links, ring) == 0
+    # a light inside one region: the first stage
+    assert _primary(links, {e: "outer" for e in region_of}) == 0

@@ -32,6 +32,14 @@ ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regime
 defaults, so the caches and sweep folders made before them still resume."""
 
 
+PLANT_REVISIONS = {"city": 2, "city-scale": 2}
+"""Revisions of a plant's behaviour since the first keys, per ``plant`` (a fix that changes its
+runs): keyed as ``plant_revision`` by :func:`key_fields`, so data and runs of the behaviour before
+the fix are never read back. 2: the cities' gates meter the inflow into the inner region
+(:func:`models.sumo_tls.read_plan`; before, 4 of Bad Hersfeld's 7 gates were re-timed the wrong
+way round). The lattice's gates did not change, nor did its keys."""
+
+
 def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -> dict:
     """The settings as the fields of a cache or run key.
 
@@ -51,7 +59,8 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
         Field name -> value. ``traffic_model`` is keyed by the model that runs, not by the
         setting: a scenario city run microscopically has ``"micro"``, one run mesoscopically (as
         every scenario ran before the model became the configuration's) none, so the keys of
-        earlier meso runs stay theirs and never name a micro run.
+        earlier meso runs stay theirs and never name a micro run. ``plant_revision`` is the
+        plant's :data:`PLANT_REVISIONS` entry, where it has one.
     """
     defaults = {f.name: f.default for f in dataclasses.fields(settings) if f.name in unset_at_default}
     out = {k: v for k, v in dataclasses.asdict(settings).items()
@@ -64,6 +73,8 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
                     out["traffic_model"] = "micro"
             except (OSError, ValueError):  # an unreadable configuration: its run fails and says why
                 out["traffic_model"] = settings.traffic_model
+    if settings.plant in PLANT_REVISIONS:
+        out["plant_revision"] = PLANT_REVISIONS[settings.plant]
     return out
 
 
