@@ -16,8 +16,10 @@ a group, phases keep their original proportions. The primary stage is
   core-boundary lights that is the stage serving the approach from the outer region; for
   the 4 interior core lights, inside one region, the first stage of the program (for the
   lattice netconvert's first stage serves the north-south approaches, so ``lambda`` is the
-  north-south green share there). Raising every ``lambda`` lets more traffic into the inner
-  region. (Until this release the gate's stage was the one serving the approach from the
+  north-south green share there). Raising every ``lambda`` gives the links into the inner
+  region more green. That need not fill the centre: at Bad Hersfeld's multi-stage gates those
+  stages also discharge the centre's own queues, and more open gates lower its density
+  (``docs/city.rst``). (Until this release the gate's stage was the one serving the approach from the
   region with fewer approaches. At a light just outside the centre, with one approach from
   it and three from outside, that is the stage letting traffic *out*: 6 of the 14 gates of
   the 7 x 7 test grid and 4 of the 7 of Bad Hersfeld were re-timed the wrong way round.) A
@@ -27,8 +29,8 @@ a group, phases keep their original proportions. The primary stage is
 * ``lambda_stage="first"``: always the first green stage of the program.
 
 With ``into=True`` (the scenario plants), a light whose approaches all come from one
-region but some of whose links lead into or out of the target region is a gate too, with
-the same stage rule.
+region but some of whose links lead into or out of the target region has its stage chosen by
+the same rule.
 
 The cycle kept is a common one (``cycle``, the lattice: every light re-timed to it) or,
 with ``cycle=None``, each light's own (the scenario plants: the green ratio acts on that
