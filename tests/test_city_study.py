@@ -183,17 +183,25 @@ def test_a_sumocfg_city_is_swept_over_its_own_scenarios(folder, tmp_path, capsys
 
 
 def test_raising_the_gates_ratio_lets_more_into_the_inner_region_at_every_gate(folder):  # noqa: F811
-    from models.sumo_tls import classify_phases, plan_durations
-
     settings = LatticeSettings(plant="city", sumocfg=str(folder / "city.sumocfg"), progress=False)
     study = case_study(settings)
     plant = study.make_plant(settings, "scale_1", 0)
     plant.reset(0)
+    try:
+        moved, gates = _gates_metering(plant, study.network.meta["gates"])
+    finally:
+        plant.close()
+    assert gates
+    assert moved >= len(gates) // 2  # most gates meter their inflow (grid corners cannot)
+
+
+def _gates_metering(plant, gates):
+    """Gates whose net green into the inner region grows with the ratio (asserting none shrinks)."""
+    from models.sumo_tls import classify_phases, plan_durations
+
     sumo = plant.plant
     region_of = sumo.network.region_of()
     tl = sumo._sim.trafficlight
-    gates = study.network.meta["gates"]
-    assert gates
     moved = 0
     for lid in gates:
         plan = sumo._plans[lid]
@@ -208,4 +216,4 @@ def test_raising_the_gates_ratio_lets_more_into_the_inner_region_at_every_gate(f
                        for d, s, f in zip(durs, plan["states"], fixed) if not f)
         assert net_in(0.9) >= net_in(0.1) - 1e-9, lid
         moved += net_in(0.9) > net_in(0.1) + 1e-9
-    assert moved >= len(gates) // 2  # most gates meter their inflow (grid corners cannot)
+    return moved, gates
