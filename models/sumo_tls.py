@@ -138,6 +138,15 @@ def running_logic(tl, light: str):
                      "(switched off?)")
 
 
+def _green_links(states, fixed, stage, links: set) -> dict:
+    """Per green stage, the green signals its phases give the controlled links in ``links``."""
+    count = {}
+    for i, s in enumerate(states):
+        if not fixed[i]:
+            count[stage[i]] = count.get(stage[i], 0) + sum(1 for j in links if j < len(s) and s[j] in "Gg")
+    return count
+
+
 def _inflow_stage(links, states, fixed, stage, region_of: dict, target: str, into: bool, first: int) -> int:
     """The primary stage of ``lambda_stage="inflow"`` (module docstring)."""
     in_edge, out_edge = {}, {}
@@ -151,14 +160,8 @@ def _inflow_stage(links, states, fixed, stage, region_of: dict, target: str, int
     leave = {i for i in in_edge if region_of.get(in_edge[i]) == target and region_of.get(out_edge[i]) != target}
     if (crossing or into) and (enter or leave):
         # the stage whose green lets the most into the target region, net of what it lets out
-        score = {}
-        for i, s in enumerate(states):
-            if not fixed[i]:
-                green = {j for j in range(len(s)) if s[j] in "Gg"}
-                n_in, n_out = len(green & enter), len(green & leave)
-                old = score.get(stage[i], (0, 0))
-                score[stage[i]] = (old[0] + n_in - n_out, old[1] + n_in)
-        return int(max(score, key=lambda st: (score[st], -st)))
+        n_in, n_out = _green_links(states, fixed, stage, enter), _green_links(states, fixed, stage, leave)
+        return int(max(n_in, key=lambda st: (n_in[st] - n_out[st], n_in[st], -st)))
     # a light between two other regions: the stage serving the approach from the minority region
     minor_links = set()
     if crossing:
@@ -168,10 +171,7 @@ def _inflow_stage(links, states, fixed, stage, region_of: dict, target: str, int
         minor_links = {i for i, e in out_edge.items() if region_of.get(e) not in (None, regs[0])}
     if not minor_links:
         return first
-    score = {}
-    for i, s in enumerate(states):
-        if not fixed[i]:
-            score[stage[i]] = score.get(stage[i], 0) + sum(1 for j in minor_links if j < len(s) and s[j] in "Gg")
+    score = _green_links(states, fixed, stage, minor_links)
     return int(max(score, key=lambda st: (score[st], -st)))
 
 
