@@ -67,7 +67,7 @@ from .demand import TriangularDemand
 from .networks import Network
 from .sumo_tls import classify_phases
 
-__all__ = ["city_network", "bad_hersfeld", "city_demand", "city_plant", "gate_lights", "plot_regions",
+__all__ = ["city_network", "bad_hersfeld", "city_demand", "city_plant", "gate_lights", "gate_roads", "plot_regions",
            "scenario_network", "scenario_plant", "read_inner", "road_load", "BAD_HERSFELD_NET", "CITY_PEAK"]
 
 logger = logging.getLogger(__name__)
@@ -353,6 +353,53 @@ def gate_lights(network: Network, inner: str | None = None) -> tuple:
                           region_of.get(c[0].getEdge().getID()) != inner for c in conns)
         (gates if is_gate else others).append(lid)
     return gates, others
+
+
+def gate_roads(network: Network, gates, inner: str = "inner") -> dict:
+    """The roads of the ``inner`` region on each gate's controlled links, for its net inflow.
+
+    The net flow into the region over a gate is what enters the region's roads its links lead
+    onto minus what leaves the region's roads its links come from (SUMO's ``entered`` and
+    ``left`` of ``edgeData``: :meth:`models.sumo.SumoPlant.road_data`); movements from the region
+    back into it cancel.
+
+    Parameters
+    ----------
+    network : Network
+        A network with regions.
+    gates : sequence of str
+        Light ids (e.g. the first list of :func:`gate_lights`).
+    inner : str
+        The protected region.
+
+    Returns
+    -------
+    dict
+        Light id -> ``(onto, off)``: the region's roads its links lead onto and those they leave,
+        each a sorted list of road ids.
+
+    Raises
+    ------
+    ValueError
+        If ``inner`` is not a region of the network or a light is not one of its lights.
+    """
+    if inner not in network.region_names:
+        raise ValueError(f"{inner!r} is not a region of the network (regions: {list(network.region_names)})")
+    region_of = network.region_of()
+    tls = {t.getID(): t for t in network.net.getTrafficLights()}
+    out = {}
+    for lid in gates:
+        if lid not in tls:
+            raise ValueError(f"{lid!r} is not a traffic light of the network")
+        onto, off = set(), set()
+        for conn in tls[lid].getConnections():
+            src, dst = conn[0].getEdge().getID(), conn[1].getEdge().getID()
+            if region_of.get(dst) == inner:
+                onto.add(dst)
+            if region_of.get(src) == inner:
+                off.add(src)
+        out[lid] = (sorted(onto), sorted(off))
+    return out
 
 
 def _loaded_stages(programs: dict, lid: str) -> int | None:

@@ -225,6 +225,11 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
         Its net must be ``network``'s.
     demand_scale : float
         Scenario only: SUMO's ``--scale`` on top of the scenario's own (> 0).
+    stages : dict, optional
+        Light id -> index of the green stage (0: the program's first) whose share is that
+        light's ratio, overriding ``lambda_stage`` there (e.g. the stages ``deepc-traffic gates
+        --stages`` finds metering the inflow). A light without that stage is left uncontrolled
+        and listed.
     """
 
     def __init__(self, network: Network, demand: TriangularDemand | None = None, dt: float | None = None,
@@ -237,7 +242,7 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
                  forecast_bias: float = 1.0, vtype_attrs: dict | None = None,
                  sumo_args: Sequence[str] = (), step_length: float = 1.0,
                  exogenous_mode: str = "inflow", scenario: SumoScenario | None = None,
-                 demand_scale: float = 1.0):
+                 demand_scale: float = 1.0, stages: dict | None = None):
         if not isinstance(network, Network):
             raise TypeError(f"network must be a models.networks.Network, got {type(network).__name__}")
         if mode not in ("libsumo", "traci"):
@@ -247,6 +252,12 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
             mode = "traci"
         if lambda_stage not in ("inflow", "first"):
             raise ValueError(f"lambda_stage must be 'inflow' or 'first', got {lambda_stage!r}")
+        self.stages = dict(stages or {})
+        unknown = sorted(set(self.stages) - set(network.controlled_lights))
+        if unknown:
+            raise ValueError(f"stages: {', '.join(unknown)} not among the controlled lights")
+        if any(not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 0 for v in self.stages.values()):
+            raise ValueError(f"stages must map light ids to green-stage indices >= 0, got {self.stages!r}")
         if not 0.0 < lambda_min < lambda_max < 1.0:
             raise ValueError(f"need 0 < lambda_min < lambda_max < 1, got {lambda_min}, {lambda_max}")
         if isinstance(aggregate, str):
@@ -497,6 +508,18 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
     def running(self) -> bool:
         """Whether a simulation is open."""
         return self._running
+
+    def light_stages(self) -> dict:
+        """The green stages of each re-timed light's program and the one its ratio is the share of.
+
+        Returns
+        -------
+        dict
+            Light id -> ``(n_stages, primary)``: the number of green stages and the primary's
+            index (0: the program's first), for the lights re-timed in the run (after
+            :meth:`reset`; empty before).
+        """
+        return {lid: (int(p["n_stages"]), int(p["primary_index"])) for lid, p in (self._plans or {}).items()}
 
     @property
     def uncontrolled_lights(self) -> dict:

@@ -65,9 +65,10 @@ class LightPrograms:
                 if int(logic.type) not in (STATIC_TYPE,) + ACTUATED_TYPES:
                     raise PlantError(f"traffic light {lid} runs program {logic.programID!r} of type {logic.type} "
                                      "(rail signal or crossing, NEMA...): not re-timed")
-            plan = read_plan(tl, lid, region_of, None, self.lambda_stage, into=own)
-            if not own and abs(plan["cycle0"] - self.cycle) <= CYCLE_TOL:
-                plan = read_plan(tl, lid, region_of, self.cycle, self.lambda_stage)  # exactly the plant's cycle
+            chosen = self.stages.get(lid)
+            plan = read_plan(tl, lid, region_of, None, self.lambda_stage, into=own, primary_stage=chosen)
+            if not own and abs(plan["cycle0"] - self.cycle) <= CYCLE_TOL:  # exactly the plant's cycle
+                plan = read_plan(tl, lid, region_of, self.cycle, self.lambda_stage, primary_stage=chosen)
             elif not own:
                 logger.info("light %s keeps its own %g s cycle (the plant's is %g s): re-timed in phase",
                             lid, plan["cycle0"], self.cycle)

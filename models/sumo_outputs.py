@@ -133,26 +133,29 @@ class RunOutputs:
             ``region`` (n,) region name of each road; ``density`` (T, n)
             sensor density (veh/km per lane, NaN for failed sensors);
             ``flow`` (T, n) Edie flow (distance travelled / (lane length x
-            sample time), veh/h per lane) and ``outflow`` (T, n) vehicles
-            leaving the road (veh/h), both from SUMO's edgeData output, so
+            sample time), veh/h per lane), ``outflow`` (T, n) vehicles
+            leaving the road and ``inflow`` (T, n) vehicles entering it from
+            another road (veh/h; departures and arrivals not counted), all
+            from SUMO's edgeData output, so
             available after :meth:`finish` (NaN before, and NaN for failed
             sensors); ``lane_km`` (n,).
         """
         T, n = len(self._times), len(self.edges)
         flow = np.full((T, n), np.nan)
         outflow = np.full((T, n), np.nan)
+        inflow = np.full((T, n), np.nan)
         if self._edge_flow:
-            ends = {round(t, 6): (q, o) for t, q, o in self._edge_flow}
+            ends = {round(t, 6): rest for t, *rest in self._edge_flow}
             for k, t in enumerate(self._times):
                 if round(t, 6) in ends:
-                    flow[k], outflow[k] = ends[round(t, 6)]
-        flow[:, ~self._ok] = np.nan
-        outflow[:, ~self._ok] = np.nan
+                    flow[k], outflow[k], inflow[k] = ends[round(t, 6)]
+        for a in (flow, outflow, inflow):
+            a[:, ~self._ok] = np.nan
         names = self.network.region_names
         return {"time": np.array(self._times), "edges": list(self.edges),
                 "region": [names[r] for r in self._region_idx],
                 "density": np.array(self._dens).reshape(T, n), "flow": flow,
-                "outflow": outflow, "lane_km": self._lane_km.copy()}
+                "outflow": outflow, "inflow": inflow, "lane_km": self._lane_km.copy()}
 
     def history(self) -> dict:
         """Sampled signals of the run, time-major.

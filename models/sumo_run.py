@@ -340,11 +340,13 @@ def read_edgedata(path, edges: Sequence[str], lane_km: np.ndarray):
 
     Returns
     -------
-    list of (float, numpy.ndarray, numpy.ndarray) or None
+    list of (float, numpy.ndarray, numpy.ndarray, numpy.ndarray) or None
         Per interval: its end (s), the Edie flow (distance travelled /
-        (lane length x interval), veh/h per lane) and the vehicles leaving
-        each road (veh/h), NaN for roads the output leaves out. An incomplete
-        file gives the intervals read so far (with a warning).
+        (lane length x interval), veh/h per lane), the vehicles leaving
+        each road and those entering it from another road (SUMO's ``left`` and
+        ``entered``: departures and arrivals are not counted; veh/h), NaN for
+        roads the output leaves out. An incomplete file gives the intervals
+        read so far (with a warning).
     """
     if path is None or not Path(path).is_file():
         return None
@@ -357,6 +359,7 @@ def read_edgedata(path, edges: Sequence[str], lane_km: np.ndarray):
             T = float(el.get("end")) - float(el.get("begin"))
             q = np.full(len(edges), np.nan)
             out = np.full(len(edges), np.nan)
+            into = np.full(len(edges), np.nan)
             for ed in el.iter("edge"):
                 i = index.get(ed.get("id"))
                 if i is None:
@@ -364,7 +367,8 @@ def read_edgedata(path, edges: Sequence[str], lane_km: np.ndarray):
                 dist = float(ed.get("distance", 0.0))
                 q[i] = dist / 1000.0 / lane_km[i] / T * 3600.0  # Edie, veh/h per lane
                 out[i] = float(ed.get("left", 0.0)) / T * 3600.0
-            rows.append((float(el.get("end")), q, out))
+                into[i] = float(ed.get("entered", 0.0)) / T * 3600.0
+            rows.append((float(el.get("end")), q, out, into))
             el.clear()
     except ET.ParseError:
         logger.warning("edgeData output %s is incomplete", path)

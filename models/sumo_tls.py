@@ -176,7 +176,7 @@ def _inflow_stage(links, states, fixed, stage, region_of: dict, target: str, int
 
 
 def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage: str,
-              into: bool = False, target: str = "inner") -> dict:
+              into: bool = False, target: str = "inner", primary_stage: int | None = None) -> dict:
     """Read the program a light is running and classify its phases (see the module docstring).
 
     Parameters
@@ -197,6 +197,10 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
         links lead into another (module docstring).
     target : str
         The region whose inflow a gate's ratio meters (module docstring).
+    primary_stage : int, optional
+        The primary stage chosen by hand, overriding ``lambda_stage``: the index of a green
+        stage in the program's order (0: the first), e.g. the stage ``deepc-traffic gates
+        --stages`` measures metering the inflow best.
 
     Returns
     -------
@@ -205,13 +209,15 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
         ``durs`` (original durations), ``fixed``, ``is_p``, ``is_o`` (phase masks:
         fixed, primary stage, other stages), ``share_p``, ``share_o`` (each phase's
         share of its group), ``green`` (green total at the kept cycle), ``cycle``
-        (the kept cycle), ``lambda0`` (the program's own ratio) and ``cycle0`` (its
-        cycle).
+        (the kept cycle), ``lambda0`` (the program's own ratio), ``cycle0`` (its
+        cycle), ``n_stages`` (its green stages) and ``primary_index`` (the primary's index
+        among them, 0 the first).
 
     Raises
     ------
     PlantError
-        If the light runs no listed program, has no green phase or a single green stage.
+        If the light runs no listed program, has no green phase or a single green stage, or
+        has no green stage ``primary_stage``.
     ValueError
         If ``cycle`` leaves no green time.
     """
@@ -224,7 +230,13 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
     # primary stage
     first = int(stage[np.flatnonzero(~fixed)[0]])
     primary = first
-    if lambda_stage == "inflow":
+    greens = sorted(dict.fromkeys(int(st) for st in stage[~fixed]), key=list(stage[~fixed]).index)
+    if primary_stage is not None:
+        if not 0 <= int(primary_stage) < len(greens):
+            raise PlantError(f"traffic light {light} has no green stage {primary_stage} (its program "
+                             f"{logic.programID!r} has {len(greens)}, numbered from 0)")
+        primary = greens[int(primary_stage)]
+    elif lambda_stage == "inflow":
         primary = _inflow_stage(tl.getControlledLinks(light), states, fixed, stage, region_of, target, into, first)
     cyc = float(durs.sum())
     keep = cyc if cycle is None else float(cycle)
@@ -242,7 +254,8 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
             "is_p": is_p, "is_o": is_o,
             "share_p": durs * is_p / durs[is_p].sum(),
             "share_o": durs * is_o / durs[is_o].sum(),
-            "green": green, "cycle": keep, "cycle0": cyc}
+            "green": green, "cycle": keep, "cycle0": cyc,
+            "n_stages": len(greens), "primary_index": greens.index(primary)}
     plan["lambda0"] = durations_ratio(plan, durs)  # the program's own ratio
     return plan
 

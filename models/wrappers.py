@@ -67,6 +67,12 @@ class GroupedPlant(Plant):
         self.u_max = np.array([hi[g].min() for g in self._groups])
 
     @property
+    def members(self) -> dict:
+        """Group name -> the names of the wrapped plant's inputs in it (e.g. ``"boundary"`` -> the gates)."""
+        names = list(self.plant.input_names)
+        return {g: tuple(names[i] for i in idx) for g, idx in zip(self.input_names, self._groups)}
+
+    @property
     def u_nominal(self) -> np.ndarray:
         """Mean nominal input of each group (read from the plant: it may change on reset)."""
         nom = np.asarray(self.plant.u_nominal, dtype=float)

@@ -389,3 +389,25 @@ def test_a_gates_ratio_is_the_green_of_the_stage_letting_the_most_into_the_inner
     assert _primary(links, ring) == 0
     # a light inside one region: the first stage
     assert _primary(links, {e: "outer" for e in region_of}) == 0
+
+
+def test_a_stage_chosen_by_hand_overrides_the_rule_and_a_missing_one_is_refused():
+    from models.base import PlantError
+    from models.sumo_tls import read_plan
+
+    links = [("n_in", "s_in"), ("s_out", "n_out"), ("s_out", "e_out"), ("s_out", "w_out"),
+             ("e_in", "w_out"), ("w_in", "e_out"), ("e_in", "s_in"), ("w_in", "s_in")]
+    region_of = {e: "outer" for e in ("n_in", "n_out", "e_in", "e_out", "w_in", "w_out")}
+    region_of.update(s_in="inner", s_out="inner")
+    # a leading fixed phase and three green stages: the stages are numbered in program order
+    phases = [_Phase("rrrrrrrr", 2), _Phase("GGGGrrrr", 30), _Phase("yyyyrrrr", 5), _Phase("rrrrGGGG", 30),
+              _Phase("rrrryyyy", 5), _Phase("GrGrGrGr", 20), _Phase("yryryryr", 5)]
+    tl = _Lights(links, phases)
+    rule = read_plan(tl, "J", region_of, None, "inflow")
+    assert rule["n_stages"] == 3 and rule["primary_index"] == 1 and rule["is_p"][3]
+    for k, phase in ((0, 1), (1, 3), (2, 5)):
+        plan = read_plan(tl, "J", region_of, None, "inflow", primary_stage=k)
+        assert plan["primary_index"] == k
+        assert list(np.flatnonzero(plan["is_p"])) == [phase]
+    with pytest.raises(PlantError, match="no green stage 3"):
+        read_plan(tl, "J", region_of, None, "inflow", primary_stage=3)

@@ -288,16 +288,28 @@ class CaseStudy(abc.ABC):
         return dict(seed=seed, cap=settings.cap, sensor_failures=self.failures(settings, sensors), sensor_seed=seed,
                     forecast_bias=settings.forecast_bias, dt=dt, exogenous_mode=settings.exogenous,
                     sumo_args=tuple(shlex.split(settings.sumo_options)),
-                    sample_interval=5.0 if float(dt / 5.0).is_integer() else dt, out_dir=out_dir)
+                    sample_interval=5.0 if float(dt / 5.0).is_integer() else dt, out_dir=out_dir,
+                    stages=settings.stage_map())
 
     def group(self, plant, gates, others, settings=None) -> "models.wrappers.GroupedPlant":
         """``plant`` with its lights in the groups ``boundary`` (``gates``) and ``interior`` (``others``).
 
-        With ``settings.gates_only`` the interior lights are no input: they keep their plan.
+        With ``settings.gates_only`` the interior lights are no input: they keep their plan; so do
+        the gates of ``settings.exclude_gates``.
         """
         from models.wrappers import GroupedPlant
 
         if settings is not None and settings.gates_only:
             others = ()
+        if settings is not None and settings.exclude_gates:
+            unknown = sorted(set(settings.exclude_gates) - set(gates))
+            if unknown:
+                plant.close()
+                raise ValueError(f"exclude_gates: {', '.join(unknown)} not among the gates of {self.name!r} "
+                                 f"({', '.join(gates)})")
+            gates = [g for g in gates if g not in set(settings.exclude_gates)]
+            if not gates:
+                plant.close()
+                raise ValueError(f"exclude_gates leaves {self.name!r} no gate to control")
         groups = {"boundary": tuple(gates), "interior": tuple(others)} if len(others) else {"boundary": tuple(gates)}
         return GroupedPlant(plant, groups, exogenous=[self.exogenous])

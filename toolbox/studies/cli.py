@@ -1,6 +1,7 @@
 """Command line: ``deepc-traffic lattice ...`` runs the paper's lattice comparison, ``deepc-traffic city ...``
 the same comparison on a city (a SUMO scenario, a network, or Bad Hersfeld), ``deepc-traffic sweep ...``
-the lattice over seeds and a grid of settings on Dask."""
+the lattice over seeds and a grid of settings on Dask, ``deepc-traffic gates ...`` checks a case study's
+gates in SUMO (which meter the inflow, and which way the centre's density goes)."""
 from __future__ import annotations
 
 import argparse
@@ -46,6 +47,7 @@ def _parser():
     lat.add_argument("-v", "--verbose", action="store_true")
     _city_parser(sub)
     _sweep_parser(sub)
+    _gates_parser(sub)
     return p
 
 
@@ -80,11 +82,53 @@ def _city_parser(sub) -> None:
     city.add_argument("--duration", type=float, default=None,
                       help="length of each run from the scenario's begin (s); default the configuration's time "
                            "window (at most the cap of 7200 s)")
-    city.add_argument("--out", default="out/city", help="output folder")
-    city.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[],
-                      help="override any LatticeSettings field, e.g. --set data_runs=3 (repeatable)")
-    city.add_argument("--quiet", action="store_true", help="no progress bars")
-    city.add_argument("-v", "--verbose", action="store_true")
+    _run_options(city, "out/city", "data_runs=3")
+
+
+def _run_options(p, out: str, example: str) -> None:
+    """``--out``, ``--set``, ``--quiet`` and ``-v`` of the city and gates commands."""
+    p.add_argument("--out", default=out, help="output folder")
+    p.add_argument("--set", action="append", metavar="FIELD=VALUE", default=[],
+                   help=f"override any LatticeSettings field, e.g. --set {example} (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("-v", "--verbose", action="store_true")
+
+
+def _gates_parser(sub) -> None:
+    g = sub.add_parser("gates", allow_abbrev=False, help="check a case study's gates in SUMO: which meter the inflow",
+                       description="Runs the case study's plant once per data level with random green ratios (one per light and "
+                                   "one for all the gates, plan by plan), and measures per gate the net flow into the inner region "
+                                   "against its ratio (a gate meters when the slope is significantly positive), and "
+                                   "the inner density's response to the gates (the sign feedback gating assumes). "
+                                   "Writes gates.json and gates.png into --out. Exit code 2 on bad input.")
+    g.__class__ = _OneLineParser
+    g.add_argument("--plant", choices=list(PLANTS), default="city")
+    src = g.add_mutually_exclusive_group()
+    src.add_argument("--sumocfg", metavar="FILE", help="a SUMO configuration (as for `deepc-traffic city`)")
+    src.add_argument("--net", metavar="FILE", help="a SUMO network with generated inbound demand")
+    g.add_argument("--inner", metavar="FILE", default=None, help="--sumocfg only: the inner region (edge ids or polygon)")
+    g.add_argument("--seed", type=int, default=100, help="seed of the runs (default 100: a tuning seed)")
+    g.add_argument("--stages", action="store_true",
+                   help="also try every other green stage of every gate as the one re-timed (the runs again per "
+                        "stage index) and recommend --set gate_stages / exclude_gates")
+    _run_options(g, "out/gates", "demand_scales=1,2")
+
+
+def _gates(args) -> int:
+    from .gates import check_gates, format_gates
+    from .settings import LatticeSettings, parse_overrides
+
+    try:
+        given = dict(plant=args.plant, seed=args.seed, progress=not args.quiet)
+        if args.sumocfg or args.net:
+            given.update(plant="city", sumocfg=args.sumocfg, net_file=args.net, inner=args.inner)
+        settings = LatticeSettings(**{**given, **parse_overrides(args.set)})
+        result = check_gates(settings, args.out, stages=args.stages)
+    except (ValueError, TypeError, OSError) as exc:
+        return _fail(exc, args.verbose, "deepc-traffic gates")
+    print(format_gates(result))
+    print(f"\nwrote {args.out}/gates.json, gates.png")
+    return 0
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -131,13 +175,15 @@ def main(argv=None) -> int:
     parser = _parser()
     args, extra = parser.parse_known_args(argv)
     if extra:
-        if args.command in ("sweep", "city"):
+        if args.command in ("sweep", "city", "gates"):
             return _fail(ValueError(f"unrecognized arguments: {' '.join(extra)}"), False, f"deepc-traffic {args.command}")
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     if args.command == "sweep":
         return _sweep(args, argv if argv is not None else sys.argv[1:])
+    if args.command == "gates":
+        return _gates(args)
     from .settings import LatticeSettings, parse_overrides
 
     try:

@@ -27,7 +27,7 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
-                "tts_weight")
+                "tts_weight", "exclude_gates", "gate_stages")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -126,6 +126,16 @@ class LatticeSettings:
     """The controllers' inputs: one green ratio for the gates (the ``boundary`` group) and one for
     the other controlled lights (``interior``), or, with True, the gates' alone, the other lights
     keeping their plan (one input: the same excitation in fewer directions)."""
+    exclude_gates: tuple[str, ...] = ()
+    """Gates (light ids) taken out of the ``boundary`` group and held at their plan, e.g. the
+    ``non_metering`` list of ``deepc-traffic gates`` (:func:`toolbox.studies.gates.check_gates`):
+    gates whose green does not meter the inflow. An id that is not a gate of the case study, or
+    excluding every gate, is an error when the plant is built. ``--set exclude_gates=B2,B5``."""
+    gate_stages: tuple[str, ...] = ()
+    """Lights whose ratio is the share of a green stage chosen by hand, as ``"id=k"`` (``k``: the
+    stage's index in the program, 0 the first), e.g. the ``recommended`` list of ``deepc-traffic
+    gates --stages`` (the stage measured metering the inflow best). The other lights keep the rule
+    of :mod:`models.sumo_tls`. ``--set gate_stages=J0=1,J30=0``."""
     samples_per_cycle: int = 1
     """Samples per light cycle (SUMO plant): the sampling time is ``cycle / samples_per_cycle``
     and the green ratios are held over the cycle (the paper's duty cycle: ``hold`` in the
@@ -289,6 +299,16 @@ class LatticeSettings:
 
         if not isinstance(self.demand_scales, tuple):  # a list (from JSON) or one number
             self.demand_scales = tuple(self.demand_scales) if isinstance(self.demand_scales, list) else (self.demand_scales,)
+        if isinstance(self.exclude_gates, (list, str)):  # a list (from JSON) or one id
+            self.exclude_gates = tuple(self.exclude_gates) if isinstance(self.exclude_gates, list) else (self.exclude_gates,)
+        check(isinstance(self.exclude_gates, tuple) and all(isinstance(g, str) and g for g in self.exclude_gates),
+              f"exclude_gates must be light ids, got {self.exclude_gates!r}")
+        if isinstance(self.gate_stages, (list, str)):
+            self.gate_stages = tuple(self.gate_stages) if isinstance(self.gate_stages, list) else (self.gate_stages,)
+        try:
+            self.stage_map()
+        except (TypeError, ValueError, AttributeError):
+            check(False, f"gate_stages must be 'id=k' entries with k a stage index >= 0, got {self.gate_stages!r}")
         check(self.plant in PLANTS, f"plant must be one of {', '.join(map(repr, PLANTS))}, got {self.plant!r}")
         check(self.plant == "city" or (self.sumocfg is None and self.net_file is None),
               f"sumocfg and net_file describe a city: they need plant='city', not {self.plant!r}")
@@ -382,6 +402,22 @@ class LatticeSettings:
             raise ValueError(f"LatticeSettings: {exc}") from None
         if not study.builds_network:
             check_timing(self, study.dt(self))
+
+    def stage_map(self) -> dict:
+        """:attr:`gate_stages` as a dict, light id -> stage index (the plant's ``stages``).
+
+        Raises
+        ------
+        ValueError
+            For an entry that is not ``"id=k"`` with ``k`` an integer >= 0, or a light given twice.
+        """
+        out = {}
+        for item in self.gate_stages:
+            lid, sep, k = item.rpartition("=")
+            if not sep or not lid or not k.strip().isdigit() or lid in out:
+                raise ValueError(f"gate_stages entry {item!r}: expected 'id=k', each light once")
+            out[lid] = int(k)
+        return out
 
 
 def is_int(v) -> bool:
@@ -503,6 +539,8 @@ def parse_overrides(items):
             if "None" not in kinds:
                 raise ValueError(f"{item!r}: {key} cannot be None")
             out[key] = None
+        elif any(k.startswith("tuple[str") for k in kinds):
+            out[key] = tuple(v.strip() for v in text.split(",") if v.strip())
         elif any(k.startswith("tuple") for k in kinds):
             try:
                 out[key] = tuple(float(v) for v in text.split(","))

@@ -1,0 +1,177 @@
+"""The gate check: metering slopes and the region's density gain (synthetic), then ``deepc-traffic gates``
+on the small scenario grid of tests/test_scenario.py."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from test_scenario import folder  # noqa: F401  (the fixture: grid, routes, programs, configurations)
+
+from identification.gates import density_gain, metering_gains
+from toolbox.lattice import LatticeSettings, case_study
+from toolbox.studies.cli import main
+
+
+def test_metering_gains_tell_a_metering_gate_from_one_that_lets_traffic_out():
+    rng = np.random.default_rng(0)
+    T = 200
+    u = rng.uniform(0.1, 0.9, (T, 3))
+    q = np.column_stack([300.0 * u[:, 0], -150.0 * u[:, 1], np.zeros(T)]) + rng.normal(0.0, 20.0, (T, 3))
+    g = metering_gains(u, q, names=["in", "out", "flat"])
+    assert_allclose(g.gain[:2], [300.0, -150.0], atol=4 * g.se.max())
+    assert list(g.metering) == [True, False, False]
+    assert g.non_metering() == ["out", "flat"]
+    d = g.as_dict()
+    assert d["gates"]["in"]["meters"] and d["non_metering"] == ["out", "flat"] and d["samples"] == T
+    assert json.loads(json.dumps(d)) == d  # JSON-ready
+
+
+def test_metering_gains_reject_bad_input():
+    u = np.linspace(0.1, 0.9, 10)[:, None]
+    with pytest.raises(ValueError, match="same shape"):
+        metering_gains(u, np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="NaN"):
+        metering_gains(u, np.full((10, 1), np.nan))
+    with pytest.raises(ValueError, match="never varies"):
+        metering_gains(np.full((10, 1), 0.5), np.zeros((10, 1)), names=["B2"])
+    with pytest.raises(ValueError, match="at least 4 samples"):
+        metering_gains(u[:3], np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="names"):
+        metering_gains(u, np.zeros((10, 1)), names=["a", "b"])
+    with pytest.raises(ValueError, match="moves with the others"):  # one common ratio: no gate's own slope
+        metering_gains(np.tile(u, (1, 3)), np.zeros((10, 3)))
+
+
+@pytest.mark.parametrize("b, sign", [(4.0, 1), (-4.0, -1), (0.0, 0)])
+def test_density_gain_recovers_the_one_step_effect_and_its_sign(b, sign):
+    rng = np.random.default_rng(1)
+    runs = [60, 60, 60]
+    u = rng.uniform(0.1, 0.9, sum(runs))
+    d = rng.uniform(500.0, 1500.0, (sum(runs), 1))
+    y = np.zeros(sum(runs))
+    start = 0
+    for r in runs:  # each run starts afresh: no pair may span two runs
+        y[start] = 20.0
+        for k in range(start, start + r - 1):
+            y[k + 1] = 0.7 * y[k] + b * u[k] + 0.01 * d[k, 0] + 1.0 + rng.normal(0.0, 0.3)
+        start += r
+    g = density_gain(y, u, d, runs=runs)
+    assert g.samples == sum(runs) - len(runs)
+    assert_allclose([g.pole, g.one_step], [0.7, b], atol=0.3)
+    assert_allclose(g.static, b / 0.3, atol=4 * g.se)
+    assert g.sign() == sign
+    with pytest.raises(ValueError, match="sum to"):
+        density_gain(y, u, d, runs=[10, 10])
+    with pytest.raises(ValueError, match="same length"):
+        density_gain(y, u[:-1], d)
+
+
+def test_gate_check_cli_measures_every_gate_of_a_scenario(folder, tmp_path, capsys):  # noqa: F811
+    out = tmp_path / "gates"
+    rc = main(["gates", "--sumocfg", str(folder / "city.sumocfg"), "--seed", "100", "--out", str(out), "--quiet",
+               "--stages"])
+    assert rc == 0
+    result = json.loads((out / "gates.json").read_text())
+    study = case_study(LatticeSettings(plant="city", sumocfg=str(folder / "city.sumocfg"), progress=False))
+    assert list(result["gates"]["gates"]) == list(study.network.meta["gates"])
+    assert result["gates"]["samples"] == len(result["runs"]) * result["samples_per_run"]
+    assert {r["seed"] for r in result["runs"]} == {2000 + 17 * 100 + i for i in range(len(result["runs"]))}
+    for row in result["gates"]["gates"].values():
+        assert np.isfinite([row["gain_veh_h"], row["se_veh_h"], row["mean_net_inflow_veh_h"]]).all()
+        assert row["se_veh_h"] > 0  # measured flows vary: SUMO's edgeData reached the check
+    assert result["density"]["sign"] in (-1, 0, 1)
+    assert (out / "gates.png").stat().st_size > 0
+    # the stage search: every green stage of every gate measured, the rule's stage among them
+    search, rec = result["stage_search"], result["recommended"]
+    for g, info in result["stages"].items():
+        assert sorted(map(int, search[g])) == list(range(info["green_stages"]))
+        assert search[g][str(info["primary"])] == result["gates"]["gates"][g]
+    for g in rec["exclude_gates"]:
+        assert not any(r["meters"] for r in search[g].values())
+    for entry in rec["gate_stages"]:
+        g, k = entry.rsplit("=", 1)
+        best = max((r["gain_veh_h"] / r["se_veh_h"], j) for j, r in search[g].items() if r["meters"])
+        assert best[1] == k and k != str(result["stages"][g]["primary"])
+    text = capsys.readouterr().out
+    assert "gates meter" in text and all(g in text for g in result["gates"]["gates"])
+    assert "recommended" in text
+
+
+def test_gate_roads_are_the_inner_roads_on_each_gates_links(folder):  # noqa: F811
+    from models.city import gate_roads
+
+    study = case_study(LatticeSettings(plant="city", sumocfg=str(folder / "city.sumocfg"), progress=False))
+    net = study.network
+    region_of = net.region_of()
+    roads = gate_roads(net, net.meta["gates"])
+    for lid, (onto, off) in roads.items():
+        assert onto and all(region_of[e] == "inner" for e in onto + off), lid
+    with pytest.raises(ValueError, match="not a region"):
+        gate_roads(net, net.meta["gates"], inner="centre")
+    with pytest.raises(ValueError, match="not a traffic light"):
+        gate_roads(net, ["nowhere"])
+
+
+def test_gate_check_needs_a_sumo_plant_with_gates(capsys):
+    rc = main(["gates", "--plant", "mfd", "--quiet"])
+    assert rc == 2
+    assert "SUMO plant" in capsys.readouterr().err
+
+
+def test_excluded_gates_leave_the_boundary_group_and_keep_their_plan(folder):  # noqa: F811
+    from toolbox.studies.settings import parse_overrides
+
+    cfg = str(folder / "city.sumocfg")
+    over = parse_overrides(["exclude_gates=B0, B1"])
+    assert over == {"exclude_gates": ("B0", "B1")}
+    settings = LatticeSettings(plant="city", sumocfg=cfg, progress=False, **over)
+    study = case_study(settings)
+    gates = list(study.network.meta["gates"])
+    plant = study.make_plant(settings, "scale_1", 0)
+    try:
+        assert list(plant.members["boundary"]) == [g for g in gates if g not in ("B0", "B1")]
+        full = plant.expand(np.full(plant.n_inputs, 0.8))  # every group at 0.8: the excluded gates at plan
+        names = list(plant.plant.input_names)
+        nominal = np.asarray(plant.plant.u_nominal)
+        for g in ("B0", "B1"):
+            assert full[names.index(g)] == nominal[names.index(g)]
+        assert all(full[names.index(g)] != nominal[names.index(g)] for g in plant.members["boundary"])
+    finally:
+        plant.close()
+    for bad, message in ((("B0", "Z9"), "Z9 not among the gates"), (tuple(gates), "no gate to control")):
+        with pytest.raises(ValueError, match=message):
+            case_study(settings).make_plant(LatticeSettings(plant="city", sumocfg=cfg, progress=False,
+                                                            exclude_gates=bad), "scale_1", 0)
+    with pytest.raises(ValueError, match="exclude_gates must be light ids"):
+        LatticeSettings(exclude_gates=(3,))
+
+
+def test_gate_stages_set_the_stage_each_light_re_times(folder):  # noqa: F811
+    cfg = str(folder / "city.sumocfg")
+    base = LatticeSettings(plant="city", sumocfg=cfg, progress=False)
+    study = case_study(base)
+    plant = study.make_plant(base, "scale_1", 0)
+    try:
+        plant.reset(0)
+        rule = plant.plant.light_stages()
+    finally:
+        plant.close()
+    gate = next(g for g in study.network.meta["gates"] if rule[g][0] >= 2)
+    other = 1 - rule[gate][1] if rule[gate][0] == 2 else (rule[gate][1] + 1) % rule[gate][0]
+    chosen = LatticeSettings(plant="city", sumocfg=cfg, progress=False, gate_stages=(f"{gate}={other}", "B1=9"))
+    plant = case_study(chosen).make_plant(chosen, "scale_1", 0)
+    try:
+        plant.reset(0)
+        stages = plant.plant.light_stages()
+        assert stages[gate][1] == other  # the stage chosen by hand
+        assert all(stages[g] == rule[g] for g in stages if g not in (gate, "B1"))  # the others as before
+        assert "B1" in plant.plant.uncontrolled_lights and "no green stage 9" in plant.plant.uncontrolled_lights["B1"]
+    finally:
+        plant.close()
+    with pytest.raises(ValueError, match="nowhere not among the controlled lights"):
+        study.make_plant(LatticeSettings(plant="city", sumocfg=cfg, progress=False, gate_stages=("nowhere=0",)),
+                         "scale_1", 0)
+    with pytest.raises(ValueError, match="gate_stages must be 'id=k'"):
+        LatticeSettings(gate_stages=("B1=x",))

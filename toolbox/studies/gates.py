@@ -1,0 +1,267 @@
+"""Check a case study's gates in SUMO before a comparison: which meter, and which way the region goes.
+
+``deepc-traffic gates`` (:func:`check_gates`) runs the study's plant with every controlled light
+drawing its own random green ratio (held 1..``excitation_cycles`` cycles, as in the data runs),
+once per data level of the study (its scenarios and demand scales), and measures:
+
+* per gate (the ``boundary`` group), the net flow into the ``inner`` region over its links
+  against its own ratio (:func:`identification.gates.metering_gains`): a gate whose slope is not
+  significantly positive does not meter the inflow (its re-timed stage serves as much traffic out
+  as in, or it was left uncontrolled);
+* for the region, the static effect of the gates' mean ratio on its density
+  (:func:`identification.gates.density_gain`): feedback gating assumes that closing the gates
+  lowers it (a positive sign).
+
+The plans alternate: one with a ratio drawn for each light (the gates' own slopes show), the
+next with one ratio drawn for all the gates (the region's response to all of them at once shows),
+each held for 1..``excitation_cycles`` cycles. The other lights always draw their own; their mean
+ratio and the measured demand are regressors of the density model.
+
+The runs are seeded from ``settings.seed`` (``2000 + 17 seed + i``, apart from the data runs'
+``1000 + 17 seed + i``); use a tuning seed (100 and up). It writes ``gates.json`` and
+``gates.png`` into ``out``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from identification.gates import density_gain, metering_gains
+
+from .data import data_steps
+from .report import _atomic_save, save_json
+from .settings import LatticeSettings, case_study
+
+log = logging.getLogger(__name__)
+
+__all__ = ["check_gates", "format_gates"]
+
+
+def _gate_run(settings, study, scenario, scale, seed, steps, bar):
+    """One run with per-light random ratios: the gates' ratios and net inflows, the inner density, the demand."""
+    from models.city import gate_roads
+
+    plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
+    raw = getattr(plant, "plant", None)
+    members = getattr(plant, "members", {})
+    if raw is None or "boundary" not in members or not hasattr(raw, "network"):
+        plant.close()
+        raise ValueError(f"the gate check needs a SUMO plant with a 'boundary' group of lights; case study "
+                         f"{study.name!r} gives {type(raw if raw is not None else plant).__name__}")
+    gates = list(members["boundary"])
+    names = list(raw.input_names)
+    at = np.array([names.index(g) for g in gates])
+    rng = np.random.default_rng(seed)
+    try:
+        roads = gate_roads(raw.network, gates)
+        raw.reset(seed)
+        U, D, left, u, common = [], [], 0, None, True
+        for k in range(steps):
+            if k % raw.hold == 0:
+                if left == 0:
+                    common = not common
+                    u = rng.uniform(raw.u_min, raw.u_max)
+                    if common:
+                        c = rng.uniform(raw.u_min[at].max(), raw.u_max[at].min())
+                        u[at] = c
+                    left = int(rng.integers(1, settings.excitation_cycles + 1))
+                left -= 1
+            raw.step(u)
+            D.append(plant.measured_exogenous())
+            U.append(u)
+            bar.update(1)
+        raw.finish(cap=0.0)
+        road = raw.road_data()
+        y = raw.history()["y"]
+        uncontrolled = sorted(raw.uncontrolled_lights)
+        light_stages = raw.light_stages()
+    finally:
+        plant.close()
+    col = {e: i for i, e in enumerate(road["edges"])}
+    inflow = np.asarray(road["inflow"], float)[:steps]
+    outflow = np.asarray(road["outflow"], float)[:steps]
+    q = np.column_stack([inflow[:, [col[e] for e in roads[g][0]]].sum(axis=1)
+                         - outflow[:, [col[e] for e in roads[g][1]]].sum(axis=1) for g in gates])
+    if not np.all(np.isfinite(q)):
+        raise RuntimeError("SUMO's edgeData output is missing samples: the gates' flows cannot be measured")
+    U = np.array(U)
+    rest = np.delete(U, at, axis=1)  # the other lights' mean ratio: a regressor of the density
+    rest = rest.mean(axis=1, keepdims=True) if rest.shape[1] else np.zeros((len(U), 0))
+    inner = [n.replace("density_", "") for n in raw.output_names].index("inner")
+    return gates, U[:, at], q, y[:steps, inner], np.hstack([np.array(D), rest]), uncontrolled, light_stages
+
+
+def _measure(settings, study, levels, steps, desc):
+    """The gate runs at every data level, stacked: gates, ratios, net inflows, densities, demand, runs."""
+    U, Q, Y, D, runs, unc, stages = [], [], [], [], [], set(), {}
+    gates = None
+    with tqdm(total=len(levels) * steps, desc=desc, unit="sample", disable=not settings.progress,
+              leave=False) as bar:
+        for i, (scenario, scale) in enumerate(levels):
+            seed = 2000 + 17 * settings.seed + i
+            gates, ug, q, y, d, uncontrolled, stages = _gate_run(settings, study, scenario, scale, seed, steps, bar)
+            U.append(ug), Q.append(q), Y.append(y), D.append(d)
+            unc |= set(uncontrolled)
+            runs.append({"scenario": scenario, "scale": float(scale), "seed": seed})
+    return gates, U, Q, Y, D, runs, sorted(unc), stages
+
+
+def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: bool = False) -> dict:
+    """Measure whether each gate of the settings' case study meters, and the region's response.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The case study (``plant``, ``sumocfg``, ``net_file``, ``inner`` ...), ``seed`` (use a
+        tuning seed), ``data_duration`` and ``excitation_cycles`` as for the data runs, and
+        ``gate_stages`` / ``exclude_gates`` as they will run.
+    out : str or os.PathLike, optional
+        Folder for ``gates.json`` and ``gates.png`` (None: nothing written).
+    z : float
+        A gate meters when its slope exceeds ``z`` standard errors (default 2).
+    stages : bool
+        Also measure every other green stage of every gate as its primary one (the same runs
+        again, once per stage index), and recommend per gate the stage that meters best (the
+        largest slope in standard errors among those that meter).
+
+    Returns
+    -------
+    dict
+        ``gates`` (:meth:`~identification.gates.MeteringGains.as_dict`: per gate its slope, error,
+        mean net inflow and verdict, and ``non_metering``), ``by_scenario`` (the same from each
+        scenario's runs alone: a gate may meter only in congestion), ``density``
+        (:meth:`~identification.gates.DensityGain.as_dict`), ``gating_sign_holds`` (whether
+        opening the gates measurably raises the inner density), ``stages`` (per gate its green
+        stages and the primary one), ``uncontrolled`` (lights SUMO's programs did not let the plant
+        re-time), ``runs`` (scenario, scale and seed of each run). With ``stages=True`` also
+        ``stage_search`` (per gate and stage index its slope, error and verdict) and
+        ``recommended``: ``gate_stages`` (``"id=k"`` for the gates best metered by another stage
+        than the one they run) and ``exclude_gates`` (gates no stage meters), ready for ``--set``.
+
+    Raises
+    ------
+    ValueError
+        If the case study has no SUMO plant with gates, or the measurement is impossible (too
+        few samples: raise ``data_duration``).
+    """
+    study = case_study(settings)
+    steps = data_steps(settings, study)
+    levels = list(study.data_levels)
+    if not levels:
+        raise ValueError(f"case study {study.name!r} has no data levels to run the gate check at")
+    gates, U, Q, Y, D, runs, unc, light_stages = _measure(settings, study, levels, steps, "gate check")
+    gains = metering_gains(np.vstack(U), np.vstack(Q), names=gates, z=z)
+    by_scenario = {}
+    for sc in dict.fromkeys(r["scenario"] for r in runs):  # a gate may meter only when its approach queues
+        idx = [i for i, r in enumerate(runs) if r["scenario"] == sc]
+        by_scenario[sc] = metering_gains(np.vstack([U[i] for i in idx]), np.vstack([Q[i] for i in idx]),
+                                         names=gates, z=z).as_dict()
+    dens = density_gain(np.concatenate(Y), np.vstack(U).mean(axis=1), np.vstack(D), runs=[len(y) for y in Y])
+    result = {"case_study": study.name, "gates": gains.as_dict(), "by_scenario": by_scenario,
+              "density": dens.as_dict(z), "gating_sign_holds": dens.sign(z) > 0,
+              "stages": {g: {"green_stages": light_stages[g][0], "primary": light_stages[g][1]}
+                         for g in gates if g in light_stages},
+              "uncontrolled": unc, "runs": runs, "samples_per_run": steps, "dt_s": study.dt(settings)}
+    if stages:
+        result.update(_search_stages(settings, study, levels, steps, gates, gains, light_stages, z))
+    if gains.non_metering():
+        log.warning("%d of %d gates do not meter the inflow: %s", len(gains.non_metering()), len(gates),
+                    ", ".join(gains.non_metering()))
+    if dens.sign(z) < 0:
+        log.warning("opening the gates lowers the inner density (static gain %.3g +- %.2g veh/km): feedback "
+                    "gating's sign does not hold on this network", dens.static, dens.se)
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        save_json(result, out / "gates.json")
+        _plot_gates(gains, dens, z, out / "gates.png")
+    return result
+
+
+def _search_stages(settings, study, levels, steps, gates, gains, light_stages, z) -> dict:
+    """Every other green stage of every gate as its primary one: slopes, and the stage that meters best."""
+    fixed = settings.stage_map()
+    search = {g: {} for g in gates}
+    for g, row in gains.as_dict()["gates"].items():
+        if g in light_stages:
+            search[g][light_stages[g][1]] = row
+    most = max((n for n, _ in light_stages.values()), default=0)
+    for k in range(most):
+        trial = {g: k for g in gates if g in light_stages and light_stages[g][0] > k and light_stages[g][1] != k}
+        if not trial:
+            continue
+        entries = tuple(f"{lid}={j}" for lid, j in {**fixed, **trial}.items())
+        trial_settings = dataclasses.replace(settings, gate_stages=entries)
+        names, U, Q, *_ = _measure(trial_settings, study, levels, steps, f"gate check, stage {k}")
+        rows = metering_gains(np.vstack(U), np.vstack(Q), names=names, z=z).as_dict()["gates"]
+        for g in trial:
+            search[g][k] = rows[g]
+    chosen, exclude = [], []
+    for g in gates:
+        metering = {k: r for k, r in search[g].items() if r["meters"]}
+        if not metering:
+            exclude.append(g)
+            continue
+        best = max(metering, key=lambda k: metering[k]["gain_veh_h"] / metering[k]["se_veh_h"])
+        if g in light_stages and best != light_stages[g][1]:
+            chosen.append(f"{g}={best}")
+    return {"stage_search": {g: {str(k): r for k, r in sorted(v.items())} for g, v in search.items()},
+            "recommended": {"gate_stages": chosen, "exclude_gates": exclude}}
+
+
+def _plot_gates(gains, dens, z, path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(gains.names)
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.5 * n + 2), 3.6))
+    colors = ["tab:green" if m else "tab:red" for m in gains.metering]
+    ax.bar(range(n), gains.gain, yerr=z * gains.se, color=colors, capsize=3)  # bars: z standard errors
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xticks(range(n))
+    ax.set_xticklabels(gains.names, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("net inflow per unit ratio (veh/h)")
+    ax.set_title(f"gates: green meters (slope > {z:g} s.e.), red does not\ninner density static gain on the "
+                 f"gates' mean ratio {dens.static:+.2f} +- {dens.se:.2f} veh/km", fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    _atomic_save(fig, path)
+    plt.close(fig)
+
+
+def format_gates(result: dict) -> str:
+    """The gate check as a text table (one row per gate, then the region's response, the stage search)."""
+    g = result["gates"]
+    st = result.get("stages", {})
+    lines = [f"{'slope veh/h':>12} {'s.e.':>8} {'net in veh/h':>13} {'stage':>6}  meters  gate"]
+    for name, row in g["gates"].items():
+        stage = f"{st[name]['primary']}/{st[name]['green_stages']}" if name in st else "-"
+        lines.append(f"{row['gain_veh_h']:>12.1f} {row['se_veh_h']:>8.1f} {row['mean_net_inflow_veh_h']:>13.1f} "
+                     f"{stage:>6}  {'yes' if row['meters'] else 'NO ':<6}  {name}")
+    d = result["density"]
+    lines.append(f"\n{len(g['gates']) - len(g['non_metering'])} of {len(g['gates'])} gates meter "
+                 f"({g['samples']} samples, slope > {g['z']:g} s.e.; stage: the one re-timed / green stages)")
+    for sc, b in result.get("by_scenario", {}).items():
+        lines.append(f"  {sc}: {len(b['gates']) - len(b['non_metering'])} meter ({b['samples']} samples)")
+    lines.append(f"inner density when the gates' mean ratio rises by 1 (static gain): {d['static_veh_km']:+.2f} "
+                 f"+- {d['se_veh_km']:.2f} veh/km (one sample after: {d['one_step_veh_km']:+.2f}); feedback "
+                 f"gating's sign " + ("holds" if result["gating_sign_holds"] else
+                                      "does NOT hold" if d["sign"] < 0 else "is not confirmed"))
+    if result["uncontrolled"]:
+        lines.append(f"left uncontrolled: {', '.join(result['uncontrolled'])}")
+    if "stage_search" in result:
+        lines.append("\nevery stage as the primary one (slope / s.e. per stage index):")
+        for name, by in result["stage_search"].items():
+            cells = "  ".join(f"{k}: {r['gain_veh_h']:+.0f}/{r['se_veh_h']:.0f}{'*' if r['meters'] else ''}"
+                              for k, r in by.items())
+            lines.append(f"  {cells}  {name}")
+        rec = result["recommended"]
+        lines.append("recommended (* meters): " + (" ".join(
+            f"--set {f}={','.join(rec[f])}" for f in ("gate_stages", "exclude_gates") if rec[f]) or "as they are"))
+    return "\n".join(lines)
