@@ -1,13 +1,13 @@
 """Check a case study's gates in SUMO before a comparison: which meter, and which way the region goes.
 
-``deepc-traffic gates`` (:func:`check_gates`) runs the study's plant with every controlled light
-drawing its own random green ratio (held 1..``excitation_cycles`` cycles, as in the data runs),
-once per data level of the study (its scenarios and demand scales), and measures:
+``deepc-traffic gates`` (:func:`check_gates`) runs the study's plant with random green ratios
+(below), once per data level of the study (its scenarios and demand scales), and measures:
 
 * per gate (the ``boundary`` group), the net flow into the ``inner`` region over its links
   against its own ratio (:func:`identification.gates.metering_gains`): a gate whose slope is not
-  significantly positive does not meter the inflow (its re-timed stage serves as much traffic out
-  as in, or it was left uncontrolled);
+  significantly positive does not meter the inflow (e.g. its re-timed stage lets as much out as
+  in, or the light was left uncontrolled); with ``stages=True`` every other green stage of each
+  gate is tried as the one re-timed, and the best that meters recommended;
 * for the region, the static effect of the gates' mean ratio on its density
   (:func:`identification.gates.density_gain`): feedback gating assumes that closing the gates
   lowers it (a positive sign).
@@ -225,7 +225,8 @@ def _plot_gates(gains, dens, z, path) -> None:
     ax.bar(range(n), gains.gain, yerr=z * gains.se, color=colors, capsize=3)  # bars: z standard errors
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xticks(range(n))
-    ax.set_xticklabels(gains.names, rotation=60, ha="right", fontsize=7)
+    ax.set_xticklabels([n if len(n) <= 20 else n[:18] + "..." for n in gains.names],  # cluster ids run long
+                       rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("net inflow per unit ratio (veh/h)")
     ax.set_title(f"gates: green meters (slope > {z:g} s.e.), red does not\ninner density static gain on the "
                  f"gates' mean ratio {dens.static:+.2f} +- {dens.se:.2f} veh/km", fontsize=8)
