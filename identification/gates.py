@@ -108,8 +108,10 @@ class DensityGain:
         return 0
 
     def as_dict(self, z: float = 2.0) -> dict:
-        """JSON-ready, with :meth:`sign` at ``z``."""
-        return {"static_veh_km": self.static, "se_veh_km": self.se, "one_step_veh_km": self.one_step,
+        """JSON-ready, with :meth:`sign` at ``z`` (``static`` and ``se`` None when ``a >= 1``)."""
+        def finite(v):
+            return float(v) if np.isfinite(v) else None
+        return {"static_veh_km": finite(self.static), "se_veh_km": finite(self.se), "one_step_veh_km": self.one_step,
                 "pole": self.pole, "samples": self.samples, "sign": self.sign(z)}
 
 

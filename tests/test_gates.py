@@ -175,3 +175,16 @@ def test_gate_stages_set_the_stage_each_light_re_times(folder):  # noqa: F811
                          "scale_1", 0)
     with pytest.raises(ValueError, match="gate_stages must be 'id=k'"):
         LatticeSettings(gate_stages=("B1=x",))
+
+
+def test_density_gain_of_a_density_that_does_not_settle_has_no_static_gain():
+    rng = np.random.default_rng(2)
+    u = rng.uniform(0.1, 0.9, 80)
+    y = np.empty(80)
+    y[0] = 10.0
+    for k in range(79):  # a density that only grows (a jam): y(k+1) = 1.03 y(k) + ...
+        y[k + 1] = 1.03 * y[k] + 0.5 * u[k] + rng.normal(0.0, 0.1)
+    g = density_gain(y, u)
+    assert g.pole >= 1.0 and np.isnan(g.static) and g.sign() == 0
+    d = g.as_dict()
+    assert d["static_veh_km"] is None and d["se_veh_km"] is None and json.loads(json.dumps(d)) == d

@@ -228,8 +228,10 @@ def _plot_gates(gains, dens, z, path) -> None:
     ax.set_xticklabels([n if len(n) <= 20 else n[:18] + "..." for n in gains.names],  # cluster ids run long
                        rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("net inflow per unit ratio (veh/h)")
+    gain = (f"{dens.static:+.2f} +- {dens.se:.2f} veh/km" if np.isfinite(dens.static)
+            else f"none (pole {dens.pole:.3f} >= 1)")
     ax.set_title(f"gates: green meters (slope > {z:g} s.e.), red does not\ninner density static gain on the "
-                 f"gates' mean ratio {dens.static:+.2f} +- {dens.se:.2f} veh/km", fontsize=8)
+                 f"gates' mean ratio: {gain}", fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     _atomic_save(fig, path)
@@ -250,10 +252,14 @@ def format_gates(result: dict) -> str:
                  f"({g['samples']} samples, slope > {g['z']:g} s.e.; stage: the one re-timed / green stages)")
     for sc, b in result.get("by_scenario", {}).items():
         lines.append(f"  {sc}: {len(b['gates']) - len(b['non_metering'])} meter ({b['samples']} samples)")
-    lines.append(f"inner density when the gates' mean ratio rises by 1 (static gain): {d['static_veh_km']:+.2f} "
-                 f"+- {d['se_veh_km']:.2f} veh/km (one sample after: {d['one_step_veh_km']:+.2f}); feedback "
-                 f"gating's sign " + ("holds" if result["gating_sign_holds"] else
-                                      "does NOT hold" if d["sign"] < 0 else "is not confirmed"))
+    if d["static_veh_km"] is None:
+        gain = (f"no static gain: the density's own coefficient is {d['pole']:.3f} >= 1 in these runs (it does "
+                f"not settle)")
+    else:
+        gain = f"static gain {d['static_veh_km']:+.2f} +- {d['se_veh_km']:.2f} veh/km"
+    lines.append(f"inner density when the gates' mean ratio rises by 1: {gain} (one sample after: "
+                 f"{d['one_step_veh_km']:+.2f}); feedback gating's sign " +
+                 ("holds" if result["gating_sign_holds"] else "does NOT hold" if d["sign"] < 0 else "is not confirmed"))
     if result["uncontrolled"]:
         lines.append(f"left uncontrolled: {', '.join(result['uncontrolled'])}")
     if "stage_search" in result:
