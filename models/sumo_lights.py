@@ -2,7 +2,7 @@
 
 :class:`LightPrograms` is the part of :class:`models.sumo.SumoPlant` that touches the lights
 (a mixin: the plant holds the simulation ``_sim``, ``network``, ``scenario``, ``input_names``,
-``lambda_stage``, ``cycle``, ``step_length``, the time ``_t`` and the bookkeeping it sets at
+``lambda_stage``, ``stages`` (stages chosen by hand), ``cycle``, ``step_length``, the time ``_t`` and the bookkeeping it sets at
 :meth:`~models.sumo.SumoPlant.reset`: ``_plans``, ``_uncontrolled``, ``_installed``, ``_applied``,
 ``_pending``, ``_waiting``, ``_phase``, ``_program``, ``_switches``). Its warnings are logged
 under ``models.sumo_lights``.
