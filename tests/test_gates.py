@@ -188,3 +188,14 @@ def test_density_gain_of_a_density_that_does_not_settle_has_no_static_gain():
     assert g.pole >= 1.0 and np.isnan(g.static) and g.sign() == 0
     d = g.as_dict()
     assert d["static_veh_km"] is None and d["se_veh_km"] is None and json.loads(json.dumps(d)) == d
+
+
+def test_gate_check_refuses_bad_input_before_any_run(folder, tmp_path, capsys):  # noqa: F811
+    afile = tmp_path / "taken"
+    afile.write_text("")
+    for argv, message in ((["--sumocfg", str(folder / "city.sumocfg"), "--out", str(afile)], "is not a folder"),
+                          (["--plant", "sumo", "--sumocfg", str(folder / "city.sumocfg")], "need --plant city"),
+                          (["--inner", str(afile)], "inner"),
+                          (["--plant", "mfd", "--set", "gate_stages=n2_3=0"], "MFD plant has no light programs")):
+        assert main(["gates", *argv, "--quiet"]) == 2, argv
+        assert message in capsys.readouterr().err, argv

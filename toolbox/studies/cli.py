@@ -100,7 +100,8 @@ def _gates_parser(sub) -> None:
                                    "one for all the gates, plan by plan), and measures per gate the net flow into the inner region "
                                    "against its ratio (a gate meters when the slope is significantly positive), and "
                                    "the inner density's response to the gates (the sign feedback gating assumes). "
-                                   "Writes gates.json and gates.png into --out. Exit code 2 on bad input.")
+                                   "Writes gates.json and gates.png into --out. Exit code 2 on bad input, 1 when "
+                                   "SUMO fails during a run.")
     g.__class__ = _OneLineParser
     g.add_argument("--plant", choices=list(PLANTS), default="city")
     src = g.add_mutually_exclusive_group()
@@ -119,13 +120,21 @@ def _gates(args) -> int:
     from .settings import LatticeSettings, parse_overrides
 
     try:
-        given = dict(plant=args.plant, seed=args.seed, progress=not args.quiet)
+        given = dict(plant=args.plant, seed=args.seed, progress=not args.quiet, inner=args.inner)
         if args.sumocfg or args.net:
-            given.update(plant="city", sumocfg=args.sumocfg, net_file=args.net, inner=args.inner)
+            if args.plant != "city":
+                raise ValueError(f"--sumocfg and --net describe a city: they need --plant city, not {args.plant}")
+            given.update(sumocfg=args.sumocfg, net_file=args.net)
         settings = LatticeSettings(**{**given, **parse_overrides(args.set)})
+    except (ValueError, TypeError, OSError) as exc:
+        return _fail(exc, args.verbose, "deepc-traffic gates")
+    try:
         result = check_gates(settings, args.out, stages=args.stages)
     except (ValueError, TypeError, OSError) as exc:
         return _fail(exc, args.verbose, "deepc-traffic gates")
+    except RuntimeError as exc:  # SUMO failed during a run (models.base.PlantError), or its output is short
+        _fail(exc, args.verbose, "deepc-traffic gates")
+        return 1
     print(format_gates(result))
     print(f"\nwrote {args.out}/gates.json, gates.png")
     return 0

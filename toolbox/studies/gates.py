@@ -14,8 +14,11 @@
 
 The plans alternate: one with a ratio drawn for each light (the gates' own slopes show), the
 next with one ratio drawn for all the gates (the region's response to all of them at once shows),
-each held for 1..``excitation_cycles`` cycles. The other lights always draw their own; their mean
-ratio and the measured demand are regressors of the density model.
+each held for 1..``excitation_cycles`` cycles (1 by default). The other lights always draw their
+own (gates left out by ``exclude_gates`` among them: they are not checked); their mean ratio and
+the scheduled demand are regressors of the density model. The schedule, not the measured inflow:
+a city's measured inflow counts what the gates let in, and holding it fixed would take the gates'
+effect out of their coefficient.
 
 The runs are seeded from ``settings.seed`` (``2000 + 17 seed + i``, apart from the data runs'
 ``1000 + 17 seed + i``); use a tuning seed (100 and up). It writes ``gates.json`` and
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -70,8 +74,8 @@ def _gate_run(settings, study, scenario, scale, seed, steps, bar):
                         u[at] = c
                     left = int(rng.integers(1, settings.excitation_cycles + 1))
                 left -= 1
+            D.append(plant.exogenous())  # the schedule (demand profile, or route file at free flow): no gate moves it
             raw.step(u)
-            D.append(plant.measured_exogenous())
             U.append(u)
             bar.update(1)
         raw.finish(cap=0.0)
@@ -118,7 +122,7 @@ def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: boo
     settings : LatticeSettings
         The case study (``plant``, ``sumocfg``, ``net_file``, ``inner`` ...), ``seed`` (use a
         tuning seed), ``data_duration`` and ``excitation_cycles`` as for the data runs, and
-        ``gate_stages`` / ``exclude_gates`` as they will run.
+        ``gate_stages`` (the stages re-timed) and ``exclude_gates`` (gates not checked).
     out : str or os.PathLike, optional
         Folder for ``gates.json`` and ``gates.png`` (None: nothing written).
     z : float
@@ -140,14 +144,26 @@ def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: boo
         re-time), ``runs`` (scenario, scale and seed of each run). With ``stages=True`` also
         ``stage_search`` (per gate and stage index its slope, error and verdict) and
         ``recommended``: ``gate_stages`` (``"id=k"`` for the gates best metered by another stage
-        than the one they run) and ``exclude_gates`` (gates no stage meters), ready for ``--set``.
+        than the rule's, with those already chosen by hand) and ``exclude_gates`` (gates no stage
+        meters, with those already left out), ready for ``--set``.
 
     Raises
     ------
     ValueError
-        If the case study has no SUMO plant with gates, or the measurement is impossible (too
-        few samples: raise ``data_duration``).
+        If the case study has no SUMO plant with gates, ``out`` is not a writable folder, or the
+        measurement is impossible (too few samples: raise ``data_duration``).
+    models.base.PlantError
+        If SUMO fails during a run.
+    RuntimeError
+        If SUMO's ``edgeData`` output misses samples.
     """
+    if out is not None:  # before any run
+        out = Path(out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"output folder {out} exists and is not a folder")
+        parent = out if out.exists() else next((q for q in out.absolute().parents if q.exists()), Path("/"))
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise ValueError(f"output folder {out}: {parent} is not writable")
     study = case_study(settings)
     steps = data_steps(settings, study)
     levels = list(study.data_levels)
@@ -175,7 +191,6 @@ def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: boo
         log.warning("opening the gates lowers the inner density (static gain %.3g +- %.2g veh/km): feedback "
                     "gating's sign does not hold on this network", dens.static, dens.se)
     if out is not None:
-        out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         save_json(result, out / "gates.json")
         _plot_gates(gains, dens, z, out / "gates.png")
@@ -200,15 +215,18 @@ def _search_stages(settings, study, levels, steps, gates, gains, light_stages, z
         rows = metering_gains(np.vstack(U), np.vstack(Q), names=names, z=z).as_dict()["gates"]
         for g in trial:
             search[g][k] = rows[g]
-    chosen, exclude = [], []
+    chosen = dict(fixed)  # the stages already chosen by hand and the gates already left out stay so
+    exclude = list(settings.exclude_gates)
     for g in gates:
         metering = {k: r for k, r in search[g].items() if r["meters"]}
         if not metering:
             exclude.append(g)
+            chosen.pop(g, None)
             continue
-        best = max(metering, key=lambda k: metering[k]["gain_veh_h"] / metering[k]["se_veh_h"])
-        if g in light_stages and best != light_stages[g][1]:
-            chosen.append(f"{g}={best}")
+        best = max(metering, key=lambda k: metering[k]["gain_veh_h"] / max(metering[k]["se_veh_h"], 1e-12))
+        if g in light_stages and (best != light_stages[g][1] or g in fixed):
+            chosen[g] = best
+    chosen = [f"{g}={k}" for g, k in chosen.items()]
     return {"stage_search": {g: {str(k): r for k, r in sorted(v.items())} for g, v in search.items()},
             "recommended": {"gate_stages": chosen, "exclude_gates": exclude}}
 

@@ -309,6 +309,8 @@ class LatticeSettings:
             self.stage_map()
         except (TypeError, ValueError, AttributeError):
             check(False, f"gate_stages must be 'id=k' entries with k a stage index >= 0, got {self.gate_stages!r}")
+        check(not self.gate_stages or self.plant != "mfd",
+              "gate_stages choose the stage a SUMO light re-times; the MFD plant has no light programs")
         check(self.plant in PLANTS, f"plant must be one of {', '.join(map(repr, PLANTS))}, got {self.plant!r}")
         check(self.plant == "city" or (self.sumocfg is None and self.net_file is None),
               f"sumocfg and net_file describe a city: they need plant='city', not {self.plant!r}")
