@@ -26,18 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .hankel import as_trajectory
+
 __all__ = ["MeteringGains", "DensityGain", "metering_gains", "density_gain"]
-
-
-def _finite_2d(name: str, a: ArrayLike) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    if a.ndim == 1:
-        a = a[:, None]
-    if a.ndim != 2:
-        raise ValueError(f"{name} must be (T, n) time-major, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} holds NaN or inf values")
-    return a
 
 
 def _ols(X: np.ndarray, y: np.ndarray) -> tuple:
@@ -141,7 +132,7 @@ def metering_gains(u: ArrayLike, q: ArrayLike, names=None, z: float = 2.0) -> Me
         If the shapes differ, a value is not finite, there are fewer than 4 samples, or a gate's
         ratio never varies (its slope cannot be measured).
     """
-    u, q = _finite_2d("u", u), _finite_2d("q", q)
+    u, q = as_trajectory(u, "u"), as_trajectory(q, "q")
     if u.shape != q.shape:
         raise ValueError(f"u {u.shape} and q {q.shape} must have the same shape (T, n_gates)")
     T, n = u.shape
@@ -195,11 +186,9 @@ def density_gain(y: ArrayLike, u: ArrayLike, d: ArrayLike | None = None, runs=No
         On a shape mismatch, non-finite values, ``runs`` not summing to ``T``, or fewer
         regression pairs than three more than the regressors.
     """
-    y, u = _finite_2d("y", y), _finite_2d("u", u)
-    if y.shape[1] != 1 or u.shape[1] != 1:
-        raise ValueError(f"y and u must be one signal each, got shapes {y.shape} and {u.shape}")
+    y, u = as_trajectory(y, "y", n_signals=1), as_trajectory(u, "u", n_signals=1)
     T = len(y)
-    d = np.zeros((T, 0)) if d is None else _finite_2d("d", d)
+    d = np.zeros((T, 0)) if d is None else as_trajectory(d, "d")
     if len(u) != T or len(d) != T:
         raise ValueError(f"y, u and d must have the same length, got {T}, {len(u)}, {len(d)}")
     runs = [T] if runs is None else [int(r) for r in runs]

@@ -230,7 +230,7 @@ def read_plan(tl, light: str, region_of: dict, cycle: float | None, lambda_stage
     # primary stage
     first = int(stage[np.flatnonzero(~fixed)[0]])
     primary = first
-    greens = sorted(dict.fromkeys(int(st) for st in stage[~fixed]), key=list(stage[~fixed]).index)
+    greens = list(dict.fromkeys(int(st) for st in stage[~fixed]))  # in program order
     if primary_stage is not None:
         if not 0 <= int(primary_stage) < len(greens):
             raise PlantError(f"traffic light {light} has no green stage {primary_stage} (its program "

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +36,7 @@ from tqdm.auto import tqdm
 from identification.gates import density_gain, metering_gains
 
 from .data import data_steps
-from .report import _atomic_save, save_json
+from .report import _atomic_save, check_out_folder, save_json
 from .settings import LatticeSettings, case_study
 
 log = logging.getLogger(__name__)
@@ -158,12 +157,7 @@ def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: boo
         If SUMO's ``edgeData`` output misses samples.
     """
     if out is not None:  # before any run
-        out = Path(out)
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"output folder {out} exists and is not a folder")
-        parent = out if out.exists() else next((q for q in out.absolute().parents if q.exists()), Path("/"))
-        if not os.access(parent, os.W_OK | os.X_OK):
-            raise ValueError(f"output folder {out}: {parent} is not writable")
+        out = check_out_folder(out)
     study = case_study(settings)
     steps = data_steps(settings, study)
     levels = list(study.data_levels)

@@ -68,7 +68,7 @@ from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import collect_data, data_steps, region_lane_km
 from .processes import fork_map
-from .report import (TABLE_ORDER, format_table, json_value, plot_fig3, regime_figures, region_columns, save_json,
+from .report import (TABLE_ORDER, check_out_folder, format_table, json_value, plot_fig3, regime_figures, region_columns, save_json,
                      unfinished_excess)
 from .settings import LatticeSettings, case_study, check_timing
 
@@ -504,12 +504,7 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     if "oracle" in controllers and not study.oracle:
         raise ValueError(f"the oracle uses the plant's own equations, which {study.name} does not give: it needs "
                          f"plant='mfd', not {settings.plant!r}")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"output folder {out} exists and is not a folder")
-    parent = out if out.exists() else next((q for q in out.absolute().parents if q.exists()), Path("/"))
-    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"output folder {out}: {parent} is not writable")
+    check_out_folder(out)
     study.check(settings)
     check_timing(settings, study.dt(settings))
     probe = study.make_plant(settings, scenarios[0], settings.seed)

@@ -6,7 +6,9 @@ report a sweep or a city run; nothing here simulates.
 from __future__ import annotations
 
 import json
+import os
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -92,6 +94,32 @@ def plot_fig3(results, rho_cr, path):
     fig.tight_layout()
     _atomic_save(fig, path)
     plt.close(fig)
+
+
+def check_out_folder(out) -> Path:
+    """An output folder that a run can write into, checked before the run.
+
+    Parameters
+    ----------
+    out : str or os.PathLike
+        The folder: it may not exist yet.
+
+    Returns
+    -------
+    pathlib.Path
+
+    Raises
+    ------
+    ValueError
+        If ``out`` is a file, or its nearest existing parent is not a writable folder.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output folder {out} exists and is not a folder")
+    parent = out if out.exists() else next((q for q in out.absolute().parents if q.exists()), Path("/"))
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"output folder {out}: {parent} is not writable")
+    return out
 
 
 def _atomic_save(fig, path):
