@@ -199,3 +199,86 @@ def test_gate_check_refuses_bad_input_before_any_run(folder, tmp_path, capsys): 
                           (["--plant", "mfd", "--set", "gate_stages=n2_3=0"], "MFD plant has no light programs")):
         assert main(["gates", *argv, "--quiet"]) == 2, argv
         assert message in capsys.readouterr().err, argv
+
+
+SMALL = ["--set", "data_runs=3", "--set", "T_ini=2", "--set", "horizon=2", "--quiet"]
+"""As tests/test_city_study.py: three data runs of the 900 s window fill a window of 2 + 2 samples."""
+
+
+def test_city_run_applies_the_gate_check_at_its_tuning_seed(folder, tmp_path, capsys):  # noqa: F811
+    cache = tmp_path / "cache"
+    argv = ["city", "--sumocfg", str(folder / "city.sumocfg"), "--check-gates", "apply", "--controllers", "deepc,none",
+            "--set", f"data_cache={cache}", *SMALL]
+    assert main([*argv, "--seed", "0", "--out", str(tmp_path / "a")]) == 0
+    text = capsys.readouterr().out
+    res = json.loads((tmp_path / "a" / "results.json").read_text())
+    check = json.loads((tmp_path / "a" / "gates.json").read_text())
+    verdict = res["info"]["gate_check"]
+    assert verdict["mode"] == "apply" and verdict["seed"] == 100
+    assert {r["seed"] for r in check["runs"]} == {2000 + 17 * 100 + i for i in range(len(check["runs"]))}
+    assert verdict["gates"] == list(check["gates"]["gates"])
+    assert verdict["metering"] == [g for g, r in check["gates"]["gates"].items() if r["meters"]]
+    assert sorted(verdict["metering"] + verdict["non_metering"]) == sorted(verdict["gates"])
+    rec = check["recommended"]
+    if set(verdict["gates"]) - set(rec["exclude_gates"]):  # the run used the recommendation
+        assert verdict["applied"] == rec
+    else:  # no gate meters on any stage: the gates as they are, and a warning says so
+        assert verdict["applied"] == {"gate_stages": [], "exclude_gates": []} and verdict["warnings"]
+    assert res["settings"]["exclude_gates"] == verdict["applied"]["exclude_gates"]
+    assert res["settings"]["gate_stages"] == verdict["applied"]["gate_stages"]
+    plant_gates = set(res["info"]["case_study"]["gates"]) if "gates" in res["info"]["case_study"] else None
+    assert plant_gates is None or plant_gates == set(verdict["gates"])
+    assert "gates.png" in res["info"]["figures"] and (tmp_path / "a" / "gates.png").stat().st_size > 0
+    assert f"{len(verdict['metering'])} of {len(verdict['gates'])} gates meter" in text and "Gate check" in text
+    # another reported seed: the same check (its seed is the tuning seed), read from the cache
+    cached = next(cache.glob("gates-*")) / "gates.json"
+    stamp = cached.stat().st_mtime_ns
+    assert main([*argv, "--seed", "1", "--controllers", "none", "--out", str(tmp_path / "b")]) == 0
+    assert cached.stat().st_mtime_ns == stamp
+    assert json.loads((tmp_path / "b" / "results.json").read_text())["info"]["gate_check"]["applied"] == verdict["applied"]
+    assert (tmp_path / "b" / "gates.json").read_bytes() == (tmp_path / "a" / "gates.json").read_bytes()
+
+
+def test_apply_keeps_the_gates_when_none_meters(tmp_path, monkeypatch, caplog):
+    from toolbox.studies import gates as gates_module
+
+    def fake_check(settings, out, stages=False):  # a check in which no gate meters on any stage
+        row = {"gain_veh_h": -10.0, "se_veh_h": 20.0, "mean_net_inflow_veh_h": 100.0, "meters": False}
+        result = {"gates": {"gates": {"G1": row, "G2": row}, "non_metering": ["G1", "G2"], "z": 2.0, "samples": 40},
+                  "density": {"static_veh_km": None, "se_veh_km": None}, "gating_sign_holds": False,
+                  "recommended": {"gate_stages": [], "exclude_gates": ["G1", "G2"]}}
+        out.mkdir(parents=True, exist_ok=True)
+        for f in gates_module.GATE_FILES:
+            (out / f).write_text(json.dumps(result))
+        return result
+
+    monkeypatch.setattr(gates_module, "check_gates", fake_check)
+    settings = LatticeSettings(plant="sumo", gate_check="apply", progress=False)
+    with caplog.at_level("WARNING"):
+        applied, verdict = gates_module.apply_gate_check(settings, tmp_path)
+    assert applied == settings  # a group cannot be emptied: the run keeps its gates
+    assert verdict["metering"] == [] and verdict["applied"] == {"gate_stages": [], "exclude_gates": []}
+    assert any("no gate of the 2 meters" in w for w in verdict["warnings"])
+    assert "on any of its green stages" in caplog.text and (tmp_path / "gates.json").is_file()
+    report, verdict = gates_module.apply_gate_check(LatticeSettings(plant="sumo", gate_check="report",
+                                                                    progress=False), tmp_path)
+    assert "applied" not in verdict and verdict["mode"] == "report"
+    assert gates_module.apply_gate_check(LatticeSettings(plant="sumo", progress=False), tmp_path)[1] is None
+
+
+def test_gate_check_setting_is_validated_and_keeps_earlier_keys():
+    from toolbox.studies.data import data_key
+    from toolbox.studies.sweep import run_key
+
+    with pytest.raises(ValueError, match="gate_check must be 'off', 'report' or 'apply'"):
+        LatticeSettings(gate_check="yes")
+    with pytest.raises(ValueError, match="MFD plant has no light programs"):
+        LatticeSettings(plant="mfd", gate_check="report")
+    with pytest.raises(ValueError, match="gate_check_seed"):
+        LatticeSettings(gate_check_seed=-1)
+    base = LatticeSettings(progress=False)
+    checked = LatticeSettings(gate_check="report", progress=False)
+    assert data_key(checked) == data_key(base)  # the check's choices enter as gate_stages / exclude_gates
+    scen, ctrls = ("congested",), ("deepc", "none")
+    assert run_key(checked, scen, ctrls) != run_key(base, scen, ctrls)
+    assert run_key(LatticeSettings(gate_check_seed=100, progress=False), scen, ctrls) == run_key(base, scen, ctrls)

@@ -82,6 +82,10 @@ def _city_parser(sub) -> None:
     city.add_argument("--duration", type=float, default=None,
                       help="length of each run from the scenario's begin (s); default the configuration's time "
                            "window (at most the cap of 7200 s)")
+    city.add_argument("--check-gates", choices=["report", "apply"], default=None,
+                      help="check the gates in SUMO first (as `deepc-traffic gates`, at the tuning seed 100): "
+                           "report which meter in results.json, or apply the stage search's recommendation "
+                           "(gate_stages, exclude_gates) to the comparison; default off")
     _run_options(city, "out/city", "data_runs=3")
 
 
@@ -207,6 +211,8 @@ def main(argv=None) -> int:
                 given["cap"] = args.duration
             if args.traffic_model is not None:
                 given["traffic_model"] = args.traffic_model
+            if args.check_gates is not None:
+                given["gate_check"] = args.check_gates
             settings = LatticeSettings(**{**given, **over})
             scenarios = None if args.scenario is None else tuple(args.scenario)
         else:

@@ -36,8 +36,10 @@ CONTROLLER_FIELDS = frozenset({
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "reference_share",
     "gate_reference", "deepc_regimes",
     "duration",
-    "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache"})
-"""Settings the data runs do not depend on (the controllers', the MFD fit's, the evaluation's): left
+    "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",
+    "gate_check", "gate_check_seed"})
+"""Settings the data runs do not depend on (the controllers', the MFD fit's, the evaluation's, and the
+gate check's, whose applied stages and exclusions are in the key themselves): left
 out of :func:`data_key`. Every other setting is in the key, so a setting added later is in it too."""
 
 

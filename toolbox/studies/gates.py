@@ -27,7 +27,11 @@ The runs are seeded from ``settings.seed`` (``2000 + 17 seed + i``, apart from t
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
+import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,13 +39,16 @@ from tqdm.auto import tqdm
 
 from identification.gates import density_gain, metering_gains
 
-from .data import data_steps
+from .data import data_key, data_steps
 from .report import _atomic_save, check_out_folder, save_json
 from .settings import LatticeSettings, case_study
 
 log = logging.getLogger(__name__)
 
-__all__ = ["check_gates", "format_gates"]
+__all__ = ["check_gates", "format_gates", "apply_gate_check", "GATE_FILES"]
+
+GATE_FILES = ("gates.json", "gates.png")
+"""The files the gate check writes."""
 
 
 def _gate_run(settings, study, scenario, scale, seed, steps, bar):
@@ -284,3 +291,84 @@ def format_gates(result: dict) -> str:
         lines.append("recommended (* meters): " + (" ".join(
             f"--set {f}={','.join(rec[f])}" for f in ("gate_stages", "exclude_gates") if rec[f]) or "as they are"))
     return "\n".join(lines)
+
+
+def apply_gate_check(settings: LatticeSettings, out) -> tuple[LatticeSettings, dict | None]:
+    """The gate check a run asks for (:attr:`~toolbox.studies.settings.LatticeSettings.gate_check`), and the settings it runs with.
+
+    The check runs at ``gate_check_seed`` (a tuning seed, the same for every seed of a sweep),
+    with the stage search for ``"apply"``. With ``data_cache`` set its files are kept there
+    (``gates-<key>/``) and read back by every run that needs the same check.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The run's settings.
+    out : str or os.PathLike
+        The run's (temporary) output folder: ``gates.json`` and ``gates.png`` are written there.
+
+    Returns
+    -------
+    settings : LatticeSettings
+        ``settings`` for ``"off"`` and ``"report"``; for ``"apply"`` the settings with the
+        recommended ``gate_stages`` and ``exclude_gates`` (unchanged when no gate meters on any
+        stage: a group cannot be empty).
+    verdict : dict or None
+        None for ``"off"``; else ``mode``, ``seed``, ``gates`` (those checked), ``metering``,
+        ``non_metering``, ``gating_sign_holds``, ``density_static_veh_km`` and ``density_se_veh_km``
+        (None when the density does not settle), ``applied`` (the ``gate_stages`` and
+        ``exclude_gates`` the run uses, ``"apply"`` only), ``warnings`` and ``wall_s`` (the check's
+        time, 0 or so when read from the cache).
+    """
+    if settings.gate_check == "off":
+        return settings, None
+    t0 = time.perf_counter()
+    stages = settings.gate_check == "apply"
+    checked = dataclasses.replace(settings, seed=settings.gate_check_seed)
+    out = Path(out)
+    result = _cached_check(checked, out, stages)
+    rows = result["gates"]["gates"]
+    metering = [g for g, r in rows.items() if r["meters"]]
+    dens = result["density"]
+    verdict = {"mode": settings.gate_check, "seed": settings.gate_check_seed, "gates": list(rows),
+               "metering": metering, "non_metering": [g for g in rows if g not in metering],
+               "gating_sign_holds": bool(result["gating_sign_holds"]),
+               "density_static_veh_km": dens["static_veh_km"], "density_se_veh_km": dens["se_veh_km"],
+               "warnings": [], "wall_s": time.perf_counter() - t0}
+    if not metering:
+        verdict["warnings"].append(f"no gate of the {len(rows)} meters the inflow into the inner region (slope "
+                                   f"of the net inflow on the gate's ratio > {result['gates']['z']:g} s.e.): "
+                                   "perimeter control has no measured lever on this network (gates.png)")
+    if stages:
+        rec = result["recommended"]
+        usable = [g for g in rows if g not in set(rec["exclude_gates"])]
+        if usable:
+            settings = dataclasses.replace(settings, gate_stages=tuple(rec["gate_stages"]),
+                                           exclude_gates=tuple(rec["exclude_gates"]))
+        else:
+            verdict["warnings"].append("no gate meters on any of its green stages: the run keeps the gates as "
+                                       "they are")
+        verdict["applied"] = {"gate_stages": list(settings.gate_stages), "exclude_gates": list(settings.exclude_gates)}
+    for w in verdict["warnings"]:
+        log.warning("gate check: %s", w)
+    return settings, verdict
+
+
+def _cached_check(settings, out: Path, stages: bool) -> dict:
+    """:func:`check_gates` into ``out``, from ``settings.data_cache`` when it holds the same check."""
+    if settings.data_cache is None:
+        return check_gates(settings, out, stages=stages)
+    key = hashlib.sha256(f"{data_key(settings)} stages={stages}".encode()).hexdigest()[:16]
+    cache = Path(settings.data_cache) / f"gates-{key}"
+    try:
+        if not all((cache / f).is_file() for f in GATE_FILES):  # written json first, then png, each atomically
+            raise FileNotFoundError(f"{cache}: no complete check")
+        result = json.loads((cache / "gates.json").read_text())
+        log.info("gate check read from the cache %s", cache)
+    except (OSError, ValueError) as exc:
+        if (cache / "gates.json").exists():
+            log.warning("gate check cache %s unusable (%s): checking again", cache, exc)
+        result = check_gates(settings, cache, stages=stages)
+    for f in GATE_FILES:
+        shutil.copyfile(cache / f, out / f)
+    return result

@@ -67,6 +67,7 @@ from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import collect_data, data_steps, region_lane_km
+from .gates import apply_gate_check
 from .processes import fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, json_value, plot_fig3, regime_figures, region_columns, save_json,
                      unfinished_excess)
@@ -582,6 +583,7 @@ run_lattice = run_study
 def _run_study(settings, out, scenarios, controllers):
     t0 = time.perf_counter()
     study = case_study(settings)
+    settings, gate_verdict = apply_gate_check(settings, out)  # "apply": the recommended stages and gates
     data, road = collect_data(settings)
     t_data = time.perf_counter() - t0
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
@@ -595,6 +597,9 @@ def _run_study(settings, out, scenarios, controllers):
         info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)
     info["case_study"] = study.describe()
     info["figures"] = ["fig3.png", "mfd.png", *study.write_figures(out)]
+    if gate_verdict is not None:
+        info["gate_check"] = gate_verdict
+        info["figures"].append("gates.png")
     log.info("MFD: rho_cr %s, rho_max %s (veh/km)", info["rho_cr"], info["rho_max"])
     summary = {"scenarios": {}, "settings": dataclasses.asdict(settings), "info": info, "paper": study.paper}
     trajs = []

@@ -196,6 +196,16 @@ def format_table(results_json) -> str:
                                  "never finished (the completed-trip averages leave them out; the time in system "
                                  "counts them)")
                     lines.append(line)
+    gate = (results_json.get("info") or {}).get("gate_check")
+    if gate:
+        lines.append(f"\nGate check ({gate['mode']}, seed {gate['seed']}): {len(gate['metering'])} of "
+                     f"{len(gate['gates'])} gates meter the inflow" +
+                     (f" ({', '.join(gate['metering'])})" if 0 < len(gate["metering"]) <= 8 else "") +
+                     f"; feedback gating's sign {'holds' if gate['gating_sign_holds'] else 'is not confirmed'}")
+        if "applied" in gate:
+            applied = " ".join(f"--set {f}={','.join(v)}" for f, v in gate["applied"].items() if v)
+            lines.append(f"  the run used: {applied or 'the gates as they are'}")
+        lines.extend(f"  WARNING: {w}" for w in gate["warnings"])
     unmeasured = [r for r, ok in (results_json.get("info") or {}).get("mfd_capacity_observed", {}).items() if not ok]
     if unmeasured:
         lines.append(f"\nNOTE: the data runs end before the MFD's flow falls past its maximum in region(s) "

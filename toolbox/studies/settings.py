@@ -27,7 +27,7 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
-                "tts_weight", "exclude_gates", "gate_stages")
+                "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -136,6 +136,20 @@ class LatticeSettings:
     stage's index in the program, 0 the first), e.g. the ``recommended`` list of ``deepc-traffic
     gates --stages`` (the stage measured metering the inflow best). The other lights keep the rule
     of :mod:`models.sumo_tls`. ``--set gate_stages=J0=1,J30=0``."""
+    gate_check: str = "off"
+    """Check the gates in SUMO before the data runs (:func:`toolbox.studies.gates.check_gates`):
+    ``"off"`` (default); ``"report"``: one pass of the check on the stages as re-timed, its verdict
+    in ``results.json`` (``info["gate_check"]``) and ``gates.json``, ``gates.png`` in the output
+    folder, a warning when no gate meters; ``"apply"``: the stage search as well (every green
+    stage of every gate tried), and the comparison then runs on the recommended
+    :attr:`gate_stages` and :attr:`exclude_gates` (when no gate meters on any stage, on the gates
+    as they are, with a warning). It costs one set of data-level runs per pass (``"apply"``: one
+    per stage index); with :attr:`data_cache` set its result is cached there and shared by the
+    runs that need the same check."""
+    gate_check_seed: int = 100
+    """Seed of the gate check's runs (:attr:`gate_check`; default 100, a tuning seed): the check
+    configures the inputs, so it is kept apart from the reported seeds, and is the same check for
+    every seed of a sweep."""
     samples_per_cycle: int = 1
     """Samples per light cycle (SUMO plant): the sampling time is ``cycle / samples_per_cycle``
     and the green ratios are held over the cycle (the paper's duty cycle: ``hold`` in the
@@ -311,6 +325,12 @@ class LatticeSettings:
             check(False, f"gate_stages must be 'id=k' entries with k a stage index >= 0, got {self.gate_stages!r}")
         check(not self.gate_stages or self.plant != "mfd",
               "gate_stages choose the stage a SUMO light re-times; the MFD plant has no light programs")
+        check(self.gate_check in ("off", "report", "apply"),
+              f"gate_check must be 'off', 'report' or 'apply', got {self.gate_check!r}")
+        check(self.gate_check == "off" or self.plant != "mfd",
+              "gate_check measures the gates' flows in SUMO; the MFD plant has no light programs")
+        check(is_int(self.gate_check_seed) and self.gate_check_seed >= 0,
+              f"gate_check_seed must be a non-negative integer, got {self.gate_check_seed!r}")
         check(self.plant in PLANTS, f"plant must be one of {', '.join(map(repr, PLANTS))}, got {self.plant!r}")
         check(self.plant == "city" or (self.sumocfg is None and self.net_file is None),
               f"sumocfg and net_file describe a city: they need plant='city', not {self.plant!r}")
