@@ -510,6 +510,10 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     check_timing(settings, study.dt(settings))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     try:
+        if settings.gate_check != "off" and not ("boundary" in getattr(probe, "members", {})
+                                                 and hasattr(getattr(probe, "plant", None), "network")):
+            raise ValueError(f"gate_check={settings.gate_check!r} measures the gates' flows in SUMO: case study "
+                             f"{study.name!r} has no SUMO plant with a 'boundary' group of lights")
         m, p = probe.n_inputs + probe.n_exogenous, probe.n_outputs
         demand = getattr(probe.plant, "demand", None)
         reference = input_reference(settings)
