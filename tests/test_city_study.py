@@ -19,7 +19,7 @@ from toolbox.studies.cli import main
 SMALL = ["--set", "data_runs=3", "--set", "T_ini=2", "--set", "horizon=2", "--quiet"]
 """Three data runs of the 900 s window (10 samples of 90 s) fill a window of 2 + 2 samples."""
 METRICS = ("time_in_system_min", "travel_time_min", "travel_time_with_delay_min", "unfinished", "vehicles",
-           "solver_failures", "inner_density_peak_veh_km")
+           "solver_failures", "inner_density_peak_veh_km", "input_at_bound_share")
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +41,8 @@ def test_city_cli_runs_every_scale_as_a_scenario(city_run):
         for ctrl in scen.values():
             for key in METRICS:
                 assert key in ctrl and np.isfinite(ctrl[key]), key
+    for scen in res["scenarios"].values():  # the plan sits inside the ratios' bounds
+        assert scen["no_control"]["input_at_bound_share"] == 0.0 and 0 <= scen["deepc"]["input_at_bound_share"] <= 1
     demand = {s: c["no_control"]["vehicles"] + c["no_control"]["unfinished"] for s, c in res["scenarios"].items()}
     assert 1.7 < demand["scale_2"] / demand["scale_1"] < 2.3, demand  # SUMO's --scale doubles the trips
     info = res["info"]

@@ -282,3 +282,12 @@ def test_gate_check_setting_is_validated_and_keeps_earlier_keys():
     scen, ctrls = ("congested",), ("deepc", "none")
     assert run_key(checked, scen, ctrls) != run_key(base, scen, ctrls)
     assert run_key(LatticeSettings(gate_check_seed=100, progress=False), scen, ctrls) == run_key(base, scen, ctrls)
+
+
+def test_input_bound_share_is_the_longest_any_input_sits_at_a_bound():
+    from toolbox.studies.report import input_bound_share
+
+    u = np.column_stack([np.r_[0.05, 0.05, 0.5, 0.95], np.r_[0.5, 0.5, 0.5, 0.5]])  # (T, m)
+    assert input_bound_share(u, [0.05, 0.05], [0.95, 0.95]) == 0.75  # the first input, 3 of 4 samples
+    assert input_bound_share(u[:, 1:], 0.05, 0.95) == 0.0
+    assert input_bound_share(np.zeros((0, 2)), 0.05, 0.95) == 0.0

@@ -69,8 +69,8 @@ from .casestudy import CaseStudy
 from .data import collect_data, data_steps, region_lane_km
 from .gates import apply_gate_check
 from .processes import fork_map
-from .report import (TABLE_ORDER, check_out_folder, format_table, json_value, plot_fig3, regime_figures, region_columns, save_json,
-                     unfinished_excess)
+from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
+                     regime_figures, region_columns, save_json, unfinished_excess)
 from .settings import LatticeSettings, case_study, check_timing
 
 __all__ = ["run_lattice", "check_run", "make_plant", "collect_data", "fit_lattice_mfd",
@@ -389,6 +389,7 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
             "depart_delay_min", 0.0)
         metrics.update(regime_figures(rec, road, region_names(plant)))
+        metrics["input_at_bound_share"] = input_bound_share(rec.u, plant.u_min, plant.u_max)
         metrics["controlled_until_s"] = float(len(rec.t) * plant.dt)
         log.info("%s / %s: travel time %.2f min, %d vehicles, %d unfinished", scenario, name,
                  metrics.get("travel_time_min", np.nan), metrics.get("vehicles", -1), metrics.get("unfinished", -1))

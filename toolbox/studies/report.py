@@ -14,7 +14,7 @@ import numpy as np
 
 from identification.atomic import atomic_path, write_text_atomic
 
-__all__ = ["format_table", "json_value", "plot_fig3", "regime_figures", "region_columns", "save_json", "unfinished_excess",
+__all__ = ["format_table", "input_bound_share", "json_value", "plot_fig3", "regime_figures", "region_columns", "save_json", "unfinished_excess",
            "TABLE_ORDER"]
 
 TABLE_ORDER = ("deepc", "mpc", "mpc_mfd", "nmpc", "gating", "oracle", "no_control")  # the table's column order
@@ -50,6 +50,38 @@ def regime_figures(rec, road, names, region: str = "inner") -> dict:
     flow = _inner_flow(road, region)
     q = float(flow[k]) if k < len(flow) and np.isfinite(flow[k]) else float("nan")
     return {f"{region}_density_peak_veh_km": float(y[k]), f"{region}_flow_at_peak_veh_h": q}
+
+
+BOUND_NOTE = 0.25
+"""The table notes a controller whose inputs' :func:`input_bound_share` reaches this share."""
+
+
+def input_bound_share(u, u_min, u_max, tol: float = 1e-3) -> float:
+    """The largest share of samples any one input spends at one of its bounds (within ``tol``).
+
+    A diagnostic of a run: a controller that holds a group of lights at its bound (all of a city's
+    interior lights at one extreme ratio, say) acts past anything its data showed.
+
+    Parameters
+    ----------
+    u : array_like, shape (T, m)
+        The inputs applied, time-major.
+    u_min, u_max : array_like, shape (m,)
+        Their bounds.
+    tol : float
+        Distance from a bound that counts as at it.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 for a run of no samples.
+    """
+    u = np.asarray(u, float)
+    if u.ndim != 2 or u.shape[0] == 0:
+        return 0.0
+    lo, hi = np.broadcast_to(np.asarray(u_min, float), u.shape[1:]), np.broadcast_to(np.asarray(u_max, float), u.shape[1:])
+    at = (u <= lo + tol) | (u >= hi - tol)
+    return float(at.mean(axis=0).max())
 
 
 def _inner_flow(road, region="inner"):
@@ -190,6 +222,10 @@ def format_table(results_json) -> str:
                     if bt and np.isfinite(bt) and "time_in_system_min" in ctrls[k]:
                         line += f"; time in system of every vehicle: {_change(100 * (1 - ctrls[k]['time_in_system_min'] / bt))}"
                     line += ")"
+                    held = ctrls[k].get("input_at_bound_share", 0.0)
+                    if held >= BOUND_NOTE:
+                        line += (f"; an input sat at its bound for {100 * held:.0f}% of the controlled samples "
+                                 "(input_at_bound_share: past anything the data runs showed)")
                     extra = unfinished_excess(ctrls[k], ctrls["no_control"])
                     if extra:
                         line += (f"; NOT COMPARABLE on completed trips: {extra:.0f} more vehicles than with no control "
