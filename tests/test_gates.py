@@ -239,31 +239,107 @@ def test_city_run_applies_the_gate_check_at_its_tuning_seed(folder, tmp_path, ca
     assert (tmp_path / "b" / "gates.json").read_bytes() == (tmp_path / "a" / "gates.json").read_bytes()
 
 
+def _fake_check(gates, meters, stages_meter=None, exclude=(), gate_stages=(), calls=None):
+    """A stand-in for check_gates: per gate its verdict on the stage as re-timed and on stage 1."""
+    def check(settings, out, stages=False):
+        if calls is not None:
+            calls.append(settings.seed)
+        rows = {g: {"gain_veh_h": 100.0 if m else -10.0, "se_veh_h": 20.0, "mean_net_inflow_veh_h": 100.0,
+                    "meters": bool(m)} for g, m in zip(gates, meters)}
+        result = {"gates": {"gates": rows, "non_metering": [g for g, m in zip(gates, meters) if not m], "z": 2.0,
+                            "samples": 40},
+                  "density": {"static_veh_km": None, "se_veh_km": None, "pole": 1.01, "sign": 0},
+                  "gating_sign_holds": False, "stages": {g: {"green_stages": 2, "primary": 0} for g in gates}}
+        if stages:
+            other = stages_meter or [False] * len(gates)
+            result["stage_search"] = {g: {"0": rows[g], "1": {**rows[g], "meters": bool(o)}}
+                                      for g, o in zip(gates, other)}
+            result["recommended"] = {"gate_stages": list(gate_stages), "exclude_gates": list(exclude)}
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            for f in ("gates.json", "gates.png"):
+                (out / f).write_text(json.dumps(result))
+        return result
+    return check
+
+
 def test_apply_keeps_the_gates_when_none_meters(tmp_path, monkeypatch, caplog):
     from toolbox.studies import gates as gates_module
 
-    def fake_check(settings, out, stages=False):  # a check in which no gate meters on any stage
-        row = {"gain_veh_h": -10.0, "se_veh_h": 20.0, "mean_net_inflow_veh_h": 100.0, "meters": False}
-        result = {"gates": {"gates": {"G1": row, "G2": row}, "non_metering": ["G1", "G2"], "z": 2.0, "samples": 40},
-                  "density": {"static_veh_km": None, "se_veh_km": None}, "gating_sign_holds": False,
-                  "recommended": {"gate_stages": [], "exclude_gates": ["G1", "G2"]}}
-        out.mkdir(parents=True, exist_ok=True)
-        for f in gates_module.GATE_FILES:
-            (out / f).write_text(json.dumps(result))
-        return result
-
-    monkeypatch.setattr(gates_module, "check_gates", fake_check)
+    monkeypatch.setattr(gates_module, "check_gates",
+                        _fake_check(["G1", "G2"], [False, False], exclude=["G1", "G2"]))
+    monkeypatch.setattr(gates_module, "_plot_gates", lambda result, path: path.write_bytes(b"png"))
     settings = LatticeSettings(plant="sumo", gate_check="apply", progress=False)
     with caplog.at_level("WARNING"):
-        applied, verdict = gates_module.apply_gate_check(settings, tmp_path)
+        applied, verdict = gates_module.apply_gate_check(settings, tmp_path / "new")  # out made if missing
     assert applied == settings  # a group cannot be emptied: the run keeps its gates
     assert verdict["metering"] == [] and verdict["applied"] == {"gate_stages": [], "exclude_gates": []}
-    assert any("no gate of the 2 meters" in w for w in verdict["warnings"])
-    assert "on any of its green stages" in caplog.text and (tmp_path / "gates.json").is_file()
-    report, verdict = gates_module.apply_gate_check(LatticeSettings(plant="sumo", gate_check="report",
-                                                                    progress=False), tmp_path)
+    assert verdict["controlled_gates"] == ["G1", "G2"] and verdict["metering_applied"] == []
+    assert any("no gate of the 2 meters" in w and "on any stage" in w for w in verdict["warnings"])
+    assert "on any of its green stages" in caplog.text and (tmp_path / "new" / "gates.json").is_file()
+    _, verdict = gates_module.apply_gate_check(LatticeSettings(plant="sumo", gate_check="report",
+                                                               progress=False), tmp_path)
     assert "applied" not in verdict and verdict["mode"] == "report"
     assert gates_module.apply_gate_check(LatticeSettings(plant="sumo", progress=False), tmp_path)[1] is None
+
+
+def test_apply_runs_on_the_stages_that_meter_and_reports_them(folder, tmp_path, monkeypatch):  # noqa: F811
+    """No gate meters as re-timed, one does on its other stage: the run controls it there, the rest left out."""
+    from toolbox.studies import gates as gates_module
+
+    cfg = str(folder / "city.sumocfg")
+    gates = list(case_study(LatticeSettings(plant="city", sumocfg=cfg, progress=False)).network.meta["gates"])
+    first, rest = gates[0], gates[1:]
+    monkeypatch.setattr(gates_module, "check_gates", _fake_check(
+        gates, [False] * len(gates), stages_meter=[True] + [False] * len(rest), exclude=rest,
+        gate_stages=[f"{first}=1"]))
+    settings = LatticeSettings(plant="city", sumocfg=cfg, gate_check="apply", progress=False)
+    applied, verdict = gates_module.apply_gate_check(settings, tmp_path)
+    assert applied.exclude_gates == tuple(rest) and applied.gate_stages == (f"{first}=1",)
+    assert verdict["metering"] == [] and verdict["metering_applied"] == [first]
+    assert verdict["controlled_gates"] == [first] and verdict["checked_with"] == {"gate_stages": [], "exclude_gates": []}
+    assert not any("no measured lever" in w for w in verdict["warnings"])  # the run has a gate that meters
+    plant = case_study(applied).make_plant(applied, "scale_1", 0, sensors=False)
+    try:  # what the run controls: the one gate, on its stage 1
+        assert list(plant.members["boundary"]) == [first]
+        plant.reset(0)
+        stages = plant.plant.light_stages()
+        assert stages[first] == (2, 1), stages  # B0: two green stages, its ratio now the second's
+    finally:
+        plant.close()
+    from toolbox.studies.report import format_table
+
+    text = format_table({"scenarios": {}, "info": {"gate_check": verdict}})
+    assert "0 of" in text and "controls 1 of them, 1 metering on the stage it re-times" in text
+    assert f"--set gate_stages={first}=1" in text
+
+
+def test_gate_check_cache_is_read_back_and_a_bad_entry_checked_again(tmp_path, monkeypatch):
+    from toolbox.studies import gates as gates_module
+
+    calls = []
+    monkeypatch.setattr(gates_module, "check_gates", _fake_check(["G1"], [True], calls=calls))
+    monkeypatch.setattr(gates_module, "_plot_gates", lambda result, path: path.write_bytes(b"png"))
+    settings = LatticeSettings(plant="sumo", gate_check="report", seed=3, gate_check_seed=101,
+                               data_cache=str(tmp_path / "cache"), progress=False)
+    _, verdict = gates_module.apply_gate_check(settings, tmp_path / "a")
+    assert calls == [101] and verdict["metering"] == ["G1"] and verdict["seed"] == 101
+    gates_module.apply_gate_check(dataclasses_replace(settings, seed=4), tmp_path / "b")  # another run seed
+    assert calls == [101]  # read back
+    assert (tmp_path / "b" / "gates.json").read_bytes() == (tmp_path / "a" / "gates.json").read_bytes()
+    entry = next((tmp_path / "cache").glob("gates-*/gates.json"))
+    entry.write_text("{not json")
+    gates_module.apply_gate_check(settings, tmp_path / "c")
+    assert calls == [101, 101]  # a corrupt entry is checked again, and replaced
+    assert json.loads(entry.read_text())["gates"]["gates"]["G1"]["meters"] is True
+    gates_module.apply_gate_check(dataclasses_replace(settings, gate_check_seed=102), tmp_path / "d")
+    assert calls == [101, 101, 102]  # another seed, another check
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)
 
 
 def test_gate_check_setting_is_validated_and_keeps_earlier_keys():
@@ -281,7 +357,9 @@ def test_gate_check_setting_is_validated_and_keeps_earlier_keys():
     assert data_key(checked) == data_key(base)  # the check's choices enter as gate_stages / exclude_gates
     scen, ctrls = ("congested",), ("deepc", "none")
     assert run_key(checked, scen, ctrls) != run_key(base, scen, ctrls)
-    assert run_key(LatticeSettings(gate_check_seed=100, progress=False), scen, ctrls) == run_key(base, scen, ctrls)
+    applied = LatticeSettings(gate_check="apply", progress=False)
+    other_seed = LatticeSettings(gate_check="report", gate_check_seed=101, progress=False)
+    assert len({run_key(s, scen, ctrls) for s in (base, checked, applied, other_seed)}) == 4
 
 
 def test_input_bound_share_is_the_longest_any_input_sits_at_a_bound():

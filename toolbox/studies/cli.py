@@ -83,7 +83,8 @@ def _city_parser(sub) -> None:
                       help="length of each run from the scenario's begin (s); default the configuration's time "
                            "window (at most the cap of 7200 s)")
     city.add_argument("--check-gates", choices=["report", "apply"], default=None,
-                      help="check the gates in SUMO first (as `deepc-traffic gates`, at the tuning seed 100): "
+                      help="check the gates in SUMO first (as `deepc-traffic gates`, at gate_check_seed, default "
+                           "the tuning seed 100): "
                            "report which meter in results.json, or apply the stage search's recommendation "
                            "(gate_stages, exclude_gates) to the comparison; default off")
     _run_options(city, "out/city", "data_runs=3")

@@ -192,9 +192,7 @@ def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: boo
         log.warning("opening the gates lowers the inner density (static gain %.3g +- %.2g veh/km): feedback "
                     "gating's sign does not hold on this network", dens.static, dens.se)
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        save_json(result, out / "gates.json")
-        _plot_gates(gains, dens, z, out / "gates.png")
+        _write_check(result, out)
     return result
 
 
@@ -232,23 +230,28 @@ def _search_stages(settings, study, levels, steps, gates, gains, light_stages, z
             "recommended": {"gate_stages": chosen, "exclude_gates": exclude}}
 
 
-def _plot_gates(gains, dens, z, path) -> None:
+def _plot_gates(result: dict, path) -> None:
+    """``gates.png``: each gate's slope with ``z`` standard errors, green where it meters; the density gain."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = len(gains.names)
+    rows, z = result["gates"]["gates"], result["gates"]["z"]
+    names = list(rows)
+    n = len(names)
     fig, ax = plt.subplots(figsize=(max(5.0, 0.5 * n + 2), 3.6))
-    colors = ["tab:green" if m else "tab:red" for m in gains.metering]
-    ax.bar(range(n), gains.gain, yerr=z * gains.se, color=colors, capsize=3)  # bars: z standard errors
+    colors = ["tab:green" if rows[g]["meters"] else "tab:red" for g in names]
+    ax.bar(range(n), [rows[g]["gain_veh_h"] for g in names], yerr=[z * rows[g]["se_veh_h"] for g in names],
+           color=colors, capsize=3)  # bars: z standard errors
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_xticks(range(n))
-    ax.set_xticklabels([n if len(n) <= 20 else n[:18] + "..." for n in gains.names],  # cluster ids run long
+    ax.set_xticklabels([g if len(g) <= 20 else g[:18] + "..." for g in names],  # cluster ids run long
                        rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("net inflow per unit ratio (veh/h)")
-    gain = (f"{dens.static:+.2f} +- {dens.se:.2f} veh/km" if np.isfinite(dens.static)
-            else f"none (pole {dens.pole:.3f} >= 1)")
+    d = result["density"]
+    gain = (f"{d['static_veh_km']:+.2f} +- {d['se_veh_km']:.2f} veh/km" if d["static_veh_km"] is not None
+            else f"none (pole {d['pole']:.3f} >= 1)")
     ax.set_title(f"gates: green meters (slope > {z:g} s.e.), red does not\ninner density static gain on the "
                  f"gates' mean ratio: {gain}", fontsize=8)
     ax.grid(alpha=0.3, axis="y")
@@ -294,16 +297,17 @@ def format_gates(result: dict) -> str:
 
 
 def apply_gate_check(settings: LatticeSettings, out) -> tuple[LatticeSettings, dict | None]:
-    """The gate check a run asks for (:attr:`~toolbox.studies.settings.LatticeSettings.gate_check`), and the settings it runs with.
+    """Run the gate check a run asks for (``settings.gate_check``); return the settings the run uses.
 
     The check runs at ``gate_check_seed`` (a tuning seed, the same for every seed of a sweep),
     with the stage search for ``"apply"``. With ``data_cache`` set its files are kept there
-    (``gates-<key>/``) and read back by every run that needs the same check.
+    (``gates-<key>/``, one process at a time computing them) and read back by every run that
+    needs the same check.
 
     Parameters
     ----------
     settings : LatticeSettings
-        The run's settings.
+        The run's settings (:attr:`~toolbox.studies.settings.LatticeSettings.gate_check`).
     out : str or os.PathLike
         The run's (temporary) output folder: ``gates.json`` and ``gates.png`` are written there.
 
@@ -314,11 +318,24 @@ def apply_gate_check(settings: LatticeSettings, out) -> tuple[LatticeSettings, d
         recommended ``gate_stages`` and ``exclude_gates`` (unchanged when no gate meters on any
         stage: a group cannot be empty).
     verdict : dict or None
-        None for ``"off"``; else ``mode``, ``seed``, ``gates`` (those checked), ``metering``,
-        ``non_metering``, ``gating_sign_holds``, ``density_static_veh_km`` and ``density_se_veh_km``
-        (None when the density does not settle), ``applied`` (the ``gate_stages`` and
-        ``exclude_gates`` the run uses, ``"apply"`` only), ``warnings`` and ``wall_s`` (the check's
-        time, 0 or so when read from the cache).
+        None for ``"off"``. Else ``mode``, ``seed``, ``gates`` (those checked), ``metering`` and
+        ``non_metering`` (on the stages as re-timed), ``gating_sign`` (+1: opening the gates
+        raises the inner density, -1: it lowers it, 0: not significant) and
+        ``gating_sign_holds``, ``density_static_veh_km`` and ``density_se_veh_km`` (None when the
+        density does not settle), ``warnings`` and ``wall_s`` (the check's time, about 0 when read
+        from the cache). For ``"apply"`` also ``checked_with`` (the ``gate_stages`` and
+        ``exclude_gates`` the check started from), ``applied`` (those the run uses),
+        ``controlled_gates`` (the checked gates the run still controls) and ``metering_applied``
+        (those of them that meter on the stage it re-times).
+
+    Raises
+    ------
+    ValueError
+        If the case study has no SUMO plant with gates, or the check has too few samples.
+    models.base.PlantError
+        If SUMO fails during a run of the check.
+    RuntimeError
+        If SUMO's ``edgeData`` output misses samples.
     """
     if settings.gate_check == "off":
         return settings, None
@@ -326,49 +343,87 @@ def apply_gate_check(settings: LatticeSettings, out) -> tuple[LatticeSettings, d
     stages = settings.gate_check == "apply"
     checked = dataclasses.replace(settings, seed=settings.gate_check_seed)
     out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     result = _cached_check(checked, out, stages)
     rows = result["gates"]["gates"]
     metering = [g for g, r in rows.items() if r["meters"]]
     dens = result["density"]
     verdict = {"mode": settings.gate_check, "seed": settings.gate_check_seed, "gates": list(rows),
                "metering": metering, "non_metering": [g for g in rows if g not in metering],
-               "gating_sign_holds": bool(result["gating_sign_holds"]),
+               "gating_sign": int(dens["sign"]), "gating_sign_holds": bool(result["gating_sign_holds"]),
                "density_static_veh_km": dens["static_veh_km"], "density_se_veh_km": dens["se_veh_km"],
-               "warnings": [], "wall_s": time.perf_counter() - t0}
-    if not metering:
-        verdict["warnings"].append(f"no gate of the {len(rows)} meters the inflow into the inner region (slope "
-                                   f"of the net inflow on the gate's ratio > {result['gates']['z']:g} s.e.): "
-                                   "perimeter control has no measured lever on this network (gates.png)")
+               "warnings": []}
+    lever = bool(metering)
     if stages:
-        rec = result["recommended"]
+        rec, search = result["recommended"], result["stage_search"]
+        verdict["checked_with"] = {"gate_stages": list(settings.gate_stages),
+                                   "exclude_gates": list(settings.exclude_gates)}
         usable = [g for g in rows if g not in set(rec["exclude_gates"])]
         if usable:
             settings = dataclasses.replace(settings, gate_stages=tuple(rec["gate_stages"]),
                                            exclude_gates=tuple(rec["exclude_gates"]))
+            chosen = settings.stage_map()
+            primary = {g: v["primary"] for g, v in result["stages"].items()}
+            verdict["metering_applied"] = [g for g in usable
+                                           if search[g].get(str(chosen.get(g, primary.get(g))), {}).get("meters")]
+            lever = bool(verdict["metering_applied"])
+            verdict["controlled_gates"] = usable
         else:
+            verdict["controlled_gates"], verdict["metering_applied"] = list(rows), []
             verdict["warnings"].append("no gate meters on any of its green stages: the run keeps the gates as "
                                        "they are")
         verdict["applied"] = {"gate_stages": list(settings.gate_stages), "exclude_gates": list(settings.exclude_gates)}
+    if not lever:
+        verdict["warnings"].append(f"no gate of the {len(rows)} meters the inflow into the inner region (slope "
+                                   f"of the net inflow on the gate's ratio > {result['gates']['z']:g} s.e.)"
+                                   + (" on any stage" if stages else "") +
+                                   ": perimeter control has no measured lever on this network (gates.png)")
+    if verdict["gating_sign"] < 0:
+        verdict["warnings"].append("opening the gates lowers the inner density in the check's runs: feedback "
+                                   "gating's sign does not hold on this network")
     for w in verdict["warnings"]:
         log.warning("gate check: %s", w)
+    verdict["wall_s"] = time.perf_counter() - t0
     return settings, verdict
 
 
 def _cached_check(settings, out: Path, stages: bool) -> dict:
-    """:func:`check_gates` into ``out``, from ``settings.data_cache`` when it holds the same check."""
+    """:func:`check_gates` into ``out``, from ``settings.data_cache`` when it holds the same check.
+
+    One process at a time checks or reads a cache entry (an exclusive ``flock`` on
+    ``.gates-<key>.lock``): the seeds of a parallel sweep, which all need the same check, wait for
+    the first to compute it, then read it. An entry is used only when both files are there and
+    ``gates.json`` names its key; anything else is checked again and replaced.
+    """
     if settings.data_cache is None:
         return check_gates(settings, out, stages=stages)
+    import fcntl
+
     key = hashlib.sha256(f"{data_key(settings)} stages={stages}".encode()).hexdigest()[:16]
     cache = Path(settings.data_cache) / f"gates-{key}"
-    try:
-        if not all((cache / f).is_file() for f in GATE_FILES):  # written json first, then png, each atomically
-            raise FileNotFoundError(f"{cache}: no complete check")
-        result = json.loads((cache / "gates.json").read_text())
-        log.info("gate check read from the cache %s", cache)
-    except (OSError, ValueError) as exc:
-        if (cache / "gates.json").exists():
-            log.warning("gate check cache %s unusable (%s): checking again", cache, exc)
-        result = check_gates(settings, cache, stages=stages)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    with open(cache.parent / f".gates-{key}.lock", "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process ends
+        try:
+            if not all((cache / f).is_file() for f in GATE_FILES):  # json first, then png, each atomically
+                raise FileNotFoundError(f"{cache}: no complete check")
+            result = json.loads((cache / "gates.json").read_text())
+            if result.get("cache_key") != key or "gates" not in result:
+                raise ValueError("it holds another check")
+            log.info("gate check read from the cache %s", cache)
+        except (OSError, ValueError) as exc:
+            if (cache / "gates.json").exists():
+                log.warning("gate check cache %s unusable (%s): checking again", cache, exc)
+            result = check_gates(settings, None, stages=stages)
+            result["cache_key"] = key
+            _write_check(result, cache)
     for f in GATE_FILES:
         shutil.copyfile(cache / f, out / f)
     return result
+
+
+def _write_check(result: dict, folder: Path) -> None:
+    """``gates.json`` and ``gates.png`` of a check's result (each written atomically, the json first)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    save_json(result, folder / "gates.json")
+    _plot_gates(result, folder / "gates.png")

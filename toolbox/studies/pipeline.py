@@ -389,7 +389,8 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
             "depart_delay_min", 0.0)
         metrics.update(regime_figures(rec, road, region_names(plant)))
-        metrics["input_at_bound_share"] = input_bound_share(rec.u, plant.u_min, plant.u_max)
+        metrics["input_at_bound_share"] = input_bound_share(np.asarray(rec.u)[np.asarray(rec.controlled, bool)],
+                                                            plant.u_min, plant.u_max)  # past the warm-up
         metrics["controlled_until_s"] = float(len(rec.t) * plant.dt)
         log.info("%s / %s: travel time %.2f min, %d vehicles, %d unfinished", scenario, name,
                  metrics.get("travel_time_min", np.nan), metrics.get("vehicles", -1), metrics.get("unfinished", -1))
@@ -589,8 +590,9 @@ def _run_study(settings, out, scenarios, controllers):
     t0 = time.perf_counter()
     study = case_study(settings)
     settings, gate_verdict = apply_gate_check(settings, out)  # "apply": the recommended stages and gates
+    t_data = time.perf_counter()
     data, road = collect_data(settings)
-    t_data = time.perf_counter() - t0
+    t_data = time.perf_counter() - t_data
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     regions = region_names(probe)

@@ -77,7 +77,9 @@ def input_bound_share(u, u_min, u_max, tol: float = 1e-3) -> float:
         In [0, 1]; 0 for a run of no samples.
     """
     u = np.asarray(u, float)
-    if u.ndim != 2 or u.shape[0] == 0:
+    if u.ndim != 2:
+        raise ValueError(f"u must be time-major (T, m), got shape {u.shape}")
+    if u.shape[0] == 0:
         return 0.0
     lo, hi = np.broadcast_to(np.asarray(u_min, float), u.shape[1:]), np.broadcast_to(np.asarray(u_max, float), u.shape[1:])
     at = (u <= lo + tol) | (u >= hi - tol)
@@ -166,7 +168,7 @@ def save_json(obj, path):
 
 def json_value(o):
     """A NumPy scalar or array as a JSON value (a list for an array); anything else as its ``str``."""
-    if isinstance(o, (np.floating, np.integer)):
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
         return o.item()
     if isinstance(o, np.ndarray):
         return o.tolist()
@@ -235,9 +237,13 @@ def format_table(results_json) -> str:
     gate = (results_json.get("info") or {}).get("gate_check")
     if gate:
         lines.append(f"\nGate check ({gate['mode']}, seed {gate['seed']}): {len(gate['metering'])} of "
-                     f"{len(gate['gates'])} gates meter the inflow" +
+                     f"{len(gate['gates'])} gates meter the inflow on the stages as re-timed" +
                      (f" ({', '.join(gate['metering'])})" if 0 < len(gate["metering"]) <= 8 else "") +
-                     f"; feedback gating's sign {'holds' if gate['gating_sign_holds'] else 'is not confirmed'}")
+                     f"; feedback gating's sign " + {1: "holds", -1: "does NOT hold"}.get(gate.get("gating_sign"),
+                                                                                         "is not confirmed"))
+        if "metering_applied" in gate:
+            lines.append(f"  after the stage search the run controls {len(gate['controlled_gates'])} of them, "
+                         f"{len(gate['metering_applied'])} metering on the stage it re-times")
         if "applied" in gate:
             applied = " ".join(f"--set {f}={','.join(v)}" for f, v in gate["applied"].items() if v)
             lines.append(f"  the run used: {applied or 'the gates as they are'}")
