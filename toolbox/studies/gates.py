@@ -408,7 +408,7 @@ def _cached_check(settings, out: Path, stages: bool) -> dict:
             if not all((cache / f).is_file() for f in GATE_FILES):  # json first, then png, each atomically
                 raise FileNotFoundError(f"{cache}: no complete check")
             result = json.loads((cache / "gates.json").read_text())
-            if result.get("cache_key") != key or "gates" not in result:
+            if not isinstance(result, dict) or result.get("cache_key") != key or "gates" not in result:
                 raise ValueError("it holds another check")
             log.info("gate check read from the cache %s", cache)
         except (OSError, ValueError) as exc:
