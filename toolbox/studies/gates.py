@@ -40,15 +40,36 @@ from tqdm.auto import tqdm
 from identification.gates import density_gain, metering_gains
 
 from .data import data_key, data_steps
-from .report import _atomic_save, check_out_folder, save_json
+from .report import SIGN_WORDS, _atomic_save, check_out_folder, save_json
 from .settings import LatticeSettings, case_study
 
 log = logging.getLogger(__name__)
 
-__all__ = ["check_gates", "format_gates", "apply_gate_check", "GATE_FILES"]
+__all__ = ["check_gates", "format_gates", "apply_gate_check", "require_gates", "GATE_FILES"]
 
 GATE_FILES = ("gates.json", "gates.png")
 """The files the gate check writes."""
+
+
+def require_gates(plant, study) -> None:
+    """Check that a study's plant is one the gate check can measure: SUMO, with a ``boundary`` group.
+
+    Parameters
+    ----------
+    plant : models.wrappers.GroupedPlant
+        A plant of the study (:meth:`CaseStudy.make_plant`).
+    study : CaseStudy
+        The study (named in the error).
+
+    Raises
+    ------
+    ValueError
+        If the plant is not a SUMO plant (no ``network``) or has no ``boundary`` group of lights.
+    """
+    raw = getattr(plant, "plant", None)
+    if raw is None or "boundary" not in getattr(plant, "members", {}) or not hasattr(raw, "network"):
+        raise ValueError(f"the gate check needs a SUMO plant with a 'boundary' group of lights; case study "
+                         f"{study.name!r} gives {type(raw if raw is not None else plant).__name__}")
 
 
 def _gate_run(settings, study, scenario, scale, seed, steps, bar):
@@ -56,12 +77,12 @@ def _gate_run(settings, study, scenario, scale, seed, steps, bar):
     from models.city import gate_roads
 
     plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
-    raw = getattr(plant, "plant", None)
-    members = getattr(plant, "members", {})
-    if raw is None or "boundary" not in members or not hasattr(raw, "network"):
+    try:
+        require_gates(plant, study)
+    except ValueError:
         plant.close()
-        raise ValueError(f"the gate check needs a SUMO plant with a 'boundary' group of lights; case study "
-                         f"{study.name!r} gives {type(raw if raw is not None else plant).__name__}")
+        raise
+    raw, members = plant.plant, plant.members
     gates = list(members["boundary"])
     names = list(raw.input_names)
     at = np.array([names.index(g) for g in gates])
@@ -280,8 +301,7 @@ def format_gates(result: dict) -> str:
     else:
         gain = f"static gain {d['static_veh_km']:+.2f} +- {d['se_veh_km']:.2f} veh/km"
     lines.append(f"inner density when the gates' mean ratio rises by 1: {gain} (one sample after: "
-                 f"{d['one_step_veh_km']:+.2f}); feedback gating's sign " +
-                 ("holds" if result["gating_sign_holds"] else "does NOT hold" if d["sign"] < 0 else "is not confirmed"))
+                 f"{d['one_step_veh_km']:+.2f}); feedback gating's sign {SIGN_WORDS[d['sign']]}")
     if result["uncontrolled"]:
         lines.append(f"left uncontrolled: {', '.join(result['uncontrolled'])}")
     if "stage_search" in result:
@@ -345,11 +365,11 @@ def apply_gate_check(settings: LatticeSettings, out) -> tuple[LatticeSettings, d
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result = _cached_check(checked, out, stages)
-    rows = result["gates"]["gates"]
-    metering = [g for g, r in rows.items() if r["meters"]]
+    rows, non_metering = result["gates"]["gates"], list(result["gates"]["non_metering"])
+    metering = [g for g in rows if g not in set(non_metering)]
     dens = result["density"]
     verdict = {"mode": settings.gate_check, "seed": settings.gate_check_seed, "gates": list(rows),
-               "metering": metering, "non_metering": [g for g in rows if g not in metering],
+               "metering": metering, "non_metering": non_metering,
                "gating_sign": int(dens["sign"]), "gating_sign_holds": bool(result["gating_sign_holds"]),
                "density_static_veh_km": dens["static_veh_km"], "density_se_veh_km": dens["se_veh_km"],
                "warnings": []}

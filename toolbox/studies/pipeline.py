@@ -67,7 +67,7 @@ from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import collect_data, data_steps, region_lane_km
-from .gates import apply_gate_check
+from .gates import apply_gate_check, require_gates
 from .processes import fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
                      regime_figures, region_columns, save_json, unfinished_excess)
@@ -512,10 +512,8 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     check_timing(settings, study.dt(settings))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     try:
-        if settings.gate_check != "off" and not ("boundary" in getattr(probe, "members", {})
-                                                 and hasattr(getattr(probe, "plant", None), "network")):
-            raise ValueError(f"gate_check={settings.gate_check!r} measures the gates' flows in SUMO: case study "
-                             f"{study.name!r} has no SUMO plant with a 'boundary' group of lights")
+        if settings.gate_check != "off":
+            require_gates(probe, study)
         m, p = probe.n_inputs + probe.n_exogenous, probe.n_outputs
         demand = getattr(probe.plant, "demand", None)
         reference = input_reference(settings)
@@ -590,9 +588,9 @@ def _run_study(settings, out, scenarios, controllers):
     t0 = time.perf_counter()
     study = case_study(settings)
     settings, gate_verdict = apply_gate_check(settings, out)  # "apply": the recommended stages and gates
-    t_data = time.perf_counter()
+    t1 = time.perf_counter()
     data, road = collect_data(settings)
-    t_data = time.perf_counter() - t_data
+    t_data = time.perf_counter() - t1
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     regions = region_names(probe)

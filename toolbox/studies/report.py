@@ -52,6 +52,9 @@ def regime_figures(rec, road, names, region: str = "inner") -> dict:
     return {f"{region}_density_peak_veh_km": float(y[k]), f"{region}_flow_at_peak_veh_h": q}
 
 
+SIGN_WORDS = {1: "holds", -1: "does NOT hold", 0: "is not confirmed"}
+"""Feedback gating's sign, in words, by the density gain's sign (the gate check's ``density["sign"]``)."""
+
 BOUND_NOTE = 0.25
 """The table notes a controller whose inputs' :func:`input_bound_share` reaches this share."""
 
@@ -239,8 +242,7 @@ def format_table(results_json) -> str:
         lines.append(f"\nGate check ({gate['mode']}, seed {gate['seed']}): {len(gate['metering'])} of "
                      f"{len(gate['gates'])} gates meter the inflow on the stages as re-timed" +
                      (f" ({', '.join(gate['metering'])})" if 0 < len(gate["metering"]) <= 8 else "") +
-                     f"; feedback gating's sign " + {1: "holds", -1: "does NOT hold"}.get(gate.get("gating_sign"),
-                                                                                         "is not confirmed"))
+                     f"; feedback gating's sign {SIGN_WORDS[gate['gating_sign']]}")
         if "metering_applied" in gate:
             lines.append(f"  after the stage search the run controls {len(gate['controlled_gates'])} of them, "
                          f"{len(gate['metering_applied'])} metering on the stage it re-times")
