@@ -1,4 +1,4 @@
-"""Atomic file writes: a file appears whole under its name, or not at all.
+"""Atomic file writes: a file appears whole under its name, or not at all; and a lock for caches.
 
 The file is written to a temporary file in the target's directory, given the
 mode an ordinary ``open(path, "w")`` would give it (``0o666`` less the
@@ -14,7 +14,7 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_text_atomic", "current_umask", "default_file_mode"]
+__all__ = ["atomic_path", "write_text_atomic", "exclusive_lock", "current_umask", "default_file_mode"]
 
 _UMASK_LOCK = threading.Lock()
 
@@ -126,3 +126,35 @@ def write_text_atomic(path, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
     return Path(path)
+
+
+@contextlib.contextmanager
+def exclusive_lock(path) -> Iterator[None]:
+    """Hold an exclusive advisory lock (``flock``) on the file ``path`` while the block runs.
+
+    Processes that fill one cache entry (the seeds of a parallel sweep that need the same data)
+    take the entry's lock, look again whether it is there, and compute it only if not: one
+    computes, the others wait and read. The lock file is created if needed and left in place
+    (removing it would let a waiting process lock a file no one else sees). The lock is released
+    when the block ends, or when the process dies.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The lock file; its directory is created if needed.
+
+    Notes
+    -----
+    Where :mod:`fcntl` is missing (Windows) the block runs without a lock: the cache then stays
+    correct (its files are written atomically) but parallel runs may compute an entry twice.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on Linux or macOS
+        yield
+        return
+    with open(path, "a+") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        yield

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -88,6 +90,34 @@ def test_a_second_run_reads_the_data_back(tmp_path, monkeypatch):
     assert_allclose(road2["flow"], road["flow"])
     assert road2["regions"] == list(road["regions"])
     assert road2["region_lane_km"] == pytest.approx(road["region_lane_km"])
+
+
+def test_parallel_runs_of_one_key_run_the_data_once(tmp_path, monkeypatch):
+    # the seeds of a parallel sweep that need the same data: one runs them, the other waits and reads
+    s = _settings(tmp_path)
+    real, calls, started = data_mod._run_data, [], threading.Event()
+
+    def slow(settings):
+        calls.append(settings.seed)
+        started.set()
+        time.sleep(0.5)  # the second caller arrives while the first still runs
+        return real(settings)
+
+    monkeypatch.setattr(data_mod, "_run_data", slow)
+    results = [None, None]
+
+    def run(i):
+        if i:
+            started.wait(10)
+        results[i] = collect_data(dataclasses.replace(s, R=10.0 ** i))  # same key
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert calls == [s.seed]
+    assert_allclose(results[1][0][0].y, results[0][0][0].y)
+    assert (tmp_path / "cache" / f".data-{data_key(s)}.lock").is_file()
 
 
 def test_a_corrupt_cache_file_is_run_again(tmp_path, caplog):

@@ -7,7 +7,9 @@ that differ only in their controllers (a tuning grid, a sweep over ``R``) can sh
 with ``LatticeSettings.data_cache`` set to a folder, the data are written there once as
 ``data-<key>.h5`` (:func:`data_key`; an HDF5 data set with checksums, written atomically) and
 read back by every later run with the same key. A file that fails its checksums is computed
-again (and replaced), never used.
+again (and replaced), never used. Runs in parallel that need one key (the seeds of a sweep at one
+data seed, the points of a tuning grid) take the key's lock (``.data-<key>.lock``,
+:func:`identification.atomic.exclusive_lock`): one runs the data, the others wait and read them.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from identification.atomic import exclusive_lock
 from identification.datasets import CorruptDatasetError, Dataset, Trajectory, load_dataset, save_dataset
 
 from .casestudy import CaseStudy
@@ -151,16 +154,17 @@ def collect_data(settings: LatticeSettings):
         return _run_data(settings)
     key = data_key(settings)
     path = Path(settings.data_cache) / f"data-{key}.h5"
-    if path.is_file():
-        try:
-            return _from_dataset(load_dataset(path), settings)
-        except (CorruptDatasetError, KeyError, ValueError, OSError) as exc:
-            log.warning("data cache %s unusable (%s): running the data again", path, exc)
-    trajs, road = _run_data(settings)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_dataset(path, Dataset(trajs, metadata={"data_key": key, "regions": list(road["regions"]),
-                                               "region_lane_km": road["region_lane_km"],
-                                               "settings": dataclasses.asdict(settings)}))
+    # one process runs the data of a key, the others (parallel seeds of a sweep) wait and read them
+    with exclusive_lock(path.parent / f".data-{key}.lock"):
+        if path.is_file():
+            try:
+                return _from_dataset(load_dataset(path), settings)
+            except (CorruptDatasetError, KeyError, ValueError, OSError) as exc:
+                log.warning("data cache %s unusable (%s): running the data again", path, exc)
+        trajs, road = _run_data(settings)
+        save_dataset(path, Dataset(trajs, metadata={"data_key": key, "regions": list(road["regions"]),
+                                                   "region_lane_km": road["region_lane_km"],
+                                                   "settings": dataclasses.asdict(settings)}))
     log.info("data cached in %s", path)
     return trajs, road
 

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from identification.atomic import exclusive_lock
 from identification.gates import density_gain, metering_gains
 
 from .data import data_key, data_steps
@@ -417,13 +418,9 @@ def _cached_check(settings, out: Path, stages: bool) -> dict:
     """
     if settings.data_cache is None:
         return check_gates(settings, out, stages=stages)
-    import fcntl
-
     key = hashlib.sha256(f"{data_key(settings)} stages={stages}".encode()).hexdigest()[:16]
     cache = Path(settings.data_cache) / f"gates-{key}"
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    with open(cache.parent / f".gates-{key}.lock", "a+") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or the process ends
+    with exclusive_lock(cache.parent / f".gates-{key}.lock"):
         try:
             if not all((cache / f).is_file() for f in GATE_FILES):  # json first, then png, each atomically
                 raise FileNotFoundError(f"{cache}: no complete check")
