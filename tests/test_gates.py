@@ -360,6 +360,8 @@ def test_gate_check_setting_is_validated_and_keeps_earlier_keys():
     applied = LatticeSettings(gate_check="apply", progress=False)
     other_seed = LatticeSettings(gate_check="report", gate_check_seed=101, progress=False)
     assert len({run_key(s, scen, ctrls) for s in (base, checked, applied, other_seed)}) == 4
+    # with no check its seed changes nothing, so it keys nothing
+    assert run_key(LatticeSettings(gate_check_seed=101, progress=False), scen, ctrls) == run_key(base, scen, ctrls)
 
 
 def test_input_bound_share_is_the_longest_any_input_sits_at_a_bound():

@@ -59,8 +59,9 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
         Field name -> value. ``traffic_model`` is keyed by the model that runs, not by the
         setting: a scenario city run microscopically has ``"micro"``, one run mesoscopically (as
         every scenario ran before the model became the configuration's) none, so the keys of
-        earlier meso runs stay theirs and never name a micro run. ``plant_revision`` is the
-        plant's :data:`PLANT_REVISIONS` entry, where it has one.
+        earlier meso runs stay theirs and never name a micro run. ``gate_check_seed`` is left
+        out when ``gate_check`` is ``"off"`` (no check, nothing it changes). ``plant_revision`` is
+        the plant's :data:`PLANT_REVISIONS` entry, where it has one.
     """
     defaults = {f.name: f.default for f in dataclasses.fields(settings) if f.name in unset_at_default}
     out = {k: v for k, v in dataclasses.asdict(settings).items()
@@ -73,6 +74,8 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
                     out["traffic_model"] = "micro"
             except (OSError, ValueError):  # an unreadable configuration: its run fails and says why
                 out["traffic_model"] = settings.traffic_model
+    if settings.gate_check == "off":  # the check's seed matters only to a check
+        out.pop("gate_check_seed", None)
     if settings.plant in PLANT_REVISIONS:
         out["plant_revision"] = PLANT_REVISIONS[settings.plant]
     return out
