@@ -79,7 +79,8 @@ def main(argv=None) -> dict:
     t_data = time.perf_counter() - t0
     probe = study.make_plant(settings, args.scenario, settings.seed)
     names = region_names(probe)
-    fits = fit_lattice_mfd(road, names, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share)
+    fits = fit_lattice_mfd(road, names, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share,
+                           settings.mfd_plateau)
     t0 = time.perf_counter()
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, ("none", "deepc"), road=road)
     t_build = time.perf_counter() - t0

@@ -10,7 +10,8 @@ i.e. missing sensors, are ignored), then fitted by
   w (rho_max - rho))`` clipped at 0: free-flow slope, capacity, congested branch;
 * ``"triangular"`` -- the same without a capacity plateau;
 * ``"binned"`` -- the mean flow in density bins; the capacity ``q_max`` is the largest bin
-  mean, the *plateau* the run of adjacent bins within ``plateau_share`` of it, and the
+  mean, the *plateau* the run of adjacent bins within ``plateau_share`` of it (or, with
+  ``plateau="span"``, every bin from the first to the last within it), and the
   critical density the middle of the plateau (real MFDs are often flat over a range of
   densities: the argmax of a smooth fit then sits at an arbitrary point of that range);
 
@@ -304,7 +305,7 @@ def _fit_piecewise(rho, phi, triangular):
     return params, float(a), float(q), float(a + b + c), _trapezoid((v, a, b, c), rho)
 
 
-def _fit_binned(rho, phi, bin_width, min_bin, share):
+def _fit_binned(rho, phi, bin_width, min_bin, share, plateau="adjacent"):
     """Binned MFD: bin means, capacity, plateau and its middle (see the module docstring)."""
     rmax = float(np.max(rho))
     width = rmax / 25.0 if bin_width is None else float(bin_width)
@@ -323,11 +324,15 @@ def _fit_binned(rho, phi, bin_width, min_bin, share):
     centres = (keep + 0.5) * width
     top = int(np.argmax(q))
     qmax = float(q[top])
-    lo = hi = top
-    while lo > 0 and keep[lo - 1] == keep[lo] - 1 and q[lo - 1] >= share * qmax:
-        lo -= 1
-    while hi < keep.size - 1 and keep[hi + 1] == keep[hi] + 1 and q[hi + 1] >= share * qmax:
-        hi += 1
+    if plateau == "span":  # unimodal: a bin between two that reach the share is a dip of noise
+        near = np.flatnonzero(q >= share * qmax)
+        lo, hi = int(near[0]), int(near[-1])
+    else:
+        lo = hi = top
+        while lo > 0 and keep[lo - 1] == keep[lo] - 1 and q[lo - 1] >= share * qmax:
+            lo -= 1
+        while hi < keep.size - 1 and keep[hi + 1] == keep[hi] + 1 and q[hi + 1] >= share * qmax:
+            hi += 1
     low, high = float(keep[lo] * width), float((keep[hi] + 1) * width)
     rc = 0.5 * (low + high)
     # gridlock: a bin past the plateau whose flow has fallen to 5 % of capacity
@@ -336,7 +341,7 @@ def _fit_binned(rho, phi, bin_width, min_bin, share):
     if past.size:
         jam = float(centres[past[0]])
     params = {"bin_width": width, "bin_centres": centres.tolist(), "bin_flow": q.tolist(),
-              "bin_counts": counts[keep].tolist(), "plateau_share": float(share),
+              "bin_counts": counts[keep].tolist(), "plateau_share": float(share), "plateau": plateau,
               "critical_density_low": low, "critical_density_high": high,
               "bins_past_plateau": int(keep.size - 1 - hi)}
     fitted = np.interp(rho, np.concatenate([[0.0], centres]), np.concatenate([[0.0], q]))
@@ -346,7 +351,7 @@ def _fit_binned(rho, phi, bin_width, min_bin, share):
 def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_origin: bool = True,
             aggregate: bool = True, weights=None, min_points: int | None = None, name: str = "",
             density_unit: str = "veh/km", flow_unit: str = "veh/h", bin_width: float | None = None,
-            min_bin: int = 5, plateau_share: float = 0.95) -> MFDFit:
+            min_bin: int = 5, plateau_share: float = 0.95, plateau: str = "adjacent") -> MFDFit:
     """Fit one region's MFD.
 
     Parameters
@@ -381,6 +386,13 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
     plateau_share : float
         ``"binned"``: bins whose mean flow is at least this share of the capacity, adjacent
         to the best bin, make the plateau; the critical density is its middle.
+    plateau : {"adjacent", "span"}
+        ``"binned"``: which bins make the plateau. ``"adjacent"`` (default): the run of adjacent
+        bins within ``plateau_share`` of the best one. ``"span"``: every bin from the first to
+        the last within ``plateau_share`` of it. An MFD is unimodal, so a bin between two that
+        reach capacity lies on the plateau too: a dip below the share there is noise (bins of
+        few points), and ``"adjacent"`` then takes the island of the noisiest bin for the
+        plateau (``docs/lattice.rst``, "The plateau of the binned MFD", has the figures).
 
     Returns
     -------
@@ -393,6 +405,8 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
     """
     if method not in _METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {_METHODS}")
+    if plateau not in ("adjacent", "span"):
+        raise ValueError(f"plateau must be 'adjacent' or 'span', got {plateau!r}")
     method = "trapezoidal" if method == "piecewise" else method
     if isinstance(degree, bool) or int(degree) != degree or degree < 2:
         raise ValueError(f"degree must be an integer >= 2, got {degree!r}")
@@ -412,7 +426,7 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
     if method == "polynomial":
         params, rc, cap, jam, fitted = _fit_polynomial(rho, phi, int(degree), through_origin)
     elif method == "binned":
-        params, rc, cap, jam, fitted = _fit_binned(rho, phi, bin_width, int(min_bin), float(plateau_share))
+        params, rc, cap, jam, fitted = _fit_binned(rho, phi, bin_width, int(min_bin), float(plateau_share), plateau)
     else:
         params, rc, cap, jam, fitted = _fit_piecewise(rho, phi, method == "triangular")
     extrap = bool(not np.isfinite(jam) or jam > np.max(rho))

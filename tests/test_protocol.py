@@ -116,6 +116,26 @@ def test_binned_mfd_takes_the_middle_of_the_plateau():
         fit_mfd(rho[:40], flow[:40], method="binned", bin_width=40.0, min_bin=5, min_points=1)
 
 
+def test_a_dip_of_noise_in_the_plateau_splits_it_unless_it_spans():
+    # the flat top from 20 to 45 veh/km with one bin (30-32) of few points dipping below 95 %
+    rng = np.random.default_rng(1)
+    rho = rng.uniform(0, 80, 4000)
+    flow = np.minimum(np.minimum(20 * rho, 400.0), 400.0 - 10 * np.clip(rho - 45, 0, None))
+    flow = flow + rng.normal(0, 2, rho.size)
+    keep = ~((rho >= 30) & (rho < 32)) | (np.arange(rho.size) % 10 == 0)
+    rho, flow = rho[keep], np.where((rho[keep] >= 30) & (rho[keep] < 32), 340.0, flow[keep])
+    flow[np.argmin(np.abs(rho - 41))] += 400.0  # one bin past the dip comes out best
+    adjacent = fit_mfd(rho, flow, method="binned", bin_width=2.0)
+    span = fit_mfd(rho, flow, method="binned", bin_width=2.0, plateau="span")
+    assert adjacent.params["critical_density_low"] == pytest.approx(32, abs=0.1)  # the island past the dip
+    assert span.params["critical_density_low"] == pytest.approx(20, abs=2.5)
+    assert span.params["critical_density_high"] == pytest.approx(46, abs=2.5)
+    assert span.critical_density == pytest.approx(33, abs=2.5) and span.params["plateau"] == "span"
+    assert span.capacity == adjacent.capacity
+    with pytest.raises(ValueError, match="plateau must be 'adjacent' or 'span'"):
+        fit_mfd(rho, flow, method="binned", plateau="middle")
+
+
 # -- checks before any simulation --------------------------------------------------------------
 @pytest.mark.parametrize("args, message", [
     (["--seed", "-1"], "seed must be a non-negative integer"),
@@ -123,6 +143,7 @@ def test_binned_mfd_takes_the_middle_of_the_plateau():
     (["--duration", "9000"], "longer than the cap"),
     (["--set", "T_ini=500"], "must exceed T_ini + horizon"),
     (["--set", "horizon=300"], "must exceed T_ini + horizon"),
+    (["--set", "mfd_plateau=middle"], "mfd_plateau must be 'adjacent' or 'span'"),
     (["--set", "data_duration=100"], "data_duration"),
     (["--set", "sumo_options=--meso-jam-threshold 0.6"], "not plant='mfd'"),
     (["--set", "data_duration=1350", "--data-runs", "2"], "too little data"),

@@ -36,7 +36,7 @@ CONTROLLER_FIELDS = frozenset({
     "T_ini", "horizon", "Q", "Q_outer", "tracking", "tracking_outer", "tracking_below", "tts_weight", "R", "R_mpc",
     "R_delta", "lambda_g",
     "lambda_y", "deepc_online", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
-    "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "reference_share",
+    "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "mfd_plateau", "reference_share",
     "gate_reference", "deepc_regimes",
     "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",

@@ -12,7 +12,7 @@ the settings, :class:`~toolbox.studies.casestudy.CaseStudy`):
 2. **MFD.** Each region's MFD fitted to the region means of the road sensors of the data runs
    (``Plant.road_data()``: a column per road, or per region for the MFD plant). By default
    (``mfd_method="binned"``) the mean flow in density bins: the capacity ``q_max`` is the
-   best bin, the plateau the adjacent bins within ``mfd_plateau_share`` of it, and the
+   best bin, the plateau the adjacent bins within ``mfd_plateau_share`` of it (``mfd_plateau``), and the
    critical density ``rho_cr`` (the reference) the middle of the plateau; ``"polynomial"``
    takes the argmax of a polynomial through the origin (``mfd_degree``). The gridlock density
    ``rho_max`` (the output bound) is the physical jam density unless the data reach gridlock.
@@ -123,11 +123,13 @@ def region_names(plant):
 
 
 # -- 2. MFD ----------------------------------------------------------------------
-def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomial", plateau_share: float = 0.95):
+def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomial", plateau_share: float = 0.95,
+                    plateau: str = "adjacent"):
     """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``.
 
     ``method`` ``"polynomial"`` (of degree ``degree`` through the origin) or ``"binned"``
-    (plateau of the binned MFD, ``plateau_share``), fitted to the region means of the columns
+    (plateau of the binned MFD, ``plateau_share`` and ``plateau`` as in
+    :func:`identification.mfd_fit.fit_mfd`), fitted to the region means of the columns
     of each region (:func:`identification.mfd_fit.fit_mfd`). A region whose data fill too few
     density bins (short data runs) gets the polynomial fit, with a warning (its ``method``
     says which: ``results.json`` ``info.mfd_methods``).
@@ -145,7 +147,7 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
     for region, c in cols.items():
         try:
             fits.update(fit_regions(road["density"], road["flow"], {region: c}, method="binned",
-                                    plateau_share=plateau_share))
+                                    plateau_share=plateau_share, plateau=plateau))
         except ValueError as exc:  # short data of a network never seen: too few filled density bins
             log.warning("MFD of region %s: %s; the polynomial fit (degree %d) gives its critical density instead",
                         region, exc, degree)
@@ -594,7 +596,8 @@ def _run_study(settings, out, scenarios, controllers):
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     regions = region_names(probe)
-    fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share)
+    fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share,
+                           settings.mfd_plateau)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road)
     probe.close()

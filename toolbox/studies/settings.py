@@ -27,7 +27,7 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
-                "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed")
+                "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -255,6 +255,12 @@ class LatticeSettings:
     mfd_plateau_share: float = 0.95
     """Binned MFD: bins whose mean flow is at least this share of the capacity, next to the
     best bin, make the plateau."""
+    mfd_plateau: str = "adjacent"
+    """Binned MFD: which bins make the plateau (:func:`identification.mfd_fit.fit_mfd`).
+    ``"adjacent"`` (default): the run of adjacent bins within ``mfd_plateau_share`` of the best
+    one. ``"span"``: every bin from the first to the last within that share (an MFD is
+    unimodal: a bin of few points dipping below the share between two that reach it is
+    noise)."""
     reference_share: float = 1.0
     """Each region's density reference is this share of its critical density, for every
     controller that tracks one (DeePC, the ARX MPC and ``mpc_mfd``, the gating's set point). 1:
@@ -382,6 +388,8 @@ class LatticeSettings:
               f"reference_share must be in (0, 2], got {self.reference_share!r}")
         check(self.gate_reference is None or (is_num(self.gate_reference) and 0 < self.gate_reference < 1),
               f"gate_reference must be None (the plan) or a green ratio in (0, 1), got {self.gate_reference!r}")
+        check(self.mfd_plateau in ("adjacent", "span"),
+              f"mfd_plateau must be 'adjacent' or 'span', got {self.mfd_plateau!r}")
         check(is_num(self.mfd_plateau_share) and 0 < self.mfd_plateau_share <= 1,
               f"mfd_plateau_share must be in (0, 1], got {self.mfd_plateau_share!r}")
         check(self.duration is None or (is_num(self.duration) and self.duration > 0),
