@@ -68,7 +68,7 @@ from .networks import Network
 from .sumo_tls import classify_phases
 
 __all__ = ["city_network", "bad_hersfeld", "city_demand", "city_plant", "gate_lights", "gate_roads", "plot_regions",
-           "scenario_network", "scenario_plant", "read_inner", "road_load", "BAD_HERSFELD_NET", "CITY_PEAK"]
+           "region_map_lights", "scenario_network", "scenario_plant", "read_inner", "road_load", "BAD_HERSFELD_NET", "CITY_PEAK"]
 
 logger = logging.getLogger(__name__)
 
@@ -717,13 +717,44 @@ def scenario_plant(scenario, inner=None, network: Network | None = None, demand_
                      lambda_max=lambda_max, **kwargs)
 
 
-def plot_regions(network: Network, path) -> Path:
-    """Draw the roads coloured by region, the controlled lights and the inner radius (PNG).
+def region_map_lights(network: Network) -> dict:
+    """The lights of a region map, by kind: what :func:`plot_regions` draws.
 
     Parameters
     ----------
     network : Network
-        A network from :func:`city_network`.
+        A network from :func:`city_network` or :func:`scenario_network`.
+
+    Returns
+    -------
+    dict
+        ``{label: (k, 2) positions}``, in drawing order: ``"gates"`` and ``"interior lights"``
+        (or ``"controlled lights"`` when the network names no gates), and ``"other lights"``:
+        the network's lights the plant does not control, which run their own programs. Empty
+        kinds are left out.
+    """
+    tls = {t.getID(): t for t in network.net.getTrafficLights()}
+    gates = set(network.meta.get("gates", ()))
+    groups = {"gates": [], "interior lights": []} if gates else {"controlled lights": []}
+    controlled = set(network.controlled_lights)
+    for lid in network.controlled_lights:
+        groups["gates" if lid in gates else "interior lights" if gates else "controlled lights"].append(lid)
+    groups["other lights"] = sorted(lid for lid in tls if lid not in controlled)
+    out = {}
+    for label, ids in groups.items():
+        pts = [p for p in (_light_position(tls[lid]) for lid in ids if lid in tls) if p is not None]
+        if pts:
+            out[label] = np.array(pts, dtype=float).reshape(-1, 2)
+    return out
+
+
+def plot_regions(network: Network, path) -> Path:
+    """Draw the roads coloured by region, the lights (gates, interior, not controlled) and the inner region's edge (PNG).
+
+    Parameters
+    ----------
+    network : Network
+        A network from :func:`city_network` or :func:`scenario_network`.
     path : str or pathlib.Path
         Output PNG (written atomically).
 
@@ -744,15 +775,14 @@ def plot_regions(network: Network, path) -> Path:
     for region, colour in zip(network.regions, ("tab:green", "tab:purple", "tab:orange", "tab:blue")):
         segs = [net.getEdge(e).getShape() for e in network.regions[region]]
         ax.add_collection(LineCollection(segs, colors=colour, linewidths=0.6, label=f"{region} ({len(segs)} roads)"))
-    tls = {t.getID(): t for t in net.getTrafficLights()}
-    pts = np.array([_light_position(tls[t]) for t in network.controlled_lights])
-    gates = set(network.meta.get("gates", ()))
-    if gates:
-        is_gate = np.array([t in gates for t in network.controlled_lights])
-        ax.plot(pts[is_gate, 0], pts[is_gate, 1], "rs", ms=5, label=f"gates ({int(is_gate.sum())})")
-        ax.plot(pts[~is_gate, 0], pts[~is_gate, 1], "ko", ms=4, label=f"interior lights ({int((~is_gate).sum())})")
-    else:
-        ax.plot(pts[:, 0], pts[:, 1], "ko", ms=4, label=f"controlled lights ({len(pts)})")
+    lights = region_map_lights(network)
+    styles = {"gates": dict(marker="s", color="r", ms=5), "interior lights": dict(marker="o", color="k", ms=4),
+              "controlled lights": dict(marker="o", color="k", ms=4),
+              "other lights": dict(marker="x", color="0.5", ms=4)}
+    for label, xy in lights.items():
+        text = f"{label} ({len(xy)}{', own programs' if label == 'other lights' else ''})"
+        ax.plot(xy[:, 0], xy[:, 1], ls="none", label=text, **styles[label])
+    pts = np.concatenate([xy for label, xy in lights.items() if label != "other lights"] or [np.zeros((0, 2))])
     kind = network.meta.get("inner_region")
     if kind in ("circle", "density"):
         ax.add_patch(plt.Circle(network.meta["centre"], network.meta["radius"], fill=False, ls="--", color="k", lw=0.8))
@@ -770,7 +800,7 @@ def plot_regions(network: Network, path) -> Path:
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{network.name}: regions and controlled lights (dashed: the inner region's edge)")
+    ax.set_title(f"{network.name}: regions and lights (dashed: the inner region's edge)")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     path = Path(path)

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from models.base import PlantError
-from models.city import (BAD_HERSFELD_NET, plot_regions, read_inner, scenario_network, scenario_plant)
+from models.city import (BAD_HERSFELD_NET, plot_regions, read_inner, region_map_lights, scenario_network,
+                         scenario_plant)
 from models.citygen import grid_scenario
 from models.demand import RouteDemand
 from models.networks import Network, run_tool, sumo_home
@@ -145,6 +146,24 @@ def test_automatic_region_has_gates_and_keeps_trip_ends(folder, scenario, networ
     assert 0.3 < network.meta["inner_vehicle_km"] / network.meta["vehicle_km"] < 0.8
     png = plot_regions(network, tmp_path / "regions.png")
     assert png.read_bytes()[:4] == b"\x89PNG" and not list(tmp_path.glob("*.tmp"))
+
+
+@pytest.mark.parametrize("inner", [None, "corner"])
+def test_region_map_draws_every_light_once(folder, scenario, network, inner):
+    """The map's gates and interior lights are the controlled ones; the lights left out are drawn too."""
+    if inner is not None:  # four roads of the grid's corner: most lights touch no inner road
+        edges = folder / "corner.txt"
+        edges.write_text("B1C1\nC1B1\nB1B2\nB2B1\n")
+        network = scenario_network(scenario, inner=edges)
+        assert len(network.controlled_lights) < len(network.net.getTrafficLights())
+    lights = region_map_lights(network)
+    every = {t.getID() for t in network.net.getTrafficLights()}
+    controlled = set(network.controlled_lights)
+    assert len(lights["gates"]) == len(network.meta["gates"])
+    assert len(lights["gates"]) + len(lights.get("interior lights", ())) == len(controlled)
+    assert len(lights.get("other lights", ())) == len(every - controlled)
+    assert sum(len(xy) for xy in lights.values()) == len(every)
+    assert all(xy.shape[1] == 2 and np.isfinite(xy).all() for xy in lights.values())
 
 
 def test_inner_override_from_edges_and_polygon(folder, scenario, network):
