@@ -241,7 +241,7 @@ def test_city_run_applies_the_gate_check_at_its_tuning_seed(folder, tmp_path, ca
 
 def _fake_check(gates, meters, stages_meter=None, exclude=(), gate_stages=(), calls=None):
     """A stand-in for check_gates: per gate its verdict on the stage as re-timed and on stage 1."""
-    def check(settings, out, stages=False):
+    def check(settings, out, stages=False, warn=True):
         if calls is not None:
             calls.append(settings.seed)
         rows = {g: {"gain_veh_h": 100.0 if m else -10.0, "se_veh_h": 20.0, "mean_net_inflow_veh_h": 100.0,
@@ -371,3 +371,30 @@ def test_input_bound_share_is_the_longest_any_input_sits_at_a_bound():
     assert input_bound_share(u, [0.05, 0.05], [0.95, 0.95]) == 0.75  # the first input, 3 of 4 samples
     assert input_bound_share(u[:, 1:], 0.05, 0.95) == 0.0
     assert input_bound_share(np.zeros((0, 2)), 0.05, 0.95) == 0.0
+
+
+def test_a_check_inside_a_run_warns_once_of_each_finding(tmp_path, monkeypatch, caplog):
+    """apply_gate_check reports the check's findings itself: check_gates does not log them a second time."""
+    from identification import gates as ident_gates
+    from toolbox.studies import gates as gates_module
+
+    rng = np.random.default_rng(1)
+    T = 60
+    U = rng.uniform(0.1, 0.9, (T, 2))
+    Q = np.column_stack([300.0 * U[:, 0], rng.normal(0.0, 20.0, T)])  # G2 does not meter
+    measured = (["G1", "G2"], [U], [Q], [np.zeros(T)], [np.zeros((T, 1))],
+                [{"scenario": "congested", "scale": 1.0, "seed": 100}], [], {"G1": (2, 0), "G2": (2, 0)})
+    monkeypatch.setattr(gates_module, "_measure", lambda *args: measured)
+    monkeypatch.setattr(gates_module, "density_gain", lambda *args, **kw: ident_gates.DensityGain(
+        one_step=-10.0, pole=0.5, static=-20.0, se=2.0, samples=T))  # opening the gates lowers the density
+    monkeypatch.setattr(gates_module, "_plot_gates", lambda result, path: path.write_bytes(b"png"))
+    settings = LatticeSettings(plant="sumo", gate_check="report", progress=False)
+    with caplog.at_level("WARNING"):
+        direct = gates_module.check_gates(settings)
+    assert direct["gates"]["non_metering"] == ["G2"]
+    assert caplog.text.count("lowers the inner density") == 1 and "do not meter" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        _, verdict = gates_module.apply_gate_check(settings, tmp_path)
+    assert verdict["non_metering"] == ["G2"] and verdict["gating_sign"] < 0
+    assert caplog.text.count("lowers the inner density") == 1  # the verdict's warning, not check_gates' too

@@ -142,7 +142,7 @@ def _measure(settings, study, levels, steps, desc):
     return gates, U, Q, Y, D, runs, sorted(unc), stages
 
 
-def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: bool = False) -> dict:
+def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: bool = False, warn: bool = True) -> dict:
     """Measure whether each gate of the settings' case study meters, and the region's response.
 
     Parameters
@@ -174,6 +174,10 @@ def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: boo
         ``recommended``: ``gate_stages`` (``"id=k"`` for the gates best metered by another stage
         than the rule's, with those already chosen by hand) and ``exclude_gates`` (gates no stage
         meters, with those already left out), ready for ``--set``.
+    warn : bool
+        Log a warning naming the gates that do not meter, and one when feedback gating's sign does
+        not hold (default). False leaves that to the caller: :func:`apply_gate_check` logs its
+        verdict's warnings, each once.
 
     Raises
     ------
@@ -207,10 +211,10 @@ def check_gates(settings: LatticeSettings, out=None, z: float = 2.0, stages: boo
               "uncontrolled": unc, "runs": runs, "samples_per_run": steps, "dt_s": study.dt(settings)}
     if stages:
         result.update(_search_stages(settings, study, levels, steps, gates, gains, light_stages, z))
-    if gains.non_metering():
+    if warn and gains.non_metering():
         log.warning("%d of %d gates do not meter the inflow: %s", len(gains.non_metering()), len(gates),
                     ", ".join(gains.non_metering()))
-    if dens.sign(z) < 0:
+    if warn and dens.sign(z) < 0:
         log.warning("opening the gates lowers the inner density (static gain %.3g +- %.2g veh/km): feedback "
                     "gating's sign does not hold on this network", dens.static, dens.se)
     if out is not None:
@@ -417,7 +421,7 @@ def _cached_check(settings, out: Path, stages: bool) -> dict:
     ``gates.json`` names its key; anything else is checked again and replaced.
     """
     if settings.data_cache is None:
-        return check_gates(settings, out, stages=stages)
+        return check_gates(settings, out, stages=stages, warn=False)
     key = hashlib.sha256(f"{data_key(settings)} stages={stages}".encode()).hexdigest()[:16]
     cache = Path(settings.data_cache) / f"gates-{key}"
     with exclusive_lock(cache.parent / f".gates-{key}.lock"):
@@ -431,7 +435,7 @@ def _cached_check(settings, out: Path, stages: bool) -> dict:
         except (OSError, ValueError) as exc:
             if (cache / "gates.json").exists():
                 log.warning("gate check cache %s unusable (%s): checking again", cache, exc)
-            result = check_gates(settings, None, stages=stages)
+            result = check_gates(settings, None, stages=stages, warn=False)
             result["cache_key"] = key
             _write_check(result, cache)
     for f in GATE_FILES:
