@@ -80,7 +80,7 @@ def main(argv=None) -> dict:
     probe = study.make_plant(settings, args.scenario, settings.seed)
     names = region_names(probe)
     fits = fit_lattice_mfd(road, names, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share,
-                           settings.mfd_plateau)
+                           settings.mfd_plateau, settings.density_aggregate)
     t0 = time.perf_counter()
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, ("none", "deepc"), road=road)
     t_build = time.perf_counter() - t0
@@ -91,7 +91,7 @@ def main(argv=None) -> dict:
     runs = run_scenario(settings, args.scenario, ctrls, rho_cr)
     m_none, m_deepc = runs["no_control"][0], runs["deepc"][0]
     factor = HOUR / m_deepc["wall_s"]
-    plot_fig3({args.scenario: runs}, {args.scenario: rho_cr}, out / "fig5.png")  # the pipeline's Fig. 3 layout
+    plot_fig3({args.scenario: runs}, {args.scenario: rho_cr}, out / "fig5.png", settings.density_aggregate)  # the pipeline's Fig. 3 layout
     keep = ("travel_time_min", "time_in_system_min", "vehicles", "unfinished", "never_inserted", "teleports",
             "inner_density_peak_veh_km", "inner_flow_at_peak_veh_h", "wall_s", "solve_time_median_ms",
             "solve_time_max_ms", "solver_failures")

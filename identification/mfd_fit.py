@@ -447,7 +447,7 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
                   flow_unit=flow_unit, capacity_observed=observed)
 
 
-def fit_regions(density, flow, regions: dict, **kwargs) -> dict:
+def fit_regions(density, flow, regions: dict, weights=None, **kwargs) -> dict:
     """Fit the MFD of each region from the columns of per-sensor arrays.
 
     Parameters
@@ -456,6 +456,9 @@ def fit_regions(density, flow, regions: dict, **kwargs) -> dict:
         Per-sensor arrays ``(T, s)``.
     regions : dict
         Region name -> sequence of sensor column indices.
+    weights : array_like, optional
+        Weights of all ``s`` sensors (e.g. lane-kilometres), each region aggregating its own
+        columns' (:func:`aggregate_region`); equal by default.
     **kwargs
         Passed to :func:`fit_mfd` (``name`` is set to the region name).
 
@@ -465,12 +468,17 @@ def fit_regions(density, flow, regions: dict, **kwargs) -> dict:
         Region name -> :class:`MFDFit`.
     """
     d, f = _pairs(density, flow)
+    if weights is not None:
+        weights = np.asarray(weights, dtype=float).reshape(-1)
+        if weights.shape != (d.shape[1],):
+            raise ValueError(f"weights must hold one value per sensor ({d.shape[1]}), got shape {weights.shape}")
     out = {}
     for rname, cols in regions.items():
         cols = np.asarray(cols, dtype=int).reshape(-1)
         if cols.size == 0 or cols.min() < 0 or cols.max() >= d.shape[1]:
             raise ValueError(f"region {rname!r}: sensor indices {cols.tolist()} out of range 0..{d.shape[1] - 1}")
-        out[rname] = fit_mfd(d[:, cols], f[:, cols], name=str(rname), **kwargs)
+        out[rname] = fit_mfd(d[:, cols], f[:, cols], name=str(rname),
+                             weights=None if weights is None else weights[cols], **kwargs)
     return out
 
 

@@ -161,6 +161,37 @@ def test_case_studies_share_one_plant_interface(folder):  # noqa: F811
     assert case_study(LatticeSettings(plant="mfd")).oracle and not study.oracle
 
 
+def test_density_aggregate_weighs_the_roads_by_lane_length_in_the_outputs_and_the_mfd(folder):  # noqa: F811
+    """``density_aggregate``: the plant's region densities and the MFD fit's aggregate agree."""
+    from toolbox.studies.pipeline import fit_lattice_mfd
+
+    dens = {}
+    for agg in ("mean", "length_weighted"):
+        s = LatticeSettings(plant="city", sumocfg=str(folder / "city.sumocfg"), demand_scales=(2.0,), progress=False,
+                            density_aggregate=agg)
+        plant = case_study(s).make_plant(s, "scale_2", 0)
+        try:
+            plant.reset(0)
+            ys = np.array([plant.step(plant.u_nominal) for _ in range(6)])
+            plant.finish(cap=0.0)
+            road = plant.road_data()
+        finally:
+            plant.close()
+        d, km = np.asarray(road["density"], float)[:6], np.asarray(road["lane_km"], float)
+        for j, region in enumerate(("inner", "outer")):
+            cols = [i for i, r in enumerate(road["region"]) if r == region]
+            w = km[cols] if agg == "length_weighted" else np.ones(len(cols))
+            np.testing.assert_allclose(ys[:, j], d[:, cols] @ w / w.sum(), rtol=1e-9)
+        dens[agg] = ys
+        data = {"density": d, "flow": np.asarray(road["flow"], float)[:6], "regions": road["region"],
+                "lane_km": km}
+        fit = fit_lattice_mfd(data, ["inner", "outer"], aggregate=agg)["inner"]
+        np.testing.assert_allclose(np.sort(fit.density), np.sort(ys[np.isfinite(ys[:, 0]), 0]), rtol=1e-9)
+    assert not np.allclose(dens["mean"], dens["length_weighted"])  # the grid's roads differ in length
+    with pytest.raises(ValueError, match="lane-km"):
+        fit_lattice_mfd({k: v for k, v in data.items() if k != "lane_km"}, ["inner"], aggregate="length_weighted")
+
+
 def test_a_sumocfg_city_is_swept_over_its_own_scenarios(folder, tmp_path, capsys):  # noqa: F811
     """``deepc-traffic sweep --plant city --set sumocfg=...`` runs the city's scale_<S> scenarios (the
     tuning procedure's sweep); a scenario the city does not have is refused before anything runs."""

@@ -149,3 +149,14 @@ def test_a_plant_revised_since_the_first_keys_is_keyed_by_its_revision():
     assert key_fields(city)["plant_revision"] == PLANT_REVISIONS["city"] >= 2  # cities' gates meter the inflow
     assert "plant_revision" not in key_fields(LatticeSettings(plant="sumo"))  # the lattice did not change
     assert "plant_revision" not in key_fields(LatticeSettings(plant="mfd"))
+
+
+def test_the_roads_lane_km_come_back_from_the_cache(tmp_path):
+    """The MFD fit weighs roads by ``road["lane_km"]``: a cached data set gives the same as a fresh run."""
+    s = _settings(tmp_path)
+    _, fresh = collect_data(s)
+    _, cached = collect_data(s)
+    assert len(fresh["lane_km"]) == fresh["density"].shape[1]
+    assert_allclose(cached["lane_km"], fresh["lane_km"])
+    for region, km in fresh["region_lane_km"].items():
+        assert km == pytest.approx(sum(k for k, r in zip(fresh["lane_km"], fresh["regions"]) if r == region))

@@ -136,6 +136,26 @@ def test_fit_regions_and_plot(tmp_path):
         fit_regions(d1, f1, {"bad": [0, 99]})
 
 
+def test_fit_regions_weighs_each_region_by_its_own_sensors():
+    """A 1 m connector with one queued car reads 1,000 veh/km: lane-km weights keep it from the region's density."""
+    rng = np.random.default_rng(3)
+    T = 80
+    long_d = rng.uniform(5.0, 60.0, (T, 2))
+    short_d = np.where(rng.random((T, 1)) < 0.3, 1000.0, 0.0)
+    dens = np.hstack([long_d, short_d, rng.uniform(5.0, 60.0, (T, 1))])
+    flow = 20.0 * dens * (1.0 - dens / 2000.0)
+    km = np.array([0.4, 0.3, 0.001, 0.5])
+    regions = {"centre": [0, 1, 2], "ring": [3]}
+    weighted = fit_regions(dens, flow, regions, km, method="polynomial")
+    plain = fit_regions(dens, flow, regions, method="polynomial")
+    w = km[:3]
+    np.testing.assert_allclose(weighted["centre"].density, dens[:, :3] @ w / w.sum(), rtol=1e-12)
+    np.testing.assert_allclose(plain["centre"].density, dens[:, :3].mean(axis=1), rtol=1e-12)
+    np.testing.assert_allclose(weighted["ring"].density, plain["ring"].density)  # one sensor: no weighing
+    with pytest.raises(ValueError, match="one value per sensor"):
+        fit_regions(dens, flow, regions, km[:3])
+
+
 @pytest.mark.parametrize("method", ["binned", "polynomial"])
 def test_data_that_end_before_the_capacity_are_flagged(method, caplog):
     # the whole MFD: its maximum is measured

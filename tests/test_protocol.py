@@ -144,6 +144,8 @@ def test_a_dip_of_noise_in_the_plateau_splits_it_unless_it_spans():
     (["--set", "T_ini=500"], "must exceed T_ini + horizon"),
     (["--set", "horizon=300"], "must exceed T_ini + horizon"),
     (["--set", "mfd_plateau=middle"], "mfd_plateau must be 'adjacent' or 'span'"),
+    (["--set", "density_aggregate=median"], "density_aggregate must be 'mean' or 'length_weighted'"),
+    (["--plant", "mfd", "--set", "density_aggregate=length_weighted"], "the MFD plant's densities are its regions'"),
     (["--set", "data_duration=100"], "data_duration"),
     (["--set", "sumo_options=--meso-jam-threshold 0.6"], "not plant='mfd'"),
     (["--set", "data_duration=1350", "--data-runs", "2"], "too little data"),

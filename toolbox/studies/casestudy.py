@@ -289,7 +289,7 @@ class CaseStudy(abc.ABC):
                     forecast_bias=settings.forecast_bias, dt=dt, exogenous_mode=settings.exogenous,
                     sumo_args=tuple(shlex.split(settings.sumo_options)),
                     sample_interval=5.0 if float(dt / 5.0).is_integer() else dt, out_dir=out_dir,
-                    stages=settings.stage_map())
+                    stages=settings.stage_map(), aggregate=settings.density_aggregate)
 
     def group(self, plant, gates, others, settings=None) -> "models.wrappers.GroupedPlant":
         """``plant`` with its lights in the groups ``boundary`` (``gates``) and ``interior`` (``others``).

@@ -109,6 +109,7 @@ def _run_data(settings: LatticeSettings):
         rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
         regions = list(road["region"])
         lane_km = region_lane_km(road)
+        column_km = np.asarray(road["lane_km"], float).tolist()
         dens.append(rd[:steps])
         flow.append(rf[:steps])
         trajs.append(Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
@@ -123,7 +124,7 @@ def _run_data(settings: LatticeSettings):
     bar.close()
     log.info("data: %d runs of %d samples", settings.data_runs, steps)
     return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": regions,
-                   "region_lane_km": lane_km}
+                   "region_lane_km": lane_km, "lane_km": column_km}
 
 
 def region_lane_km(road: dict) -> dict:
@@ -148,7 +149,8 @@ def collect_data(settings: LatticeSettings):
         One per run, ``u = (green ratios, measured exogenous input)``, ``y`` the region densities.
     road : dict
         The runs' road sensors stacked: ``density`` and ``flow`` (time-major, a column per road
-        or region), ``regions`` (the region of each column), ``region_lane_km`` (region -> lane-km).
+        or region), ``regions`` (the region of each column), ``region_lane_km`` (region -> lane-km),
+        ``lane_km`` (the lane-km of each column; missing from caches made before it was kept).
     """
     if settings.data_cache is None:
         return _run_data(settings)
@@ -164,6 +166,7 @@ def collect_data(settings: LatticeSettings):
         trajs, road = _run_data(settings)
         save_dataset(path, Dataset(trajs, metadata={"data_key": key, "regions": list(road["regions"]),
                                                    "region_lane_km": road["region_lane_km"],
+                                                   "lane_km": list(road["lane_km"]),
                                                    "settings": dataclasses.asdict(settings)}))
     log.info("data cached in %s", path)
     return trajs, road
@@ -179,5 +182,7 @@ def _from_dataset(ds: Dataset, settings: LatticeSettings):
     road = {"density": np.vstack([np.asarray(t.extra["road_density"], float)[:steps] for t in trajs]),
             "flow": np.vstack([np.asarray(t.extra["road_flow"], float)[:steps] for t in trajs]),
             "regions": list(meta["regions"]), "region_lane_km": dict(meta["region_lane_km"])}
+    if "lane_km" in meta:  # caches made before the columns' lane-km were kept have none
+        road["lane_km"] = [float(v) for v in meta["lane_km"]]
     log.info("data: %d runs of %d samples read from the cache", len(trajs), steps)
     return trajs, road

@@ -124,7 +124,7 @@ def region_names(plant):
 
 # -- 2. MFD ----------------------------------------------------------------------
 def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomial", plateau_share: float = 0.95,
-                    plateau: str = "adjacent"):
+                    plateau: str = "adjacent", aggregate: str = "mean"):
     """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``.
 
     ``method`` ``"polynomial"`` (of degree ``degree`` through the origin) or ``"binned"``
@@ -132,8 +132,18 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
     :func:`identification.mfd_fit.fit_mfd`), fitted to the region means of the columns
     of each region (:func:`identification.mfd_fit.fit_mfd`). A region whose data fill too few
     density bins (short data runs) gets the polynomial fit, with a warning (its ``method``
-    says which: ``results.json`` ``info.mfd_methods``).
+    says which: ``results.json`` ``info.mfd_methods``). ``aggregate`` is how the region means are
+    made, as the plant makes its outputs (:attr:`~toolbox.studies.settings.LatticeSettings.density_aggregate`):
+    ``"mean"`` or ``"length_weighted"`` (by ``road["lane_km"]``, each column's lane-km).
     """
+    if aggregate not in ("mean", "length_weighted"):
+        raise ValueError(f"aggregate must be 'mean' or 'length_weighted', got {aggregate!r}")
+    weights = None
+    if aggregate == "length_weighted":
+        if road.get("lane_km") is None:
+            raise ValueError("a length-weighted MFD needs each road's lane-km (road['lane_km']): data from a "
+                             "cache made before they were kept; run the data again")
+        weights = np.asarray(road["lane_km"], float)
     cols = region_columns(road["regions"], region_names)
     for region, c in cols.items():
         with warnings.catch_warnings():
@@ -142,16 +152,16 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
                 raise ValueError(f"the data runs carry no traffic in region {region}: nothing to fit its MFD to "
                                  "(lengthen data_duration to cover the demand, or raise it)")
     if method != "binned":
-        return fit_regions(road["density"], road["flow"], cols, degree=degree)
+        return fit_regions(road["density"], road["flow"], cols, weights, degree=degree)
     fits = {}
     for region, c in cols.items():
         try:
-            fits.update(fit_regions(road["density"], road["flow"], {region: c}, method="binned",
+            fits.update(fit_regions(road["density"], road["flow"], {region: c}, weights, method="binned",
                                     plateau_share=plateau_share, plateau=plateau))
         except ValueError as exc:  # short data of a network never seen: too few filled density bins
             log.warning("MFD of region %s: %s; the polynomial fit (degree %d) gives its critical density instead",
                         region, exc, degree)
-            fits.update(fit_regions(road["density"], road["flow"], {region: c}, degree=degree))
+            fits.update(fit_regions(road["density"], road["flow"], {region: c}, weights, degree=degree))
     return fits
 
 
@@ -268,7 +278,7 @@ def _region_model(settings, data, road, plant, names):
     """
     from identification.mfd_model import fit_region_model, lattice_structure
 
-    poly = fit_lattice_mfd(road, names, settings.mfd_degree, "polynomial")
+    poly = fit_lattice_mfd(road, names, settings.mfd_degree, "polynomial", aggregate=settings.density_aggregate)
     mi = plant.n_inputs
     lane = [road["region_lane_km"][r] for r in names]
     return fit_region_model([t.u[:, :mi] for t in data[:-1]], [t.u[:, mi:] for t in data[:-1]],
@@ -390,7 +400,7 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
             "depart_delay_min", 0.0)
-        metrics.update(regime_figures(rec, road, region_names(plant)))
+        metrics.update(regime_figures(rec, road, region_names(plant), aggregate=settings.density_aggregate))
         metrics["input_at_bound_share"] = input_bound_share(np.asarray(rec.u)[np.asarray(rec.controlled, bool)],
                                                             plant.u_min, plant.u_max)  # past the warm-up
         metrics["controlled_until_s"] = float(len(rec.t) * plant.dt)
@@ -597,7 +607,7 @@ def _run_study(settings, out, scenarios, controllers):
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     regions = region_names(probe)
     fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share,
-                           settings.mfd_plateau)
+                           settings.mfd_plateau, settings.density_aggregate)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road)
     probe.close()
@@ -623,7 +633,7 @@ def _run_study(settings, out, scenarios, controllers):
                                            "road_flow": np.asarray(rd["flow"], float)},
                                     metadata={"scenario": scen, "controller": k, "failures": rec.failures}))
     save_dataset(out / "trajectories.h5", Dataset(trajs, metadata={"what": "closed-loop runs"}))
-    plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png")
+    plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png", settings.density_aggregate)
     summary["wall_s"] = time.perf_counter() - t0
     summary["wall_data_s"] = t_data
     save_json(summary, out / "results.json")

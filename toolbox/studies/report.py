@@ -25,7 +25,7 @@ def region_columns(names, regions) -> dict:
     return {r: [i for i, n in enumerate(names) if n == r] for r in regions}
 
 
-def regime_figures(rec, road, names, region: str = "inner") -> dict:
+def regime_figures(rec, road, names, region: str = "inner", aggregate: str = "mean") -> dict:
     """Peak density of a region over a run and its mean flow at that sample.
 
     Parameters
@@ -38,6 +38,9 @@ def regime_figures(rec, road, names, region: str = "inner") -> dict:
         Region names in output order.
     region : str
         The region.
+    aggregate : {"mean", "length_weighted"}
+        How the region's flow is made from its roads' (as the plant makes its densities:
+        :attr:`~toolbox.studies.settings.LatticeSettings.density_aggregate`).
 
     Returns
     -------
@@ -47,7 +50,7 @@ def regime_figures(rec, road, names, region: str = "inner") -> dict:
     """
     y = np.asarray(rec.y, float)[:, list(names).index(region)]
     k = int(np.nanargmax(y)) if np.isfinite(y).any() else 0
-    flow = _inner_flow(road, region)
+    flow = _inner_flow(road, region, aggregate)
     q = float(flow[k]) if k < len(flow) and np.isfinite(flow[k]) else float("nan")
     return {f"{region}_density_peak_veh_km": float(y[k]), f"{region}_flow_at_peak_veh_h": q}
 
@@ -89,16 +92,27 @@ def input_bound_share(u, u_min, u_max, tol: float = 1e-3) -> float:
     return float(at.mean(axis=0).max())
 
 
-def _inner_flow(road, region="inner"):
-    """Mean flow over the columns of a region of ``road_data()`` (NaN where none is known)."""
-    flow = np.asarray(road["flow"], float)[:, region_columns(road["region"], [region])[region]]
+def _inner_flow(road, region="inner", aggregate="mean"):
+    """Mean flow over the columns of a region of ``road_data()`` (NaN where none is known).
+
+    ``aggregate="length_weighted"`` weights each column by its ``road["lane_km"]``.
+    """
+    cols = region_columns(road["region"], [region])[region]
+    flow = np.asarray(road["flow"], float)[:, cols]
+    if aggregate == "length_weighted":
+        w = np.where(np.isfinite(flow), np.asarray(road["lane_km"], float)[cols], 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(w.sum(axis=1) > 0, np.nansum(flow * w, axis=1) / w.sum(axis=1), np.nan)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a sample without a valid column is NaN
         return np.nanmean(flow, axis=1)
 
 
-def plot_fig3(results, rho_cr, path):
-    """Density and flow of the inner region and the control inputs, per scenario (like Fig. 3)."""
+def plot_fig3(results, rho_cr, path, aggregate="mean"):
+    """Density and flow of the inner region and the control inputs, per scenario (like Fig. 3).
+
+    ``aggregate`` is how the inner flow is made from its roads' (:func:`regime_figures`).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -110,7 +124,7 @@ def plot_fig3(results, rho_cr, path):
         for key, (metrics, rec, road) in results[s].items():
             t = rec.t / 60
             axes[0, j].plot(t, rec.y[:, 0], label=key)
-            fl = _inner_flow(road)
+            fl = _inner_flow(road, "inner", aggregate)
             axes[1, j].plot(t, fl[:len(t)] if len(fl) >= len(t) else np.pad(fl, (0, len(t) - len(fl)),
                                                                              constant_values=np.nan), label=key)
             if key != "no_control":

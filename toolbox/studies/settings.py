@@ -27,7 +27,8 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 """The settings that describe a scenario city (left out of sweep keys at their defaults)."""
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
-                "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau")
+                "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
+                "density_aggregate")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -284,6 +285,15 @@ class LatticeSettings:
     """Weight of the soft density bounds ``[0, rho_max]`` of both controllers (None: hard bounds,
     as in the paper; a prediction that cannot meet them is then an infeasible QP, and the loop
     falls back to the previous input: measured up to 18 of 49 MPC solves in congestion)."""
+    density_aggregate: str = "mean"
+    """How a SUMO plant makes a region's density from its roads' sensors, for the controllers'
+    outputs and the MFD fit alike (:class:`models.sumo.SumoPlant` ``aggregate``; the MFD's flow is
+    aggregated the same way). ``"mean"`` (default): the plain mean of the road densities, the
+    paper's average of loop detectors. ``"length_weighted"``: weighted by each road's lane length,
+    that is the region's vehicles per lane-km, the MFD literature's accumulation-based density. On
+    a network built from OpenStreetMap the two differ: a third of Bad Hersfeld's centre roads are
+    shorter than 30 m (junction connectors), whose densities reach 1,000 veh/km with one queued
+    car, and they dominate the plain mean (``docs/city.rst``)."""
     sensor_failure: float = 0.0
     """Fraction of road sensors returning no data (robustness study)."""
     forecast_bias: float = 1.0
@@ -388,6 +398,10 @@ class LatticeSettings:
               f"reference_share must be in (0, 2], got {self.reference_share!r}")
         check(self.gate_reference is None or (is_num(self.gate_reference) and 0 < self.gate_reference < 1),
               f"gate_reference must be None (the plan) or a green ratio in (0, 1), got {self.gate_reference!r}")
+        check(self.density_aggregate in ("mean", "length_weighted"),
+              f"density_aggregate must be 'mean' or 'length_weighted', got {self.density_aggregate!r}")
+        check(self.density_aggregate == "mean" or self.plant != "mfd",
+              "density_aggregate weighs a SUMO plant's road sensors; the MFD plant's densities are its regions'")
         check(self.mfd_plateau in ("adjacent", "span"),
               f"mfd_plateau must be 'adjacent' or 'span', got {self.mfd_plateau!r}")
         check(is_num(self.mfd_plateau_share) and 0 < self.mfd_plateau_share <= 1,
