@@ -437,10 +437,16 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
                     jam, np.max(rho))
     rmse = float(np.sqrt(np.mean((fitted - phi) ** 2)))
     observed = params["bins_past_plateau"] > 0 if method == "binned" else bool(rc <= 0.95 * np.max(rho))
-    if not observed:
+    if not observed and method == "binned":
+        logger.warning("MFD fit %s: the flow has not fallen past its maximum by the last density bin with %d "
+                       "points (it ends at %.3g veh/km; the densest sample is %.3g): the critical density %.3g "
+                       "(the middle of a plateau that reaches the last bin) is not measured, a lower bound of the "
+                       "real one. Collect data at a higher demand", name or method, int(min_bin),
+                       params["critical_density_high"], np.max(rho), rc)
+    elif not observed:
         logger.warning("MFD fit %s: the data end (%.3g) before the flow falls past its maximum: the critical "
-                       "density %.3g is not measured (binned: where the data stop, a lower bound of the real one; "
-                       "a curve: its extrapolation). Collect data at a higher demand", name or method, np.max(rho), rc)
+                       "density %.3g is not measured (the curve's extrapolation). Collect data at a higher demand",
+                       name or method, np.max(rho), rc)
     return MFDFit(method=method, critical_density=float(rc), capacity=float(cap), jam_density=float(jam),
                   extrapolated=extrap, rmse=rmse, params=params, density=rho, flow=phi,
                   scatter_density=sd, scatter_flow=sf, name=name, density_unit=density_unit,

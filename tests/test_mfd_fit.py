@@ -171,3 +171,5 @@ def test_data_that_end_before_the_capacity_are_flagged(method, caplog):
     else:  # the curve's extrapolation, past the data
         assert fit.critical_density > 40.0
     assert "not measured" in caplog.text and "rising" in caplog.text
+    if method == "binned":  # the message names where the bins end, which is where the plateau ends
+        assert f"ends at {fit.params['critical_density_high']:.3g} veh/km" in caplog.text
