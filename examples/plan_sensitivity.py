@@ -14,6 +14,11 @@ Run: ``python examples/plan_sensitivity.py --seeds 100 101 --eps 0 1e-4 0.017 -0
 never the reported 0-9, when the figures are used to choose anything). ``--inputs boundary``
 shifts the lattice's gates alone: with larger shifts (``--eps 0.1 0.2``) the runs measure how
 much a constant plan other than the network's own gains, the room a controller has.
+
+Each run also prints the inner region's peak density both ways a SUMO plant can aggregate its
+roads (:attr:`~toolbox.studies.settings.LatticeSettings.density_aggregate`): the plain mean of
+the road densities and the vehicles per lane-km. On a network with many short connector roads
+the two can move in opposite directions under the same shift (``docs/city.rst``).
 """
 from __future__ import annotations
 
@@ -22,7 +27,33 @@ import argparse
 import numpy as np
 from tqdm.auto import tqdm
 
+from models.sumo import AGGREGATES
 from toolbox.studies.settings import LatticeSettings, PLANTS, case_study, parse_overrides
+
+
+def inner_peaks(road: dict, region: str = "inner") -> dict:
+    """Peak over the samples of a region's density, per aggregate of :data:`models.sumo.AGGREGATES`.
+
+    Parameters
+    ----------
+    road : dict
+        A plant's ``road_data()`` (``density`` (T, n), ``region`` (n,), ``lane_km`` (n,)).
+    region : str
+        The region.
+
+    Returns
+    -------
+    dict
+        ``{aggregate name: peak density (veh/km)}``; NaN where no sample has a valid road.
+    """
+    cols = [i for i, r in enumerate(road["region"]) if r == region]
+    dens = np.asarray(road["density"], float)[:, cols]
+    km = np.asarray(road["lane_km"], float)[cols]
+    out = {}
+    for name, agg in AGGREGATES.items():
+        vals = [agg(row[ok], km[ok]) for row in dens for ok in [np.isfinite(row)] if ok.any()]
+        out[name] = float(max(vals)) if vals else float("nan")
+    return out
 
 
 def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float, inputs=None) -> dict:
@@ -45,7 +76,8 @@ def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float,
     Returns
     -------
     dict
-        The plant's metrics (``time_in_system_min``, ``travel_time_min``, ``unfinished``...).
+        The plant's metrics (``time_in_system_min``, ``travel_time_min``, ``unfinished``...), and
+        ``inner_peak_mean_veh_km`` and ``inner_peak_length_weighted_veh_km`` (:func:`inner_peaks`).
 
     Raises
     ------
@@ -65,7 +97,9 @@ def shifted_run(settings: LatticeSettings, scenario: str, seed: int, eps: float,
         shift = np.array([eps if inputs is None or n in inputs else 0.0 for n in names])
         u = np.clip(np.asarray(plant.u_nominal, float) + shift, plant.u_min, plant.u_max)
         plant.step(u)
-        return dict(plant.finish())  # the shifted plan held until the network is empty or the cap
+        metrics = dict(plant.finish())  # the shifted plan held until the network is empty or the cap
+        metrics.update({f"inner_peak_{k}_veh_km": v for k, v in inner_peaks(plant.road_data()).items()})
+        return metrics
     finally:
         plant.close()
 
@@ -91,12 +125,13 @@ def main(argv=None) -> dict:
     for scen, seed, e in tqdm(runs, desc="runs", unit="run"):
         out[(scen, seed, e)] = shifted_run(settings, scen, seed, e, args.inputs)
     print(f"{'scenario':<12} {'seed':>4} {'eps':>9} {'time in system':>15} {'change':>8} "
-          f"{'travel time':>12} {'unfinished':>10}")
+          f"{'travel time':>12} {'unfinished':>10} {'inner peak (mean / per lane-km)':>32}")
     for scen, seed, e in runs:
         m, base = out[(scen, seed, e)], out[(scen, seed, 0.0)]
         change = 100.0 * (m["time_in_system_min"] / base["time_in_system_min"] - 1.0)
         print(f"{scen:<12} {seed:>4} {e:>9.4g} {m['time_in_system_min']:>15.2f} {change:>+7.1f}% "
-              f"{m['travel_time_min']:>12.2f} {int(m['unfinished']):>10d}")
+              f"{m['travel_time_min']:>12.2f} {int(m['unfinished']):>10d} "
+              f"{m['inner_peak_mean_veh_km']:>20.1f} / {m['inner_peak_length_weighted_veh_km']:.1f}")
     return out
 
 

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,6 +98,17 @@ def test_plan_sensitivity_example_runs_the_plan_itself_for_a_hair_of_a_shift(cap
     assert hair["travel_time_min"] == base["travel_time_min"]
     assert moved["time_in_system_min"] != base["time_in_system_min"]  # 6 s of green: another run
     assert base["vehicles"] > 100
+    assert "inner peak (mean / per lane-km)" in text
+    assert 0 < base["inner_peak_mean_veh_km"] and 0 < base["inner_peak_length_weighted_veh_km"]
+
+
+def test_inner_peaks_takes_each_aggregate_over_the_valid_roads():
+    mod = load_example("plan_sensitivity")
+    road = {"density": np.array([[10.0, 1000.0, 7.0], [20.0, np.nan, 7.0]]), "region": ["inner", "inner", "outer"],
+            "lane_km": np.array([0.5, 0.001, 1.0])}
+    peaks = mod.inner_peaks(road)
+    assert peaks["mean"] == pytest.approx(505.0)  # the 1 m connector dominates the plain mean
+    assert peaks["length_weighted"] == pytest.approx(20.0)  # 6.0 / 0.501 = 12.0 in the first sample, 20 in the second
 
 
 def test_plan_sensitivity_shifts_only_the_inputs_named_and_refuses_unknown_ones():
