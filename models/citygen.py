@@ -14,6 +14,11 @@ cached by its parameters (as :func:`models.networks.lattice`).
 (their convex hull), ``outer`` the ring of roads up to ``ring`` times the lights' radius
 from the centre, ``periphery`` the rest. The demand (:func:`models.city.city_demand`) runs
 from the ring into the centre; the periphery carries what passes through it.
+
+Two user-style scenarios (net, routes, configuration, read by the plant as any user's) serve the
+tests and the docs' "any city" figures: :func:`grid_scenario`, a regular grid of lights, and
+:func:`random_scenario`, an irregular network whose lights run programs of their own from an
+additional file.
 """
 from __future__ import annotations
 
@@ -27,7 +32,8 @@ import numpy as np
 
 from .networks import Network, _sumo_tool, cached_net_file, netconvert_binary, run_tool, sumo_home
 
-__all__ = ["synthetic_city", "synthetic_city_network", "CITY_SCALE", "grid_scenario", "GRID_CITY"]
+__all__ = ["synthetic_city", "synthetic_city_network", "CITY_SCALE", "grid_scenario", "GRID_CITY", "random_scenario",
+           "RANDOM_CITY"]
 
 logger = logging.getLogger(__name__)
 
@@ -151,10 +157,13 @@ GRID_CITY = {"n": 7, "block": 200.0, "trips": 4000, "depart_end": 3600.0, "end":
              "fringe_factor": 5.0, "seed": 1}
 """The defaults of :func:`grid_scenario`: the 7 x 7 test city of ``docs/city.rst``."""
 
-_GRID_CFG = """<configuration>
+def _scenario_config(net: str, end: float, additional=()) -> str:
+    """A ``.sumocfg`` naming ``net``, ``routes.rou.xml`` and the ``additional`` files, window 0 to ``end`` s."""
+    adds = f'\n        <additional-files value="{",".join(additional)}"/>' if additional else ""
+    return f"""<configuration>
     <input>
-        <net-file value="grid.net.xml"/>
-        <route-files value="routes.rou.xml"/>
+        <net-file value="{net}"/>
+        <route-files value="routes.rou.xml"/>{adds}
     </input>
     <time>
         <begin value="0"/>
@@ -162,6 +171,18 @@ _GRID_CFG = """<configuration>
     </time>
 </configuration>
 """
+
+
+def _check_routes(seed, trips, depart_end, end) -> None:
+    """The route parameters every generated scenario shares, checked (ValueError naming the bad one)."""
+    if isinstance(seed, bool) or int(seed) != seed:
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    if int(trips) != trips or trips < 1:
+        raise ValueError(f"trips must be a positive integer, got {trips!r}")
+    if not np.isfinite(depart_end) or depart_end <= 0:
+        raise ValueError(f"depart_end must be a positive number, got {depart_end!r}")
+    if not np.isfinite(end) or end < depart_end:
+        raise ValueError(f"end ({end!r}) must be at least depart_end ({depart_end!r})")
 
 
 def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["block"],
@@ -214,15 +235,10 @@ def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["bl
     """
     if int(n) != n or n < 2:
         raise ValueError(f"n must be an integer of at least 2, got {n!r}")
-    if isinstance(seed, bool) or int(seed) != seed:
-        raise ValueError(f"seed must be an integer, got {seed!r}")
-    if int(trips) != trips or trips < 1:
-        raise ValueError(f"trips must be a positive integer, got {trips!r}")
-    for name, v in (("block", block), ("depart_end", depart_end), ("fringe_factor", fringe_factor)):
+    for name, v in (("block", block), ("fringe_factor", fringe_factor)):
         if not np.isfinite(v) or v <= 0:
             raise ValueError(f"{name} must be a positive number, got {v!r}")
-    if not np.isfinite(end) or end < depart_end:
-        raise ValueError(f"end ({end!r}) must be at least depart_end ({depart_end!r})")
+    _check_routes(seed, trips, depart_end, end)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     # written in a temporary folder, then moved in with the configuration last: a failed build
@@ -236,7 +252,125 @@ def grid_scenario(out_dir, n: int = GRID_CITY["n"], block: float = GRID_CITY["bl
         run_tool([sys.executable, sumo_home() / "tools" / "randomTrips.py", "-n", "grid.net.xml", "-b", 0,
               "-e", float(depart_end), "-p", float(depart_end) / int(trips), "--fringe-factor", float(fringe_factor),
               "--seed", int(seed), "-o", "trips.xml", "-r", "routes.rou.xml"], "randomTrips.py", cwd=t)
-        (t / "city.sumocfg").write_text(_GRID_CFG.format(end=float(end)))
+        (t / "city.sumocfg").write_text(_scenario_config("grid.net.xml", float(end)))
         for name in ("grid.net.xml", "routes.rou.xml", "city.sumocfg"):
+            os.replace(t / name, out / name)
+    return out / "city.sumocfg"
+
+
+RANDOM_CITY = {"junctions": 400, "trips": 4000, "depart_end": 3600.0, "end": 4500.0, "seed": 7}
+"""The defaults of :func:`random_scenario`: the irregular test city of ``docs/city.rst``."""
+
+
+_VTYPES = ('<additional>\n    <vType id="DEFAULT_VEHTYPE" accel="2.6" decel="4.5" sigma="0.5" length="4.5" '
+           'maxSpeed="36"/>\n</additional>\n')
+
+
+def _light_programs(net_file: Path, rng) -> str:
+    """An additional file of the lights' own programs: each light netconvert's phases re-timed to a
+    cycle of 60, 75, 100 or 120 s, static or actuated (a green's ``minDur`` half and ``maxDur`` twice
+    its duration), a random offset; about one light in seven also gets a second program
+    (``night``), loaded before the one that runs (``city``)."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_file), withPrograms=True)
+    lines = ["<additional>"]
+    for tls in sorted(net.getTrafficLights(), key=lambda t: t.getID()):
+        phases = list(tls.getPrograms().values())[0].getPhases()
+        cycle = rng.choice([60, 75, 100, 120])
+        base = sum(p.duration for p in phases)
+        kind = rng.choice(["static", "actuated", "actuated"])
+
+        def logic(pid, kind, skew=1.0):
+            out = [f'    <tlLogic id="{tls.getID()}" type="{kind}" programID="{pid}" offset="{rng.randint(0, cycle - 1)}">']
+            for i, p in enumerate(phases):
+                green = "G" in p.state or "g" in p.state
+                d = p.duration if not green else max(5, round(p.duration * cycle / base * (skew if i == 0 else 1)))
+                extra = f' minDur="{max(4, int(d) // 2)}" maxDur="{int(d) * 2}"' if kind == "actuated" and green else ""
+                out.append(f'        <phase duration="{d:g}" state="{p.state}"{extra}/>')
+            return out + ["    </tlLogic>"]
+
+        if rng.random() < 0.15:
+            lines += logic("night", "static", 0.7)
+        lines += logic("city", kind)
+    return "\n".join(lines + ["</additional>"]) + "\n"
+
+
+def random_scenario(out_dir, junctions: int = RANDOM_CITY["junctions"], trips: int = RANDOM_CITY["trips"],
+                    depart_end: float = RANDOM_CITY["depart_end"], end: float = RANDOM_CITY["end"],
+                    seed: int = RANDOM_CITY["seed"]) -> Path:
+    """Write an irregular user-style SUMO scenario: lights at some junctions, their own programs, routes.
+
+    Unlike :func:`grid_scenario`'s regular grid, its network is ``netgenerate``'s random planar
+    one (``junctions`` iterations on a grid, 120-300 m roads, one lane, priority junctions), with
+    traffic lights at about half of the 60 junctions of three approaches or more nearest the
+    centre and at one in twelve of those further out. The lights run programs of their own from an
+    additional file (:func:`_light_programs`: cycles of 60-120 s, static and actuated, a few lights
+    with two programs), the vehicles a vType file, the ``trips`` routes SUMO's ``randomTrips.py``
+    (departures uniform over ``[0, depart_end)`` s, at least 800 m long, mostly from and to the
+    fringe). Nothing here is known to the plant: it reads the files as any user's scenario.
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path
+        Folder written (created if needed): ``city.net.xml``, ``tls.add.xml``, ``vtypes.add.xml``,
+        ``routes.rou.xml``, ``city.sumocfg``.
+    junctions : int
+        ``netgenerate --rand.iterations``, at least 20.
+    trips : int
+        Number of routes asked of ``randomTrips.py``, at least 1 (those it cannot route are dropped).
+    depart_end : float
+        Departures run uniformly from 0 to this (s), positive.
+    end : float
+        End of the scenario's window (s), at least ``depart_end``.
+    seed : int
+        Seed of the network, the choice of lights, their programs and the routes.
+
+    Returns
+    -------
+    pathlib.Path
+        The ``city.sumocfg`` written.
+
+    Raises
+    ------
+    ValueError
+        For a parameter out of range, or a network with no junction to signalise.
+    RuntimeError
+        If a SUMO tool fails (its output is in the message).
+    FileNotFoundError
+        If SUMO's ``netgenerate`` is missing.
+    """
+    import random
+
+    import sumolib
+
+    if int(junctions) != junctions or junctions < 20:
+        raise ValueError(f"junctions must be an integer of at least 20, got {junctions!r}")
+    _check_routes(seed, trips, depart_end, end)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rng = random.Random(int(seed))
+    with tempfile.TemporaryDirectory(dir=out, prefix=".random-") as tmp:
+        t = Path(tmp)
+        run_tool([_sumo_tool("netgenerate"), "--rand", "--rand.iterations", int(junctions), "--seed", int(seed),
+                  "--rand.min-distance", 120, "--rand.max-distance", 300, "--rand.grid", "--default.lanenumber", 1,
+                  "--default-junction-type", "priority", "--no-warnings", "-o", "plain.net.xml"], "netgenerate", cwd=t)
+        net = sumolib.net.readNet(str(t / "plain.net.xml"))
+        nodes = [nd for nd in net.getNodes() if len(nd.getIncoming()) >= 3]
+        centre = np.mean([nd.getCoord() for nd in net.getNodes()], axis=0)
+        nodes.sort(key=lambda nd: (float(np.hypot(*(np.array(nd.getCoord()) - centre))), nd.getID()))
+        picks = [nd.getID() for k, nd in enumerate(nodes) if rng.random() < (0.55 if k < 60 else 0.08)]
+        if not picks:
+            raise ValueError(f"the random network of {junctions} junctions has no junction to signalise: raise junctions")
+        run_tool([netconvert_binary(), "-s", "plain.net.xml", "--tls.set", ",".join(picks), "--tls.cycle.time", 90,
+                  "--no-warnings", "-o", "city.net.xml"], "netconvert", cwd=t)
+        (t / "tls.add.xml").write_text(_light_programs(t / "city.net.xml", rng))
+        (t / "vtypes.add.xml").write_text(_VTYPES)
+        run_tool([sys.executable, sumo_home() / "tools" / "randomTrips.py", "-n", "city.net.xml", "-b", 0,
+                  "-e", float(depart_end), "-p", float(depart_end) / int(trips), "--fringe-factor", 5,
+                  "--min-distance", 800, "--validate", "--vehicle-class", "passenger", "--prefix", "v",
+                  "--seed", int(seed), "-o", "trips.xml", "-r", "routes.rou.xml"], "randomTrips.py", cwd=t)
+        (t / "city.sumocfg").write_text(_scenario_config("city.net.xml", float(end), ("vtypes.add.xml", "tls.add.xml")))
+        for name in ("city.net.xml", "tls.add.xml", "vtypes.add.xml", "routes.rou.xml", "city.sumocfg"):
             os.replace(t / name, out / name)
     return out / "city.sumocfg"

@@ -92,3 +92,28 @@ def test_city_scale_is_a_plant_of_the_settings():
     assert study.regions == ("inner", "outer", "periphery") and set(study.scenarios) == {"uncongested", "congested"}
     with pytest.raises(ValueError, match="city-scale"):
         LatticeSettings(plant="zurich")
+
+
+def test_random_scenario_is_a_users_city_the_pipeline_reads(tmp_path):
+    """The irregular test city: own programs (several cycles, actuated, two programs), routes, vTypes."""
+    from models.city import scenario_network
+    from models.citygen import random_scenario
+    from models.scenario import SumoScenario
+
+    cfg = random_scenario(tmp_path / "rnd", junctions=120, trips=300, depart_end=600.0, end=900.0, seed=3)
+    assert sorted(p.name for p in cfg.parent.iterdir()) == ["city.net.xml", "city.sumocfg", "routes.rou.xml",
+                                                            "tls.add.xml", "vtypes.add.xml"]  # nothing else left
+    scenario = SumoScenario.from_sumocfg(cfg)
+    assert [p.name for p in scenario.additional_files] == ["vtypes.add.xml", "tls.add.xml"]
+    progs = scenario.light_programs()
+    lights = [k for k in progs if k != "waut"]
+    assert lights and all(progs[k]["loaded"] == "city" for k in lights)  # the additional's program runs
+    cycles = {sum(progs[k]["programs"]["city"]["durations"]) for k in lights}
+    assert len(cycles) > 1  # not one cycle for every light
+    assert any("night" in progs[k]["programs"] for k in lights)  # a light with two programs
+    network = scenario_network(scenario, probe=600.0)
+    assert network.meta["gates"] and len(network.controlled_lights) <= len(lights)
+    with pytest.raises(ValueError, match="junctions"):
+        random_scenario(tmp_path / "bad", junctions=5)
+    with pytest.raises(ValueError, match="end"):
+        random_scenario(tmp_path / "bad", depart_end=600.0, end=300.0)
