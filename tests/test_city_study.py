@@ -36,6 +36,7 @@ def test_city_cli_runs_every_scale_as_a_scenario(city_run):
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     assert list(res["scenarios"]) == ["scale_1", "scale_2"]
+    assert res["info"]["short_road_share"] == {"inner": 0.0, "outer": 0.0}  # a grid of 200 m blocks
     for scen in res["scenarios"].values():
         assert set(scen) == {"deepc", "no_control"}
         for ctrl in scen.values():

@@ -160,3 +160,22 @@ def test_the_roads_lane_km_come_back_from_the_cache(tmp_path):
     assert_allclose(cached["lane_km"], fresh["lane_km"])
     for region, km in fresh["region_lane_km"].items():
         assert km == pytest.approx(sum(k for k, r in zip(fresh["lane_km"], fresh["regions"]) if r == region))
+
+
+def test_short_road_share_and_its_warning(caplog):
+    """Roads under 30 m that carry most of a region's plain-mean density are flagged, unless weighted."""
+    from toolbox.studies.data import short_road_share
+    from toolbox.studies.pipeline import _warn_short_roads
+
+    road = {"density": np.array([[10.0, 900.0, 8.0], [np.nan, 300.0, 6.0]]), "regions": ["inner", "inner", "outer"],
+            "lane_km": [0.2, 0.002, 0.5]}
+    shares = short_road_share(road)
+    assert shares["inner"] == pytest.approx(1200.0 / 1210.0) and shares["outer"] == 0.0
+    assert short_road_share({k: v for k, v in road.items() if k != "lane_km"}) is None  # an old cache
+    with caplog.at_level("WARNING"):
+        _warn_short_roads(shares, LatticeSettings(plant="city"))
+    assert "region inner: roads shorter than 30 m carry 99%" in caplog.text and "region outer" not in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        _warn_short_roads(shares, LatticeSettings(plant="city", density_aggregate="length_weighted"))
+    assert caplog.text == ""

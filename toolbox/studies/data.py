@@ -28,7 +28,8 @@ from identification.datasets import CorruptDatasetError, Dataset, Trajectory, lo
 from .casestudy import CaseStudy
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
-__all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "CONTROLLER_FIELDS"]
+__all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
+           "SHORT_ROAD_KM"]
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +132,43 @@ def region_lane_km(road: dict) -> dict:
     """Lane-kilometres of each region: the sum over its columns of ``road_data()["lane_km"]``."""
     names, lane = list(road["region"]), np.asarray(road["lane_km"], float)
     return {r: float(lane[[i for i, n in enumerate(names) if n == r]].sum()) for r in dict.fromkeys(names)}
+
+
+SHORT_ROAD_KM = 0.03
+"""Roads shorter than this (km of lane) are junction connectors to :func:`short_road_share`."""
+
+
+def short_road_share(road: dict, max_km: float = SHORT_ROAD_KM) -> dict | None:
+    """Per region, the share of its plain-mean density that its roads shorter than ``max_km`` carry.
+
+    On a network built from OpenStreetMap many roads are connectors a few metres long, where one
+    queued car reads hundreds of veh/km; with ``density_aggregate="mean"`` they can make most of
+    a region's density (``docs/city.rst``: 72% at Bad Hersfeld's centre).
+
+    Parameters
+    ----------
+    road : dict
+        Road data (:func:`collect_data`): ``density`` (T, n), ``regions`` (n,), ``lane_km`` (n,).
+    max_km : float
+        Lane length (km) below which a road counts as short.
+
+    Returns
+    -------
+    dict or None
+        ``{region: share in [0, 1]}`` (NaN for a region without traffic); None when the road
+        data carry no lane lengths (a cache made before they were kept).
+    """
+    if road.get("lane_km") is None:
+        return None
+    dens = np.nan_to_num(np.asarray(road["density"], float), nan=0.0)
+    km = np.asarray(road["lane_km"], float)
+    names = list(road["regions"])
+    out = {}
+    for region in dict.fromkeys(names):
+        cols = np.array([i for i, n in enumerate(names) if n == region])
+        total = dens[:, cols].sum()
+        out[region] = float(dens[:, cols[km[cols] < max_km]].sum() / total) if total > 0 else float("nan")
+    return out
 
 
 def collect_data(settings: LatticeSettings):

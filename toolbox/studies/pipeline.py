@@ -66,7 +66,7 @@ from ..nmpc import region_nmpc
 from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
-from .data import collect_data, data_steps, region_lane_km
+from .data import SHORT_ROAD_KM, collect_data, data_steps, region_lane_km, short_road_share
 from .gates import apply_gate_check, require_gates
 from .processes import fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
@@ -596,6 +596,23 @@ run_lattice = run_study
 """The earlier name of :func:`run_study` (the lattice was its first case study)."""
 
 
+SHORT_ROAD_WARNING = 0.5
+"""A run warns when roads shorter than :data:`~toolbox.studies.data.SHORT_ROAD_KM` make this share
+of a region's plain-mean density in the data runs (``density_aggregate="mean"``)."""
+
+
+def _warn_short_roads(shares, settings) -> None:
+    """Warn of the regions whose plain-mean density is mostly that of junction connectors."""
+    if shares is None or settings.density_aggregate != "mean":
+        return
+    for region, share in shares.items():
+        if share >= SHORT_ROAD_WARNING:
+            log.warning("region %s: roads shorter than %.0f m carry %.0f%% of its density in the data runs (the plain "
+                        "mean of its roads reads mostly junction queues); --set density_aggregate=length_weighted "
+                        "makes it the vehicles per lane-km (docs/city.rst)", region, 1000 * SHORT_ROAD_KM,
+                        100 * share)
+
+
 def _run_study(settings, out, scenarios, controllers):
     t0 = time.perf_counter()
     study = case_study(settings)
@@ -614,6 +631,8 @@ def _run_study(settings, out, scenarios, controllers):
     if "deepc" in ctrls:
         info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)
     info["case_study"] = study.describe()
+    info["short_road_share"] = short_road_share(road)
+    _warn_short_roads(info["short_road_share"], settings)
     info["figures"] = ["fig3.png", "mfd.png", *study.write_figures(out)]
     if gate_verdict is not None:
         info["gate_check"] = gate_verdict
