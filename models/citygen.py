@@ -302,7 +302,7 @@ def random_scenario(out_dir, junctions: int = RANDOM_CITY["junctions"], trips: i
     """Write an irregular user-style SUMO scenario: lights at some junctions, their own programs, routes.
 
     Unlike :func:`grid_scenario`'s regular grid, its network is ``netgenerate``'s random planar
-    one (``junctions`` iterations on a grid, 120-300 m roads, one lane, priority junctions), with
+    one (``junctions`` iterations on a grid, roads of about 100-260 m, one lane, priority junctions), with
     traffic lights at about half of the 60 junctions of three approaches or more nearest the
     centre and at one in twelve of those further out. The lights run programs of their own from an
     additional file (:func:`_light_programs`: cycles of 60-120 s, static and actuated, a few lights
