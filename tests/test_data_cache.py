@@ -174,7 +174,7 @@ def test_short_road_share_and_its_warning(caplog):
     assert short_road_share({k: v for k, v in road.items() if k != "lane_km"}) is None  # an old cache
     with caplog.at_level("WARNING"):
         _warn_short_roads(shares, LatticeSettings(plant="city"))
-    assert "region inner: roads shorter than 30 m carry 99%" in caplog.text and "region outer" not in caplog.text
+    assert "region inner: roads of less than 30 m of lane carry 99%" in caplog.text and "region outer" not in caplog.text
     caplog.clear()
     with caplog.at_level("WARNING"):
         _warn_short_roads(shares, LatticeSettings(plant="city", density_aggregate="length_weighted"))

@@ -135,7 +135,8 @@ def region_lane_km(road: dict) -> dict:
 
 
 SHORT_ROAD_KM = 0.03
-"""Roads shorter than this (km of lane) are junction connectors to :func:`short_road_share`."""
+"""Roads with less lane than this (km: length times lanes) are junction connectors to
+:func:`short_road_share`."""
 
 
 def short_road_share(road: dict, max_km: float = SHORT_ROAD_KM) -> dict | None:
@@ -150,7 +151,7 @@ def short_road_share(road: dict, max_km: float = SHORT_ROAD_KM) -> dict | None:
     road : dict
         Road data (:func:`collect_data`): ``density`` (T, n), ``regions`` (n,), ``lane_km`` (n,).
     max_km : float
-        Lane length (km) below which a road counts as short.
+        Lane-km (length times lanes, ``road["lane_km"]``) below which a road counts as short.
 
     Returns
     -------

@@ -607,7 +607,7 @@ def _warn_short_roads(shares, settings) -> None:
         return
     for region, share in shares.items():
         if share >= SHORT_ROAD_WARNING:
-            log.warning("region %s: roads shorter than %.0f m carry %.0f%% of its density in the data runs (the plain "
+            log.warning("region %s: roads of less than %.0f m of lane carry %.0f%% of its density in the data runs (the plain "
                         "mean of its roads reads mostly junction queues); --set density_aggregate=length_weighted "
                         "makes it the vehicles per lane-km (docs/city.rst)", region, 1000 * SHORT_ROAD_KM,
                         100 * share)
