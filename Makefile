@@ -6,10 +6,10 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test bench docs clean
 
-$(STAMP): setup.cfg pyproject.toml
+$(STAMP): setup.cfg pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --upgrade pip
-	$(VENV)/bin/python -m pip install --quiet -e ".[test,bench,docs]"
+	$(VENV)/bin/python -m pip install --quiet -c constraints.txt -e ".[test,bench,docs]"
 	touch $(STAMP)
 
 demo: $(STAMP)

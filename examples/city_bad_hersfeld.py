@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models.city import CITY_PEAK, bad_hersfeld, city_plant, plot_regions
+from models.city import CITY_PEAK, bad_hersfeld, city_plant
+from models.city_plots import plot_regions
 from toolbox.studies.report import save_json
 
 log = logging.getLogger("city_bad_hersfeld")

@@ -27,12 +27,12 @@ import argparse
 import numpy as np
 from tqdm.auto import tqdm
 
-from models.sumo import AGGREGATES
+from models.aggregates import AGGREGATES, aggregate_rows
 from toolbox.studies.settings import LatticeSettings, PLANTS, case_study, parse_overrides
 
 
 def inner_peaks(road: dict, region: str = "inner") -> dict:
-    """Peak over the samples of a region's density, per aggregate of :data:`models.sumo.AGGREGATES`.
+    """Peak over the samples of a region's density, per aggregate of :data:`models.aggregates.AGGREGATES`.
 
     Parameters
     ----------
@@ -50,9 +50,9 @@ def inner_peaks(road: dict, region: str = "inner") -> dict:
     dens = np.asarray(road["density"], float)[:, cols]
     km = np.asarray(road["lane_km"], float)[cols]
     out = {}
-    for name, agg in AGGREGATES.items():
-        vals = [agg(row[ok], km[ok]) for row in dens for ok in [np.isfinite(row)] if ok.any()]
-        out[name] = float(max(vals)) if vals else float("nan")
+    for name in AGGREGATES:
+        vals = aggregate_rows(dens, km, name)
+        out[name] = float(np.nanmax(vals)) if np.isfinite(vals).any() else float("nan")
     return out
 
 

@@ -24,6 +24,7 @@ Lattice conventions
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -39,6 +40,8 @@ __all__ = [
     "lattice_layout",
     "netconvert_binary",
     "sumo_home",
+    "check_sumo_versions",
+    "SUMO_ENGINES",
     "run_tool",
     "LATTICE_LIGHTS",
     "LATTICE_CYCLE",
@@ -63,8 +66,43 @@ def _node_id(i: int, j: int) -> str:
 LATTICE_LIGHTS = tuple(_node_id(i, j) for i, j in LATTICE_LIGHT_POSITIONS)
 
 
+SUMO_ENGINES = ("libsumo", "eclipse-sumo")
+"""The packages that each hold a SUMO engine: the plants' in-process one, and the ``sumo`` binary
+(probes, ``mode="traci"``, plain-SUMO runs). Of different versions they run differently."""
+
+
+@functools.lru_cache(maxsize=1)
+def check_sumo_versions() -> dict:
+    """The installed versions of :data:`SUMO_ENGINES`; warns (once per process) when they differ.
+
+    A plant run in-process (libsumo) and a ``sumo`` run of the same files agree only when both
+    are one SUMO version: with libsumo 1.28.0 and eclipse-sumo 1.29.0, no control through the
+    plant is no longer plain SUMO (the mesoscopic travel times differ). ``make`` installs
+    matching ones (``constraints.txt``).
+
+    Returns
+    -------
+    dict
+        Package name -> version, for those installed.
+    """
+    from importlib import metadata
+
+    found = {}
+    for name in SUMO_ENGINES:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    if len(set(found.values())) > 1:
+        logger.warning("SUMO versions differ: %s. The plants' in-process runs (libsumo) and sumo's runs "
+                       "(probes, mode='traci', plain SUMO) then run different engines and do not agree; "
+                       "install one version of both (e.g. pip install -c constraints.txt, as make does)",
+                       ", ".join(f"{k} {v}" for k, v in found.items()))
+    return found
+
+
 def sumo_home() -> Path:
-    """Return the SUMO installation of the ``eclipse-sumo`` wheel.
+    """Return the SUMO installation of the ``eclipse-sumo`` wheel (its version checked against libsumo's).
 
     Returns
     -------
@@ -82,6 +120,7 @@ def sumo_home() -> Path:
         raise FileNotFoundError(
             "the eclipse-sumo package is not installed (pip install eclipse-sumo); "
             "it provides SUMO_HOME with the sumo and netconvert binaries") from exc
+    check_sumo_versions()
     return Path(sumo.SUMO_HOME)
 
 

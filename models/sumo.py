@@ -120,6 +120,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from models.aggregates import AGGREGATES  # noqa: F401 (re-exported)
 from models.base import (Plant, PlantError, as_vector,  # noqa: F401 (as_vector re-exported)
                          check_exogenous_mode, draw_failed_sensors)
 from models.demand import LATTICE_DEMAND_SCALE, RouteDemand, TriangularDemand
@@ -136,18 +137,6 @@ from models.sumo_tls import network_cycle
 __all__ = ["SumoPlant", "AGGREGATES"]
 
 logger = logging.getLogger(__name__)
-
-
-def _agg_mean(density: np.ndarray, lane_km: np.ndarray) -> float:
-    return float(np.mean(density))
-
-
-def _agg_length_weighted(density: np.ndarray, lane_km: np.ndarray) -> float:
-    return float(np.sum(density * lane_km) / np.sum(lane_km))
-
-
-#: Built-in aggregates: ``f(density (n,), lane_km (n,)) -> float`` over the valid roads.
-AGGREGATES = {"mean": _agg_mean, "length_weighted": _agg_length_weighted}
 
 
 class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, RunOutputs, Plant):

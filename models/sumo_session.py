@@ -14,6 +14,7 @@ import weakref
 from pathlib import Path
 
 from models.base import PlantError
+from models.networks import check_sumo_versions
 from models.sumo_run import register_exit_hook, run_command
 
 __all__ = ["SumoSession"]
@@ -68,6 +69,7 @@ class SumoSession:
                 import libsumo
             except ImportError as exc:  # pragma: no cover - install issue
                 raise PlantError("libsumo is not installed (pip install libsumo)") from exc
+            check_sumo_versions()
             if libsumo.simulation.isLoaded():
                 logger.warning("libsumo had an open simulation; closing it")
                 libsumo.close()

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull, Delaunay
 
-from models.city import (BAD_HERSFELD_NET, bad_hersfeld, city_demand, city_network, city_plant, gate_lights,
-                         plot_regions)
+from models.city import BAD_HERSFELD_NET, bad_hersfeld, city_demand, city_network, city_plant, gate_lights
+from models.city_plots import plot_regions
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from numpy.testing import assert_allclose
 from models.scenario import SumoScenario
 from toolbox.studies import data as data_mod
 from toolbox.studies.data import CONTROLLER_FIELDS, collect_data, data_key
-from toolbox.studies.settings import LatticeSettings, key_fields
+from toolbox.studies.settings import ADDED_FIELDS, LatticeSettings, key_fields
 
 
 def _settings(tmp_path, **kw):
@@ -142,6 +142,22 @@ def test_no_cache_by_default(tmp_path, monkeypatch):
     assert not list(tmp_path.rglob("data-*.h5"))
 
 
+def test_a_default_resolved_per_case_study_keeps_the_lattices_keys_and_moves_the_citys():
+    """``density_aggregate=None`` is the case study's: the lattice's keys stay, a city's name its aggregate."""
+    lattice = LatticeSettings(plant="mfd", seed=3)
+    assert lattice.density_aggregate == "mean" and data_key(lattice) == "d8b87ee40dd63e76"
+    assert LatticeSettings(plant="sumo").density_aggregate == "mean"
+    assert "density_aggregate" not in key_fields(LatticeSettings(plant="sumo"), (), ADDED_FIELDS)
+    city = LatticeSettings(plant="city")
+    assert city.density_aggregate == "length_weighted"
+    assert key_fields(city, (), ADDED_FIELDS)["density_aggregate"] == "length_weighted"
+    # the default is the same run as asking for it, and the plain mean is the key it always had
+    assert data_key(city) == data_key(LatticeSettings(plant="city", density_aggregate="length_weighted"))
+    mean = LatticeSettings(plant="city", density_aggregate="mean")
+    assert data_key(mean) != data_key(city)
+    assert "density_aggregate" not in key_fields(mean, (), ADDED_FIELDS)
+
+
 def test_a_plant_revised_since_the_first_keys_is_keyed_by_its_revision():
     from toolbox.studies.settings import PLANT_REVISIONS
 
@@ -173,9 +189,9 @@ def test_short_road_share_and_its_warning(caplog):
     assert shares["inner"] == pytest.approx(1200.0 / 1210.0) and shares["outer"] == 0.0
     assert short_road_share({k: v for k, v in road.items() if k != "lane_km"}) is None  # an old cache
     with caplog.at_level("WARNING"):
-        _warn_short_roads(shares, LatticeSettings(plant="city"))
+        _warn_short_roads(shares, LatticeSettings(plant="city", density_aggregate="mean"))
     assert "region inner: roads of less than 30 m of lane carry 99%" in caplog.text and "region outer" not in caplog.text
     caplog.clear()
     with caplog.at_level("WARNING"):
-        _warn_short_roads(shares, LatticeSettings(plant="city", density_aggregate="length_weighted"))
+        _warn_short_roads(shares, LatticeSettings(plant="city"))  # a city's default: per lane-km
     assert caplog.text == ""

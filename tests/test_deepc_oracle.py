@@ -113,7 +113,7 @@ def test_deepc_matches_the_oracle(oracle, case, solver, formulation):
     if solver == "qrqp" and (case == "l1" or formulation == "full"):
         pytest.skip("qrqp on a QP with one variable per data column takes minutes: not a cheap test")
     if semidefinite and solver == "osqp":
-        pytest.skip("osqp on the semi-definite full QP hits its 200,000-iteration cap at 1e-10 tolerances")
+        pytest.skip("osqp on the semi-definite full QP does not reach its 1e-9 tolerances within 200,000 iterations")
     if case == "hard" and formulation == "full" and solver == "qpoases":
         pytest.skip("qpoases reports the semi-definite QP with redundant equalities (noise-free data) unbounded")
     pb, (cost, u_ref, y_ref) = oracle[case]

@@ -146,3 +146,36 @@ def test_run_tool_names_the_failure_and_the_missing_output(tmp_path):
     log.write_text("line 1\nError: the net is broken\n")
     with pytest.raises(RuntimeError, match=r"no out.xml written\):\nline 1\nError: the net is broken"):
         run_tool([sys.executable, "-c", "pass"], "sumo", log=log, output=tmp_path / "out.xml")
+
+
+def test_sumo_versions_that_differ_are_named(monkeypatch, caplog):
+    """libsumo and the sumo binary of another version run other engines: said once, naming both."""
+    from importlib import metadata
+
+    from models import networks
+
+    installed = {"libsumo": "1.28.0", "eclipse-sumo": "1.29.0"}
+    monkeypatch.setattr(metadata, "version", lambda name: installed[name])
+    networks.check_sumo_versions.cache_clear()
+    try:
+        with caplog.at_level("WARNING", logger="models.networks"):
+            assert networks.check_sumo_versions() == installed
+            networks.check_sumo_versions()
+        assert caplog.text.count("SUMO versions differ: libsumo 1.28.0, eclipse-sumo 1.29.0") == 1
+        caplog.clear()
+        installed["eclipse-sumo"] = "1.28.0"
+        networks.check_sumo_versions.cache_clear()
+        with caplog.at_level("WARNING", logger="models.networks"):
+            networks.check_sumo_versions()
+        assert caplog.text == ""
+    finally:
+        networks.check_sumo_versions.cache_clear()
+
+
+def test_the_installed_sumo_engines_are_one_version():
+    """What make installs (constraints.txt): no control through the plant is then plain SUMO."""
+    from models.networks import check_sumo_versions
+
+    check_sumo_versions.cache_clear()
+    found = check_sumo_versions()
+    assert len(set(found.values())) == 1, found

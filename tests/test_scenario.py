@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from models.base import PlantError
-from models.city import (BAD_HERSFELD_NET, plot_regions, read_inner, region_map_lights, scenario_network,
-                         scenario_plant)
+from models.city import BAD_HERSFELD_NET, read_inner, scenario_network, scenario_plant
+from models.city_plots import plot_regions, region_map_lights
 from models.citygen import grid_scenario
 from models.demand import RouteDemand
 from models.networks import Network, run_tool, sumo_home

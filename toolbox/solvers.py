@@ -78,7 +78,7 @@ SOLVERS = {
                                     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0, "max_iter": 10000}},
                          warm_start=False),
     "osqp": SolverInfo("osqp", {"error_on_fail": False, "warm_start_primal": True, "warm_start_dual": True,
-                                "osqp": {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10,
+                                "osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9,
                                          "max_iter": 200000, "polishing": True}},
                        exact=False),
     "highs": SolverInfo("highs", {"error_on_fail": False, "highs": {"output_flag": False}}, warm_start=False),

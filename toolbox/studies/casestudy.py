@@ -167,6 +167,9 @@ class CaseStudy(abc.ABC):
     tracking : str
         The default density tracking of the controllers (``LatticeSettings.tracking``):
         ``"two_sided"`` (the paper) or ``"upper"`` (only densities above critical cost).
+    density_aggregate : str
+        The default aggregate of a region's road densities (``LatticeSettings.density_aggregate``):
+        ``"mean"`` (the paper's loop-detector average) or ``"length_weighted"`` (per lane-km).
     paper : Mapping
         The paper's values, ``{scenario: {controller key: {metric: value}}}`` (empty: none).
     exogenous : str
@@ -190,6 +193,7 @@ class CaseStudy(abc.ABC):
     data_levels: tuple = ()
     sumo_options: str = ""
     tracking: str = "two_sided"
+    density_aggregate: str = "mean"
     paper: Mapping = {}
     exogenous: str = ""
     window: float | None = None

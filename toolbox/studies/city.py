@@ -104,8 +104,8 @@ class _RegionMap:
 
     def write_figures(self, folder) -> list:
         """The region map, ``regions.png``: roads by region, gates, interior lights
-        (:meth:`CaseStudy.write_figures`, :func:`models.city.plot_regions`)."""
-        from models.city import plot_regions
+        (:meth:`CaseStudy.write_figures`, :func:`models.city_plots.plot_regions`)."""
+        from models.city_plots import plot_regions
 
         plot_regions(self.network, Path(folder) / "regions.png")
         return ["regions.png"]
@@ -122,6 +122,7 @@ class NetCity(_RegionMap, CaseStudy):
 
     tuned = "city"
     tracking = "upper"
+    density_aggregate = "length_weighted"
     demand_unit = "veh/h network-wide (peak)"
     data_levels = DATA_LEVELS
     exogenous = "d_outer_inner"
@@ -187,6 +188,7 @@ class ScenarioCity(_RegionMap, CaseStudy):
     traffic_model: str = "scenario"
     tuned = "city"
     tracking = "upper"
+    density_aggregate = "length_weighted"
     demand_unit = "SUMO --scale of the configuration's demand"
     exogenous = "d_into_inner"
     builds_network = True

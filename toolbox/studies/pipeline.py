@@ -57,6 +57,7 @@ import numpy as np
 from identification.datasets import Dataset, Trajectory, save_dataset
 from identification.mfd_fit import fit_regions, save_mfd_plot
 from identification.sysid import arx, prediction_error
+from models.aggregates import AGGREGATES
 
 from ..deepc import DeePC
 from ..gating import FeedbackGating
@@ -136,8 +137,8 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
     made, as the plant makes its outputs (:attr:`~toolbox.studies.settings.LatticeSettings.density_aggregate`):
     ``"mean"`` or ``"length_weighted"`` (by ``road["lane_km"]``, each column's lane-km).
     """
-    if aggregate not in ("mean", "length_weighted"):
-        raise ValueError(f"aggregate must be 'mean' or 'length_weighted', got {aggregate!r}")
+    if aggregate not in AGGREGATES:
+        raise ValueError(f"aggregate must be one of {sorted(AGGREGATES)}, got {aggregate!r}")
     weights = None
     if aggregate == "length_weighted":
         if road.get("lane_km") is None:

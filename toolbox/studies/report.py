@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import json
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
 
 from identification.atomic import atomic_path, write_text_atomic
+from models.aggregates import aggregate_rows
 
 __all__ = ["format_table", "input_bound_share", "json_value", "plot_fig3", "regime_figures", "region_columns", "save_json", "unfinished_excess",
            "TABLE_ORDER"]
@@ -95,17 +95,12 @@ def input_bound_share(u, u_min, u_max, tol: float = 1e-3) -> float:
 def _inner_flow(road, region="inner", aggregate="mean"):
     """Mean flow over the columns of a region of ``road_data()`` (NaN where none is known).
 
-    ``aggregate="length_weighted"`` weights each column by its ``road["lane_km"]``.
+    ``aggregate`` as :func:`models.aggregates.aggregate_rows` (``"length_weighted"`` weights each
+    column by its ``road["lane_km"]``).
     """
     cols = region_columns(road["region"], [region])[region]
-    flow = np.asarray(road["flow"], float)[:, cols]
-    if aggregate == "length_weighted":
-        w = np.where(np.isfinite(flow), np.asarray(road["lane_km"], float)[cols], 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(w.sum(axis=1) > 0, np.nansum(flow * w, axis=1) / w.sum(axis=1), np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a sample without a valid column is NaN
-        return np.nanmean(flow, axis=1)
+    lane_km = np.asarray(road["lane_km"], float)[cols] if road.get("lane_km") is not None else None
+    return aggregate_rows(np.asarray(road["flow"], float)[:, cols], lane_km, aggregate)
 
 
 def plot_fig3(results, rho_cr, path, aggregate="mean"):

@@ -15,12 +15,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from models.aggregates import AGGREGATES
 from models.scenario import TRAFFIC_MODELS, SumoScenario
 
 from .casestudy import CaseStudy
 
 __all__ = ["LatticeSettings", "parse_overrides", "case_study", "check_timing", "PLANTS", "STUDY_FIELDS",
-           "ADDED_FIELDS", "key_fields"]
+           "ADDED_FIELDS", "KEY_DEFAULTS", "key_fields"]
 
 PLANTS = ("sumo", "mfd", "city", "city-scale")
 STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
@@ -31,6 +32,11 @@ ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regime
                 "density_aggregate")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
+
+KEY_DEFAULTS = {"density_aggregate": "mean"}
+"""Settings whose default became None (resolved per case study) after they were keyed: the value
+they had before, which the keys leave out as they left out the default (:func:`key_fields`), so
+the lattice's keys stay what they were while a city's default moves."""
 
 
 PLANT_REVISIONS = {"city": 2, "city-scale": 2}
@@ -52,7 +58,9 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
         Fields never in the key.
     unset_at_default : collection of str
         Fields in the key only where they differ from their defaults (those added after the
-        first keys, :data:`ADDED_FIELDS`, and the like): earlier keys stay what they were.
+        first keys, :data:`ADDED_FIELDS`, and the like): earlier keys stay what they were. A
+        field of :data:`KEY_DEFAULTS` counts as at its default at the value it had before its
+        default became the case study's.
 
     Returns
     -------
@@ -64,7 +72,8 @@ def key_fields(settings: "LatticeSettings", leave_out=(), unset_at_default=()) -
         out when ``gate_check`` is ``"off"`` (no check, nothing it changes). ``plant_revision`` is
         the plant's :data:`PLANT_REVISIONS` entry, where it has one.
     """
-    defaults = {f.name: f.default for f in dataclasses.fields(settings) if f.name in unset_at_default}
+    defaults = {f.name: KEY_DEFAULTS.get(f.name, f.default) for f in dataclasses.fields(settings)
+                if f.name in unset_at_default}
     out = {k: v for k, v in dataclasses.asdict(settings).items()
            if k not in leave_out and not (k in defaults and v == defaults[k])}
     if "traffic_model" not in leave_out:
@@ -285,15 +294,17 @@ class LatticeSettings:
     """Weight of the soft density bounds ``[0, rho_max]`` of both controllers (None: hard bounds,
     as in the paper; a prediction that cannot meet them is then an infeasible QP, and the loop
     falls back to the previous input: measured up to 18 of 49 MPC solves in congestion)."""
-    density_aggregate: str = "mean"
+    density_aggregate: str | None = None
     """How a SUMO plant makes a region's density from its roads' sensors, for the controllers'
     outputs and the MFD fit alike (:class:`models.sumo.SumoPlant` ``aggregate``; the MFD's flow is
-    aggregated the same way). ``"mean"`` (default): the plain mean of the road densities, the
-    paper's average of loop detectors. ``"length_weighted"``: weighted by each road's lane length,
-    that is the region's vehicles per lane-km, the MFD literature's accumulation-based density. On
-    a network built from OpenStreetMap the two differ: a third of Bad Hersfeld's centre roads are
+    aggregated the same way). ``"mean"``: the plain mean of the road densities, the paper's
+    average of loop detectors. ``"length_weighted"``: weighted by each road's lane length, that is
+    the region's vehicles per lane-km, the MFD literature's accumulation-based density. On a
+    network built from OpenStreetMap the two differ: a third of Bad Hersfeld's centre roads are
     shorter than 30 m (junction connectors), whose densities reach 1,000 veh/km with one queued
-    car, and they dominate the plain mean (``docs/city.rst``)."""
+    car, and they dominate the plain mean (``docs/city.rst``). None (default): the case study's
+    (:attr:`CaseStudy.density_aggregate`): ``"mean"`` on the lattice, as the paper, and
+    ``"length_weighted"`` on the cities, whose roads are a user's."""
     sensor_failure: float = 0.0
     """Fraction of road sensors returning no data (robustness study)."""
     forecast_bias: float = 1.0
@@ -371,6 +382,8 @@ class LatticeSettings:
             self.sumo_options = study.sumo_options
         if self.tracking is None:
             self.tracking = study.tracking
+        if self.density_aggregate is None:
+            self.density_aggregate = study.density_aggregate
         for name, value in study.tuned_values().items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
@@ -398,8 +411,8 @@ class LatticeSettings:
               f"reference_share must be in (0, 2], got {self.reference_share!r}")
         check(self.gate_reference is None or (is_num(self.gate_reference) and 0 < self.gate_reference < 1),
               f"gate_reference must be None (the plan) or a green ratio in (0, 1), got {self.gate_reference!r}")
-        check(self.density_aggregate in ("mean", "length_weighted"),
-              f"density_aggregate must be 'mean' or 'length_weighted', got {self.density_aggregate!r}")
+        check(self.density_aggregate in AGGREGATES,
+              f"density_aggregate must be {' or '.join(map(repr, AGGREGATES))}, got {self.density_aggregate!r}")
         check(self.density_aggregate == "mean" or self.plant != "mfd",
               "density_aggregate weighs a SUMO plant's road sensors; the MFD plant's densities are its regions'")
         check(self.mfd_plateau in ("adjacent", "span"),
