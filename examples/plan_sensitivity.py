@@ -27,7 +27,8 @@ import argparse
 import numpy as np
 from tqdm.auto import tqdm
 
-from models.aggregates import AGGREGATES, aggregate_rows
+from models.aggregates import AGGREGATES
+from toolbox.studies.report import region_series
 from toolbox.studies.settings import LatticeSettings, PLANTS, case_study, parse_overrides
 
 
@@ -46,12 +47,9 @@ def inner_peaks(road: dict, region: str = "inner") -> dict:
     dict
         ``{aggregate name: peak density (veh/km)}``; NaN where no sample has a valid road.
     """
-    cols = [i for i, r in enumerate(road["region"]) if r == region]
-    dens = np.asarray(road["density"], float)[:, cols]
-    km = np.asarray(road["lane_km"], float)[cols]
     out = {}
     for name in AGGREGATES:
-        vals = aggregate_rows(dens, km, name)
+        vals = region_series(road, "density", region, name)
         out[name] = float(np.nanmax(vals)) if np.isfinite(vals).any() else float("nan")
     return out
 

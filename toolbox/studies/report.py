@@ -14,7 +14,7 @@ import numpy as np
 from identification.atomic import atomic_path, write_text_atomic
 from models.aggregates import aggregate_rows
 
-__all__ = ["format_table", "input_bound_share", "json_value", "plot_fig3", "regime_figures", "region_columns", "save_json", "unfinished_excess",
+__all__ = ["format_table", "input_bound_share", "json_value", "plot_fig3", "regime_figures", "region_columns", "region_series", "save_json", "unfinished_excess",
            "TABLE_ORDER"]
 
 TABLE_ORDER = ("deepc", "mpc", "mpc_mfd", "nmpc", "gating", "oracle", "no_control")  # the table's column order
@@ -50,7 +50,7 @@ def regime_figures(rec, road, names, region: str = "inner", aggregate: str = "me
     """
     y = np.asarray(rec.y, float)[:, list(names).index(region)]
     k = int(np.nanargmax(y)) if np.isfinite(y).any() else 0
-    flow = _inner_flow(road, region, aggregate)
+    flow = region_series(road, "flow", region, aggregate)
     q = float(flow[k]) if k < len(flow) and np.isfinite(flow[k]) else float("nan")
     return {f"{region}_density_peak_veh_km": float(y[k]), f"{region}_flow_at_peak_veh_h": q}
 
@@ -92,15 +92,15 @@ def input_bound_share(u, u_min, u_max, tol: float = 1e-3) -> float:
     return float(at.mean(axis=0).max())
 
 
-def _inner_flow(road, region="inner", aggregate="mean"):
-    """Mean flow over the columns of a region of ``road_data()`` (NaN where none is known).
+def region_series(road, key, region="inner", aggregate="mean"):
+    """One reading of a plant's ``road_data()`` (``"flow"``, ``"density"``) aggregated over a region, per sample.
 
     ``aggregate`` as :func:`models.aggregates.aggregate_rows` (``"length_weighted"`` weights each
-    column by its ``road["lane_km"]``).
+    column by its ``road["lane_km"]``); NaN where a sample has no valid column.
     """
     cols = region_columns(road["region"], [region])[region]
     lane_km = np.asarray(road["lane_km"], float)[cols] if road.get("lane_km") is not None else None
-    return aggregate_rows(np.asarray(road["flow"], float)[:, cols], lane_km, aggregate)
+    return aggregate_rows(np.asarray(road[key], float)[:, cols], lane_km, aggregate)
 
 
 def plot_fig3(results, rho_cr, path, aggregate="mean"):
@@ -119,7 +119,7 @@ def plot_fig3(results, rho_cr, path, aggregate="mean"):
         for key, (metrics, rec, road) in results[s].items():
             t = rec.t / 60
             axes[0, j].plot(t, rec.y[:, 0], label=key)
-            fl = _inner_flow(road, "inner", aggregate)
+            fl = region_series(road, "flow", "inner", aggregate)
             axes[1, j].plot(t, fl[:len(t)] if len(fl) >= len(t) else np.pad(fl, (0, len(t) - len(fl)),
                                                                              constant_values=np.nan), label=key)
             if key != "no_control":
