@@ -36,7 +36,7 @@ from scipy.optimize import least_squares
 
 from .atomic import atomic_path
 
-__all__ = ["MFDFit", "aggregate_region", "fit_mfd", "fit_regions", "save_mfd_plot"]
+__all__ = ["MFDFit", "aggregate_region", "fit_mfd", "fit_regions", "save_mfd_plot", "weighted_mean"]
 
 logger = logging.getLogger(__name__)
 
@@ -53,6 +53,34 @@ def _pairs(density, flow):
     if np.isinf(d).any() or np.isinf(f).any():
         raise ValueError("density/flow contain inf")
     return (d[:, None], f[:, None]) if d.ndim == 1 else (d, f)
+
+
+def weighted_mean(values, weights=None, valid=None) -> np.ndarray:
+    """Weighted mean over the last axis of ``values``, of the valid entries only.
+
+    The one definition of a region's aggregate of its sensors: :func:`aggregate_region` (the
+    MFD fit) and :mod:`models.aggregates` (the plants' outputs) both use it.
+
+    Parameters
+    ----------
+    values : array_like, shape (..., s)
+        Readings of ``s`` sensors (NaN or inf: no reading).
+    weights : array_like, shape (s,), optional
+        Non-negative sensor weights (e.g. lane-kilometres); equal by default.
+    valid : array_like of bool, shape (..., s), optional
+        Entries to use; by default those with a finite reading.
+
+    Returns
+    -------
+    numpy.ndarray, shape (...)
+        The mean; NaN where no valid entry has a positive weight.
+    """
+    values = np.asarray(values, dtype=float)
+    ok = np.isfinite(values) if valid is None else np.asarray(valid, dtype=bool) & np.isfinite(values)
+    w = ok.astype(float) if weights is None else np.where(ok, np.asarray(weights, dtype=float), 0.0)
+    total = w.sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, (np.where(ok, values, 0.0) * w).sum(axis=-1) / total, np.nan)
 
 
 def aggregate_region(density, flow, weights=None, min_sensors: int = 1):
@@ -72,20 +100,19 @@ def aggregate_region(density, flow, weights=None, min_sensors: int = 1):
     Returns
     -------
     tuple of numpy.ndarray
-        Region density and flow, each ``(N,)`` with ``N <= T``.
+        Region density and flow (:func:`weighted_mean` of the sensors valid in both), each
+        ``(N,)`` with ``N <= T``.
     """
     d, f = _pairs(density, flow)
     s = d.shape[1]
-    w = np.ones(s) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
-    if w.shape != (s,) or not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError(f"weights must be {s} finite non-negative numbers, got {weights!r}")
+    if weights is not None:
+        w = np.asarray(weights, dtype=float).reshape(-1)
+        if w.shape != (s,) or not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError(f"weights must be {s} finite non-negative numbers, got {weights!r}")
+        weights = w
     valid = np.isfinite(d) & np.isfinite(f)
-    W = np.where(valid, w, 0.0)
-    tot = W.sum(axis=1)
-    keep = (valid.sum(axis=1) >= min_sensors) & (tot > 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rho = (np.where(valid, d, 0.0) * W).sum(axis=1) / tot
-        phi = (np.where(valid, f, 0.0) * W).sum(axis=1) / tot
+    rho, phi = weighted_mean(d, weights, valid), weighted_mean(f, weights, valid)
+    keep = (valid.sum(axis=1) >= min_sensors) & np.isfinite(rho)
     return rho[keep], phi[keep]
 
 

@@ -5,32 +5,26 @@ road reading per column, NaN where a road has none, ``lane_km`` the roads' lane-
 times lanes). A row with no valid reading gives NaN. :class:`models.sumo.SumoPlant` calls one
 per region and sample (``aggregate=``); :func:`aggregate_rows` applies one to every sample of
 a run's road data, as the pipeline's MFD fit and metrics do, so the plant's outputs and what
-is measured from its roads are made alike.
+is measured from its roads are made alike. Both are
+:func:`identification.mfd_fit.weighted_mean`, the MFD fit's region mean too.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from identification.mfd_fit import weighted_mean
+
 __all__ = ["AGGREGATES", "aggregate_rows"]
-
-
-def _weighted(values, weights) -> np.ndarray:
-    values = np.asarray(values, float)
-    ok = np.isfinite(values)
-    w = np.where(ok, np.broadcast_to(np.asarray(weights, float), values.shape), 0.0)
-    total = w.sum(axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(total > 0, (np.where(ok, values, 0.0) * w).sum(axis=-1) / total, np.nan)
 
 
 def _mean(values, lane_km) -> np.ndarray:
     """The plain mean of the roads' readings (the paper's average of loop detectors)."""
-    return _weighted(values, np.ones(np.shape(values)[-1]))
+    return weighted_mean(values)
 
 
 def _length_weighted(values, lane_km) -> np.ndarray:
     """The mean weighted by each road's lane-km: for densities, the region's vehicles per lane-km."""
-    return _weighted(values, lane_km)
+    return weighted_mean(values, lane_km)
 
 
 AGGREGATES = {"mean": _mean, "length_weighted": _length_weighted}

@@ -195,3 +195,38 @@ def test_short_road_share_and_its_warning(caplog):
     with caplog.at_level("WARNING"):
         _warn_short_roads(shares, LatticeSettings(plant="city"))  # a city's default: per lane-km
     assert caplog.text == ""
+
+
+@pytest.mark.parametrize("plant", ["mfd", "sumo"])
+def test_the_data_runs_side_by_side_are_those_made_one_after_another(plant, monkeypatch):
+    from toolbox.studies import processes
+
+    forked = []
+    real = processes.fork_map
+    monkeypatch.setattr(data_mod, "fork_map", lambda fn, items, jobs, **kw: forked.append(jobs) or real(fn, items, jobs, **kw))
+    kw = {"data_runs": 3, "data_duration": 900.0 if plant == "sumo" else 1800.0, "progress": False}
+    serial = data_mod._run_data(LatticeSettings(plant=plant, jobs=1, **kw))
+    side = data_mod._run_data(LatticeSettings(plant=plant, jobs=2, **kw))
+    assert forked == [2]  # the second went through the processes, the first did not
+    for a, b in zip(serial[0], side[0]):
+        assert_allclose(a.u, b.u)
+        assert_allclose(a.y, b.y)
+        assert a.metadata == b.metadata
+    for name in ("density", "flow"):
+        assert_allclose(serial[1][name], side[1][name])
+    assert serial[1]["regions"] == side[1]["regions"] and serial[1]["region_lane_km"] == side[1]["region_lane_km"]
+    assert serial[1]["lane_km"] == side[1]["lane_km"]
+
+
+def test_a_data_run_that_fails_in_its_process_names_itself(monkeypatch):
+    from toolbox.studies.settings import case_study
+
+    s = LatticeSettings(plant="mfd", jobs=2, data_runs=2, data_duration=1800.0, progress=False)
+
+    def broken(self, *a, **k):
+        raise RuntimeError("no plant here")
+
+    monkeypatch.setattr(type(case_study(s)), "make_plant", broken)
+    with pytest.raises(RuntimeError, match="no plant here") as info:
+        data_mod._run_data(s)
+    assert "in the process of data run 0" in str(info.value.__cause__)

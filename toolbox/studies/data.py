@@ -17,6 +17,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from identification.atomic import exclusive_lock
 from identification.datasets import CorruptDatasetError, Dataset, Trajectory, load_dataset, save_dataset
 
 from .casestudy import CaseStudy
+from .processes import fork_map
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
 __all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
@@ -75,57 +77,88 @@ def data_steps(settings: LatticeSettings, study: CaseStudy | None = None) -> int
     return int(round(length / study.dt(settings)))
 
 
-def _run_data(settings: LatticeSettings):
-    """The excitation runs themselves (:func:`collect_data` without the cache)."""
-    study = case_study(settings)
-    trajs, dens, flow, regions, lane_km = [], [], [], None, None
-    steps = data_steps(settings, study)
-    bar = tqdm(total=settings.data_runs * steps, desc="data runs", unit="sample", disable=not settings.progress,
-               leave=False)
-    for i in range(settings.data_runs):
-        scenario, scale = study.data_levels[i % len(study.data_levels)]
-        seed = 1000 + 17 * settings.seed + i
-        plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
-        rng = np.random.default_rng(seed)
-        try:
-            plant.reset(seed)
-            U, D, Y = [], [], []
-            left = 0  # cycles the current plan is still held for
-            for k in range(steps):
-                if k % plant.hold == 0:  # plans change only at the start of a cycle
-                    if left == 0:
-                        u = rng.uniform(plant.u_min, plant.u_max)
-                        # (no extra draw for single-cycle plans: the default data stay as they were)
-                        left = int(rng.integers(1, settings.excitation_cycles + 1)) if settings.excitation_cycles > 1 else 1
-                    left -= 1
-                Y.append(plant.step(u))
-                D.append(plant.measured_exogenous())  # what entered over the sample (or the schedule)
-                U.append(u)
+def _data_run(settings: LatticeSettings, study: CaseStudy, steps: int, i: int, bar=None) -> tuple:
+    """Excitation run ``i``: its trajectory, and its road data (``density``/``flow`` cut to ``steps``).
+
+    The run depends on ``settings`` and ``i`` alone (its demand level, seed and plans), not on
+    the runs before it, so the runs may go in any order or side by side.
+    """
+    scenario, scale = study.data_levels[i % len(study.data_levels)]
+    seed = 1000 + 17 * settings.seed + i
+    plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
+    rng = np.random.default_rng(seed)
+    try:
+        plant.reset(seed)
+        U, D, Y = [], [], []
+        left = 0  # cycles the current plan is still held for
+        for k in range(steps):
+            if k % plant.hold == 0:  # plans change only at the start of a cycle
+                if left == 0:
+                    u = rng.uniform(plant.u_min, plant.u_max)
+                    # (no extra draw for single-cycle plans: the default data stay as they were)
+                    left = int(rng.integers(1, settings.excitation_cycles + 1)) if settings.excitation_cycles > 1 else 1
+                left -= 1
+            Y.append(plant.step(u))
+            D.append(plant.measured_exogenous())  # what entered over the sample (or the schedule)
+            U.append(u)
+            if bar is not None:
                 bar.update(1)
-            plant.finish(cap=0.0)  # end the run where it is (a cap already passed)
-            road = plant.road_data()
-        finally:
-            plant.close()
-        U, D, Y = np.array(U), np.array(D), np.array(Y)
-        rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
-        regions = list(road["region"])
-        lane_km = region_lane_km(road)
-        column_km = np.asarray(road["lane_km"], float).tolist()
-        dens.append(rd[:steps])
-        flow.append(rf[:steps])
-        trajs.append(Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
-                                input_names=list(plant.input_names) + list(plant.exogenous_names),
-                                output_names=list(plant.output_names),
-                                input_units=["-"] * plant.n_inputs + ["veh/h"] * plant.n_exogenous,
-                                output_units=["veh/km"] * plant.n_outputs,
-                                extra={"road_density": rd, "road_flow": rf},
-                                metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
-                                          "plant": settings.plant, "case_study": study.name,
-                                          "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"}))
-    bar.close()
-    log.info("data: %d runs of %d samples", settings.data_runs, steps)
-    return trajs, {"density": np.vstack(dens), "flow": np.vstack(flow), "regions": regions,
-                   "region_lane_km": lane_km, "lane_km": column_km}
+        plant.finish(cap=0.0)  # end the run where it is (a cap already passed)
+        road = plant.road_data()
+    finally:
+        plant.close()
+    U, D, Y = np.array(U), np.array(D), np.array(Y)
+    rd, rf = np.asarray(road["density"], float), np.asarray(road["flow"], float)
+    traj = Trajectory(u=np.hstack([U, D]), y=Y, dt=plant.dt,
+                      input_names=list(plant.input_names) + list(plant.exogenous_names),
+                      output_names=list(plant.output_names),
+                      input_units=["-"] * plant.n_inputs + ["veh/h"] * plant.n_exogenous,
+                      output_units=["veh/km"] * plant.n_outputs,
+                      extra={"road_density": rd, "road_flow": rf},
+                      metadata={"scenario": scenario, "demand_scale": scale, "seed": seed,
+                                "plant": settings.plant, "case_study": study.name,
+                                "excitation": f"uniform, held 1..{settings.excitation_cycles} cycles"})
+    return traj, {"density": rd[:steps], "flow": rf[:steps], "region": list(road["region"]),
+                  "lane_km": np.asarray(road["lane_km"], float)}
+
+
+def _data_jobs(settings: LatticeSettings) -> int:
+    """Processes for the excitation runs: ``settings.jobs`` (0: one per CPU), at most one per run."""
+    return max(1, min(settings.jobs or os.cpu_count() or 1, settings.data_runs))
+
+
+def _run_data(settings: LatticeSettings):
+    """The excitation runs themselves (:func:`collect_data` without the cache).
+
+    With more than one job (:func:`_data_jobs`) the runs go side by side, each in a forked
+    process of its own (:func:`~toolbox.studies.processes.fork_map`; libsumo runs one
+    simulation per process), with a progress bar per run; their data are those of the runs
+    made one after another (tests/test_data_cache.py).
+    """
+    study = case_study(settings)
+    steps = data_steps(settings, study)
+    jobs = _data_jobs(settings)
+    n = settings.data_runs
+    if jobs > 1:
+        from .pipeline import _stop_point  # the pipeline imports this module
+
+        def one(i):
+            with tqdm(total=steps, desc=f"data run {i + 1}/{n}", unit="sample", disable=not settings.progress,
+                      leave=False, position=i % jobs) as bar:
+                return _data_run(settings, study, steps, i, bar)
+
+        runs = fork_map(one, range(n), jobs, check=_stop_point, label="data run",
+                        hint="run with --set jobs=1 to make the data runs in this process")
+    else:
+        with tqdm(total=n * steps, desc="data runs", unit="sample", disable=not settings.progress,
+                  leave=False) as bar:
+            runs = [_data_run(settings, study, steps, i, bar) for i in range(n)]
+    trajs = [traj for traj, _ in runs]
+    road = runs[-1][1]
+    log.info("data: %d runs of %d samples (%d at a time)", n, steps, jobs)
+    return trajs, {"density": np.vstack([r["density"] for _, r in runs]),
+                   "flow": np.vstack([r["flow"] for _, r in runs]), "regions": road["region"],
+                   "region_lane_km": region_lane_km(road), "lane_km": road["lane_km"].tolist()}
 
 
 def region_lane_km(road: dict) -> dict:
