@@ -378,7 +378,8 @@ def _fit_binned(rho, phi, bin_width, min_bin, share, plateau="adjacent"):
 def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_origin: bool = True,
             aggregate: bool = True, weights=None, min_points: int | None = None, name: str = "",
             density_unit: str = "veh/km", flow_unit: str = "veh/h", bin_width: float | None = None,
-            min_bin: int = 5, plateau_share: float = 0.95, plateau: str = "adjacent") -> MFDFit:
+            min_bin: int = 5, plateau_share: float = 0.95, plateau: str = "adjacent",
+            warn_unmeasured: bool = True) -> MFDFit:
     """Fit one region's MFD.
 
     Parameters
@@ -420,6 +421,10 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
         reach capacity lies on the plateau too: a dip below the share there is noise (bins of
         few points), and ``"adjacent"`` then takes the island of the noisiest bin for the
         plateau (``docs/lattice.rst``, "The plateau of the binned MFD", has the figures).
+    warn_unmeasured : bool
+        Log a critical density the data do not measure (``MFDFit.capacity_observed`` False)
+        as a warning (default), or at INFO level, for a region whose critical density nothing
+        uses.
 
     Returns
     -------
@@ -464,14 +469,15 @@ def fit_mfd(density, flow, method: str = "polynomial", degree: int = 3, through_
                     jam, np.max(rho))
     rmse = float(np.sqrt(np.mean((fitted - phi) ** 2)))
     observed = params["bins_past_plateau"] > 0 if method == "binned" else bool(rc <= 0.95 * np.max(rho))
+    level = logging.WARNING if warn_unmeasured else logging.INFO
     if not observed and method == "binned":
-        logger.warning("MFD fit %s: the flow has not fallen past its maximum by the last density bin with %d "
+        logger.log(level, "MFD fit %s: the flow has not fallen past its maximum by the last density bin with %d "
                        "points (it ends at %.3g veh/km; the densest sample is %.3g): the critical density %.3g "
                        "(the middle of a plateau that reaches the last bin) is not measured, a lower bound of the "
                        "real one. Collect data at a higher demand", name or method, int(min_bin),
                        params["critical_density_high"], np.max(rho), rc)
     elif not observed:
-        logger.warning("MFD fit %s: the data end (%.3g) before the flow falls past its maximum: the critical "
+        logger.log(level, "MFD fit %s: the data end (%.3g) before the flow falls past its maximum: the critical "
                        "density %.3g is not measured (the curve's extrapolation). Collect data at a higher demand",
                        name or method, np.max(rho), rc)
     return MFDFit(method=method, critical_density=float(rc), capacity=float(cap), jam_density=float(jam),

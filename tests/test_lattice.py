@@ -150,6 +150,11 @@ def test_table_flags_gains_from_unfinished_vehicles():
     res["info"] = {"mfd_capacity_observed": {"inner": False, "outer": True}}
     assert "critical density (the reference) is not measured" in format_table(res).splitlines()[-1]
     assert "region(s) inner:" in format_table(res)
+    # a region whose critical density no controller uses is left out of the note
+    res["info"]["mfd_reference_used"] = {"inner": False, "outer": True}
+    assert "NOTE" not in format_table(res)
+    res["info"]["mfd_reference_used"] = {"inner": True, "outer": False}
+    assert "region(s) inner:" in format_table(res)
     res["scenarios"]["congested"]["deepc"]["input_at_bound_share"] = 0.72
     res["scenarios"]["congested"]["mpc"]["input_at_bound_share"] = 0.1
     lines = {ln.split(":")[0].strip(): ln for ln in format_table(res).splitlines() if "than no control" in ln}

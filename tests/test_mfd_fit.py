@@ -173,3 +173,9 @@ def test_data_that_end_before_the_capacity_are_flagged(method, caplog):
     assert "not measured" in caplog.text and "rising" in caplog.text
     if method == "binned":  # the message names where the bins end, which is where the plateau ends
         assert f"ends at {fit.params['critical_density_high']:.3g} veh/km" in caplog.text
+    caplog.clear()  # a region whose critical density nothing uses: said at INFO level only
+    with caplog.at_level("INFO", logger="identification.mfd_fit"):
+        quiet = fit_mfd(dens, flow, method=method, name="unused", warn_unmeasured=False)
+    assert not quiet.capacity_observed and quiet.critical_density == fit.critical_density
+    said = [r for r in caplog.records if "not measured" in r.getMessage()]
+    assert said and all(r.levelname == "INFO" for r in said)

@@ -643,3 +643,29 @@ def test_a_scenario_worker_ended_while_drawing_its_bar_leaves_the_parents_bars_f
     bar.start()
     bar.join(10)
     assert not bar.is_alive(), "the parent's progress bar waits for a lock its dead worker held"
+
+
+def test_only_the_regions_a_controller_steers_by_have_a_reference_that_counts(caplog):
+    from toolbox.studies.pipeline import fit_lattice_mfd, unused_references
+    from toolbox.studies.settings import LatticeSettings
+
+    regions = ["inner", "outer"]
+    s = LatticeSettings(plant="mfd")
+    assert unused_references(s, regions, ("deepc", "mpc", "gating", "none")) == {"outer"}
+    assert unused_references(LatticeSettings(plant="mfd", Q_outer=0.5), regions, ("deepc",)) == set()
+    assert unused_references(s, regions, ("deepc", "nmpc")) == set()  # the region model uses every MFD
+    # the fit itself is the same either way: only how loudly an unmeasured critical density is said
+    rng = np.random.default_rng(0)
+    d = np.column_stack([np.linspace(1.0, 40.0, 200), np.linspace(1.0, 20.0, 200)]) + rng.uniform(0, 0.1, (200, 2))
+    road = {"density": d, "flow": 30.0 * d * (1.0 - d / 120.0), "regions": regions}
+    with caplog.at_level("INFO"):
+        loud = fit_lattice_mfd(road, regions, method="binned")
+    warned = {r.getMessage().split()[2].rstrip(":") for r in caplog.records if r.levelname == "WARNING" and "not measured" in r.getMessage()}
+    assert warned == {"inner", "outer"}  # both data sets end on the rising branch
+    caplog.clear()
+    with caplog.at_level("INFO"):
+        quiet = fit_lattice_mfd(road, regions, method="binned", quiet={"outer"})
+    said = {(r.getMessage().split()[2].rstrip(":"), r.levelname) for r in caplog.records if "not measured" in r.getMessage()}
+    assert said == {("inner", "WARNING"), ("outer", "INFO")}
+    for r in regions:
+        assert quiet[r].critical_density == loud[r].critical_density and quiet[r].method == loud[r].method

@@ -125,7 +125,7 @@ def region_names(plant):
 
 # -- 2. MFD ----------------------------------------------------------------------
 def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomial", plateau_share: float = 0.95,
-                    plateau: str = "adjacent", aggregate: str = "mean"):
+                    plateau: str = "adjacent", aggregate: str = "mean", quiet=()):
     """Fit the MFD of each region from the data runs' road data; returns ``{region: MFDFit}``.
 
     ``method`` ``"polynomial"`` (of degree ``degree`` through the origin) or ``"binned"``
@@ -136,6 +136,8 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
     says which: ``results.json`` ``info.mfd_methods``). ``aggregate`` is how the region means are
     made, as the plant makes its outputs (:attr:`~toolbox.studies.settings.LatticeSettings.density_aggregate`):
     ``"mean"`` or ``"length_weighted"`` (by ``road["lane_km"]``, each column's lane-km).
+    ``quiet`` names regions whose critical density nothing uses (:func:`unused_references`):
+    that it is not measured, or comes from the polynomial fit, is logged at INFO level for them.
     """
     if aggregate not in AGGREGATES:
         raise ValueError(f"aggregate must be one of {sorted(AGGREGATES)}, got {aggregate!r}")
@@ -152,18 +154,37 @@ def fit_lattice_mfd(road, region_names, degree: int = 2, method: str = "polynomi
             if not np.nanmax(np.asarray(road["density"], float)[:, c], initial=0.0) > 0:
                 raise ValueError(f"the data runs carry no traffic in region {region}: nothing to fit its MFD to "
                                  "(lengthen data_duration to cover the demand, or raise it)")
-    if method != "binned":
-        return fit_regions(road["density"], road["flow"], cols, weights, degree=degree)
     fits = {}
     for region, c in cols.items():
+        one = functools.partial(fit_regions, road["density"], road["flow"], {region: c}, weights,
+                                warn_unmeasured=region not in quiet)
+        if method != "binned":
+            fits.update(one(degree=degree))
+            continue
         try:
-            fits.update(fit_regions(road["density"], road["flow"], {region: c}, weights, method="binned",
-                                    plateau_share=plateau_share, plateau=plateau))
+            fits.update(one(method="binned", plateau_share=plateau_share, plateau=plateau))
         except ValueError as exc:  # short data of a network never seen: too few filled density bins
-            log.warning("MFD of region %s: %s; the polynomial fit (degree %d) gives its critical density instead",
-                        region, exc, degree)
-            fits.update(fit_regions(road["density"], road["flow"], {region: c}, weights, degree=degree))
+            log.log(logging.INFO if region in quiet else logging.WARNING,
+                    "MFD of region %s: %s; the polynomial fit (degree %d) gives its critical density instead",
+                    region, exc, degree)
+            fits.update(one(degree=degree))
     return fits
+
+
+MFD_MODEL_CONTROLLERS = ("mpc_mfd", "nmpc")
+"""The controllers built on every region's fitted MFD (the region model), not on its critical density alone."""
+
+
+def unused_references(settings, region_names, controllers) -> set:
+    """The regions whose critical density none of ``controllers`` uses.
+
+    Each tracker weights the inner region by ``Q`` and the others by ``Q_outer``; the gating
+    steers the inner region alone; the controllers of :data:`MFD_MODEL_CONTROLLERS` use every
+    region's MFD. So with ``Q_outer = 0`` and none of those, only the inner region's counts.
+    """
+    if settings.Q_outer > 0 or set(MFD_MODEL_CONTROLLERS) & set(controllers):
+        return set()
+    return {r for r in region_names if r != "inner"}
 
 
 # -- 3. controllers ---------------------------------------------------------------
@@ -624,10 +645,12 @@ def _run_study(settings, out, scenarios, controllers):
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     regions = region_names(probe)
+    quiet = unused_references(settings, regions, controllers)
     fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share,
-                           settings.mfd_plateau, settings.density_aggregate)
+                           settings.mfd_plateau, settings.density_aggregate, quiet=quiet)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road)
+    info["mfd_reference_used"] = {r: r not in quiet for r in regions}
     probe.close()
     if "deepc" in ctrls:
         info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)

@@ -259,7 +259,9 @@ def format_table(results_json) -> str:
             applied = " ".join(f"--set {f}={','.join(v)}" for f, v in gate["applied"].items() if v)
             lines.append(f"  the run used: {applied or 'the gates as they are'}")
         lines.extend(f"  WARNING: {w}" for w in gate["warnings"])
-    unmeasured = [r for r, ok in (results_json.get("info") or {}).get("mfd_capacity_observed", {}).items() if not ok]
+    info = results_json.get("info") or {}
+    used = info.get("mfd_reference_used", {})  # results before it was kept: every region counts
+    unmeasured = [r for r, ok in info.get("mfd_capacity_observed", {}).items() if not ok and used.get(r, True)]
     if unmeasured:
         lines.append(f"\nNOTE: the data runs end before the MFD's flow falls past its maximum in region(s) "
                      f"{', '.join(unmeasured)}: their critical density (the reference) is not measured "
