@@ -718,9 +718,14 @@ def scenario_plant(scenario, inner=None, network: Network | None = None, demand_
 
 
 def __getattr__(name):
-    """The region map's functions, moved to :mod:`models.city_plots`, still found here."""
+    """The region map's functions, moved to :mod:`models.city_plots`, still found here, with a
+    :class:`DeprecationWarning` (this path goes in a later release)."""
     if name in ("plot_regions", "region_map_lights"):
+        import warnings
+
         from . import city_plots
 
+        warnings.warn(f"models.city.{name} has moved to models.city_plots.{name}; import it from there",
+                      DeprecationWarning, stacklevel=2)
         return getattr(city_plots, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -229,3 +229,13 @@ def test_retiming_a_light_on_its_own_cycle_does_no_harm(mixed_cycles):
     base, wiggle = _wiggled(0.0, **kw), _wiggled(0.001, **kw)
     assert base["vehicles"] > 50 and wiggle["vehicles"] == base["vehicles"]
     assert abs(wiggle["travel_time_min"] / base["travel_time_min"] - 1) < 0.02
+
+
+def test_the_old_path_of_the_region_map_still_works_and_says_where_it_went():
+    import models.city
+    from models import city_plots
+
+    with pytest.warns(DeprecationWarning, match="models.city_plots.plot_regions"):
+        assert models.city.plot_regions is city_plots.plot_regions
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        models.city.nothing
