@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import re
 import threading
 import time
 
@@ -229,4 +230,5 @@ def test_a_data_run_that_fails_in_its_process_names_itself(monkeypatch):
     monkeypatch.setattr(type(case_study(s)), "make_plant", broken)
     with pytest.raises(RuntimeError, match="no plant here") as info:
         data_mod._run_data(s)
-    assert "in the process of data run 0" in str(info.value.__cause__)
+    # both runs fail at once: whichever process is seen first names itself
+    assert re.search(r"in the process of data run [01]:", str(info.value.__cause__))
