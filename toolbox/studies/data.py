@@ -17,7 +17,6 @@ import dataclasses
 import hashlib
 import json
 import logging
-import os
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,7 @@ from identification.atomic import exclusive_lock
 from identification.datasets import CorruptDatasetError, Dataset, Trajectory, load_dataset, save_dataset
 
 from .casestudy import CaseStudy
-from .processes import fork_map
+from .processes import fork_jobs, fork_map
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
 __all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
@@ -122,22 +121,17 @@ def _data_run(settings: LatticeSettings, study: CaseStudy, steps: int, i: int, b
                   "lane_km": np.asarray(road["lane_km"], float)}
 
 
-def _data_jobs(settings: LatticeSettings) -> int:
-    """Processes for the excitation runs: ``settings.jobs`` (0: one per CPU), at most one per run."""
-    return max(1, min(settings.jobs or os.cpu_count() or 1, settings.data_runs))
-
-
 def _run_data(settings: LatticeSettings):
     """The excitation runs themselves (:func:`collect_data` without the cache).
 
-    With more than one job (:func:`_data_jobs`) the runs go side by side, each in a forked
+    With more than one job (``settings.jobs``, :func:`~toolbox.studies.processes.fork_jobs`) the runs go side by side, each in a forked
     process of its own (:func:`~toolbox.studies.processes.fork_map`; libsumo runs one
     simulation per process), with a progress bar per run; their data are those of the runs
     made one after another (tests/test_data_cache.py).
     """
     study = case_study(settings)
     steps = data_steps(settings, study)
-    jobs = _data_jobs(settings)
+    jobs = fork_jobs(settings.jobs, settings.data_runs)
     n = settings.data_runs
     if jobs > 1:
         from .pipeline import _stop_point  # the pipeline imports this module

@@ -69,7 +69,7 @@ from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import SHORT_ROAD_KM, collect_data, data_steps, region_lane_km, short_road_share
 from .gates import apply_gate_check, require_gates
-from .processes import fork_map
+from .processes import fork_jobs, fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
                      regime_figures, region_columns, save_json, unfinished_excess)
 from .settings import LatticeSettings, case_study, check_timing
@@ -475,11 +475,10 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
     Exception
         A scenario's own error, re-raised in this process (its traceback in the message's cause).
     """
-    jobs = settings.jobs or min(len(scenarios), os.cpu_count() or 1)
     # a SIGTERM whose SystemExit was swallowed (inside a C call, before the fork) leaves STOP set
     # in the children too, which then end at their first sample (:func:`_stop_point`) and report it
     results = fork_map(lambda scen: run_scenario(settings, scen, ctrls, rho_cr, out), scenarios,
-                       min(jobs, len(scenarios)), check=_stop_point, label="scenario",
+                       fork_jobs(settings.jobs, len(scenarios)), check=_stop_point, label="scenario",
                        hint="run with --set jobs=1 to keep every scenario in this process")
     return dict(zip(scenarios, results))
 

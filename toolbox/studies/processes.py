@@ -23,7 +23,12 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Callable, Sequence
 
-__all__ = ["fork_map", "worker_init"]
+__all__ = ["fork_jobs", "fork_map", "worker_init"]
+
+
+def fork_jobs(requested: int, items: int) -> int:
+    """Processes for ``items`` work items: ``requested`` (0: one per CPU core), at most one per item, at least 1."""
+    return max(1, min(requested or os.cpu_count() or 1, items))
 
 
 def worker_init() -> None:
