@@ -1,5 +1,7 @@
 """toolbox.studies.processes: how many processes a map of work items takes."""
 from __future__ import annotations
+
+
 def test_fork_jobs_takes_the_request_or_the_cores_and_never_more_than_the_items(monkeypatch):
     from toolbox.studies.processes import fork_jobs
 
