@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from identification.atomic import write_text_atomic
-from toolbox.studies.pipeline import build_controllers, collect_data, fit_lattice_mfd, region_names, run_scenario
+from toolbox.studies.pipeline import (build_controllers, collect_data, fit_lattice_mfd, region_names, run_scenario,
+                                      unused_references)
 from toolbox.studies.report import plot_fig3
 from toolbox.studies.settings import LatticeSettings, case_study
 
@@ -80,7 +81,8 @@ def main(argv=None) -> dict:
     probe = study.make_plant(settings, args.scenario, settings.seed)
     names = region_names(probe)
     fits = fit_lattice_mfd(road, names, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share,
-                           settings.mfd_plateau, settings.density_aggregate)
+                           settings.mfd_plateau, settings.density_aggregate,
+                           quiet=unused_references(settings, names, ("none", "deepc")))
     t0 = time.perf_counter()
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, ("none", "deepc"), road=road)
     t_build = time.perf_counter() - t0

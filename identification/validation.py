@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 
 __all__ = ["as_vector", "check_int", "numerical_rank", "rank_and_gap", "as_weight", "as_bounds",
            "check_bound_order", "as_array", "chosen_weight", "check_exogenous", "check_positive_weight",
-           "check_fraction", "references", "previous_input", "check_sampling_time"]
+           "check_fraction", "references", "previous_input", "check_sampling_time", "input_bounds"]
 
 
 def as_vector(value: ArrayLike, size: int, name: str) -> np.ndarray:
@@ -253,6 +253,35 @@ def check_bound_order(lower: np.ndarray, upper: np.ndarray, name: str) -> None:
     bad = np.nonzero(np.asarray(lower) > np.asarray(upper))[0]
     if bad.size:
         raise ValueError(f"inconsistent bounds: {name}_min above {name}_max for signal(s) {bad.tolist()}")
+
+
+def input_bounds(u_min: ArrayLike, u_max: ArrayLike, n: int, m_full: int, keep: Sequence[int]) -> tuple:
+    """Checked input bounds ``(u_min, u_max)`` of ``n`` chosen inputs (see :func:`as_bounds`).
+
+    The one check of every controller's ``set_input_bounds``.
+
+    Parameters
+    ----------
+    u_min, u_max : float or array_like
+        The bounds: a scalar, ``n`` values, or ``m_full`` values restricted to ``keep``.
+    n, m_full : int
+        Number of chosen inputs, and of all inputs (exogenous included).
+    keep : sequence of int
+        Indices of the chosen inputs among the ``m_full``.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(u_min, u_max)``, each ``(n,)``.
+
+    Raises
+    ------
+    ValueError
+        On a wrong size, NaN, or a lower bound above its upper bound.
+    """
+    lo, hi = as_bounds(u_min, n, m_full, keep, "u_min"), as_bounds(u_max, n, m_full, keep, "u_max")
+    check_bound_order(lo, hi, "u")
+    return lo, hi
 
 
 def as_array(value: ArrayLike, shape: tuple[int, int], name: str, allow_broadcast: bool = False) -> np.ndarray:

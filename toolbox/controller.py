@@ -20,6 +20,13 @@ A controller may take more keyword arguments in ``solve`` after these five (e.g.
 ``x0`` and ``u_prev`` of the model-based ones) and return a subclass of
 :class:`ControlResult` (:class:`~toolbox.predictive.PredictiveResult` adds the
 slack and DeePC's ``g``).
+
+Two methods are optional: ``reset()`` (forget the warm start; :func:`toolbox.closed_loop` calls
+it after the plant's reset) and ``set_input_bounds(u_min, u_max)``, which changes the chosen
+inputs' bounds for the solves to come and returns the ones it replaced
+(:meth:`toolbox.predictive.PredictiveController.set_input_bounds`): ``closed_loop(...,
+u_bounds=...)`` needs it, e.g. for a floor at a plan known only once the plant has started. Every
+controller of the toolbox but :class:`~toolbox.ConstantController` has it.
 """
 from __future__ import annotations
 

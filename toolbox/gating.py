@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .controller import ControlResult, keyword_options
-from .validation import as_array, as_bounds, check_bound_order, check_int, check_sampling_time
+from .validation import as_array, as_bounds, check_bound_order, check_int, check_sampling_time, input_bounds
 
 __all__ = ["FeedbackGating"]
 
@@ -98,6 +98,14 @@ class FeedbackGating:
         self.input_index = int(input_index)
         self.horizon = check_int(horizon, "horizon")
         self.dt = check_sampling_time(dt)
+
+    def set_input_bounds(self, u_min: ArrayLike, u_max: ArrayLike) -> tuple:
+        """Change the clipping bounds (scalars or ``(n_inputs,)``) for the steps to come and return
+        the ones replaced, as :meth:`toolbox.predictive.PredictiveController.set_input_bounds`."""
+        lo, hi = input_bounds(u_min, u_max, self.m_c, self.m_c, range(self.m_c))
+        old = (self.u_min.copy(), self.u_max.copy())
+        self.u_min, self.u_max = lo, hi
+        return old
 
     def solve(self, u_ini: ArrayLike, y_ini: ArrayLike, y_ref: ArrayLike, u_ref: ArrayLike | None = None,
               d: ArrayLike | None = None) -> ControlResult:

@@ -193,9 +193,26 @@ def _answer(controller, res, mc: int, horizon: int, lo: np.ndarray, hi: np.ndarr
     return np.clip(u, lo, hi), None
 
 
+def _run_bounds(bounds, lo, hi, mc: int):
+    """Check a run's input bounds ``(u_min, u_max)`` against the plant's ``[lo, hi]``."""
+    try:
+        b_lo, b_hi = (np.asarray(b, dtype=float) for b in bounds)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"u_bounds must be (u_min, u_max), got {bounds!r}") from exc
+    if b_lo.shape != (mc,) or b_hi.shape != (mc,):
+        raise ValueError(f"u_bounds must be two arrays of shape ({mc},), got {b_lo.shape} and {b_hi.shape}")
+    if np.isnan(b_lo).any() or np.isnan(b_hi).any():
+        raise ValueError(f"u_bounds contain NaN: u_min {b_lo.tolist()}, u_max {b_hi.tolist()}")
+    tol = 1e-9
+    if np.any(b_lo < lo - tol) or np.any(b_hi > hi + tol) or np.any(b_lo > b_hi):
+        raise ValueError(f"u_bounds [{b_lo.tolist()}, {b_hi.tolist()}] must be ordered and within the plant's "
+                         f"bounds [{lo.tolist()}, {hi.tolist()}]")
+    return np.maximum(b_lo, lo), np.minimum(b_hi, hi)
+
+
 def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, apply: int | None = None,
                 seed: int | None = None, reset: bool = True, progress: bool = True,
-                on_step=None, until_done: bool = False) -> ClosedLoopResult:
+                on_step=None, until_done: bool = False, u_bounds=None) -> ClosedLoopResult:
     """Run Algorithm 1: solve, apply the first ``apply`` inputs, shift the window, repeat.
 
     The first ``controller.T_ini`` samples are a warm-up with the plant's nominal
@@ -232,6 +249,13 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
     until_done : bool
         Stop as soon as ``plant.done()`` is True (after the warm-up): the controller stays
         in the loop until the network is empty, with ``steps`` as the cap.
+    u_bounds : tuple or callable, optional
+        The chosen inputs' bounds of this run, ``(u_min, u_max)``, each ``(m_c,)`` and within
+        the plant's bounds, or a function ``u_bounds(plant)`` called after the reset that returns
+        them (e.g. a floor at the plan the plant reads when it starts). They are given to the
+        controller with its ``set_input_bounds`` for the run, and its own bounds are given back
+        at the end; the controller's inputs are clipped to them (the warm-up runs the plan). None: the controller's own bounds,
+        applied inputs clipped to the plant's.
 
     Returns
     -------
@@ -242,7 +266,8 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
     ValueError
         For bad ``apply``/``steps``, or a controller whose ``dt`` differs from the plant's.
     TypeError
-        For a controller without ``solve``, ``T_ini``, ``horizon`` or ``dt``.
+        For a controller without ``solve``, ``T_ini``, ``horizon`` or ``dt``, or without
+        ``set_input_bounds`` when ``u_bounds`` is given.
     """
     missing = [a for a in ("solve", "T_ini", "horizon", "dt") if not hasattr(controller, a)]
     if missing:
@@ -263,6 +288,8 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
                          f"{float(plant.dt):g} s")
     if until_done and not callable(getattr(plant, "done", None)):
         raise ValueError(f"until_done needs a plant with done(); {type(plant).__name__} has none")
+    if u_bounds is not None and not callable(getattr(controller, "set_input_bounds", None)):
+        raise TypeError(f"u_bounds needs a controller with set_input_bounds; {type(controller).__name__} has none")
     if reset:
         plant.reset(seed)
         if hasattr(controller, "reset"):
@@ -284,6 +311,10 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
     failures = 0
     last_u = np.asarray(plant.u_nominal, dtype=float).copy()
     lo, hi = np.asarray(plant.u_min, dtype=float), np.asarray(plant.u_max, dtype=float)
+    own = None
+    if u_bounds is not None:
+        lo, hi = _run_bounds(u_bounds(plant) if callable(u_bounds) else u_bounds, lo, hi, mc)
+        own = controller.set_input_bounds(lo, hi)
     Yref = np.zeros((steps, p))
     plan, plan_pos = None, 0
     bar = tqdm(total=steps, desc=type(controller).__name__, disable=not progress, leave=False)
@@ -333,6 +364,8 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
                 break
     finally:
         bar.close()
+        if own is not None:
+            controller.set_input_bounds(*own)
     if failures:
         log.warning("%d of %d solves failed and fell back to the previous input", failures, len(statuses))
     U, Dx, Y, Yref, ctrl_mask = U[:steps], Dx[:steps], Y[:steps], Yref[:steps], ctrl_mask[:steps]

@@ -44,7 +44,8 @@ import numpy as np
 from .controller import keyword_options
 from .predictive import PredictiveResult
 from .validation import (as_array, as_bounds, as_weight, check_bound_order, check_exogenous, check_int,
-                         check_positive_weight, check_sampling_time, chosen_weight, previous_input, references)
+                         check_positive_weight, check_sampling_time, chosen_weight, input_bounds, previous_input,
+                         references)
 
 __all__ = ["NonlinearMPC", "region_nmpc"]
 
@@ -379,6 +380,18 @@ class NonlinearMPC:
         self._np = params.shape[0]
 
     # ------------------------------------------------------------------
+    def set_input_bounds(self, u_min, u_max) -> tuple:
+        """Change the chosen inputs' bounds for the solves to come and return the ones replaced, as
+        :meth:`toolbox.predictive.PredictiveController.set_input_bounds` (the NLP takes them per call)."""
+        lo, hi = input_bounds(u_min, u_max, self.m_c, self.m, self.chosen)
+        old = (self.u_min.copy(), self.u_max.copy())
+        self.u_min, self.u_max = lo, hi
+        if self._nlp is not None:
+            k = self.n_blocks * self.m_c
+            self._lbx, self._ubx = self._lbx.copy(), self._ubx.copy()
+            self._lbx[:k], self._ubx[:k] = np.tile(lo, self.n_blocks), np.tile(hi, self.n_blocks)
+        return old
+
     def reset(self) -> None:
         """Forget the warm start (e.g. before a new closed-loop run)."""
         self._warm = None

@@ -85,6 +85,15 @@ class OnlineDeePC:
         self._offline.setup()
         return self
 
+    def set_input_bounds(self, u_min, u_max) -> tuple:
+        """Change the input bounds of the offline DeePC, the one in use and every later rebuild
+        (:meth:`toolbox.deepc.DeePC.set_input_bounds`). Returns the bounds before the change."""
+        old = self._offline.set_input_bounds(u_min, u_max)
+        if self.controller is not self._offline:
+            self.controller.set_input_bounds(u_min, u_max)
+        self._options.update(u_min=self._offline.u_min.copy(), u_max=self._offline.u_max.copy())
+        return old
+
     def reset(self):
         """Back to the offline data (before each closed-loop run)."""
         self.controller = self._offline

@@ -26,7 +26,7 @@ from scipy import sparse
 from .controller import ControlResult
 from .qp import ParametricQP
 from .solvers import DEFAULT_SOLVER
-from .validation import (as_bounds, as_vector, as_weight, check_bound_order, check_exogenous, check_fraction, check_int,
+from .validation import (as_bounds, as_vector, as_weight, check_bound_order, check_exogenous, check_fraction, check_int, input_bounds,
                          check_positive_weight, check_sampling_time, chosen_weight, previous_input, references)
 
 __all__ = ["PredictiveOptions", "PredictiveResult", "PredictiveController", "as_weight", "Bound", "Weight"]
@@ -456,6 +456,43 @@ class PredictiveController:
             sol.cost = np.nan
             u, y = np.full_like(u, np.nan), np.full_like(y, np.nan)
         return sol, u, y
+
+    def set_input_bounds(self, u_min: Bound, u_max: Bound) -> tuple:
+        """Change the chosen inputs' bounds for the solves to come (e.g. per closed-loop run).
+
+        The QP is not built again when only the values of finite bounds change; a bound that
+        turns finite or infinite builds it again on the next solve.
+
+        Parameters
+        ----------
+        u_min, u_max : float or array_like
+            New bounds, as :attr:`PredictiveOptions.u_min` (a scalar, ``(m_c,)`` or ``(m,)``).
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            The bounds before the change, ``(u_min, u_max)``, each ``(m_c,)``: give them back to
+            restore them.
+
+        Raises
+        ------
+        ValueError
+            If a bound has the wrong shape, is NaN, or a lower bound is above its upper bound.
+        """
+        lo, hi = input_bounds(u_min, u_max, self.m_c, self.m, self.chosen)
+        old = (self.u_min.copy(), self.u_max.copy())
+        self.u_min, self.u_max = lo, hi
+        if self._qp is not None:
+            nb = self.n_blocks
+            same = (np.array_equal(np.isfinite(lo), np.isfinite(old[0]))
+                    and np.array_equal(np.isfinite(hi), np.isfinite(old[1])))
+            if same:
+                lbx, ubx = self._qp.lbx.copy(), self._qp.ubx.copy()
+                lbx[: self.nv], ubx[: self.nv] = np.tile(lo, nb), np.tile(hi, nb)
+                self._qp.set_bounds(lbx, ubx)
+            else:
+                self._qp = None  # which bounds are infinite is the QP's structure: built again
+        return old
 
     def reset(self):
         """Forget the warm start (e.g. before a new closed-loop run)."""

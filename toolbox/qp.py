@@ -318,6 +318,45 @@ class ParametricQP:
             if isinstance(st.solver, (DaqpWorkspace, InteriorPointWorkspace, LowRankBoxWorkspace)):
                 st.solver.reset()
 
+    def set_bounds(self, lbx=None, ubx=None) -> None:
+        """Change the variables' bounds between solves, without building the QP again.
+
+        Only the values of the finite bounds may change: which bounds are infinite decides
+        what the QP condenses out, so it is kept. The warm start is kept (a solver starts
+        from it and finds the new active set).
+
+        Parameters
+        ----------
+        lbx, ubx : array_like, optional
+            New bounds of ``x``, ``(nx,)``; None keeps the present ones.
+
+        Raises
+        ------
+        ValueError
+            If a bound is NaN, the shape is wrong, a lower bound is above its upper bound, or
+            a bound changes between finite and infinite.
+        """
+        lo = self.lbx if lbx is None else self._bounds(lbx, self.nx, -np.inf, "lbx")
+        hi = self.ubx if ubx is None else self._bounds(ubx, self.nx, np.inf, "ubx")
+        for new, old, name in ((lo, self.lbx, "lbx"), (hi, self.ubx, "ubx")):
+            if np.isnan(new).any():
+                raise ValueError(f"{name} is NaN at entries {np.flatnonzero(np.isnan(new)).tolist()[:10]}")
+            moved = np.flatnonzero(np.isfinite(new) != np.isfinite(old))
+            if moved.size:
+                raise ValueError(f"set_bounds keeps which bounds are infinite (the QP's structure): {name} changes "
+                                 f"between finite and infinite at entries {moved.tolist()[:10]}; build the QP again")
+        bad = np.flatnonzero(lo > hi)
+        if bad.size:
+            raise ValueError(f"inconsistent bounds on x: lower above upper at entries {bad.tolist()[:10]}")
+        self.lbx, self.ubx = lo.copy(), hi.copy()
+        relaxed = len(self._stages) > 1  # the first stage solves without the lazy bounds
+        for k, st in enumerate(self._stages):
+            l, h = self.lbx, self.ubx
+            if relaxed and k == 0:
+                l, h = l.copy(), h.copy()
+                l[self._lazy], h[self._lazy] = -np.inf, np.inf
+            st.lbx, st.ubx = l[st.keep], h[st.keep]
+
     def solve(self, p) -> QPSolution:
         """Solve the QP for the parameter value ``p`` (1-D array of length ``np``)."""
         t0 = time.perf_counter()

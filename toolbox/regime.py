@@ -143,6 +143,15 @@ class RegimeDeePC:
         """The regularised prediction of the regime of ``y_ini``'s last sample (:meth:`toolbox.deepc.DeePC.predict`)."""
         return self._pick(y_ini).predict(u_ini, y_ini, u)
 
+    def set_input_bounds(self, u_min, u_max) -> tuple:
+        """Change every regime's input bounds (:meth:`toolbox.deepc.DeePC.set_input_bounds`).
+
+        Returns the bounds before the change, ``(u_min, u_max)`` (those of the first regime; all
+        regimes share them).
+        """
+        olds = [r.set_input_bounds(u_min, u_max) for r in self.regimes]
+        return olds[0]
+
     def reset(self) -> None:
         """Forget every regime's warm start."""
         for r in self.regimes:

@@ -7,9 +7,9 @@ This is the public name of :mod:`identification.validation`: the helpers live th
 """
 from identification.validation import (as_array, as_bounds, as_vector, as_weight, check_bound_order,
                                        check_exogenous, check_fraction, check_int, check_positive_weight,
-                                       check_sampling_time, chosen_weight,
+                                       check_sampling_time, chosen_weight, input_bounds,
                                        numerical_rank, previous_input, rank_and_gap, references)
 
 __all__ = ["as_vector", "check_int", "numerical_rank", "rank_and_gap", "as_weight", "as_bounds",
            "check_bound_order", "as_array", "chosen_weight", "check_exogenous", "check_positive_weight",
-           "check_fraction", "references", "previous_input", "check_sampling_time"]
+           "check_fraction", "references", "previous_input", "check_sampling_time", "input_bounds"]

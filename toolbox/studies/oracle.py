@@ -114,6 +114,10 @@ class OracleController:
         """Forget the warm start."""
         self.nmpc.reset()
 
+    def set_input_bounds(self, u_min, u_max) -> tuple:
+        """Change the inputs' bounds of the solves to come (:meth:`toolbox.nmpc.NonlinearMPC.set_input_bounds`)."""
+        return self.nmpc.set_input_bounds(u_min, u_max)
+
     def _last_chosen(self) -> np.ndarray:
         """The last applied chosen input (group means of the lights for a GroupedPlant)."""
         last = np.asarray(self._mfd._u_last, dtype=float)

@@ -77,7 +77,8 @@ from .settings import LatticeSettings, case_study, check_timing
 __all__ = ["run_lattice", "check_run", "make_plant", "collect_data", "fit_lattice_mfd",
            "build_controllers", "run_scenario", "run_scenarios", "regime_figures", "format_table", "run_folder",
            "save_json", "region_names", "deepc_validation_error", "unfinished_excess", "plot_fig3",
-           "run_study", "input_reference", "data_steps", "region_lane_km", "region_columns", "keep_run_files",
+           "run_study", "input_reference", "input_bounds", "unused_references", "data_steps", "region_lane_km",
+           "region_columns", "keep_run_files",
            "METRIC_KEYS", "CONTROLLER_KEYS", "CONTROLLERS", "TABLE_ORDER", "JAM_DENSITY", "KEPT_SUMO_FILES"]
 
 log = logging.getLogger(__name__)
@@ -365,12 +366,49 @@ def input_reference(settings):
     return gates_at
 
 
+def _floor_indices(settings, plant) -> list:
+    """Indices of ``settings.plan_floor``'s inputs among the plant's (ValueError naming an unknown one)."""
+    names = list(plant.input_names)
+    unknown = [g for g in settings.plan_floor if g not in names]
+    if unknown:
+        raise ValueError(f"plan_floor: {', '.join(unknown)} not among the controllers' inputs {names}"
+                         + (" (gates_only leaves the interior lights at their plan)" if settings.gates_only else ""))
+    return [names.index(g) for g in settings.plan_floor]
+
+
+def input_bounds(settings):
+    """The controllers' input bounds of a run (``closed_loop``'s ``u_bounds``): None (the plant's
+    box), or with ``settings.plan_floor`` the box with those inputs' lower bounds at the plan.
+
+    Parameters
+    ----------
+    settings : LatticeSettings
+        The settings.
+
+    Returns
+    -------
+    None or callable
+        None, or a function of the (reset) plant returning ``(u_min, u_max)``, each ``(m_c,)``.
+    """
+    if not settings.plan_floor:
+        return None
+
+    def floor_at_plan(plant):
+        lo, hi = np.asarray(plant.u_min, dtype=float).copy(), np.asarray(plant.u_max, dtype=float).copy()
+        plan = np.asarray(plant.u_nominal, dtype=float)
+        for i in _floor_indices(settings, plant):
+            lo[i] = min(max(lo[i], plan[i]), hi[i])
+        return lo, hi
+    return floor_at_plan
+
+
 def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
     """Run every controller on one scenario.
 
     Every controller is given the input reference of :func:`input_reference` (the plan, or the
-    plan with the gates at ``settings.gate_reference``); no control (``"none"``) always runs the
-    plan itself.
+    plan with the gates at ``settings.gate_reference``) and the input bounds of
+    :func:`input_bounds` (the plant's box, or with ``settings.plan_floor`` a floor at the plan);
+    no control (``"none"``) always runs the plan itself.
 
     Parameters
     ----------
@@ -407,7 +445,8 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
             # no control runs the plan whatever reference the controllers are given
             u_ref = "nominal" if name == "none" else input_reference(settings)
             rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref=u_ref, apply=1, seed=settings.seed,
-                              progress=settings.progress, until_done=until_done, on_step=_stop_point)
+                              progress=settings.progress, until_done=until_done, on_step=_stop_point,
+                              u_bounds=None if name == "none" else input_bounds(settings))
             metrics = plant.finish()  # on until empty or the plant's cap (the study sets it from settings.cap)
             road = plant.road_data()
         finally:
@@ -552,6 +591,7 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
         reference = input_reference(settings)
         if callable(reference):
             reference(probe)  # a gate reference outside the gates' bounds fails now
+        _floor_indices(settings, probe)  # a plan_floor input the controllers do not have fails now
     finally:
         probe.close()
     L = settings.T_ini + settings.horizon

@@ -29,7 +29,7 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
-                "density_aggregate")
+                "density_aggregate", "plan_floor")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -286,6 +286,12 @@ class LatticeSettings:
     this value, a prediction above the critical density closes them. The gating and no control
     do not use it. On the lattice's tuning seeds (0.6) DeePC did no better than holding it
     (``docs/lattice.rst``)."""
+    plan_floor: tuple[str, ...] = ()
+    """Controller inputs (by name, e.g. ``interior``) that may open beyond the plan but never
+    close below it: for every controller their lower bound is the plan's value, read from the
+    plant after its reset (:func:`toolbox.studies.pipeline.input_bounds`). The data runs keep the
+    full box, and no control runs the plan. On Bad Hersfeld less interior green than the plan was
+    measured to be a cliff in congestion (``docs/city.rst``). ``--set plan_floor=interior``."""
     mfd_degree: int = 2
     """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
     density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
@@ -347,6 +353,10 @@ class LatticeSettings:
             self.exclude_gates = tuple(self.exclude_gates) if isinstance(self.exclude_gates, list) else (self.exclude_gates,)
         check(isinstance(self.exclude_gates, tuple) and all(isinstance(g, str) and g for g in self.exclude_gates),
               f"exclude_gates must be light ids, got {self.exclude_gates!r}")
+        if isinstance(self.plan_floor, (list, str)):  # a list (from JSON) or one name
+            self.plan_floor = tuple(self.plan_floor) if isinstance(self.plan_floor, list) else (self.plan_floor,)
+        check(isinstance(self.plan_floor, tuple) and all(isinstance(g, str) and g for g in self.plan_floor),
+              f"plan_floor must be input names (e.g. interior), got {self.plan_floor!r}")
         if isinstance(self.gate_stages, (list, str)):
             self.gate_stages = tuple(self.gate_stages) if isinstance(self.gate_stages, list) else (self.gate_stages,)
         try:
