@@ -341,6 +341,33 @@ def test_gate_reference_moves_the_gates_reference_alone(tmp_path):
         check_run(low, tmp_path / "o")
 
 
+def test_plan_floor_keeps_the_controllers_at_or_above_the_plan_and_leaves_no_control_alone(tmp_path):
+    from toolbox import FeedbackGating
+    from toolbox.studies.pipeline import run_scenario
+
+    s = LatticeSettings(plant="mfd", progress=False, duration=1800.0, plan_floor=("interior",))
+    plant = make_plant(s, "congested", 0)
+    plant.reset(0)
+    names = list(plant.input_names)
+    i = names.index("interior")
+    plan = plant.u_nominal[i]
+
+    def closing():  # a PI on the interior lights that a density far above its reference closes
+        return FeedbackGating(plant.n_inputs, plant.u_min, plant.u_max, K_P=0.0, K_I=1.0, input_index=i,
+                              horizon=s.horizon)
+    ref = np.zeros(2)  # any vehicle in the centre is too many: the PI only closes
+    none = ConstantController(None, horizon=s.horizon, T_ini=s.T_ini)
+    floored = run_scenario(s, "congested", {"deepc": closing(), "none": none}, ref)
+    free = run_scenario(dataclasses.replace(s, plan_floor=()), "congested", {"deepc": closing()}, ref)
+    held = floored["deepc"][1]
+    assert held.u[held.controlled, i].min() >= plan - 1e-9
+    assert_allclose(held.u[held.controlled, i], plan)  # held at the floor
+    assert free["deepc"][1].u[free["deepc"][1].controlled, i].min() < plan - 0.1  # without: it closes
+    assert_allclose(floored["no_control"][1].u[:, i], plan)  # no control runs the plan
+    with pytest.raises(ValueError, match="plan_floor: ramp not among the controllers' inputs"):
+        check_run(dataclasses.replace(s, plan_floor=("ramp",)), tmp_path / "o")  # before any simulation
+
+
 def test_deepc_regimes_builds_one_predictor_per_side_of_the_split():
     from toolbox.lattice import build_controllers, collect_data, fit_lattice_mfd, region_names
     from toolbox.regime import RegimeDeePC
