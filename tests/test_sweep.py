@@ -291,6 +291,7 @@ def test_a_setting_added_later_keeps_the_keys_of_earlier_runs_at_its_default():
     assert run_key(s, scen, ctrls) == "c45afd0c59a1"  # the key before reference_share existed
     assert run_key(dataclasses.replace(s, reference_share=0.8), scen, ctrls) != run_key(s, scen, ctrls)
     assert run_key(dataclasses.replace(s, gate_reference=0.6), scen, ctrls) != run_key(s, scen, ctrls)
+    assert run_key(dataclasses.replace(s, plan_floor=("interior",)), scen, ctrls) != run_key(s, scen, ctrls)
     assert run_key(dataclasses.replace(s, deepc_regimes=1.0), scen, ctrls) != run_key(s, scen, ctrls)
     up = dataclasses.replace(s, tracking="upper")
     assert run_key(dataclasses.replace(up, tracking_below=0.1), scen, ctrls) != run_key(up, scen, ctrls)
