@@ -49,12 +49,11 @@ def main(argv=None) -> int:
     print(f"main job ({args.plant}, seed {args.seed}): {total:.1f} s")
     for name, sec in {**parts, **runs}.items():
         print(f"  {name:28s} {sec:7.1f} s")
-    # the scenarios run side by side (settings.jobs): the slower scenario's runs are on the clock
-    per_scenario = {scen: sum(m.get("wall_s", 0.0) for m in res.values()) for scen, res in summary["scenarios"].items()}
-    parallel = (settings.jobs or os.cpu_count() or 1) > 1 and len(per_scenario) > 1
-    runs_wall = max(per_scenario.values()) if parallel else sum(per_scenario.values())
+    # the closed-loop runs go side by side (settings.jobs): their stage's own clock
+    runs_wall = summary["wall_runs_s"]
     rest = total - sum(parts.values()) - runs_wall
-    print(f"  {'runs on the clock':28s} {runs_wall:7.1f} s" + (" (scenarios in parallel processes)" if parallel else ""))
+    parallel = (settings.jobs or os.cpu_count() or 1) > 1
+    print(f"  {'runs on the clock':28s} {runs_wall:7.1f} s" + (" (runs in parallel processes)" if parallel else ""))
     print(f"  {'fit, build, plots, files':28s} {rest:7.1f} s")
     ok = total <= BUDGET_S
     print(f"{'PASS' if ok else 'MISS'}  whole main job <= {BUDGET_S:.0f} s: {total:.1f} s "

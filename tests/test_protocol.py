@@ -3,6 +3,7 @@ that survives any controller fault, the plateau critical density, checks before 
 output folders written as a unit."""
 import dataclasses
 import json
+import os
 import signal
 
 import numpy as np
@@ -211,6 +212,34 @@ def test_mfd_plant_comparison_with_model_based_baselines_and_the_oracle(tmp_path
     assert 0 < info["rho_cr"][0] < info["rho_max"][0]
     for k in c:  # the regime figures of every controller
         assert c[k]["inner_density_peak_veh_km"] > 0 and np.isfinite(c[k]["inner_flow_at_peak_veh_h"])
+
+
+def test_every_run_goes_in_a_process_of_its_own_no_control_first(monkeypatch):
+    from toolbox.studies import pipeline
+
+    order = pipeline.run_order(("uncongested", "congested"), {"deepc": 1, "mpc": 2, "none": 3})
+    assert [tuple(r) for r in order] == [("uncongested", "none"), ("congested", "none"), ("uncongested", "deepc"),
+                                         ("congested", "deepc"), ("uncongested", "mpc"), ("congested", "mpc")]
+    assert repr(order[1]) == "'congested' / none"
+    seen = []
+
+    def fake(settings, scenario, ctrls, rho_cr, out=None):
+        seen.append((scenario, tuple(ctrls)))
+        return {pipeline.CONTROLLER_KEYS[n]: (os.getpid(), scenario) for n in ctrls}
+
+    monkeypatch.setattr(pipeline, "run_scenario", fake)
+    ctrls = {"deepc": None, "mpc": None, "none": None}
+    got = pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False), ("uncongested", "congested"),
+                                 ctrls, np.zeros(2))
+    assert list(got) == ["uncongested", "congested"]
+    for scen, runs in got.items():
+        assert list(runs) == ["deepc", "mpc", "no_control"]  # the table's order, whatever ran first
+        assert {v[1] for v in runs.values()} == {scen}
+        assert len({v[0] for v in runs.values()}) == 3 and os.getpid() not in {v[0] for v in runs.values()}
+    serial = pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=1, progress=False), ("uncongested", "congested"),
+                                    ctrls, np.zeros(2))
+    assert seen[0] == ("uncongested", ("none",)) and len(seen) == 6  # one controller a call, in run_order
+    assert {s: list(r) for s, r in serial.items()} == {s: list(r) for s, r in got.items()}
 
 
 def test_oracle_on_a_sumo_plant_is_refused_before_any_simulation(tmp_path):

@@ -488,38 +488,68 @@ def keep_run_files(folder: Path) -> None:
         shutil.rmtree(run, ignore_errors=True)
 
 
-def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
-    """Run every controller on every scenario, the scenarios in parallel processes.
+class _Run(tuple):
+    """One closed-loop run of :func:`run_scenarios`, ``(scenario, controller name or None)``,
+    named as the messages of :func:`~toolbox.studies.processes.fork_map` show it."""
 
-    ``settings.jobs`` processes (0: one per scenario, at most the CPU count) at a time, each
-    forked after the controllers are built, so it inherits them, and running one scenario's
-    simulations one after another (libsumo: one simulation per process):
-    :func:`~toolbox.studies.processes.fork_map`. A scenario's process that dies (a signal, the
-    out-of-memory killer) is an error at once, as is a scenario that fails or stops: the others
-    are then killed. Where ``fork`` is not available, or with one job, everything runs in this
-    process.
+    def __repr__(self):
+        return repr(self[0]) if self[1] is None else f"{self[0]!r} / {self[1]}"
+
+
+def run_order(scenarios, controllers) -> list:
+    """The runs of :func:`run_scenarios` in the order they start: no control first, then each
+    controller in turn, every scenario of one controller before the next controller.
+
+    No control is the one run nothing meters: in a congested scenario it runs longest (the main
+    job's congested no-control run takes about twice a controller's), so it starts first and the
+    shorter runs fill the other processes around it. An empty ``controllers`` gives one run per
+    scenario with none (``run_scenario`` then runs nothing).
+    """
+    names = sorted(controllers, key=lambda n: n != "none") or [None]
+    return [_Run((scen, name)) for name in names for scen in scenarios]
+
+
+def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
+    """Run every controller on every scenario, each closed-loop run in a process of its own.
+
+    ``settings.jobs`` processes (0: one per run, at most the CPU count) at a time, each forked
+    after the controllers are built, so it inherits them, and running one simulation (libsumo:
+    one simulation per process): :func:`~toolbox.studies.processes.fork_map`, in the order of
+    :func:`run_order`. A run's process that dies (a signal, the out-of-memory killer) is an error
+    at once, as is a run that fails or stops: the others are then killed. Where ``fork`` is not
+    available, or with one job, everything runs in this process.
 
     ``out`` is the run's output folder, as for :func:`run_scenario`.
 
     Returns
     -------
     dict
-        ``{scenario: {key: (metrics, record, road)}}`` as :func:`run_scenario` gives them.
+        ``{scenario: {key: (metrics, record, road)}}`` as :func:`run_scenario` gives them, the
+        controllers in the order of ``ctrls``.
 
     Raises
     ------
     RuntimeError
-        When a scenario's process ended without its result (killed by a signal or out of
-        memory); the error names the scenario and how it ended.
+        When a run's process ended without its result (killed by a signal or out of memory); the
+        error names the scenario, the controller and how it ended.
     Exception
-        A scenario's own error, re-raised in this process (its traceback in the message's cause).
+        A run's own error, re-raised in this process (its traceback in the message's cause).
     """
+    runs = run_order(scenarios, ctrls)
+
+    def one(run):
+        scen, name = run
+        return run_scenario(settings, scen, {} if name is None else {name: ctrls[name]}, rho_cr, out)
     # a SIGTERM whose SystemExit was swallowed (inside a C call, before the fork) leaves STOP set
     # in the children too, which then end at their first sample (:func:`_stop_point`) and report it
-    results = fork_map(lambda scen: run_scenario(settings, scen, ctrls, rho_cr, out), scenarios,
-                       fork_jobs(settings.jobs, len(scenarios)), check=_stop_point, label="scenario",
-                       hint="run with --set jobs=1 to keep every scenario in this process")
-    return dict(zip(scenarios, results))
+    results = fork_map(one, runs, fork_jobs(settings.jobs, len(runs)), check=_stop_point, label="scenario",
+                       hint="run with --set jobs=1 to keep every run in this process")
+    got = {scen: {} for scen in scenarios}
+    for (scen, _), res in zip(runs, results):
+        got[scen].update(res)
+    order = [CONTROLLER_KEYS[n] for n in ctrls]
+    return {scen: {k: got[scen][k] for k in sorted(got[scen], key=lambda k: order.index(k) if k in order
+                                                  else len(order))} for scen in scenarios}
 
 
 STOP = {"requested": False}
@@ -703,7 +733,9 @@ def _run_study(settings, out, scenarios, controllers):
     log.info("MFD: rho_cr %s, rho_max %s (veh/km)", info["rho_cr"], info["rho_max"])
     summary = {"scenarios": {}, "settings": dataclasses.asdict(settings), "info": info, "paper": study.paper}
     trajs = []
+    t_runs = time.perf_counter()
     results = run_scenarios(settings, scenarios, ctrls, rho_cr, out)
+    t_runs = time.perf_counter() - t_runs
     for scen in scenarios:
         summary["scenarios"][scen] = {k: {kk: json_value(vv) if isinstance(vv, (np.generic, np.ndarray)) else vv
                                           for kk, vv in m.items()} for k, (m, _, _) in results[scen].items()}
@@ -718,6 +750,7 @@ def _run_study(settings, out, scenarios, controllers):
     plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png", settings.density_aggregate)
     summary["wall_s"] = time.perf_counter() - t0
     summary["wall_data_s"] = t_data
+    summary["wall_runs_s"] = t_runs
     save_json(summary, out / "results.json")
     return summary
 

@@ -327,9 +327,9 @@ class LatticeSettings:
     progress: bool = True
     """Show progress bars."""
     jobs: int = 0
-    """Processes that run the excitation runs, and then the scenarios, side by side (libsumo runs
-    one simulation per process); 0: one per excitation run or scenario, at most the number of CPU
-    cores; 1: in this process. The results are the same either way."""
+    """Processes that run the excitation runs, and then the closed-loop runs (one per scenario
+    and controller), side by side (libsumo runs one simulation per process); 0: one per run, at
+    most the number of CPU cores; 1: in this process. The results are the same either way."""
     data_cache: str | None = None
     """A folder where the excitation runs' data are kept and shared (:mod:`toolbox.studies.data`):
     runs whose settings differ only in the controllers' (a tuning grid) run the data once. None:
