@@ -54,6 +54,22 @@ def test_new_bounds_solve_as_a_controller_built_with_them(kind, data, solver):
     assert_allclose(ctrl.solve(u[-T_INI:], y[-T_INI:], [-3.0]).u, free.u, atol=1e-5)
 
 
+def test_new_bounds_on_the_two_stage_qp_of_lazy_output_bounds(data):
+    sys, u, y = data
+    y = y + 0.05 * np.random.default_rng(5).standard_normal(y.shape)  # full-rank data: y free but for its bounds
+    kw = dict(y_min=-2.0, y_max=2.0, y_soft=None, lambda_g=0.5, lambda_y=100.0)  # imposed lazily (a first stage without)
+    ctrl = DeePC(u, y, T_INI, N, 1.0, 0.1, u_min=-1.0, u_max=1.0, **kw)
+    assert len(ctrl.qp._stages) == 2
+    ctrl.solve(u[-T_INI:], y[-T_INI:], [-3.0])
+    ctrl.set_input_bounds(FLOOR, 1.0)
+    got = ctrl.solve(u[-T_INI:], y[-T_INI:], [-3.0])
+    want = DeePC(u, y, T_INI, N, 1.0, 0.1, u_min=FLOOR, u_max=1.0, **kw).solve(u[-T_INI:], y[-T_INI:], [-3.0])
+    assert got.success and want.success
+    assert np.isclose(got.u[:, 0], FLOOR[0], atol=1e-6).any()  # the new floor binds
+    assert_allclose(got.u, want.u, atol=1e-5)
+    assert np.isinf(ctrl.qp._stages[0].lbx[np.isin(ctrl.qp._stages[0].keep, ctrl.qp._lazy)]).all()
+
+
 def test_a_bound_turning_finite_builds_the_qp_again(data):
     sys, u, y = data
     ctrl = DeePC(u, y, T_INI, N, 1.0, 0.1, u_min=-np.inf, u_max=np.inf)

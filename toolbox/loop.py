@@ -314,11 +314,12 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
     own = None
     if u_bounds is not None:
         lo, hi = _run_bounds(u_bounds(plant) if callable(u_bounds) else u_bounds, lo, hi, mc)
-        own = controller.set_input_bounds(lo, hi)
     Yref = np.zeros((steps, p))
     plan, plan_pos = None, 0
     bar = tqdm(total=steps, desc=type(controller).__name__, disable=not progress, leave=False)
     try:
+        if u_bounds is not None:
+            own = controller.set_input_bounds(lo, hi)
         for k in range(steps):
             Yref[k] = _reference(y_ref, k, 1, p, plant.dt)[0]
             if k >= T_ini and (plan is None or plan_pos >= j):
@@ -343,7 +344,7 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
                 else:
                     failures += 1
                     log.warning("solve failed at sample %d (%s): applying the previous input", k, status)
-                    plan = np.tile(last_u, (horizon, 1))
+                    plan = np.tile(np.clip(last_u, lo, hi), (horizon, 1))
                 plan_pos = 0
             if plan is not None and k >= T_ini:
                 u = plan[plan_pos]
