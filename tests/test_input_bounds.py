@@ -57,7 +57,8 @@ def test_new_bounds_solve_as_a_controller_built_with_them(kind, data, solver):
 def test_new_bounds_on_the_two_stage_qp_of_lazy_output_bounds(data):
     sys, u, y = data
     y = y + 0.05 * np.random.default_rng(5).standard_normal(y.shape)  # full-rank data: y free but for its bounds
-    kw = dict(y_min=-2.0, y_max=2.0, y_soft=None, lambda_g=0.5, lambda_y=100.0)  # imposed lazily (a first stage without)
+    # hard output bounds, imposed lazily: a first stage solves without them
+    kw = dict(y_min=-2.0, y_max=2.0, y_soft=None, lambda_g=0.5, lambda_y=100.0)
     ctrl = DeePC(u, y, T_INI, N, 1.0, 0.1, u_min=-1.0, u_max=1.0, **kw)
     assert len(ctrl.qp._stages) == 2
     ctrl.solve(u[-T_INI:], y[-T_INI:], [-3.0])

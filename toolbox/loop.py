@@ -254,8 +254,9 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
         the plant's bounds, or a function ``u_bounds(plant)`` called after the reset that returns
         them (e.g. a floor at the plan the plant reads when it starts). They are given to the
         controller with its ``set_input_bounds`` for the run, and its own bounds are given back
-        at the end; the controller's inputs are clipped to them (the warm-up runs the plan). None: the controller's own bounds,
-        applied inputs clipped to the plant's.
+        at the end; the controller's inputs, and the previous input applied after a failed
+        solve, are clipped to them (the warm-up runs the plan). None: the controller's own
+        bounds, applied inputs clipped to the plant's.
 
     Returns
     -------

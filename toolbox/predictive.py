@@ -26,8 +26,9 @@ from scipy import sparse
 from .controller import ControlResult
 from .qp import ParametricQP
 from .solvers import DEFAULT_SOLVER
-from .validation import (as_bounds, as_vector, as_weight, check_bound_order, check_exogenous, check_fraction, check_int, input_bounds,
-                         check_positive_weight, check_sampling_time, chosen_weight, previous_input, references)
+from .validation import (as_bounds, as_vector, as_weight, check_bound_order, check_exogenous, check_fraction, check_int,
+                         check_positive_weight, check_sampling_time, chosen_weight, input_bounds, previous_input,
+                         references)
 
 __all__ = ["PredictiveOptions", "PredictiveResult", "PredictiveController", "as_weight", "Bound", "Weight"]
 
