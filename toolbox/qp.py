@@ -214,9 +214,7 @@ class ParametricQP:
         self.lbg = self._bounds(lbg, self.ng, -np.inf, "lbg")
         self.ubg = self._bounds(ubg, self.ng, np.inf, "ubg")
         for lo, hi, name in ((self.lbx, self.ubx, "x"), (self.lbg, self.ubg, "g")):
-            bad = np.nonzero(lo > hi)[0]
-            if bad.size:
-                raise ValueError(f"inconsistent bounds on {name}: lower above upper at entries {bad.tolist()[:10]}")
+            self._check_order(lo, hi, name)
         self.solver_name = solver
         self.info = solver_info(solver)
         self._solver_options = solver_options
@@ -308,6 +306,12 @@ class ParametricQP:
         return float(0.5 * x @ (H @ x) + (q0 + Qxp @ p) @ x + c0 + cp @ p + p @ (Cpp @ p))
 
     @staticmethod
+    def _check_order(lo, hi, name):
+        bad = np.nonzero(lo > hi)[0]
+        if bad.size:
+            raise ValueError(f"inconsistent bounds on {name}: lower above upper at entries {bad.tolist()[:10]}")
+
+    @staticmethod
     def _bounds(val, n, default, name):
         return np.full(n, default) if val is None else as_vector(val, n, name)
 
@@ -338,16 +342,12 @@ class ParametricQP:
         """
         lo = self.lbx if lbx is None else self._bounds(lbx, self.nx, -np.inf, "lbx")
         hi = self.ubx if ubx is None else self._bounds(ubx, self.nx, np.inf, "ubx")
-        for new, old, name in ((lo, self.lbx, "lbx"), (hi, self.ubx, "ubx")):
-            if np.isnan(new).any():
-                raise ValueError(f"{name} is NaN at entries {np.flatnonzero(np.isnan(new)).tolist()[:10]}")
+        for new, old, name in ((lo, self.lbx, "lbx"), (hi, self.ubx, "ubx")):  # NaN: refused by _bounds
             moved = np.flatnonzero(np.isfinite(new) != np.isfinite(old))
             if moved.size:
                 raise ValueError(f"set_bounds keeps which bounds are infinite (the QP's structure): {name} changes "
                                  f"between finite and infinite at entries {moved.tolist()[:10]}; build the QP again")
-        bad = np.flatnonzero(lo > hi)
-        if bad.size:
-            raise ValueError(f"inconsistent bounds on x: lower above upper at entries {bad.tolist()[:10]}")
+        self._check_order(lo, hi, "x")
         self.lbx, self.ubx = lo.copy(), hi.copy()
         relaxed = len(self._stages) > 1  # the first stage solves without the lazy bounds
         for k, st in enumerate(self._stages):

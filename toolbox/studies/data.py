@@ -124,10 +124,11 @@ def _data_run(settings: LatticeSettings, study: CaseStudy, steps: int, i: int, b
 def _run_data(settings: LatticeSettings):
     """The excitation runs themselves (:func:`collect_data` without the cache).
 
-    With more than one job (``settings.jobs``, :func:`~toolbox.studies.processes.fork_jobs`) the runs go side by side, each in a forked
-    process of its own (:func:`~toolbox.studies.processes.fork_map`; libsumo runs one
-    simulation per process), with a progress bar per run; their data are those of the runs
-    made one after another (tests/test_data_cache.py).
+    With more than one job (``settings.jobs``, :func:`~toolbox.studies.processes.fork_jobs`) the
+    runs go side by side, each in a forked process of its own
+    (:func:`~toolbox.studies.processes.fork_map`; libsumo runs one simulation per process), with
+    a progress bar per run; their data are those of the runs made one after another
+    (tests/test_data_cache.py).
     """
     study = case_study(settings)
     steps = data_steps(settings, study)
