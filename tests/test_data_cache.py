@@ -232,3 +232,25 @@ def test_a_data_run_that_fails_in_its_process_names_itself(monkeypatch):
         data_mod._run_data(s)
     # both runs fail at once: whichever process is seen first names itself
     assert re.search(r"in the process of data run [01]:", str(info.value.__cause__))
+
+
+def test_a_data_seed_gives_every_seed_the_data_of_that_seed(tmp_path, monkeypatch):
+    # data collected once and used on many days: seeds 3 and 4 with data_seed 7 both read seed 7's data
+    s7 = _settings(tmp_path, seed=7)
+    assert data_key(dataclasses.replace(s7, seed=3, data_seed=7)) == data_key(s7)
+    assert data_key(dataclasses.replace(s7, seed=3, data_seed=7)) != data_key(dataclasses.replace(s7, seed=3))
+    assert data_key(dataclasses.replace(s7, data_seed=None)) == data_key(s7)  # unset: the keys of before
+    no_cache = dataclasses.replace(s7, seed=3, data_seed=7, data_cache=None)
+    trajs, _ = collect_data(no_cache)
+    assert [t.metadata["seed"] for t in trajs] == [1000 + 17 * 7 + i for i in range(3)]  # seed 7's data runs
+    ref, _ = collect_data(dataclasses.replace(s7, data_cache=None))
+    for a, b in zip(trajs, ref):
+        assert_allclose(a.y, b.y)
+        assert_allclose(a.u, b.u)
+    collect_data(s7)  # seed 7 fills the cache; seeds 3 and 4 read it, never run it
+    monkeypatch.setattr(data_mod, "_run_data", lambda settings: pytest.fail("the data were run again"))
+    for seed in (3, 4):
+        back, _ = collect_data(dataclasses.replace(s7, seed=seed, data_seed=7))
+        assert_allclose(back[0].y, ref[0].y)
+    with pytest.raises(ValueError, match="data_seed must be None or a non-negative integer"):
+        dataclasses.replace(s7, data_seed=-1)

@@ -29,7 +29,7 @@ from .casestudy import CaseStudy
 from .processes import fork_jobs, fork_map
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
-__all__ = ["collect_data", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
+__all__ = ["collect_data", "data_settings", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
            "SHORT_ROAD_KM"]
 
 log = logging.getLogger(__name__)
@@ -48,8 +48,21 @@ gate check's, whose applied stages and exclusions are in the key themselves): le
 out of :func:`data_key`. Every other setting is in the key, so a setting added later is in it too."""
 
 
+def data_settings(settings: LatticeSettings) -> LatticeSettings:
+    """The settings the data runs see: ``seed`` is ``data_seed`` where that is set (and ``data_seed`` None).
+
+    So a run with ``data_seed = s`` collects (and keys) the data of a run at ``seed = s``.
+    """
+    if settings.data_seed is None:
+        return settings
+    return dataclasses.replace(settings, seed=settings.data_seed, data_seed=None)
+
+
 def data_key(settings: LatticeSettings) -> str:
     """Short hash of what the data runs depend on: every setting but :data:`CONTROLLER_FIELDS`.
+
+    The settings are those of :func:`data_settings`: a run with ``data_seed`` set has the key of a
+    run at ``seed = data_seed``.
 
     Settings added since the first keys (:data:`~toolbox.studies.settings.ADDED_FIELDS`) are left
     out at their defaults, so earlier caches stay valid.
@@ -64,7 +77,7 @@ def data_key(settings: LatticeSettings) -> str:
     str
         16 hexadecimal digits.
     """
-    fields = key_fields(settings, CONTROLLER_FIELDS, ADDED_FIELDS)
+    fields = key_fields(data_settings(settings), CONTROLLER_FIELDS, ADDED_FIELDS)
     text = json.dumps({"fields": fields, "version": 1}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -207,8 +220,8 @@ def collect_data(settings: LatticeSettings):
     ----------
     settings : LatticeSettings
         ``data_runs`` runs of ``data_duration`` (at most the study's window), seeds derived from
-        ``seed``, plans held for 1..``excitation_cycles`` cycles; ``data_cache`` a folder
-        (None: no cache).
+        ``seed`` (or ``data_seed``, :func:`data_settings`), plans held for 1..``excitation_cycles``
+        cycles; ``data_cache`` a folder (None: no cache).
 
     Returns
     -------
@@ -219,6 +232,7 @@ def collect_data(settings: LatticeSettings):
         or region), ``regions`` (the region of each column), ``region_lane_km`` (region -> lane-km),
         ``lane_km`` (the lane-km of each column; missing from caches made before it was kept).
     """
+    settings = data_settings(settings)
     if settings.data_cache is None:
         return _run_data(settings)
     key = data_key(settings)

@@ -366,7 +366,7 @@ def apply_gate_check(settings: LatticeSettings, out) -> tuple[LatticeSettings, d
         return settings, None
     t0 = time.perf_counter()
     stages = settings.gate_check == "apply"
-    checked = dataclasses.replace(settings, seed=settings.gate_check_seed)
+    checked = dataclasses.replace(settings, seed=settings.gate_check_seed, data_seed=None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result = _cached_check(checked, out, stages)

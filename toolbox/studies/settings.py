@@ -29,7 +29,7 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
-                "density_aggregate", "plan_floor")
+                "density_aggregate", "plan_floor", "data_seed")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -119,7 +119,12 @@ class LatticeSettings:
     control is plain SUMO on the configuration; ``"meso"`` the mesoscopic model with junction
     control, as the lattice and the generated cities run (several times faster); ``"micro"``."""
     seed: int = 0
-    """Seed of the evaluation runs (data runs use seeds derived from it)."""
+    """Seed of the evaluation runs (data runs use seeds derived from it, unless ``data_seed`` is set)."""
+    data_seed: int | None = None
+    """Seed the excitation runs derive theirs from; None: :attr:`seed`. Set, every seed of a sweep
+    uses the one data set of ``data_seed`` (as data collected once and used on many days), which
+    costs one set of data runs instead of one per seed; the results are then those of that data set.
+    The data are those a run at ``seed = data_seed`` collects (the same cache entry)."""
     peak_flow: float | None = None
     """Peak demand per origin road (veh/h) for every scenario; None: the calibrated 146.25 / 877.5
     (0.8125 x the paper's 180 / 1080, ``docs/calibration.md``). The MFD plant scales its own
@@ -414,6 +419,8 @@ class LatticeSettings:
         check(self.horizon >= self.samples_per_cycle,
               f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
         check(is_int(self.seed) and self.seed >= 0, f"seed must be a non-negative integer, got {self.seed!r}")
+        check(self.data_seed is None or (is_int(self.data_seed) and self.data_seed >= 0),
+              f"data_seed must be None or a non-negative integer, got {self.data_seed!r}")
         check(self.exogenous in ("inflow", "schedule"), f"exogenous must be 'inflow' or 'schedule', got {self.exogenous!r}")
         check(self.mfd_method in ("binned", "polynomial"),
               f"mfd_method must be 'binned' or 'polynomial', got {self.mfd_method!r}")
