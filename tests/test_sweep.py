@@ -7,13 +7,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("distributed")
 
 from toolbox.cli import main  # noqa: E402
 from toolbox.sweep import (FIXED_COLUMNS, format_paired, paired_differences, read_table, run_sweep,  # noqa: E402
-                           t_interval, write_table)
+                           signed_rank_p, t_interval, write_table)
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = dict(plant="mfd", seeds=(0, 1), scenarios=("uncongested",), controllers=("deepc", "none"),
@@ -165,8 +166,26 @@ def test_paired_differences_by_hand():
     assert p["ci_low"] == pytest.approx(mean - t975 * sd / math.sqrt(3))
     assert p["ci_high"] == pytest.approx(mean + t975 * sd / math.sqrt(3))
     assert math.isnan(t_interval([1.0])[1]) and "fewer than 2" in format_paired([{**p, "ci_low": math.nan}])
+    # signed ranks: all three positive is 1 of the 8 equally likely sign patterns, twice for two sides
+    assert p["median"] == 2.0 and p["p_signed_rank"] == pytest.approx(0.25)
+    assert "median +2.00, signed-rank p = 0.25" in format_paired([p])
     with pytest.raises(ValueError, match="no controller 'mpc'"):
         paired_differences(rows, "deepc", "mpc")
+
+
+def test_the_signed_rank_test_is_not_swayed_by_one_jammed_seed():
+    # nine seeds a little better, one jammed: the mean says worse, the ranks say better
+    diff = [-1.0 - 0.1 * i for i in range(9)] + [60.0]
+    assert t_interval(diff)[0] > 0
+    # W+ = 10 (the jam's rank); P(W+ <= 10) counts the sign patterns of ranks 1..10 summing to at most 10
+    counts = np.zeros(56)
+    counts[0] = 1
+    for r in range(1, 11):
+        counts[r:] = counts[r:] + counts[:-r].copy()
+    assert signed_rank_p(diff) == pytest.approx(2 * counts[:11].sum() / 2 ** 10)
+    assert signed_rank_p(diff) < 0.2
+    assert signed_rank_p([0.0, 1.0, 2.0, 4.0]) == pytest.approx(0.25)  # zeros dropped
+    assert math.isnan(signed_rank_p([0.0, 0.0])) and math.isnan(signed_rank_p([]))
 
 
 def test_paired_differences_of_the_sweep(local, tmp_path):

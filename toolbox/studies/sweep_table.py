@@ -24,7 +24,7 @@ from identification.atomic import write_text_atomic
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, TABLE_ORDER
 
 __all__ = ["read_table", "write_table", "grid_columns", "point_label", "paired_differences", "comparisons", "t_interval",
-           "summarize", "format_summary", "format_paired", "FIXED_COLUMNS"]
+           "signed_rank_p", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS"]
 
 FIXED_COLUMNS = ("seed", "scenario", "controller", "status", "error", "run")
 """The columns of a sweep table between the grid columns (before) and the metrics (after)."""
@@ -163,6 +163,32 @@ def t_interval(values: Sequence[float], level: float = 0.95) -> tuple[float, flo
     return mean, mean - half, mean + half
 
 
+def signed_rank_p(values: Sequence[float]) -> float:
+    """Two-sided p-value of Wilcoxon's signed-rank test that ``values`` are centred on zero.
+
+    The test of the per-seed differences that heavy tails do not sway: a seed that jams counts by
+    its rank, not by its size (:func:`scipy.stats.wilcoxon`; zeros dropped, exact for up to 50
+    seeds without ties).
+
+    Parameters
+    ----------
+    values : sequence of float
+        The sample (e.g. per-seed differences).
+
+    Returns
+    -------
+    float
+        The p-value; NaN when no value is non-zero.
+    """
+    from scipy import stats
+
+    x = np.asarray(values, float)
+    x = x[x != 0]
+    if x.size == 0:
+        return math.nan
+    return float(stats.wilcoxon(x).pvalue)
+
+
 def _key(controller: str) -> str:
     return CONTROLLER_KEYS.get(controller, controller)
 
@@ -174,7 +200,8 @@ def _value(row: Mapping, metric: str) -> float | None:
     return float(v)
 
 
-_PAIRED_KEYS = ("scenario", "a", "b", "metric", "n", "seeds", "mean", "ci_low", "ci_high", "a_at_or_below")
+_PAIRED_KEYS = ("scenario", "a", "b", "metric", "n", "seeds", "mean", "ci_low", "ci_high", "a_at_or_below", "median",
+                "p_signed_rank")
 
 
 def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str,
@@ -198,8 +225,9 @@ def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: 
     list of dict
         Per grid point and scenario: the grid columns, ``scenario``, ``a``, ``b``, ``metric``,
         ``n`` (seeds where both ran and the metric is finite), ``seeds``, ``mean`` (of
-        ``a - b``), ``ci_low``, ``ci_high`` (t-based; NaN with fewer than two seeds) and
-        ``a_at_or_below`` (seeds where ``a <= b``).
+        ``a - b``), ``ci_low``, ``ci_high`` (t-based; NaN with fewer than two seeds),
+        ``a_at_or_below`` (seeds where ``a <= b``), ``median`` (of ``a - b``) and
+        ``p_signed_rank`` (:func:`signed_rank_p`: a seed that jams weighs by its rank, not its size).
 
     Raises
     ------
@@ -225,7 +253,8 @@ def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: 
         mean, lo, hi = t_interval(diff, level)
         out.append({**dict(zip(names, point)), "scenario": scen, "a": a, "b": b, "metric": metric, "n": len(seeds),
                     "seeds": seeds, "mean": mean, "ci_low": lo, "ci_high": hi,
-                    "a_at_or_below": sum(d <= 0 for d in diff)})
+                    "a_at_or_below": sum(d <= 0 for d in diff),
+                    "median": float(np.median(diff)) if diff else math.nan, "p_signed_rank": signed_rank_p(diff)})
     return out
 
 
@@ -314,6 +343,8 @@ def format_paired(results: Sequence[Mapping], level: float = 0.95) -> str:
             continue
         ci = (f"{100 * level:.0f}% CI {p['ci_low']:+.2f}..{p['ci_high']:+.2f}" if math.isfinite(p["ci_low"])
               else "no CI with fewer than 2 seeds")
+        rank = (f"; median {p['median']:+.2f}, signed-rank p = {p['p_signed_rank']:.3g}"
+                if math.isfinite(p.get("p_signed_rank", math.nan)) else "")
         lines.append(f"  {where}: {p['a']} - {p['b']}: {p['metric']} {p['mean']:+.2f} ({ci}); "
-                     f"{p['a']} <= {p['b']} in {p['a_at_or_below']}/{p['n']} seeds")
+                     f"{p['a']} <= {p['b']} in {p['a_at_or_below']}/{p['n']} seeds{rank}")
     return "\n".join(lines)
