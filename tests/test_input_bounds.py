@@ -135,6 +135,7 @@ def test_closed_loop_holds_the_run_bounds_and_gives_the_controller_its_own_back(
     res = closed_loop(plant, ctrl, 30, [-3.0], apply=1, progress=False,
                       u_bounds=lambda p: (seen.append(p) or FLOOR, np.ones(2)))
     assert seen == [plant]  # called once, with the plant after its reset
+    assert_allclose(res.u[~res.controlled], np.tile(np.clip(plant.u_nominal, FLOOR, 1.0), (T_INI, 1)))  # warm-up
     applied = res.u[res.controlled]
     assert applied[:, 0].min() >= FLOOR[0] - 1e-9
     assert np.isclose(applied[:, 0], FLOOR[0], atol=1e-6).any()  # the floor binds

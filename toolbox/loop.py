@@ -216,7 +216,7 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
     """Run Algorithm 1: solve, apply the first ``apply`` inputs, shift the window, repeat.
 
     The first ``controller.T_ini`` samples are a warm-up with the plant's nominal
-    input, to fill the initial window.
+    input (clipped to ``u_bounds`` where given), to fill the initial window.
 
     Parameters
     ----------
@@ -255,8 +255,8 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
         them (e.g. a floor at the plan the plant reads when it starts). They are given to the
         controller with its ``set_input_bounds`` for the run, and its own bounds are given back
         at the end; the controller's inputs, and the previous input applied after a failed
-        solve, are clipped to them (the warm-up runs the plan). None: the controller's own
-        bounds, applied inputs clipped to the plant's.
+        solve, are clipped to them, and so is the plan the warm-up runs. None: the controller's
+        own bounds, applied inputs clipped to the plant's.
 
     Returns
     -------
@@ -351,8 +351,10 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
                 u = plan[plan_pos]
                 plan_pos += 1
                 ctrl_mask[k] = True
-            else:
+            else:  # the warm-up: the plan (within the run's bounds, where they are given)
                 u = np.asarray(plant.u_nominal, dtype=float)
+                if u_bounds is not None:
+                    u = np.clip(u, lo, hi)
             before = np.asarray(plant.exogenous(), dtype=float).reshape(-1) if ne else np.zeros(0)
             Y[k] = plant.step(u)
             Dx[k] = _measured_exogenous(plant, before) if ne else 0.0
