@@ -602,7 +602,7 @@ def test_a_scenario_worker_killed_on_its_own_is_an_error_not_a_hang(monkeypatch)
     signal.alarm(60)
     t0 = time.monotonic()
     try:
-        with pytest.raises(RuntimeError, match=r"scenario 'congested' ended \(killed by signal 9\) without its result"):
+        with pytest.raises(RuntimeError, match=r"run 'congested' ended \(killed by signal 9\) without its result"):
             pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False),
                                    ("uncongested", "congested"), {}, np.zeros(2))
     finally:
@@ -653,7 +653,7 @@ def test_a_failing_or_stopped_scenario_ends_the_others_at_once(monkeypatch):
         if kind == "stop":
             assert err.value.code == 143
         else:
-            assert "a bad scenario" in str(err.value) and "in the process of scenario 'uncongested'" in str(
+            assert "a bad scenario" in str(err.value) and "in the process of run 'uncongested'" in str(
                 err.value.__cause__)
     # a SIGTERM to the parent while it waits
     monkeypatch.setattr(pipeline, "run_scenario", fake("sleep"))

@@ -542,7 +542,7 @@ def run_scenarios(settings, scenarios, ctrls, rho_cr, out=None) -> dict:
         return run_scenario(settings, scen, {} if name is None else {name: ctrls[name]}, rho_cr, out)
     # a SIGTERM whose SystemExit was swallowed (inside a C call, before the fork) leaves STOP set
     # in the children too, which then end at their first sample (:func:`_stop_point`) and report it
-    results = fork_map(one, runs, fork_jobs(settings.jobs, len(runs)), check=_stop_point, label="scenario",
+    results = fork_map(one, runs, fork_jobs(settings.jobs, len(runs)), check=_stop_point, label="run",
                        hint="run with --set jobs=1 to keep every run in this process")
     got = {scen: {} for scen in scenarios}
     for (scen, _), res in zip(runs, results):

@@ -97,7 +97,7 @@ def fork_map(fn: Callable, items: Sequence, jobs: int, *, check: Callable[[], No
         Called every 0.2 s while waiting, and before an item's error is re-raised: e.g. a stop
         check that raises ``SystemExit`` (the children are then killed).
     label : str
-        What an item is, for the messages (``"scenario"``).
+        What an item is, for the messages (``"run"``, ``"data run"``).
     hint : str
         Appended to the message of a process that died.
 
