@@ -14,7 +14,7 @@ pytest.importorskip("distributed")
 
 from toolbox.cli import main  # noqa: E402
 from toolbox.sweep import (FIXED_COLUMNS, format_paired, paired_differences, read_table, run_sweep,  # noqa: E402
-                           signed_rank_p, t_interval, write_table)
+                           seeds_for_power, signed_rank_p, t_interval, write_table)
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = dict(plant="mfd", seeds=(0, 1), scenarios=("uncongested",), controllers=("deepc", "none"),
@@ -186,6 +186,24 @@ def test_the_signed_rank_test_is_not_swayed_by_one_jammed_seed():
     assert signed_rank_p(diff) < 0.2
     assert signed_rank_p([0.0, 1.0, 2.0, 4.0]) == pytest.approx(0.25)  # zeros dropped
     assert math.isnan(signed_rank_p([0.0, 0.0])) and math.isnan(signed_rank_p([]))
+
+
+def test_seeds_for_power_gives_the_textbook_counts():
+    # a paired t-test, two-sided 5%, 80% power: 34 / 15 / 10 pairs for a standardised effect 0.5 / 0.8 / 1
+    unit = np.array([-1.0, 1.0] * 20) / np.std([-1.0, 1.0] * 20, ddof=1)
+    assert [seeds_for_power(unit, effect=e) for e in (0.5, 0.8, 1.0)] == [34, 15, 10]
+    assert seeds_for_power(2 * unit, effect=1.0) == 34  # the sample's spread sets the scale
+    assert seeds_for_power(unit + 0.5) == 34  # default: the sample's mean
+    assert seeds_for_power(np.r_[np.full(5, 1.1), np.full(5, 0.9)]) == 3  # far out: no NaN from scipy
+    assert seeds_for_power(unit, effect=0.0) == math.inf and seeds_for_power(unit, effect=1e-3, most=500) == math.inf
+    assert math.isnan(seeds_for_power([1.0])) and math.isnan(seeds_for_power([1.0, 1.0]))
+    with pytest.raises(ValueError, match="power and level must lie in"):
+        seeds_for_power(unit, power=1.0)
+    rows = [{"seed": s, "scenario": "c", "controller": c, "status": "ok", "error": "", "run": "x",
+             "time_in_system_min": v} for s, d in enumerate(unit[:10] + 0.5) for c, v in (("deepc", d), ("no_control", 0.0))]
+    (p,) = paired_differences(rows, "deepc", "none")
+    assert p["seeds_for_power"] == seeds_for_power(unit[:10] + 0.5)
+    assert f"80% power at this size: {p['seeds_for_power']:.0f} seeds" in format_paired([p])
 
 
 def test_paired_differences_of_the_sweep(local, tmp_path):

@@ -46,11 +46,13 @@ from .lattice import SCENARIOS
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
 from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, key_fields, parse_overrides
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
-                          paired_differences, read_table, signed_rank_p, summarize, t_interval, write_table)
+                          paired_differences, read_table, seeds_for_power, signed_rank_p, summarize, t_interval,
+                          write_table)
 
 __all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock",
            "dask_client", "finished_results", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
-           "t_interval", "signed_rank_p", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS", "RESERVED"]
+           "t_interval", "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired",
+           "FIXED_COLUMNS", "RESERVED"]
 
 log = logging.getLogger(__name__)
 

@@ -24,7 +24,7 @@ from identification.atomic import write_text_atomic
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, TABLE_ORDER
 
 __all__ = ["read_table", "write_table", "grid_columns", "point_label", "paired_differences", "comparisons", "t_interval",
-           "signed_rank_p", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS"]
+           "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS"]
 
 FIXED_COLUMNS = ("seed", "scenario", "controller", "status", "error", "run")
 """The columns of a sweep table between the grid columns (before) and the metrics (after)."""
@@ -189,6 +189,73 @@ def signed_rank_p(values: Sequence[float]) -> float:
     return float(stats.wilcoxon(x).pvalue)
 
 
+def seeds_for_power(values: Sequence[float], effect: float | None = None, level: float = 0.95,
+                    power: float = 0.8, most: int = 10_000) -> float:
+    """Seeds a paired t-test needs to find a difference of ``effect`` with the given power.
+
+    The per-seed spread is the sample's (``values``, e.g. per-seed differences); the test is the
+    two-sided one of :func:`t_interval` at ``level``, its power from the noncentral t distribution.
+    It tells how many seeds a comparison needs before its interval can exclude zero at that size:
+    chaotic congested runs spread so wide that a gain of a few percent needs tens of seeds.
+
+    Parameters
+    ----------
+    values : sequence of float
+        The sample (at least two values).
+    effect : float, optional
+        The difference to find (in the values' unit); default: the sample's mean.
+    level : float
+        Confidence level of the test.
+    power : float
+        Probability of finding a difference of that size, in (0, 1).
+    most : int
+        The largest count tried.
+
+    Returns
+    -------
+    float
+        The smallest number of seeds (at least 2), ``inf`` if more than ``most`` or the effect is
+        zero, NaN with fewer than two values or no spread.
+    """
+    from scipy import stats
+
+    if not 0 < power < 1 or not 0 < level < 1:
+        raise ValueError(f"power and level must lie in (0, 1), got power={power!r}, level={level!r}")
+    x = np.asarray(values, float)
+    if x.size < 2:
+        return math.nan
+    sd = float(x.std(ddof=1))
+    delta = abs(float(x.mean()) if effect is None else float(effect))
+    if not sd > 0 or not math.isfinite(delta):
+        return math.nan
+    if delta == 0:
+        return math.inf
+
+    def power_at(n):
+        crit = stats.t.ppf(0.5 + level / 2, n - 1)
+        nc = delta * math.sqrt(n) / sd
+        got = stats.nct.sf(crit, n - 1, nc) + stats.nct.cdf(-crit, n - 1, nc)
+        # far out (a large nc on few degrees of freedom) scipy's nct gives NaN: the normal approximation
+        return float(got) if math.isfinite(got) else float(stats.norm.sf(crit - nc) + stats.norm.cdf(-crit - nc))
+
+    lo, hi = 2, 2
+    while power_at(hi) < power:  # double up, then bisect: the power grows with n
+        lo, hi = hi, 2 * hi
+        if hi > most:
+            return math.inf if power_at(most) < power else float(_bisect(power_at, lo, most, power))
+    return float(_bisect(power_at, lo, hi, power))
+
+
+def _bisect(power_at, lo: int, hi: int, power: float) -> int:
+    """The smallest n in [lo, hi] with ``power_at(n) >= power`` (``power_at(hi)`` reaches it)."""
+    if power_at(lo) >= power:
+        return lo
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if power_at(mid) >= power else (mid, hi)
+    return hi
+
+
 def _key(controller: str) -> str:
     return CONTROLLER_KEYS.get(controller, controller)
 
@@ -201,7 +268,7 @@ def _value(row: Mapping, metric: str) -> float | None:
 
 
 _PAIRED_KEYS = ("scenario", "a", "b", "metric", "n", "seeds", "mean", "ci_low", "ci_high", "a_at_or_below", "median",
-                "p_signed_rank")
+                "p_signed_rank", "seeds_for_power")
 
 
 def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str,
@@ -227,7 +294,9 @@ def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: 
         ``n`` (seeds where both ran and the metric is finite), ``seeds``, ``mean`` (of
         ``a - b``), ``ci_low``, ``ci_high`` (t-based; NaN with fewer than two seeds),
         ``a_at_or_below`` (seeds where ``a <= b``), ``median`` (of ``a - b``) and
-        ``p_signed_rank`` (:func:`signed_rank_p`: a seed that jams weighs by its rank, not its size).
+        ``p_signed_rank`` (:func:`signed_rank_p`: a seed that jams weighs by its rank, not its size)
+        and ``seeds_for_power`` (:func:`seeds_for_power`: the seeds that would find a mean
+        difference of this size with 80% power).
 
     Raises
     ------
@@ -254,7 +323,8 @@ def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: 
         out.append({**dict(zip(names, point)), "scenario": scen, "a": a, "b": b, "metric": metric, "n": len(seeds),
                     "seeds": seeds, "mean": mean, "ci_low": lo, "ci_high": hi,
                     "a_at_or_below": sum(d <= 0 for d in diff),
-                    "median": float(np.median(diff)) if diff else math.nan, "p_signed_rank": signed_rank_p(diff)})
+                    "median": float(np.median(diff)) if diff else math.nan, "p_signed_rank": signed_rank_p(diff),
+                    "seeds_for_power": seeds_for_power(diff, level=level)})
     return out
 
 
@@ -345,6 +415,10 @@ def format_paired(results: Sequence[Mapping], level: float = 0.95) -> str:
               else "no CI with fewer than 2 seeds")
         rank = (f"; median {p['median']:+.2f}, signed-rank p = {p['p_signed_rank']:.3g}"
                 if math.isfinite(p.get("p_signed_rank", math.nan)) else "")
+        need = p.get("seeds_for_power", math.nan)
+        if not math.isnan(need):
+            rank += (f"; 80% power at this size: {need:.0f} seeds" if math.isfinite(need)
+                     else "; no count of seeds finds a difference this small")
         lines.append(f"  {where}: {p['a']} - {p['b']}: {p['metric']} {p['mean']:+.2f} ({ci}); "
                      f"{p['a']} <= {p['b']} in {p['a_at_or_below']}/{p['n']} seeds{rank}")
     return "\n".join(lines)
