@@ -13,8 +13,8 @@ import pytest
 pytest.importorskip("distributed")
 
 from toolbox.cli import main  # noqa: E402
-from toolbox.sweep import (FIXED_COLUMNS, format_paired, paired_differences, read_table, run_sweep,  # noqa: E402
-                           seeds_for_power, signed_rank_p, t_interval, write_table)
+from toolbox.sweep import (FIXED_COLUMNS, format_paired, paired_differences, paired_figure, plot_paired,  # noqa: E402
+                           read_table, run_sweep, seeds_for_power, signed_rank_p, t_interval, write_table)
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = dict(plant="mfd", seeds=(0, 1), scenarios=("uncongested",), controllers=("deepc", "none"),
@@ -221,6 +221,21 @@ def test_paired_differences_of_the_sweep(local, tmp_path):
         assert (p["ci_low"], p["ci_high"]) == pytest.approx(t_interval(diff)[1:])
     write_table(sweep.table, tmp_path / "copy.csv")  # the table survives a round trip
     assert read_table(tmp_path / "copy.csv") == sweep.table
+    assert sweep.figure == out / "paired.png" and sweep.figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_paired_figure_draws_what_there_is_to_compare(tmp_path):
+    rows = [{"seed": s, "scenario": "congested", "controller": c, "status": "ok", "error": "", "run": "x",
+             "time_in_system_min": v} for s in range(4) for c, v in (("deepc", 10.0 + s), ("no_control", 11.0))]
+    path = plot_paired(rows, tmp_path / "p.png")
+    assert path == tmp_path / "p.png" and path.read_bytes()[:4] == b"\x89PNG"
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["p.png"]  # nothing half-written beside it
+    alone = [r for r in rows if r["controller"] == "deepc"]
+    assert plot_paired(alone, tmp_path / "q.png") is None and not (tmp_path / "q.png").exists()  # no pair
+    failed = [{**r, "status": "error", "time_in_system_min": None} for r in rows]
+    assert paired_figure(failed, tmp_path / "f") is None  # no finished run: no figure
+    with pytest.raises(ValueError, match="no metric 'travel_time_min'"):
+        plot_paired(rows, tmp_path / "r.png", metric="travel_time_min")
 
 
 def test_cli_reads_the_finished_runs_and_reports(local, capsys):
@@ -232,6 +247,7 @@ def test_cli_reads_the_finished_runs_and_reports(local, capsys):
     assert main(["sweep", "--report", "--out", str(out)]) == 0
     report = capsys.readouterr().out
     assert "paired by seed" in report and "95% CI" in report and "no seed where both ran" in report
+    assert f"wrote {out / 'paired.png'}" in report
 
 
 @pytest.mark.parametrize("args, message", [

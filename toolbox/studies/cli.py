@@ -158,7 +158,8 @@ def _sweep_parser(sub) -> None:
                         help="the lattice comparison over seeds x a grid of settings, on Dask",
                         description="Runs one lattice comparison per seed and grid point as Dask tasks (a local "
                                     "cluster of one process per core by default), writes DIR/sweep.csv (one row "
-                                    "per run, scenario and controller) and prints paired comparisons by seed. "
+                                    "per run, scenario and controller) and DIR/paired.png (every seed's paired difference), and "
+                                    "prints paired comparisons by seed. "
                                     "Runs that finished before are read back, not recomputed. Exit code 1 when "
                                     "a run failed (its rows say why), 2 on bad input.")
     sw.__class__ = _OneLineParser  # its own usage errors in one line; the lattice parser is left as it was
@@ -179,7 +180,8 @@ def _sweep_parser(sub) -> None:
     sw.add_argument("--workers", type=int, default=None, help="workers of the local cluster (default: the cores)")
     sw.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the scheduler (default 5)")
     sw.add_argument("--report", action="store_true",
-                    help="only print the paired comparisons of an existing DIR/sweep.csv (with --out alone)")
+                    help="only print the paired comparisons of an existing DIR/sweep.csv and draw DIR/paired.png "
+                         "again (with --out alone)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.add_argument("-v", "--verbose", action="store_true")
 
@@ -280,7 +282,7 @@ def _report(table) -> str:
 
 def _sweep(args, argv) -> int:
     """``deepc-traffic sweep``: run (or with ``--report`` only report) a sweep."""
-    from .sweep import dask_client, parse_grid, plan_sweep, read_table, run_sweep
+    from .sweep import dask_client, paired_figure, parse_grid, plan_sweep, read_table, run_sweep
 
     if args.report:
         given = [a.split("=")[0] for a in argv[1:] if a.startswith("-")]
@@ -292,6 +294,9 @@ def _sweep(args, argv) -> int:
         except ValueError as exc:
             return _fail(exc, args.verbose)
         print(_report(table))
+        figure = paired_figure(table, args.out)
+        if figure is not None:
+            print(f"\nwrote {figure}")
         return 0
     from .settings import parse_overrides
 
@@ -317,7 +322,7 @@ def _sweep(args, argv) -> int:
             raise
     print(_report(sweep.table))
     print(f"\n{len(sweep.runs)} runs: {sweep.computed} computed, {sweep.reused} read back, {sweep.failed} failed "
-          f"(their rows say why); wrote {sweep.path}")
+          f"(their rows say why); wrote {sweep.path}" + (f" and {sweep.figure}" if sweep.figure else ""))
     return 1 if sweep.failed else 0
 
 

@@ -45,12 +45,13 @@ import numpy as np
 from .lattice import SCENARIOS
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
 from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, key_fields, parse_overrides
+from .sweep_plot import FIGURE, plot_paired
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
                           paired_differences, read_table, seeds_for_power, signed_rank_p, summarize, t_interval,
                           write_table)
 
 __all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock",
-           "dask_client", "finished_results", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
+           "dask_client", "finished_results", "paired_figure", "plot_paired", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
            "t_interval", "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired",
            "FIXED_COLUMNS", "RESERVED"]
 
@@ -117,6 +118,9 @@ class Sweep:
         Runs read back from earlier sweeps.
     failed : int
         Runs refused by the settings or failed while running.
+    figure : pathlib.Path or None
+        The per-seed paired differences drawn (:func:`~toolbox.studies.sweep_plot.plot_paired`,
+        ``paired.png``); None when no two controllers ran on a seed.
     """
 
     table: list
@@ -125,6 +129,7 @@ class Sweep:
     computed: int
     reused: int
     failed: int
+    figure: Path | None = None
 
 
 # -- planning ------------------------------------------------------------------------------
@@ -573,7 +578,15 @@ def _sweep(out: Path, runs: list, table: str, client, workers, progress) -> Swee
                 client = stack.enter_context(dask_client(workers=min(workers or os.cpu_count() or 1, len(todo))))
             _compute(client, todo, out, results, errors, path, runs, progress)
     failed = len({r.key for r in runs if r.key in errors})
-    return Sweep(read_table(path), path, runs, len(todo), reused, failed)
+    done = read_table(path)
+    return Sweep(done, path, runs, len(todo), reused, failed, paired_figure(done, out))
+
+
+def paired_figure(table: Sequence[Mapping], out) -> Path | None:
+    """``out/paired.png`` (:func:`~toolbox.studies.sweep_plot.plot_paired`) of a table with finished runs, else None."""
+    if not any(row.get("status") == "ok" for row in table):
+        return None
+    return plot_paired(table, Path(out) / FIGURE)
 
 
 def _compute(client, todo: list[SweepRun], out: Path, results: dict, errors: dict, path: Path,

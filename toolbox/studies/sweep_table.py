@@ -268,7 +268,7 @@ def _value(row: Mapping, metric: str) -> float | None:
 
 
 _PAIRED_KEYS = ("scenario", "a", "b", "metric", "n", "seeds", "mean", "ci_low", "ci_high", "a_at_or_below", "median",
-                "p_signed_rank", "seeds_for_power")
+                "p_signed_rank", "seeds_for_power", "differences")
 
 
 def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str,
@@ -296,7 +296,8 @@ def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: 
         ``a_at_or_below`` (seeds where ``a <= b``), ``median`` (of ``a - b``) and
         ``p_signed_rank`` (:func:`signed_rank_p`: a seed that jams weighs by its rank, not its size)
         and ``seeds_for_power`` (:func:`seeds_for_power`: the seeds that would find a mean
-        difference of this size with 80% power).
+        difference of this size with 80% power) and ``differences`` (``a - b`` per seed, in the
+        order of ``seeds``).
 
     Raises
     ------
@@ -324,7 +325,7 @@ def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: 
                     "seeds": seeds, "mean": mean, "ci_low": lo, "ci_high": hi,
                     "a_at_or_below": sum(d <= 0 for d in diff),
                     "median": float(np.median(diff)) if diff else math.nan, "p_signed_rank": signed_rank_p(diff),
-                    "seeds_for_power": seeds_for_power(diff, level=level)})
+                    "seeds_for_power": seeds_for_power(diff, level=level), "differences": diff})
     return out
 
 
