@@ -15,8 +15,13 @@ measured here from an excitation run in which every light draws its own random r
   ``y(k+1) = a y(k) + b u(k) + c d(k) + e`` (a first-order ARX model fitted by least squares):
   its static gain ``b / (1 - a)`` with a standard error (delta method). Feedback gating assumes
   it is positive.
+* :func:`input_gains`: the same model for every chosen input and every region, the other inputs
+  (and the exogenous ones) as regressors: which way the data say each input moves each region's
+  density, and whether they say it at all. A data-driven controller learns its lever from these
+  data; where no sign is identified, its moves of that input are a guess that can change from one
+  data set to the next.
 
-Both are plain regressions on measured data: no plant, no network (the flows over each gate's
+These are plain regressions on measured data: no plant, no network (the flows over each gate's
 links come from :func:`models.city.gate_roads` and SUMO's ``edgeData``).
 """
 from __future__ import annotations
@@ -28,7 +33,7 @@ from numpy.typing import ArrayLike
 
 from .hankel import as_trajectory
 
-__all__ = ["MeteringGains", "DensityGain", "metering_gains", "density_gain"]
+__all__ = ["MeteringGains", "DensityGain", "metering_gains", "density_gain", "input_gains"]
 
 
 def _ols(X: np.ndarray, y: np.ndarray) -> tuple:
@@ -89,21 +94,33 @@ class DensityGain:
     """Standard error of :attr:`static` (delta method; NaN when ``a >= 1``)."""
     samples: int
     """Samples the model was fitted on."""
+    one_step_se: float = float("nan")
+    """Standard error of :attr:`one_step`."""
 
     def sign(self, z: float = 2.0) -> int:
         """+1 (opening the gates raises the density), -1 (it lowers it) or 0 (not significant at ``z``)."""
-        if self.static > z * self.se:
-            return 1
-        if self.static < -z * self.se:
-            return -1
-        return 0
+        return _sign(self.static, self.se, z)
+
+    def one_step_sign(self, z: float = 2.0) -> int:
+        """:meth:`sign` of :attr:`one_step`: defined also where the density does not settle (``a >= 1``)."""
+        return _sign(self.one_step, self.one_step_se, z)
 
     def as_dict(self, z: float = 2.0) -> dict:
-        """JSON-ready, with :meth:`sign` at ``z`` (``static`` and ``se`` None when ``a >= 1``)."""
+        """JSON-ready, :meth:`sign` and :meth:`one_step_sign` at ``z`` (``static``, ``se`` None when ``a >= 1``)."""
         def finite(v):
             return float(v) if np.isfinite(v) else None
         return {"static_veh_km": finite(self.static), "se_veh_km": finite(self.se), "one_step_veh_km": self.one_step,
-                "pole": self.pole, "samples": self.samples, "sign": self.sign(z)}
+                "one_step_se_veh_km": finite(self.one_step_se), "pole": self.pole, "samples": self.samples,
+                "sign": self.sign(z), "one_step_sign": self.one_step_sign(z)}
+
+
+def _sign(value: float, se: float, z: float) -> int:
+    """+1 or -1 where ``value`` is more than ``z`` standard errors from zero, else 0 (also for NaN)."""
+    if value > z * se:
+        return 1
+    if value < -z * se:
+        return -1
+    return 0
 
 
 def metering_gains(u: ArrayLike, q: ArrayLike, names=None, z: float = 2.0) -> MeteringGains:
@@ -206,8 +223,54 @@ def density_gain(y: ArrayLike, u: ArrayLike, d: ArrayLike | None = None, runs=No
         raise ValueError(f"{len(X)} regression pairs are too few for {X.shape[1]} regressors")
     coef, cov = _ols(X, t)
     a, b = float(coef[0]), float(coef[1])
+    se_b = float(np.sqrt(max(cov[1, 1], 0.0)))
     if a >= 1.0:
-        return DensityGain(b, a, float("nan"), float("nan"), len(X))
+        return DensityGain(b, a, float("nan"), float("nan"), len(X), se_b)
     jac = np.array([b / (1.0 - a) ** 2, 1.0 / (1.0 - a)])  # d static / d (a, b)
     se = float(np.sqrt(max(jac @ cov[:2, :2] @ jac, 0.0)))
-    return DensityGain(b, a, b / (1.0 - a), se, len(X))
+    return DensityGain(b, a, b / (1.0 - a), se, len(X), se_b)
+
+
+def input_gains(u: ArrayLike, y: ArrayLike, n_inputs: int, runs=None, input_names=None,
+                output_names=None) -> dict:
+    """Effect of each chosen input on each output, one sample on and static (:func:`density_gain` per pair).
+
+    Each pair's model is ``y_j(k+1) = a y_j(k) + b u_i(k) + c' w(k) + e``, with ``w`` every other
+    column of ``u`` (the other chosen inputs and the exogenous ones) as regressors.
+
+    Parameters
+    ----------
+    u : array_like
+        Inputs, ``(T, m)``: the ``n_inputs`` chosen ones first, then any exogenous ones.
+    y : array_like
+        Outputs, ``(T, p)`` (e.g. the regions' densities).
+    n_inputs : int
+        How many of ``u``'s columns are chosen inputs (1..m).
+    runs : sequence of int, optional
+        Samples per run when several runs are stacked (:func:`density_gain`).
+    input_names, output_names : sequence of str, optional
+        Names of the chosen inputs and of the outputs; default ``"u0"``, ``"y0"``, ...
+
+    Returns
+    -------
+    dict
+        Input name -> output name -> :class:`DensityGain`.
+
+    Raises
+    ------
+    ValueError
+        On a shape mismatch, non-finite values, names of the wrong count, ``n_inputs`` out of
+        range, or too few samples (:func:`density_gain`).
+    """
+    u, y = as_trajectory(u, "u"), as_trajectory(y, "y")
+    if len(u) != len(y):
+        raise ValueError(f"u and y must have the same length, got {len(u)} and {len(y)}")
+    m, p = u.shape[1], y.shape[1]
+    if not (isinstance(n_inputs, (int, np.integer)) and 1 <= n_inputs <= m):
+        raise ValueError(f"n_inputs must be an integer in 1..{m} (the columns of u), got {n_inputs!r}")
+    ins = [f"u{i}" for i in range(n_inputs)] if input_names is None else [str(v) for v in input_names]
+    outs = [f"y{j}" for j in range(p)] if output_names is None else [str(v) for v in output_names]
+    if len(ins) != n_inputs or len(outs) != p:
+        raise ValueError(f"{len(ins)} input names for {n_inputs} inputs, {len(outs)} output names for {p} outputs")
+    return {ins[i]: {outs[j]: density_gain(y[:, j], u[:, i], np.delete(u, i, axis=1), runs) for j in range(p)}
+            for i in range(n_inputs)}

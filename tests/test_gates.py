@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 from test_scenario import folder  # noqa: F401  (the fixture: grid, routes, programs, configurations)
 
-from identification.gates import density_gain, metering_gains
+from identification.gates import density_gain, input_gains, metering_gains
 from toolbox.lattice import LatticeSettings, case_study
 from toolbox.studies.cli import main
 
@@ -177,6 +177,39 @@ def test_gate_stages_set_the_stage_each_light_re_times(folder):  # noqa: F811
         LatticeSettings(gate_stages=("B1=x",))
 
 
+def test_input_gains_sign_each_input_on_each_region_with_the_others_as_regressors():
+    # inner: +4 per unit of u0, -2 of u1; outer: only u1 acts; the demand (last column) moves both
+    rng = np.random.default_rng(5)
+    runs = [80, 80]
+    T = sum(runs)
+    u = np.column_stack([rng.uniform(0.1, 0.9, (T, 2)), rng.uniform(500.0, 1500.0, T)])
+    y = np.zeros((T, 2))
+    start = 0
+    for r in runs:
+        y[start] = [20.0, 10.0]
+        for k in range(start, start + r - 1):
+            y[k + 1, 0] = 0.6 * y[k, 0] + 4.0 * u[k, 0] - 2.0 * u[k, 1] + 0.01 * u[k, 2] + rng.normal(0.0, 0.2)
+            y[k + 1, 1] = 0.5 * y[k, 1] + 3.0 * u[k, 1] + 0.005 * u[k, 2] + rng.normal(0.0, 0.2)
+        start += r
+    g = input_gains(u, y, 2, runs=runs, input_names=["boundary", "interior"], output_names=["inner", "outer"])
+    assert list(g) == ["boundary", "interior"] and all(list(v) == ["inner", "outer"] for v in g.values())
+    assert_allclose(g["boundary"]["inner"].static, 4.0 / 0.4, atol=4 * g["boundary"]["inner"].se)
+    assert_allclose(g["interior"]["inner"].static, -2.0 / 0.4, atol=4 * g["interior"]["inner"].se)
+    assert [g["boundary"]["inner"].sign(), g["interior"]["inner"].sign(), g["boundary"]["outer"].sign(),
+            g["interior"]["outer"].sign()] == [1, -1, 0, 1]
+    assert g["boundary"]["inner"].one_step_sign() == 1 and g["interior"]["inner"].one_step_sign() == -1
+    assert_allclose([g["boundary"]["inner"].one_step, g["interior"]["inner"].one_step], [4.0, -2.0],
+                    atol=4 * g["boundary"]["inner"].one_step_se)
+    alone = input_gains(u, y, 2, runs=runs)  # default names
+    assert list(alone) == ["u0", "u1"] and list(alone["u0"]) == ["y0", "y1"]
+    with pytest.raises(ValueError, match="n_inputs must be an integer in 1..3"):
+        input_gains(u, y, 4)
+    with pytest.raises(ValueError, match="1 input names for 2 inputs"):
+        input_gains(u, y, 2, input_names=["boundary"])
+    with pytest.raises(ValueError, match="same length"):
+        input_gains(u[:-1], y, 2)
+
+
 def test_density_gain_of_a_density_that_does_not_settle_has_no_static_gain():
     rng = np.random.default_rng(2)
     u = rng.uniform(0.1, 0.9, 80)
@@ -186,6 +219,7 @@ def test_density_gain_of_a_density_that_does_not_settle_has_no_static_gain():
         y[k + 1] = 1.03 * y[k] + 0.5 * u[k] + rng.normal(0.0, 0.1)
     g = density_gain(y, u)
     assert g.pole >= 1.0 and np.isnan(g.static) and g.sign() == 0
+    assert g.one_step_sign() == 1 and abs(g.one_step - 0.5) < 4 * g.one_step_se  # its effect one sample on is there
     d = g.as_dict()
     assert d["static_veh_km"] is None and d["se_veh_km"] is None and json.loads(json.dumps(d)) == d
 

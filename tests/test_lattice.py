@@ -155,6 +155,14 @@ def test_table_flags_gains_from_unfinished_vehicles():
     assert "NOTE" not in format_table(res)
     res["info"]["mfd_reference_used"] = {"inner": True, "outer": False}
     assert "region(s) inner:" in format_table(res)
+    # the data's gains: a note names the inputs whose effect on the inner density they leave unsigned
+    res["info"] = {"data_gains": {"boundary": {"inner": {"one_step_sign": 0}, "outer": {"one_step_sign": 1}},
+                                  "interior": {"inner": {"one_step_sign": -1}, "outer": {"one_step_sign": 0}}}}
+    assert "do not sign the effect of boundary on the inner density" in format_table(res)
+    res["info"]["data_gains"]["boundary"]["inner"]["one_step_sign"] = 1
+    assert "NOTE" not in format_table(res)
+    res["info"]["data_gains"] = "12 regression pairs are too few for 5 regressors"  # too little data: no note
+    assert "NOTE" not in format_table(res)
     res["scenarios"]["congested"]["deepc"]["input_at_bound_share"] = 0.72
     res["scenarios"]["congested"]["mpc"]["input_at_bound_share"] = 0.1
     lines = {ln.split(":")[0].strip(): ln for ln in format_table(res).splitlines() if "than no control" in ln}

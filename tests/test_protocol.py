@@ -193,6 +193,12 @@ def test_run_folder_replaces_the_output_whole_or_not_at_all(tmp_path):
 
 
 # -- stronger baselines and the bound, on the MFD plant ------------------------------------------
+def data_of(tmp_path):
+    from identification.datasets import load_dataset
+
+    return list(load_dataset(tmp_path / "run" / "data.h5"))
+
+
 def test_mfd_plant_comparison_with_model_based_baselines_and_the_oracle(tmp_path):
     from toolbox.lattice import run_lattice
 
@@ -209,6 +215,12 @@ def test_mfd_plant_comparison_with_model_based_baselines_and_the_oracle(tmp_path
     assert c["oracle"]["solver_failures"] == 0
     info = res["info"]
     assert info["regions"][0] == "inner" and len(info["q_max"]) == len(info["rho_cr"]) == 2
+    # the data's own account of each green ratio's effect on each region (one model per pair)
+    gains = info["data_gains"]
+    assert list(gains) == ["boundary", "interior"] and all(list(v) == ["inner", "outer"] for v in gains.values())
+    assert {g["samples"] for v in gains.values() for g in v.values()} == {sum(len(t.y) - 1 for t in data_of(tmp_path))}
+    assert all(g["one_step_sign"] in (-1, 0, 1) and g["one_step_se_veh_km"] > 0 for v in gains.values()
+               for g in v.values())
     assert 0 < info["rho_cr"][0] < info["rho_max"][0]
     for k in c:  # the regime figures of every controller
         assert c[k]["inner_density_peak_veh_km"] > 0 and np.isfinite(c[k]["inner_flow_at_peak_veh_h"])
@@ -395,6 +407,66 @@ def test_plan_floor_keeps_the_controllers_at_or_above_the_plan_and_leaves_no_con
     assert_allclose(floored["no_control"][1].u[:, i], plan)  # no control runs the plan
     with pytest.raises(ValueError, match="plan_floor: ramp not among the controllers' inputs"):
         check_run(dataclasses.replace(s, plan_floor=("ramp",)), tmp_path / "o")  # before any simulation
+
+
+def test_plan_hold_keeps_an_input_at_the_plan_both_ways(tmp_path):
+    from toolbox import FeedbackGating
+    from toolbox.studies.pipeline import run_scenario
+
+    s = LatticeSettings(plant="mfd", progress=False, duration=1800.0, plan_hold=("boundary",))
+    plant = make_plant(s, "congested", 0)
+    plant.reset(0)
+    names = list(plant.input_names)
+    b, i = names.index("boundary"), names.index("interior")
+
+    def pi(sign):  # a PI on both groups that a density far from its reference drives to a bound
+        return FeedbackGating(plant.n_inputs, plant.u_min, plant.u_max, K_P=0.0, K_I=sign * 1.0, input_index=b,
+                              horizon=s.horizon)
+    for ref in (np.zeros(2), np.full(2, 1e3)):  # far above (it closes), far below (it opens)
+        held = run_scenario(s, "congested", {"gating": pi(1)}, ref)["gating"][1]
+        assert_allclose(held.u[held.controlled, b], plant.u_nominal[b])
+    free = run_scenario(dataclasses.replace(s, plan_hold=()), "congested", {"gating": pi(1)}, np.zeros(2))
+    assert abs(free["gating"][1].u[free["gating"][1].controlled, b] - plant.u_nominal[b]).max() > 0.1
+    with pytest.raises(ValueError, match="plan_hold: ramp not among the controllers' inputs"):
+        check_run(dataclasses.replace(s, plan_hold=("ramp",)), tmp_path / "o")
+    assert LatticeSettings(plan_hold="interior").plan_hold == ("interior",)
+    with pytest.raises(ValueError, match="plan_hold must be input names"):
+        LatticeSettings(plan_hold=("",))
+
+
+def test_hold_unsigned_holds_the_inputs_the_data_do_not_sign():
+    from toolbox.studies.data import data_key
+    from toolbox.studies.pipeline import hold_unsigned_inputs
+
+    gains = {"boundary": {"inner": {"one_step_sign": -1}, "outer": {"one_step_sign": 0}},
+             "interior": {"inner": {"one_step_sign": 0}, "outer": {"one_step_sign": 1}}}
+    on = LatticeSettings(plant="mfd", hold_unsigned=True)
+    assert hold_unsigned_inputs(on, gains, "inner").plan_hold == ("interior",)
+    assert hold_unsigned_inputs(dataclasses.replace(on, plan_hold=("interior",)), gains, "inner").plan_hold == \
+        ("interior",)  # named once
+    assert hold_unsigned_inputs(on, gains, "outer").plan_hold == ("boundary",)
+    assert hold_unsigned_inputs(LatticeSettings(plant="mfd"), gains, "inner").plan_hold == ()  # off by default
+    assert hold_unsigned_inputs(on, "12 regression pairs are too few", "inner") is on  # no gains: nothing held
+    assert data_key(on) == data_key(LatticeSettings(plant="mfd"))  # the data runs do not change
+    with pytest.raises(ValueError, match="hold_unsigned must be True or False"):
+        LatticeSettings(hold_unsigned="yes")
+
+
+def test_hold_unsigned_in_a_run_holds_what_its_data_leave_unsigned(tmp_path):
+    from identification.datasets import load_dataset
+    from toolbox.lattice import run_lattice
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=1800.0, hold_unsigned=True)
+    res = run_lattice(s, tmp_path / "run", scenarios=("congested",), controllers=("deepc", "none"))
+    unsigned = [i for i, per in res["info"]["data_gains"].items() if per["inner"]["one_step_sign"] == 0]
+    # the run's settings say what it held (these data sign the gates' effect, not the interior lights')
+    assert list(res["settings"]["plan_hold"]) == unsigned == ["interior"]
+    traj = data_of(tmp_path)  # (data.h5: the data runs excite every input, held or not)
+    assert all(np.ptp(t.u[:, :2], axis=0).min() > 0.1 for t in traj)
+    runs = {t.metadata["controller"]: t for t in load_dataset(tmp_path / "run" / "trajectories.h5")}
+    names = ["boundary", "interior"]
+    for name in unsigned:
+        assert_allclose(runs["deepc"].u[:, names.index(name)], runs["no_control"].u[:, names.index(name)])
 
 
 def test_deepc_regimes_builds_one_predictor_per_side_of_the_split():

@@ -29,7 +29,7 @@ from .casestudy import CaseStudy
 from .processes import fork_jobs, fork_map
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
-__all__ = ["collect_data", "data_settings", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
+__all__ = ["collect_data", "data_gains", "data_settings", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
            "SHORT_ROAD_KM"]
 
 log = logging.getLogger(__name__)
@@ -39,7 +39,7 @@ CONTROLLER_FIELDS = frozenset({
     "R_delta", "lambda_g",
     "lambda_y", "deepc_online", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "mfd_plateau", "reference_share",
-    "gate_reference", "plan_floor", "deepc_regimes",
+    "gate_reference", "plan_floor", "plan_hold", "hold_unsigned", "deepc_regimes",
     "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",
     "gate_check", "gate_check_seed"})
@@ -210,6 +210,50 @@ def short_road_share(road: dict, max_km: float = SHORT_ROAD_KM) -> dict | None:
         cols = np.array([i for i, n in enumerate(names) if n == region])
         total = dens[:, cols].sum()
         out[region] = float(dens[:, cols[km[cols] < max_km]].sum() / total) if total > 0 else float("nan")
+    return out
+
+
+def data_gains(trajectories, n_inputs: int, regions) -> dict | str:
+    """Which way the data runs say each green ratio moves each region's density, and whether they say it.
+
+    :func:`identification.gates.input_gains` on the stacked runs: per chosen input and region, a
+    first-order ARX model with the other inputs (the demand included) as regressors. Its effect
+    one sample on (``one_step``, with its standard error) is signed at two standard errors
+    (``one_step_sign``; 0: not identified); the static gain is there too, but a region whose
+    density accumulates (a pole at 1) has none. A warning names the inputs whose effect on the
+    first region (the inner one) the data leave unsigned: the data-driven controllers learn their lever from these data, and where the data
+    do not sign it their moves of that input can go either way from one data set to the next
+    (``docs/city.rst``, "Which data set DeePC learns from").
+
+    Parameters
+    ----------
+    trajectories : sequence of Trajectory
+        The data runs (:func:`collect_data`), ``u = (green ratios, exogenous)``.
+    n_inputs : int
+        The chosen inputs (green ratios) among ``u``'s columns.
+    regions : sequence of str
+        The outputs' region names, the inner one first.
+
+    Returns
+    -------
+    dict or str
+        Input -> region -> :meth:`~identification.gates.DensityGain.as_dict`; the reason as text
+        when the data are too short for the models.
+    """
+    from identification.gates import input_gains
+
+    names = list(trajectories[0].input_names)[:n_inputs] or None
+    try:
+        gains = input_gains(np.vstack([t.u for t in trajectories]), np.vstack([t.y for t in trajectories]), n_inputs,
+                            runs=[len(t.y) for t in trajectories], input_names=names, output_names=regions)
+    except ValueError as exc:
+        return str(exc)
+    out = {i: {r: g.as_dict() for r, g in per.items()} for i, per in gains.items()}
+    unsigned = [i for i, per in out.items() if per[regions[0]]["one_step_sign"] == 0]
+    if unsigned:
+        log.warning("the data runs do not sign the effect of %s on the %s density (its effect one sample on is within "
+                    "two standard errors of zero: info.data_gains): a data-driven controller's moves of it are a guess",
+                    ", ".join(unsigned), regions[0])
     return out
 
 

@@ -67,7 +67,7 @@ from ..nmpc import region_nmpc
 from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
-from .data import SHORT_ROAD_KM, collect_data, data_steps, region_lane_km, short_road_share
+from .data import SHORT_ROAD_KM, collect_data, data_gains, data_steps, region_lane_km, short_road_share
 from .gates import apply_gate_check, require_gates
 from .processes import fork_jobs, fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
@@ -78,7 +78,7 @@ __all__ = ["run_lattice", "check_run", "make_plant", "collect_data", "fit_lattic
            "build_controllers", "run_scenario", "run_scenarios", "regime_figures", "format_table", "run_folder",
            "save_json", "region_names", "deepc_validation_error", "unfinished_excess", "plot_fig3",
            "run_study", "input_reference", "input_bounds", "unused_references", "data_steps", "region_lane_km",
-           "region_columns", "keep_run_files",
+           "region_columns", "keep_run_files", "hold_unsigned_inputs",
            "METRIC_KEYS", "CONTROLLER_KEYS", "CONTROLLERS", "TABLE_ORDER", "JAM_DENSITY", "KEPT_SUMO_FILES"]
 
 log = logging.getLogger(__name__)
@@ -366,19 +366,22 @@ def input_reference(settings):
     return gates_at
 
 
-def _floor_indices(settings, plant) -> list:
-    """Indices of ``settings.plan_floor``'s inputs among the plant's (ValueError naming an unknown one)."""
+def _floor_indices(settings, plant, field: str = "plan_floor") -> list:
+    """Indices of ``settings.plan_floor``'s (or another field's) inputs among the plant's
+    (ValueError naming an unknown one)."""
     names = list(plant.input_names)
-    unknown = [g for g in settings.plan_floor if g not in names]
+    wanted = getattr(settings, field)
+    unknown = [g for g in wanted if g not in names]
     if unknown:
-        raise ValueError(f"plan_floor: {', '.join(unknown)} not among the controllers' inputs {names}"
+        raise ValueError(f"{field}: {', '.join(unknown)} not among the controllers' inputs {names}"
                          + (" (gates_only leaves the interior lights at their plan)" if settings.gates_only else ""))
-    return [names.index(g) for g in settings.plan_floor]
+    return [names.index(g) for g in wanted]
 
 
 def input_bounds(settings):
     """The controllers' input bounds of a run (``closed_loop``'s ``u_bounds``): None (the plant's
-    box), or with ``settings.plan_floor`` the box with those inputs' lower bounds at the plan.
+    box), or the box with the lower bounds of ``settings.plan_floor``'s inputs at the plan and
+    both bounds of ``settings.plan_hold``'s at the plan.
 
     Parameters
     ----------
@@ -390,16 +393,18 @@ def input_bounds(settings):
     None or callable
         None, or a function of the (reset) plant returning ``(u_min, u_max)``, each ``(m_c,)``.
     """
-    if not settings.plan_floor:
+    if not settings.plan_floor and not settings.plan_hold:
         return None
 
-    def floor_at_plan(plant):
+    def at_plan(plant):
         lo, hi = np.asarray(plant.u_min, dtype=float).copy(), np.asarray(plant.u_max, dtype=float).copy()
-        plan = np.asarray(plant.u_nominal, dtype=float)
+        plan = np.clip(np.asarray(plant.u_nominal, dtype=float), lo, hi)
         for i in _floor_indices(settings, plant):
-            lo[i] = min(max(lo[i], plan[i]), hi[i])
+            lo[i] = plan[i]
+        for i in _floor_indices(settings, plant, "plan_hold"):
+            lo[i] = hi[i] = plan[i]
         return lo, hi
-    return floor_at_plan
+    return at_plan
 
 
 def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
@@ -407,7 +412,8 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
 
     Every controller is given the input reference of :func:`input_reference` (the plan, or the
     plan with the gates at ``settings.gate_reference``) and the input bounds of
-    :func:`input_bounds` (the plant's box, or with ``settings.plan_floor`` a floor at the plan);
+    :func:`input_bounds` (the plant's box, or with ``settings.plan_floor`` a floor at the plan and
+    with ``settings.plan_hold`` the plan itself);
     no control (``"none"``) always runs the plan itself.
 
     Parameters
@@ -622,6 +628,7 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
         if callable(reference):
             reference(probe)  # a gate reference outside the gates' bounds fails now
         _floor_indices(settings, probe)  # a plan_floor input the controllers do not have fails now
+        _floor_indices(settings, probe, "plan_hold")
     finally:
         probe.close()
     L = settings.T_ini + settings.horizon
@@ -704,6 +711,19 @@ def _warn_short_roads(shares, settings) -> None:
                         100 * share)
 
 
+def hold_unsigned_inputs(settings, gains, region: str):
+    """``settings`` with ``plan_hold`` extended, under ``settings.hold_unsigned``, by the inputs
+    whose effect on ``region``'s density ``gains`` (:func:`~toolbox.studies.data.data_gains`)
+    leave unsigned; unchanged otherwise (also when the gains could not be fitted: then no input
+    is held, and the run's warning says why)."""
+    if not settings.hold_unsigned or not isinstance(gains, dict):
+        return settings
+    unsigned = [i for i, per in gains.items() if per[region]["one_step_sign"] == 0]
+    held = tuple(dict.fromkeys(settings.plan_hold + tuple(unsigned)))
+    log.info("hold_unsigned: the controllers hold %s at the plan", ", ".join(held) if held else "no input")
+    return dataclasses.replace(settings, plan_hold=held)
+
+
 def _run_study(settings, out, scenarios, controllers):
     t0 = time.perf_counter()
     study = case_study(settings)
@@ -720,7 +740,9 @@ def _run_study(settings, out, scenarios, controllers):
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
     ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road)
     info["mfd_reference_used"] = {r: r not in quiet for r in regions}
+    info["data_gains"] = data_gains(data, probe.n_inputs, regions)
     probe.close()
+    settings = hold_unsigned_inputs(settings, info["data_gains"], regions[0])
     if "deepc" in ctrls:
         info["deepc_validation_nrmse"] = deepc_validation_error(ctrls["deepc"], data[-1], settings.horizon)
     info["case_study"] = study.describe()

@@ -260,6 +260,14 @@ def format_table(results_json) -> str:
             lines.append(f"  the run used: {applied or 'the gates as they are'}")
         lines.extend(f"  WARNING: {w}" for w in gate["warnings"])
     info = results_json.get("info") or {}
+    gains = info.get("data_gains")
+    if isinstance(gains, dict) and gains:
+        inner = next(iter(next(iter(gains.values()))))
+        unsigned = [i for i, per in gains.items() if per.get(inner, {}).get("one_step_sign") == 0]
+        if unsigned:
+            lines.append(f"\nNOTE: the data runs do not sign the effect of {', '.join(unsigned)} on the {inner} "
+                         "density (a first-order ARX model's effect one sample on is within two standard errors "
+                         "of zero: info.data_gains): what the data-driven controllers do with it is a guess")
     used = info.get("mfd_reference_used", {})  # results before it was kept: every region counts
     unmeasured = [r for r, ok in info.get("mfd_capacity_observed", {}).items() if not ok and used.get(r, True)]
     if unmeasured:

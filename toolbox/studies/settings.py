@@ -29,7 +29,7 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
-                "density_aggregate", "plan_floor", "data_seed")
+                "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -297,6 +297,16 @@ class LatticeSettings:
     plant after its reset (:func:`toolbox.studies.pipeline.input_bounds`). The data runs keep the
     full box, and no control runs the plan. On Bad Hersfeld less interior green than the plan was
     measured to be a cliff in congestion (``docs/city.rst``). ``--set plan_floor=interior``."""
+    plan_hold: tuple[str, ...] = ()
+    """Controller inputs (by name) held at the plan: for every controller their lower and upper
+    bounds are the plan's value, read from the plant after its reset (as :attr:`plan_floor`);
+    the data runs still excite them. ``--set plan_hold=interior``."""
+    hold_unsigned: bool = False
+    """Add to :attr:`plan_hold`, after the data runs, every input whose effect on the inner
+    density the data do not sign (:func:`toolbox.studies.data.data_gains`: a first-order ARX
+    model's effect one sample on within two standard errors of zero). A data-driven controller
+    then moves only the inputs whose lever the data show, and with none it runs the plan. The
+    run's settings in ``results.json`` hold the inputs it held."""
     mfd_degree: int = 2
     """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
     density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
@@ -358,10 +368,14 @@ class LatticeSettings:
             self.exclude_gates = tuple(self.exclude_gates) if isinstance(self.exclude_gates, list) else (self.exclude_gates,)
         check(isinstance(self.exclude_gates, tuple) and all(isinstance(g, str) and g for g in self.exclude_gates),
               f"exclude_gates must be light ids, got {self.exclude_gates!r}")
-        if isinstance(self.plan_floor, (list, str)):  # a list (from JSON) or one name
-            self.plan_floor = tuple(self.plan_floor) if isinstance(self.plan_floor, list) else (self.plan_floor,)
-        check(isinstance(self.plan_floor, tuple) and all(isinstance(g, str) and g for g in self.plan_floor),
-              f"plan_floor must be input names (e.g. interior), got {self.plan_floor!r}")
+        for name in ("plan_floor", "plan_hold"):
+            value = getattr(self, name)
+            if isinstance(value, (list, str)):  # a list (from JSON) or one name
+                value = tuple(value) if isinstance(value, list) else (value,)
+                setattr(self, name, value)
+            check(isinstance(value, tuple) and all(isinstance(g, str) and g for g in value),
+                  f"{name} must be input names (e.g. interior), got {value!r}")
+        check(isinstance(self.hold_unsigned, bool), f"hold_unsigned must be True or False, got {self.hold_unsigned!r}")
         if isinstance(self.gate_stages, (list, str)):
             self.gate_stages = tuple(self.gate_stages) if isinstance(self.gate_stages, list) else (self.gate_stages,)
         try:
