@@ -200,7 +200,8 @@ def test_seeds_for_power_gives_the_textbook_counts():
     with pytest.raises(ValueError, match="power and level must lie in"):
         seeds_for_power(unit, power=1.0)
     rows = [{"seed": s, "scenario": "c", "controller": c, "status": "ok", "error": "", "run": "x",
-             "time_in_system_min": v} for s, d in enumerate(unit[:10] + 0.5) for c, v in (("deepc", d), ("no_control", 0.0))]
+             "time_in_system_min": v}
+            for s, d in enumerate(unit[:10] + 0.5) for c, v in (("deepc", d), ("no_control", 0.0))]
     (p,) = paired_differences(rows, "deepc", "none")
     assert p["seeds_for_power"] == seeds_for_power(unit[:10] + 0.5)
     assert f"80% power at this size: {p['seeds_for_power']:.0f} seeds" in format_paired([p])

@@ -29,8 +29,8 @@ from .casestudy import CaseStudy
 from .processes import fork_jobs, fork_map
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
-__all__ = ["collect_data", "data_gains", "data_settings", "data_steps", "data_key", "region_lane_km", "short_road_share", "CONTROLLER_FIELDS",
-           "SHORT_ROAD_KM"]
+__all__ = ["collect_data", "data_gains", "data_settings", "data_steps", "data_key", "region_lane_km",
+           "short_road_share", "CONTROLLER_FIELDS", "SHORT_ROAD_KM"]
 
 log = logging.getLogger(__name__)
 
@@ -221,9 +221,10 @@ def data_gains(trajectories, n_inputs: int, regions) -> dict | str:
     one sample on (``one_step``, with its standard error) is signed at two standard errors
     (``one_step_sign``; 0: not identified); the static gain is there too, but a region whose
     density accumulates (a pole at 1) has none. A warning names the inputs whose effect on the
-    first region (the inner one) the data leave unsigned: the data-driven controllers learn their lever from these data, and where the data
-    do not sign it their moves of that input can go either way from one data set to the next
-    (``docs/city.rst``, "Which data set DeePC learns from").
+    first region (the inner one) the data leave unsigned: the data-driven controllers learn their
+    lever from these data, and where the data do not sign it their moves of that input can go
+    either way from one data set to the next (``docs/city.rst``, "Which data set DeePC learns
+    from"; ``hold_unsigned`` holds such inputs at the plan).
 
     Parameters
     ----------

@@ -23,8 +23,9 @@ from identification.atomic import write_text_atomic
 
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, TABLE_ORDER
 
-__all__ = ["read_table", "write_table", "grid_columns", "point_label", "paired_differences", "comparisons", "t_interval",
-           "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired", "FIXED_COLUMNS"]
+__all__ = ["read_table", "write_table", "grid_columns", "point_label", "paired_differences", "comparisons",
+           "t_interval", "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired",
+           "FIXED_COLUMNS"]
 
 FIXED_COLUMNS = ("seed", "scenario", "controller", "status", "error", "run")
 """The columns of a sweep table between the grid columns (before) and the metrics (after)."""
