@@ -306,7 +306,8 @@ class LatticeSettings:
     density the data do not sign (:func:`toolbox.studies.data.data_gains`: a first-order ARX
     model's effect one sample on within two standard errors of zero). A data-driven controller
     then moves only the inputs whose lever the data show, and with none it runs the plan. The
-    run's settings in ``results.json`` hold the inputs it held."""
+    run's settings in ``results.json`` hold the inputs it held. At Bad Hersfeld it is no guard
+    against harm (``docs/city.rst``, "Which data set DeePC learns from"): off by default."""
     mfd_degree: int = 2
     """Degree of the MFD polynomial (``mfd_method="polynomial"``) whose maximum is the critical
     density. 2 (a parabola, as Greenshields) gives a steadier critical density over the seeds
