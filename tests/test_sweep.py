@@ -235,6 +235,8 @@ def test_the_paired_figure_draws_what_there_is_to_compare(tmp_path):
     assert plot_paired(alone, tmp_path / "q.png") is None and not (tmp_path / "q.png").exists()  # no pair
     failed = [{**r, "status": "error", "time_in_system_min": None} for r in rows]
     assert paired_figure(failed, tmp_path / "f") is None  # no finished run: no figure
+    bare = [{k: v for k, v in r.items() if k != "time_in_system_min"} for r in rows]
+    assert paired_figure(bare, tmp_path) is None  # a table without the metric: a warning, not a lost sweep
     with pytest.raises(ValueError, match="no metric 'travel_time_min'"):
         plot_paired(rows, tmp_path / "r.png", metric="travel_time_min")
 

@@ -158,8 +158,8 @@ def _sweep_parser(sub) -> None:
                         help="the lattice comparison over seeds x a grid of settings, on Dask",
                         description="Runs one lattice comparison per seed and grid point as Dask tasks (a local "
                                     "cluster of one process per core by default), writes DIR/sweep.csv (one row "
-                                    "per run, scenario and controller) and DIR/paired.png (every seed's paired difference), and "
-                                    "prints paired comparisons by seed. "
+                                    "per run, scenario and controller) and DIR/paired.png (every seed's paired "
+                                    "difference), and prints paired comparisons by seed. "
                                     "Runs that finished before are read back, not recomputed. Exit code 1 when "
                                     "a run failed (its rows say why), 2 on bad input.")
     sw.__class__ = _OneLineParser  # its own usage errors in one line; the lattice parser is left as it was

@@ -51,9 +51,9 @@ from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired
                           write_table)
 
 __all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock",
-           "dask_client", "finished_results", "paired_figure", "plot_paired", "read_table", "write_table", "grid_columns", "paired_differences", "comparisons",
-           "t_interval", "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired",
-           "FIXED_COLUMNS", "RESERVED"]
+           "dask_client", "finished_results", "paired_figure", "plot_paired", "read_table", "write_table",
+           "grid_columns", "paired_differences", "comparisons", "t_interval", "signed_rank_p", "seeds_for_power",
+           "summarize", "format_summary", "format_paired", "FIXED_COLUMNS", "RESERVED"]
 
 log = logging.getLogger(__name__)
 
@@ -583,10 +583,18 @@ def _sweep(out: Path, runs: list, table: str, client, workers, progress) -> Swee
 
 
 def paired_figure(table: Sequence[Mapping], out) -> Path | None:
-    """``out/paired.png`` (:func:`~toolbox.studies.sweep_plot.plot_paired`) of a table with finished runs, else None."""
+    """``out/paired.png`` (:func:`~toolbox.studies.sweep_plot.plot_paired`) of a table with finished runs.
+
+    None when no run finished, or when the table cannot be drawn (a warning says why): a sweep
+    whose runs are done is never lost to its figure.
+    """
     if not any(row.get("status") == "ok" for row in table):
         return None
-    return plot_paired(table, Path(out) / FIGURE)
+    try:
+        return plot_paired(table, Path(out) / FIGURE)
+    except ValueError as exc:
+        log.warning("no %s: %s", FIGURE, exc)
+        return None
 
 
 def _compute(client, todo: list[SweepRun], out: Path, results: dict, errors: dict, path: Path,
