@@ -12,7 +12,7 @@ from models import LTIPlant
 from toolbox import (ConstantController, DeePC, FeedbackGating, LinearMPC, NonlinearMPC, OnlineDeePC, RegimeDeePC,
                      closed_loop)
 from toolbox.studies.data import data_key
-from toolbox.studies.pipeline import _floor_indices, input_bounds
+from toolbox.studies.pipeline import _input_indices, input_bounds
 from toolbox.studies.settings import LatticeSettings, parse_overrides
 
 T_INI, N = 4, 8
@@ -178,7 +178,7 @@ def test_the_plan_floor_is_the_plan_read_after_the_reset():
 def test_a_plan_floor_on_an_unknown_input_is_named():
     settings = LatticeSettings(plant="mfd", plan_floor=("interior", "ramp"))
     with pytest.raises(ValueError, match="plan_floor: ramp not among the controllers' inputs"):
-        _floor_indices(settings, _grouped([0.4, 0.5]))
+        _input_indices(settings, _grouped([0.4, 0.5]))
     with pytest.raises(ValueError, match="plan_floor must be input names"):
         LatticeSettings(plant="mfd", plan_floor=("",))
 

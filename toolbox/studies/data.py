@@ -29,7 +29,7 @@ from .casestudy import CaseStudy
 from .processes import fork_jobs, fork_map
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
-__all__ = ["collect_data", "data_gains", "data_settings", "data_steps", "data_key", "region_lane_km",
+__all__ = ["collect_data", "data_gains", "unsigned_inputs", "data_settings", "data_steps", "data_key", "region_lane_km",
            "short_road_share", "CONTROLLER_FIELDS", "SHORT_ROAD_KM"]
 
 log = logging.getLogger(__name__)
@@ -250,12 +250,17 @@ def data_gains(trajectories, n_inputs: int, regions) -> dict | str:
     except ValueError as exc:
         return str(exc)
     out = {i: {r: g.as_dict() for r, g in per.items()} for i, per in gains.items()}
-    unsigned = [i for i, per in out.items() if per[regions[0]]["one_step_sign"] == 0]
+    unsigned = unsigned_inputs(out, regions[0])
     if unsigned:
         log.warning("the data runs do not sign the effect of %s on the %s density (its effect one sample on is within "
                     "two standard errors of zero: info.data_gains): a data-driven controller's moves of it are a guess",
                     ", ".join(unsigned), regions[0])
     return out
+
+
+def unsigned_inputs(gains, region: str) -> list:
+    """The inputs whose effect one sample on ``region``'s density :func:`data_gains` leave unsigned."""
+    return [i for i, per in gains.items() if per.get(region, {}).get("one_step_sign") == 0]
 
 
 def collect_data(settings: LatticeSettings):

@@ -69,6 +69,7 @@ from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import SHORT_ROAD_KM, collect_data, data_gains, data_steps, region_lane_km, short_road_share
 from .gates import apply_gate_check, require_gates
+from .inputs import _input_indices, hold_unsigned_inputs, input_bounds, input_reference
 from .processes import fork_jobs, fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
                      regime_figures, region_columns, save_json, unfinished_excess)
@@ -333,80 +334,6 @@ def deepc_validation_error(ctrl: DeePC, traj, horizon):
 
 
 # -- 4. runs ----------------------------------------------------------------------
-def input_reference(settings):
-    """The input reference of a run (``closed_loop``'s ``u_ref``): the plan, or with
-    ``settings.gate_reference`` the plan with the gates (the ``boundary`` group) at that ratio.
-
-    Parameters
-    ----------
-    settings : LatticeSettings
-        The settings.
-
-    Returns
-    -------
-    str or callable
-        ``"nominal"``, or a function of the (reset) plant returning its reference ``(m_c,)``.
-    """
-    g = settings.gate_reference
-    if g is None:
-        return "nominal"
-
-    def gates_at(plant):
-        names = list(plant.input_names)
-        if "boundary" not in names:
-            raise ValueError(f"gate_reference needs an input named 'boundary' (the gates); the plant's inputs "
-                             f"are {names}")
-        u = np.asarray(plant.u_nominal, dtype=float).copy()
-        i = names.index("boundary")
-        if not plant.u_min[i] <= g <= plant.u_max[i]:
-            raise ValueError(f"gate_reference {g:g} is outside the gates' bounds [{plant.u_min[i]:g}, "
-                             f"{plant.u_max[i]:g}]")
-        u[i] = g
-        return u
-    return gates_at
-
-
-def _floor_indices(settings, plant, field: str = "plan_floor") -> list:
-    """Indices of ``settings.plan_floor``'s (or another field's) inputs among the plant's
-    (ValueError naming an unknown one)."""
-    names = list(plant.input_names)
-    wanted = getattr(settings, field)
-    unknown = [g for g in wanted if g not in names]
-    if unknown:
-        raise ValueError(f"{field}: {', '.join(unknown)} not among the controllers' inputs {names}"
-                         + (" (gates_only leaves the interior lights at their plan)" if settings.gates_only else ""))
-    return [names.index(g) for g in wanted]
-
-
-def input_bounds(settings):
-    """The controllers' input bounds of a run (``closed_loop``'s ``u_bounds``): None (the plant's
-    box), or the box with the lower bounds of ``settings.plan_floor``'s inputs at the plan and
-    both bounds of ``settings.plan_hold``'s at the plan.
-
-    Parameters
-    ----------
-    settings : LatticeSettings
-        The settings.
-
-    Returns
-    -------
-    None or callable
-        None, or a function of the (reset) plant returning ``(u_min, u_max)``, each ``(m_c,)``.
-    """
-    if not settings.plan_floor and not settings.plan_hold:
-        return None
-
-    def at_plan(plant):
-        lo, hi = np.asarray(plant.u_min, dtype=float).copy(), np.asarray(plant.u_max, dtype=float).copy()
-        plan = np.clip(np.asarray(plant.u_nominal, dtype=float), lo, hi)
-        for i in _floor_indices(settings, plant):
-            lo[i] = plan[i]
-        for i in _floor_indices(settings, plant, "plan_hold"):
-            lo[i] = hi[i] = plan[i]
-        return lo, hi
-    return at_plan
-
-
 def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
     """Run every controller on one scenario.
 
@@ -627,8 +554,8 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
         reference = input_reference(settings)
         if callable(reference):
             reference(probe)  # a gate reference outside the gates' bounds fails now
-        _floor_indices(settings, probe)  # a plan_floor input the controllers do not have fails now
-        _floor_indices(settings, probe, "plan_hold")
+        _input_indices(settings, probe)  # a plan_floor input the controllers do not have fails now
+        _input_indices(settings, probe, "plan_hold")
     finally:
         probe.close()
     L = settings.T_ini + settings.horizon
@@ -709,19 +636,6 @@ def _warn_short_roads(shares, settings) -> None:
                         "mean of its roads reads mostly junction queues); --set density_aggregate=length_weighted "
                         "makes it the vehicles per lane-km (docs/city.rst)", region, 1000 * SHORT_ROAD_KM,
                         100 * share)
-
-
-def hold_unsigned_inputs(settings, gains, region: str):
-    """``settings`` with ``plan_hold`` extended, under ``settings.hold_unsigned``, by the inputs
-    whose effect on ``region``'s density ``gains`` (:func:`~toolbox.studies.data.data_gains`)
-    leave unsigned; unchanged otherwise (also when the gains could not be fitted: then no input
-    is held, and the run's warning says why)."""
-    if not settings.hold_unsigned or not isinstance(gains, dict):
-        return settings
-    unsigned = [i for i, per in gains.items() if per[region]["one_step_sign"] == 0]
-    held = tuple(dict.fromkeys(settings.plan_hold + tuple(unsigned)))
-    log.info("hold_unsigned: the controllers hold %s at the plan", ", ".join(held) if held else "no input")
-    return dataclasses.replace(settings, plan_hold=held)
 
 
 def _run_study(settings, out, scenarios, controllers):

@@ -14,6 +14,8 @@ import numpy as np
 from identification.atomic import atomic_path, write_text_atomic
 from models.aggregates import aggregate_rows
 
+from .data import unsigned_inputs
+
 __all__ = ["format_table", "input_bound_share", "json_value", "plot_fig3", "regime_figures", "region_columns", "region_series", "save_json", "unfinished_excess",
            "TABLE_ORDER"]
 
@@ -263,7 +265,7 @@ def format_table(results_json) -> str:
     gains = info.get("data_gains")
     if isinstance(gains, dict) and gains:
         inner = next(iter(next(iter(gains.values()))))
-        unsigned = [i for i, per in gains.items() if per.get(inner, {}).get("one_step_sign") == 0]
+        unsigned = unsigned_inputs(gains, inner)
         if unsigned:
             lines.append(f"\nNOTE: the data runs do not sign the effect of {', '.join(unsigned)} on the {inner} "
                          "density (a first-order ARX model's effect one sample on is within two standard errors "

@@ -294,7 +294,7 @@ class LatticeSettings:
     plan_floor: tuple[str, ...] = ()
     """Controller inputs (by name, e.g. ``interior``) that may open beyond the plan but never
     close below it: for every controller their lower bound is the plan's value, read from the
-    plant after its reset (:func:`toolbox.studies.pipeline.input_bounds`). The data runs keep the
+    plant after its reset (:func:`toolbox.studies.inputs.input_bounds`). The data runs keep the
     full box, and no control runs the plan. On Bad Hersfeld less interior green than the plan was
     measured to be a cliff in congestion (``docs/city.rst``). ``--set plan_floor=interior``."""
     plan_hold: tuple[str, ...] = ()
