@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import tempfile
 import time
 
 from toolbox import lattice
+from toolbox.studies.processes import usable_cores
 
 BUDGET_S = 180.0
 
@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     # the closed-loop runs go side by side (settings.jobs): their stage's own clock
     runs_wall = summary["wall_runs_s"]
     rest = total - sum(parts.values()) - runs_wall
-    parallel = (settings.jobs or os.cpu_count() or 1) > 1
+    parallel = (settings.jobs or usable_cores()) > 1
     print(f"  {'runs on the clock':28s} {runs_wall:7.1f} s" + (" (runs in parallel processes)" if parallel else ""))
     print(f"  {'fit, build, plots, files':28s} {rest:7.1f} s")
     ok = total <= BUDGET_S

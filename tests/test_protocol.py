@@ -434,6 +434,40 @@ def test_plan_hold_keeps_an_input_at_the_plan_both_ways(tmp_path):
         LatticeSettings(plan_hold=("",))
 
 
+def test_plan_band_keeps_the_controllers_within_the_band_of_the_plan(tmp_path):
+    from toolbox import FeedbackGating
+    from toolbox.studies.data import data_key
+    from toolbox.studies.pipeline import input_bounds, run_scenario
+    from toolbox.studies.settings import parse_overrides
+
+    s = LatticeSettings(plant="mfd", progress=False, duration=1800.0, **parse_overrides(["plan_band=0.05"]))
+    assert s.plan_band == 0.05
+    plant = make_plant(s, "congested", 0)
+    plant.reset(0)
+    b = list(plant.input_names).index("boundary")
+    plan = np.asarray(plant.u_nominal, dtype=float)
+    lo, hi = input_bounds(s)(plant)
+    assert_allclose(lo, np.maximum(plant.u_min, plan - 0.05))
+    assert_allclose(hi, np.minimum(plant.u_max, plan + 0.05))
+    floored = input_bounds(dataclasses.replace(s, plan_floor=("boundary",)))(plant)  # the tighter bound holds
+    assert floored[0][b] == pytest.approx(plan[b]) and floored[1][b] == pytest.approx(min(plant.u_max[b], plan[b] + 0.05))
+
+    def pi(sign):  # a PI on the gates that a density far from its reference drives to a bound
+        return FeedbackGating(plant.n_inputs, plant.u_min, plant.u_max, K_P=0.0, K_I=sign * 1.0, input_index=b,
+                              horizon=s.horizon)
+    for ref in (np.zeros(2), np.full(2, 1e3)):  # far above (it closes), far below (it opens)
+        run = run_scenario(s, "congested", {"gating": pi(1)}, ref)["gating"][1]
+        moved = run.u[run.controlled, b] - plan[b]
+        assert np.abs(moved).max() <= 0.05 + 1e-9
+        assert np.abs(moved).max() > 0.04  # it reached the band's edge
+    free = run_scenario(dataclasses.replace(s, plan_band=None), "congested", {"gating": pi(1)}, np.zeros(2))
+    assert np.abs(free["gating"][1].u[free["gating"][1].controlled, b] - plan[b]).max() > 0.1
+    assert data_key(s) == data_key(LatticeSettings(plant="mfd", progress=False, duration=1800.0))
+    for bad in (0.0, 1.0, float("nan"), True):
+        with pytest.raises(ValueError, match="plan_band must be None"):
+            LatticeSettings(plant="mfd", plan_band=bad)
+
+
 def test_hold_unsigned_holds_the_inputs_the_data_do_not_sign():
     from toolbox.studies.data import data_key
     from toolbox.studies.pipeline import hold_unsigned_inputs

@@ -39,7 +39,7 @@ CONTROLLER_FIELDS = frozenset({
     "R_delta", "lambda_g",
     "lambda_y", "deepc_online", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "mfd_plateau", "reference_share",
-    "gate_reference", "plan_floor", "plan_hold", "hold_unsigned", "deepc_regimes",
+    "gate_reference", "plan_floor", "plan_hold", "plan_band", "hold_unsigned", "deepc_regimes",
     "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",
     "gate_check", "gate_check_seed"})

@@ -2,8 +2,8 @@
 
 The pipeline gives every controller but no control the input reference of
 :func:`input_reference` (the plan, or the gates at ``gate_reference``) and the bounds of
-:func:`input_bounds` (the plant's box, a floor at the plan for ``plan_floor``'s inputs, the plan
-itself for ``plan_hold``'s), read from the plant after its reset. :func:`hold_unsigned_inputs`
+:func:`input_bounds` (the plant's box, within ``plan_band`` of the plan, a floor at the plan for
+``plan_floor``'s inputs, the plan itself for ``plan_hold``'s), read from the plant after its reset. :func:`hold_unsigned_inputs`
 adds to ``plan_hold`` the inputs whose lever the data runs do not sign (``hold_unsigned``).
 """
 from __future__ import annotations
@@ -67,8 +67,9 @@ def _input_indices(settings, plant, field: str = "plan_floor") -> list:
 
 def input_bounds(settings):
     """The controllers' input bounds of a run (``closed_loop``'s ``u_bounds``): None (the plant's
-    box), or the box with the lower bounds of ``settings.plan_floor``'s inputs at the plan and
-    both bounds of ``settings.plan_hold``'s at the plan.
+    box), or the box narrowed to ``settings.plan_band`` either side of the plan, with the lower
+    bounds of ``settings.plan_floor``'s inputs at the plan and both bounds of
+    ``settings.plan_hold``'s at the plan.
 
     Parameters
     ----------
@@ -80,12 +81,14 @@ def input_bounds(settings):
     None or callable
         None, or a function of the (reset) plant returning ``(u_min, u_max)``, each ``(m_c,)``.
     """
-    if not settings.plan_floor and not settings.plan_hold:
+    if not settings.plan_floor and not settings.plan_hold and settings.plan_band is None:
         return None
 
     def at_plan(plant):
         lo, hi = np.asarray(plant.u_min, dtype=float).copy(), np.asarray(plant.u_max, dtype=float).copy()
         plan = np.clip(np.asarray(plant.u_nominal, dtype=float), lo, hi)
+        if settings.plan_band is not None:
+            lo, hi = np.maximum(lo, plan - settings.plan_band), np.minimum(hi, plan + settings.plan_band)
         for i in _input_indices(settings, plant):
             lo[i] = plan[i]
         for i in _input_indices(settings, plant, "plan_hold"):

@@ -26,9 +26,19 @@ from typing import Callable, Sequence
 __all__ = ["fork_jobs", "fork_map", "worker_init"]
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on: its affinity mask where the system has one (a
+    container's or a batch job's share of a bigger machine), else every core, at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # no affinity on this system (macOS, Windows)
+        return max(1, os.cpu_count() or 1)
+
+
 def fork_jobs(requested: int, items: int) -> int:
-    """Processes for ``items`` work items: ``requested`` (0: one per CPU core), at most one per item, at least 1."""
-    return max(1, min(requested or os.cpu_count() or 1, items))
+    """Processes for ``items`` work items: ``requested`` (0: one per usable core, :func:`usable_cores`),
+    at most one per item, at least 1."""
+    return max(1, min(requested or usable_cores(), items))
 
 
 def worker_init() -> None:

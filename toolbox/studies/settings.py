@@ -29,7 +29,7 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
-                "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned")
+                "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned", "plan_band")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -301,6 +301,13 @@ class LatticeSettings:
     """Controller inputs (by name) held at the plan: for every controller their lower and upper
     bounds are the plan's value, read from the plant after its reset (as :attr:`plan_floor`);
     the data runs still excite them. ``--set plan_hold=interior``."""
+    plan_band: float | None = None
+    """How far (in green ratio) every controller's inputs may move from the plan: their bounds are
+    ``[plan - plan_band, plan + plan_band]`` within the plant's box, the plan read from the plant
+    after its reset (:func:`toolbox.studies.inputs.input_bounds`; with :attr:`plan_floor` and
+    :attr:`plan_hold` as well, the tighter bound holds). Adaptive signal control in the field works
+    this way: it moves the splits of a base plan within set limits. The data runs keep the full
+    box, and no control runs the plan. None: the plant's box. ``--set plan_band=0.1``."""
     hold_unsigned: bool = False
     """Add to :attr:`plan_hold`, after the data runs, every input whose effect on the inner
     density the data do not sign (:func:`toolbox.studies.data.data_gains`: a first-order ARX
@@ -377,6 +384,8 @@ class LatticeSettings:
             check(isinstance(value, tuple) and all(isinstance(g, str) and g for g in value),
                   f"{name} must be input names (e.g. interior), got {value!r}")
         check(isinstance(self.hold_unsigned, bool), f"hold_unsigned must be True or False, got {self.hold_unsigned!r}")
+        check(self.plan_band is None or (is_num(self.plan_band) and 0 < self.plan_band < 1),
+              f"plan_band must be None (the plant's box) or a green ratio in (0, 1), got {self.plan_band!r}")
         if isinstance(self.gate_stages, (list, str)):
             self.gate_stages = tuple(self.gate_stages) if isinstance(self.gate_stages, list) else (self.gate_stages,)
         try:

@@ -44,6 +44,7 @@ import numpy as np
 
 from .lattice import SCENARIOS
 from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
+from .processes import usable_cores
 from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, key_fields, parse_overrides
 from .sweep_plot import FIGURE, plot_paired
 from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
@@ -454,7 +455,7 @@ def dask_client(scheduler: str | None = None, workers: int | None = None, timeou
         with client:
             yield client
         return
-    n = workers or os.cpu_count() or 1
+    n = workers or usable_cores()
     quiet = logging.getLogger("distributed")  # the embedded scheduler logs every worker and client at INFO
     level = quiet.level
     quiet.setLevel(logging.ERROR)
@@ -575,7 +576,7 @@ def _sweep(out: Path, runs: list, table: str, client, workers, progress) -> Swee
     if todo:
         with contextlib.ExitStack() as stack:
             if client is None:
-                client = stack.enter_context(dask_client(workers=min(workers or os.cpu_count() or 1, len(todo))))
+                client = stack.enter_context(dask_client(workers=min(workers or usable_cores(), len(todo))))
             _compute(client, todo, out, results, errors, path, runs, progress)
     failed = len({r.key for r in runs if r.key in errors})
     done = read_table(path)
