@@ -137,3 +137,16 @@ def test_sphinx_docs_build_without_warnings(tmp_path):
         assert (html / f"{page}.html").is_file(), page
     api = (html / "api.html").read_text(encoding="utf-8")
     assert 'id="toolbox.deepc.DeePC"' in api and 'id="models.mfd.MFDRegionPlant"' in api
+
+
+def test_closed_loop_predictions_example(tmp_path, capsys):
+    from toolbox.lattice import LatticeSettings, run_lattice
+
+    run_lattice(LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=3600.0), tmp_path / "sweep" / "runs" / "a",
+                ("congested",), ("deepc", "none"))
+    rows = load_example("closed_loop_predictions").main([str(tmp_path / "sweep"), "--ahead", "1", "3"])
+    assert {(r["controller"], r["ahead"]) for r in rows} == {(c, a) for c in ("deepc", "no_control") for a in (1, 3)}
+    assert all(len(r["bias"]) == 2 and min(r["rms"]) > 0 for r in rows)
+    assert "inner" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="neither a run folder"):
+        load_example("closed_loop_predictions").main([str(tmp_path)])

@@ -468,6 +468,40 @@ def test_plan_band_keeps_the_controllers_within_the_band_of_the_plan(tmp_path):
             LatticeSettings(plant="mfd", plan_band=bad)
 
 
+def test_the_monitor_hands_deepc_over_to_the_plan_and_the_run_says_when(tmp_path):
+    from identification.datasets import load_dataset
+    from toolbox.lattice import run_lattice
+    from toolbox.studies.data import data_key
+    from toolbox.studies.settings import parse_overrides
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=3600.0,
+                        **parse_overrides(["monitor=outer,inner", "monitor_ahead=2", "monitor_threshold=3"]))
+    assert s.monitor == ("outer", "inner") and data_key(s) == data_key(dataclasses.replace(s, monitor=()))
+    res = run_lattice(s, tmp_path / "run", scenarios=("congested",), controllers=("deepc", "none"))
+    deepc = res["scenarios"]["congested"]["deepc"]
+    assert res["info"]["monitor"]["regions"] == ["outer", "inner"] and min(res["info"]["monitor"]["scale"]) > 0
+    switched = deepc["monitor_switched_min"]
+    assert switched is not None and 0 < switched < 60
+    traj = [t for t in load_dataset(tmp_path / "run" / "trajectories.h5").trajectories
+            if t.metadata["controller"] == "deepc"][0]
+    plan = [t for t in load_dataset(tmp_path / "run" / "trajectories.h5").trajectories
+            if t.metadata["controller"] == "no_control"][0].u[0, :2]
+    k = int(round(switched * 60 / traj.dt))  # the sample of the switch
+    assert_allclose(traj.u[k:, :2], np.tile(plan, (len(traj.u) - k, 1)))  # the plan from the switch on
+    off = run_lattice(dataclasses.replace(s, monitor_threshold=1e6), tmp_path / "off", scenarios=("congested",),
+                      controllers=("deepc",))
+    assert off["scenarios"]["congested"]["deepc"]["monitor_switched_min"] is None
+    assert "monitor_switched_min" not in res["scenarios"]["congested"]["no_control"]
+    with pytest.raises(ValueError, match="monitor: ramp not among the regions"):
+        check_run(dataclasses.replace(s, monitor=("ramp",)), tmp_path / "o")  # before any simulation
+    for bad, match in ((dict(monitor_ahead=0), "monitor_ahead must be an integer from 1 to the horizon"),
+                       (dict(monitor_threshold=0.0), "monitor_threshold must be a positive number"),
+                       (dict(monitor_drift=-1.0), "monitor_drift must be a non-negative number"),
+                       (dict(monitor=("",)), "monitor must be region names")):
+        with pytest.raises(ValueError, match=match):
+            LatticeSettings(plant="mfd", **bad)
+
+
 def test_hold_unsigned_holds_the_inputs_the_data_do_not_sign():
     from toolbox.studies.data import data_key
     from toolbox.studies.pipeline import hold_unsigned_inputs

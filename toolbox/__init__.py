@@ -3,6 +3,7 @@ from .controller import ControlResult, Controller
 from .deepc import DeePC, DeePCOptions
 from .gating import FeedbackGating
 from .loop import ClosedLoopResult, ConstantController, closed_loop
+from .monitor import PredictionMonitor
 from .mpc import LinearMPC
 from .nmpc import NonlinearMPC, region_nmpc
 from .online import OnlineDeePC
@@ -13,4 +14,4 @@ from .solvers import SOLVERS, available_solvers
 __all__ = ["Controller", "ControlResult", "DeePC", "DeePCOptions", "LinearMPC", "PredictiveOptions",
            "PredictiveResult", "SOLVERS", "available_solvers", "closed_loop", "ClosedLoopResult",
            "ConstantController", "FeedbackGating", "NonlinearMPC", "region_nmpc", "OnlineDeePC",
-           "RegimeDeePC"]
+           "RegimeDeePC", "PredictionMonitor"]

@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .deepc import DeePC
+from .monitor import window_shift
 from .validation import check_int
 
 __all__ = ["OnlineDeePC"]
@@ -115,13 +116,7 @@ class OnlineDeePC:
         if u.ndim != 2 or y.ndim != 2 or len(u) != len(y) or not (np.isfinite(u).all() and np.isfinite(y).all()):
             return  # a malformed or non-finite window is the wrapped DeePC's to refuse; it is not data
         n = len(u)
-        shift = None
-        if self._last is not None:
-            pu, py = self._last
-            for s in range(0, n + 1):  # the smallest shift that makes the windows overlap
-                if s == n or (np.array_equal(pu[s:], u[:n - s]) and np.array_equal(py[s:], y[:n - s])):
-                    shift = s
-                    break
+        shift = None if self._last is None else window_shift(*self._last, u, y)
         if shift is None or shift == n:
             self._segments.append([u.copy(), y.copy()])
         elif shift > 0:

@@ -40,6 +40,7 @@ CONTROLLER_FIELDS = frozenset({
     "lambda_y", "deepc_online", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "mfd_plateau", "reference_share",
     "gate_reference", "plan_floor", "plan_hold", "plan_band", "hold_unsigned", "deepc_regimes",
+    "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold",
     "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",
     "gate_check", "gate_check_seed"})

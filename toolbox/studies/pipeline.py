@@ -62,6 +62,7 @@ from models.aggregates import AGGREGATES
 from ..deepc import DeePC
 from ..gating import FeedbackGating
 from ..loop import ConstantController, closed_loop
+from ..monitor import PredictionMonitor
 from ..mpc import LinearMPC
 from ..nmpc import region_nmpc
 from ..online import OnlineDeePC
@@ -70,6 +71,7 @@ from .casestudy import CaseStudy
 from .data import SHORT_ROAD_KM, collect_data, data_gains, data_steps, region_lane_km, short_road_share
 from .gates import apply_gate_check, require_gates
 from .inputs import _input_indices, hold_unsigned_inputs, input_bounds, input_reference
+from .predictions import deepc_options, prediction_errors
 from .processes import fork_jobs, fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
                      regime_figures, region_columns, save_json, unfinished_excess)
@@ -235,8 +237,7 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}
     if "deepc" in which:
-        kw = dict(Q=Q, R=settings.R, lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y,
-                  pe_check="warn", **common)
+        kw = dict(Q=Q, R=settings.R, pe_check="warn", **deepc_options(settings), **common)
         if settings.deepc_regimes is not None:
             # data chosen near the operating region: one predictor per side of the inner density's split
             edge = settings.deepc_regimes * rho_cr[names.index("inner")]
@@ -250,6 +251,8 @@ def build_controllers(settings, data, fits, plant, which, road=None):
             deepc = functools.partial(OnlineDeePC, every=settings.deepc_online) if settings.deepc_online else DeePC
             ctrls["deepc"] = deepc(us, ys, settings.T_ini, settings.horizon, **kw)
             info["pe"] = ctrls["deepc"].pe_report.summary()
+        if settings.monitor:
+            ctrls["deepc"], info["monitor"] = watched(settings, ctrls["deepc"], data[-1], names)
     if "mpc" in which:
         model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
         sys = model.to_state_space(minimal=True)
@@ -292,6 +295,26 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     rho_ref = settings.reference_share * rho_cr
     info["rho_ref"] = rho_ref.tolist()
     return ctrls, rho_ref, info
+
+
+def watched(settings, ctrl, held_out, names):
+    """``ctrl`` under a :class:`~toolbox.monitor.PredictionMonitor` of ``settings.monitor``'s regions,
+    their errors scaled by those on the held-out data run; returns ``(monitor, info)``."""
+    unknown = [r for r in settings.monitor if r not in names]
+    if unknown:
+        raise ValueError(f"monitor: {', '.join(unknown)} not among the regions {list(names)}")
+    if not hasattr(ctrl, "predict"):
+        raise ValueError(f"monitor watches a DeePC that predicts; {type(ctrl).__name__} (deepc_regimes) does not")
+    outputs = [list(names).index(r) for r in settings.monitor]
+    scale = np.sqrt(np.mean(prediction_errors(ctrl, held_out, settings.monitor_ahead)[:, outputs] ** 2, axis=0))
+    if not np.all(np.isfinite(scale) & (scale > 0)):
+        raise ValueError(f"monitor: DeePC's errors on the held-out data run are {scale.tolist()} for "
+                         f"{list(settings.monitor)}; the watch needs positive ones")
+    monitor = PredictionMonitor(ctrl, outputs, scale, ahead=settings.monitor_ahead, drift=settings.monitor_drift,
+                                threshold=settings.monitor_threshold, side="above",
+                                names=[f"the {r} region's density" for r in settings.monitor])
+    return monitor, {"regions": list(settings.monitor), "ahead": settings.monitor_ahead, "scale": scale.tolist(),
+                     "drift": settings.monitor_drift, "threshold": settings.monitor_threshold}
 
 
 def _region_model(settings, data, road, plant, names):
@@ -391,6 +414,8 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         metrics["solve_time_median_ms"] = float(np.median(st)) if st.size else 0.0
         metrics["solve_time_max_ms"] = float(np.max(st)) if st.size else 0.0
         metrics["solver_failures"] = int(rec.failures)
+        if isinstance(ctrl, PredictionMonitor):  # when the watch handed over to the plan, if it did
+            metrics["monitor_switched_min"] = None if ctrl.switched_at is None else ctrl.switched_at * plant.dt / 60
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
             "depart_delay_min", 0.0)
@@ -556,6 +581,9 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
             reference(probe)  # a gate reference outside the gates' bounds fails now
         _input_indices(settings, probe)  # a plan_floor input the controllers do not have fails now
         _input_indices(settings, probe, "plan_hold")
+        unknown = [r for r in settings.monitor if r not in region_names(probe)]
+        if unknown:  # a watched region the study does not have fails now, not after the data runs
+            raise ValueError(f"monitor: {', '.join(unknown)} not among the regions {region_names(probe)}")
     finally:
         probe.close()
     L = settings.T_ini + settings.horizon

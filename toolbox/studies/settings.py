@@ -29,7 +29,8 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
-                "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned", "plan_band")
+                "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned", "plan_band",
+                "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -233,6 +234,19 @@ class LatticeSettings:
     """Online data updates of DeePC (:class:`toolbox.online.OnlineDeePC`): every this many solves,
     DeePC is rebuilt on the data runs plus the samples of the run so far; 0 (default): the data
     runs only, as in the paper."""
+    monitor: tuple[str, ...] = ()
+    """Regions whose density a watch on DeePC's predictions follows (:class:`toolbox.monitor.PredictionMonitor`),
+    e.g. ``outer``. Each is compared :attr:`monitor_ahead` samples on with what DeePC's data model predicted
+    for the inputs applied, in units of its error on the held-out data run. When the
+    measured densities run above the predictions by a one-sided CUSUM of :attr:`monitor_threshold`
+    (allowance :attr:`monitor_drift` per sample), DeePC hands over to the plan for the rest of the run and
+    the run says so (``monitor_switched_min``). Empty (default): no watch. ``--set monitor=outer``."""
+    monitor_ahead: int = 5
+    """Samples ahead of the predictions :attr:`monitor` compares (1 to the horizon)."""
+    monitor_drift: float = 0.5
+    """The CUSUM's allowance per sample of :attr:`monitor`, in units of the held-out error."""
+    monitor_threshold: float = 10.0
+    """The CUSUM value at which :attr:`monitor` hands over to the plan."""
     deepc_regimes: float | None = None
     """DeePC with one predictor per regime (:class:`toolbox.regime.RegimeDeePC`): the data windows
     split at this share of the inner region's critical density, one DeePC from the windows below,
@@ -384,6 +398,17 @@ class LatticeSettings:
             check(isinstance(value, tuple) and all(isinstance(g, str) and g for g in value),
                   f"{name} must be input names (e.g. interior), got {value!r}")
         check(isinstance(self.hold_unsigned, bool), f"hold_unsigned must be True or False, got {self.hold_unsigned!r}")
+        if isinstance(self.monitor, (list, str)):  # a list (from JSON) or one region
+            self.monitor = tuple(self.monitor) if isinstance(self.monitor, list) else (self.monitor,)
+        check(isinstance(self.monitor, tuple) and all(isinstance(r, str) and r for r in self.monitor),
+              f"monitor must be region names (e.g. outer), got {self.monitor!r}")
+        check(is_int(self.monitor_ahead) and 1 <= self.monitor_ahead and (not is_int(self.horizon)
+                                                                    or self.monitor_ahead <= self.horizon),
+              f"monitor_ahead must be an integer from 1 to the horizon {self.horizon}, got {self.monitor_ahead!r}")
+        check(is_num(self.monitor_drift) and self.monitor_drift >= 0,
+              f"monitor_drift must be a non-negative number, got {self.monitor_drift!r}")
+        check(is_num(self.monitor_threshold) and self.monitor_threshold > 0,
+              f"monitor_threshold must be a positive number, got {self.monitor_threshold!r}")
         check(self.plan_band is None or (is_num(self.plan_band) and 0 < self.plan_band < 1),
               f"plan_band must be None (the plant's box) or a green ratio in (0, 1), got {self.plan_band!r}")
         if isinstance(self.gate_stages, (list, str)):

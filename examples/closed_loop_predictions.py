@@ -1,0 +1,66 @@
+"""How right DeePC's data model was about the inputs a run applied: its prediction errors.
+
+For every run folder given (of ``deepc-traffic lattice`` or ``city``, or a sweep folder, whose
+``runs/*`` are read), rebuilds the predictor of the run's DeePC from the run's own data
+(:func:`toolbox.studies.predictions.run_prediction_errors`) and prints, per closed-loop run
+(every controller's, no control's too) and region, the mean error and the RMS error ``ahead``
+samples on. Both are in units of the predictor's RMS error on the held-out data run. The
+error is the measured density minus the predicted one, so a positive mean means the density was
+higher than predicted.
+
+A run whose errors look like the held-out run's (mean near 0, RMS near 1) was one the data model
+describes. Errors that stand out on the runs that went wrong point to where the model failed.
+Errors that do not stand out say that a monitor of them would not have caught the failure
+(``docs/city.rst``, "A band around the plan").
+
+Run: ``python examples/closed_loop_predictions.py SWEEP_DIR --ahead 1 5``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from toolbox.studies.predictions import run_prediction_errors
+
+
+def run_folders(paths) -> list:
+    """The run folders among ``paths``: each one that has a ``results.json``, else its ``runs/*``."""
+    out = []
+    for p in map(Path, paths):
+        if (p / "results.json").is_file():
+            out.append(p)
+        else:
+            found = sorted(d for d in (p / "runs").glob("*") if (d / "results.json").is_file())
+            if not found:
+                raise SystemExit(f"{p}: neither a run folder (results.json) nor a sweep folder (runs/*/results.json)")
+            out.extend(found)
+    return out
+
+
+def main(argv=None) -> list:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("folders", nargs="+", help="run folders or sweep folders")
+    ap.add_argument("--ahead", type=int, nargs="+", default=[1], help="samples ahead (1 to the horizon)")
+    args = ap.parse_args(argv)
+    rows = []
+    for folder in tqdm(run_folders(args.folders), desc="runs", unit="run"):
+        settings = json.loads((folder / "results.json").read_text())["settings"]
+        for ahead in args.ahead:
+            res = run_prediction_errors(folder, ahead)
+            for (scenario, controller), fig in res["runs"].items():
+                rows.append(dict(folder=folder.name, seed=settings["seed"], data_seed=settings.get("data_seed"),
+                                 scenario=scenario, controller=controller, ahead=ahead, regions=res["regions"], **fig))
+    print(f"{'folder':14s} {'seed':>5s} {'data':>5s} {'scenario':12s} {'controller':12s} {'ahead':>5s}  "
+          "mean error | RMS error, per region (units of the held-out run's RMS error)")
+    for r in sorted(rows, key=lambda r: (r["ahead"], r["scenario"], r["controller"], r["seed"])):
+        figs = "  ".join(f"{name} {b:+.2f} | {s:.2f}" for name, b, s in zip(r["regions"], r["bias"], r["rms"]))
+        data = "-" if r["data_seed"] is None else str(r["data_seed"])
+        print(f"{r['folder']:14s} {r['seed']:5d} {data:>5s} {r['scenario']:12s} {r['controller']:12s} {r['ahead']:5d}  {figs}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
