@@ -148,5 +148,10 @@ def test_closed_loop_predictions_example(tmp_path, capsys):
     assert {(r["controller"], r["ahead"]) for r in rows} == {(c, a) for c in ("deepc", "no_control") for a in (1, 3)}
     assert all(len(r["bias"]) == 2 and min(r["rms"]) > 0 for r in rows)
     assert "inner" in capsys.readouterr().out
+    never = load_example("closed_loop_predictions").main([str(tmp_path / "sweep"), "--cusum", "inner", "0", "1e9"])
+    at_once = load_example("closed_loop_predictions").main([str(tmp_path / "sweep"), "--cusum", "inner", "0", "1e-9"])
+    assert all(r["switch"] is None for r in never) and all(r["switch"] is not None for r in at_once)
+    with pytest.raises(SystemExit, match="--cusum: ramp is not among the regions"):
+        load_example("closed_loop_predictions").main([str(tmp_path / "sweep"), "--cusum", "ramp", "0.5", "10"])
     with pytest.raises(SystemExit, match="neither a run folder"):
         load_example("closed_loop_predictions").main([str(tmp_path)])

@@ -114,3 +114,10 @@ def test_the_monitor_is_a_controller_with_the_watched_one_s_attributes():
     assert watched.pe_report is ctrl.pe_report  # the rest is the watched controller's
     old = watched.set_input_bounds(-1.0, 1.0)
     assert_allclose(old[0], -2.0) and assert_allclose(ctrl.u_max, 1.0)
+
+
+def test_the_cusum_is_the_running_sum_above_the_drift_floored_at_zero():
+    from toolbox.monitor import cusum
+
+    assert_allclose(cusum([1.0, 2.0, -5.0, 3.0], 0.5), [0.5, 2.0, 0.0, 2.5])
+    assert_allclose(cusum([[1.0, -1.0], [1.0, 3.0]], 0.0, start=[1.0, 0.0]), [[2.0, 0.0], [3.0, 3.0]])

@@ -489,8 +489,11 @@ def test_the_monitor_hands_deepc_over_to_the_plan_and_the_run_says_when(tmp_path
     k = int(round(switched * 60 / traj.dt))  # the sample of the switch
     assert_allclose(traj.u[k:, :2], np.tile(plan, (len(traj.u) - k, 1)))  # the plan from the switch on
     off = run_lattice(dataclasses.replace(s, monitor_threshold=1e6), tmp_path / "off", scenarios=("congested",),
-                      controllers=("deepc",))
+                      controllers=("deepc", "none"))
     assert off["scenarios"]["congested"]["deepc"]["monitor_switched_min"] is None
+    from toolbox.studies.report import format_table
+    assert f"the prediction monitor handed it over to the plan at {switched:.1f} min" in format_table(res)
+    assert "deepc: travel time" in format_table(off) and "prediction monitor" not in format_table(off)
     assert "monitor_switched_min" not in res["scenarios"]["congested"]["no_control"]
     with pytest.raises(ValueError, match="monitor: ramp not among the regions"):
         check_run(dataclasses.replace(s, monitor=("ramp",)), tmp_path / "o")  # before any simulation

@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike
 from .loop import ConstantController
 from .validation import check_int
 
-__all__ = ["PredictionMonitor", "causal_prediction", "window_shift"]
+__all__ = ["PredictionMonitor", "causal_prediction", "cusum", "window_shift"]
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +43,33 @@ def window_shift(prev_u: np.ndarray, prev_y: np.ndarray, u: np.ndarray, y: np.nd
         if s == n or (np.array_equal(prev_u[s:], u[:n - s]) and np.array_equal(prev_y[s:], y[:n - s])):
             return s
     return n
+
+
+def cusum(z: ArrayLike, drift: float, start: ArrayLike = 0.0) -> np.ndarray:
+    """The one-sided CUSUM of a series of scaled errors: ``S_k = max(0, S_{k-1} + z_k - drift)``
+    from ``S_{-1} = start``, per column.
+
+    Parameters
+    ----------
+    z : array_like
+        Scaled errors, ``(T,)`` or ``(T, n)``, time-major (negate them for the lower side).
+    drift : float
+        The allowance per sample.
+    start : float or array_like
+        The statistic before the first error.
+
+    Returns
+    -------
+    numpy.ndarray
+        The statistic after each error, shaped as ``z``.
+    """
+    z = np.asarray(z, dtype=float)
+    out = np.empty_like(z)
+    S = np.broadcast_to(np.asarray(start, dtype=float), z.shape[1:]).copy()
+    for k in range(len(z)):
+        S = np.maximum(0.0, S + z[k] - drift)
+        out[k] = S
+    return out
 
 
 def causal_prediction(predict, T_ini: int, horizon: int, u: np.ndarray, y: np.ndarray, k: int,
@@ -226,8 +253,7 @@ class PredictionMonitor:
             yhat = causal_prediction(self.controller.predict, self.T_ini, self.horizon, self._u, self._y, first,
                                      self.ahead)
             z = (self._y[first + self.ahead - 1, self.outputs] - yhat[self.outputs]) / self.scale
-            self._cusum[0] = np.maximum(0.0, self._cusum[0] + z - self.drift)
-            self._cusum[1] = np.maximum(0.0, self._cusum[1] - z - self.drift)
+            self._cusum = cusum(np.stack([z, -z])[None], self.drift, self._cusum)[0]  # rows: above, below
             self._checked += 1
             first += 1
             rows = {"above": [0], "below": [1], "both": [0, 1]}[self.side]

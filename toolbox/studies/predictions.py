@@ -108,8 +108,10 @@ def run_prediction_errors(folder, ahead: int = 1) -> dict:
     dict
         ``regions`` (the outputs' names), ``ahead``, ``validation_rms`` (per region, the RMS
         error on the held-out data run) and ``runs``: per ``(scenario, controller)`` the
-        ``bias`` (mean error) and ``rms``, both per region and in units of ``validation_rms``.
-        A positive bias: the measured density above the prediction.
+        ``bias`` (mean error) and ``rms``, both per region and in units of ``validation_rms``,
+        and ``errors``, the scaled errors themselves (``(windows, regions)``, the window starting
+        at sample ``T_ini + i`` in row ``i``). A positive bias: the measured density above the
+        prediction.
 
     Raises
     ------
@@ -131,9 +133,9 @@ def run_prediction_errors(folder, ahead: int = 1) -> dict:
     for traj in load_dataset(folder / "trajectories.h5").trajectories:
         e = prediction_errors(ctrl, traj, ahead) / scale
         runs[(traj.metadata.get("scenario"), traj.metadata.get("controller"))] = {
-            "bias": e.mean(axis=0).tolist(), "rms": np.sqrt(np.mean(e ** 2, axis=0)).tolist()}
+            "bias": e.mean(axis=0).tolist(), "rms": np.sqrt(np.mean(e ** 2, axis=0)).tolist(), "errors": e}
     return {"regions": list(summary["info"].get("regions", [])), "ahead": ahead, "validation_rms": scale.tolist(),
-            "runs": runs}
+            "T_ini": settings.T_ini, "runs": runs}
 
 
 def _chosen_inputs(traj: Trajectory) -> int:

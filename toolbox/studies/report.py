@@ -242,6 +242,10 @@ def format_table(results_json) -> str:
                     if held >= BOUND_NOTE:
                         line += (f"; an input sat at its bound for {100 * held:.0f}% of the controlled samples "
                                  "(input_at_bound_share: past anything the data runs showed)")
+                    switched = ctrls[k].get("monitor_switched_min")
+                    if switched is not None:
+                        line += (f"; the prediction monitor handed it over to the plan at {switched:.1f} min "
+                                 "(monitor_switched_min)")
                     extra = unfinished_excess(ctrls[k], ctrls["no_control"])
                     if extra:
                         line += (f"; NOT COMPARABLE on completed trips: {extra:.0f} more vehicles than with no control "
