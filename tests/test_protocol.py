@@ -497,7 +497,9 @@ def test_the_monitor_hands_deepc_over_to_the_plan_and_the_run_says_when(tmp_path
     assert "monitor_switched_min" not in res["scenarios"]["congested"]["no_control"]
     with pytest.raises(ValueError, match="monitor: ramp not among the regions"):
         check_run(dataclasses.replace(s, monitor=("ramp",)), tmp_path / "o")  # before any simulation
+    assert LatticeSettings(plant="mfd", horizon=4).monitor_ahead == 5  # unchecked against the horizon while off
     for bad, match in ((dict(monitor_ahead=0), "monitor_ahead must be an integer from 1 to the horizon"),
+                       (dict(monitor=("outer",), horizon=4), "monitor_ahead must be an integer from 1 to the horizon 4"),
                        (dict(monitor_threshold=0.0), "monitor_threshold must be a positive number"),
                        (dict(monitor_drift=-1.0), "monitor_drift must be a non-negative number"),
                        (dict(monitor=("",)), "monitor must be region names")):

@@ -242,7 +242,8 @@ class LatticeSettings:
     (allowance :attr:`monitor_drift` per sample), DeePC hands over to the plan for the rest of the run and
     the run says so (``monitor_switched_min``). Empty (default): no watch. ``--set monitor=outer``."""
     monitor_ahead: int = 5
-    """Samples ahead of the predictions :attr:`monitor` compares (1 to the horizon)."""
+    """Samples ahead of the predictions :attr:`monitor` compares (1 to the horizon, checked when
+    :attr:`monitor` is set)."""
     monitor_drift: float = 0.5
     """The CUSUM's allowance per sample of :attr:`monitor`, in units of the held-out error."""
     monitor_threshold: float = 10.0
@@ -402,9 +403,10 @@ class LatticeSettings:
             self.monitor = tuple(self.monitor) if isinstance(self.monitor, list) else (self.monitor,)
         check(isinstance(self.monitor, tuple) and all(isinstance(r, str) and r for r in self.monitor),
               f"monitor must be region names (e.g. outer), got {self.monitor!r}")
-        check(is_int(self.monitor_ahead) and 1 <= self.monitor_ahead and (not is_int(self.horizon)
+        check(is_int(self.monitor_ahead) and 1 <= self.monitor_ahead and (not self.monitor or not is_int(self.horizon)
                                                                     or self.monitor_ahead <= self.horizon),
-              f"monitor_ahead must be an integer from 1 to the horizon {self.horizon}, got {self.monitor_ahead!r}")
+              f"monitor_ahead must be an integer from 1 to the horizon {self.horizon} (with monitor set), got "
+              f"{self.monitor_ahead!r}")
         check(is_num(self.monitor_drift) and self.monitor_drift >= 0,
               f"monitor_drift must be a non-negative number, got {self.monitor_drift!r}")
         check(is_num(self.monitor_threshold) and self.monitor_threshold > 0,
