@@ -254,3 +254,21 @@ def test_a_data_seed_gives_every_seed_the_data_of_that_seed(tmp_path, monkeypatc
         assert_allclose(back[0].y, ref[0].y)
     with pytest.raises(ValueError, match="data_seed must be None or a non-negative integer"):
         dataclasses.replace(s7, data_seed=-1)
+
+
+def test_data_sets_of_adjacent_seeds_share_no_run():
+    from toolbox.studies.data import run_seed
+
+    assert [run_seed(7, i) for i in range(17)] == [1000 + 17 * 7 + i for i in range(17)]  # the data sets of before
+    seeds = {s: {run_seed(s, i) for i in range(40)} for s in (100, 101, 102)}
+    assert all(len(v) == 40 for v in seeds.values())
+    assert not seeds[100] & seeds[101] and not seeds[101] & seeds[102] and not seeds[100] & seeds[102]
+
+def test_a_set_of_more_runs_than_the_stride_has_a_key_of_its_own(monkeypatch):
+    import toolbox.studies.data as data
+
+    short, long = LatticeSettings(plant="mfd", data_runs=17), LatticeSettings(plant="mfd", data_runs=18)
+    keys = data_key(short), data_key(long)
+    monkeypatch.setattr(data, "RUN_SEED_STRIDE", 100)  # the keys as the first seed scheme made them
+    assert data_key(short) == keys[0]  # up to 17 runs: the data, and their caches, of before
+    assert data_key(long) != keys[1]  # 18 runs: new seeds past the 17th, so not the old cache's key

@@ -79,8 +79,27 @@ def data_key(settings: LatticeSettings) -> str:
         16 hexadecimal digits.
     """
     fields = key_fields(data_settings(settings), CONTROLLER_FIELDS, ADDED_FIELDS)
+    if settings.data_runs > RUN_SEED_STRIDE:  # runs past the stride take seeds of their own since (run_seed)
+        fields["run_seeds"] = 2
     text = json.dumps({"fields": fields, "version": 1}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+RUN_SEED_STRIDE = 17
+"""Data runs per seed with the first seed scheme: run ``i < 17`` of seed ``s`` has seed
+``1000 + 17 s + i`` (:func:`run_seed`)."""
+
+
+def run_seed(seed: int, i: int) -> int:
+    """The seed of data run ``i`` of a study at ``seed``.
+
+    Runs ``i < 17`` keep the first scheme, ``1000 + 17 seed + i``, so every data set of up to 17
+    runs is what it was. Later runs take ``1,000,000 + 1000 seed + i``: under the first scheme
+    run 17 of seed ``s`` was run 0 of seed ``s + 1``, so data sets of adjacent seeds shared runs.
+    """
+    if i < RUN_SEED_STRIDE:
+        return 1000 + RUN_SEED_STRIDE * seed + i
+    return 1_000_000 + 1000 * seed + i
 
 
 def data_steps(settings: LatticeSettings, study: CaseStudy | None = None) -> int:
@@ -97,7 +116,7 @@ def _data_run(settings: LatticeSettings, study: CaseStudy, steps: int, i: int, b
     the runs before it, so the runs may go in any order or side by side.
     """
     scenario, scale = study.data_levels[i % len(study.data_levels)]
-    seed = 1000 + 17 * settings.seed + i
+    seed = run_seed(settings.seed, i)
     plant = study.make_plant(settings, scenario, seed, scale=scale, sensors=False)
     rng = np.random.default_rng(seed)
     try:
