@@ -170,6 +170,24 @@ def test_regularised_prediction_is_the_controller_prediction(kw):
     assert_allclose(ctrl.predict(u[-T_INI:], y[-T_INI:], res.u), res.y, atol=2e-4)
 
 
+@pytest.mark.parametrize("kw", [dict(lambda_g=0.3, g_norm="l2", lambda_y=50.0),
+                                dict(lambda_g=0.3, g_norm="projection", lambda_y=50.0),
+                                dict(lambda_g=0.0, lambda_y=50.0),
+                                dict(lambda_g=0.3, g_norm="projection", lambda_y=0.0),
+                                dict(lambda_g=0.0, lambda_y=0.0)])
+def test_the_prediction_map_is_the_prediction_solved_per_window(kw):
+    """predict's linear map, built once, gives what solving each window gives (the reference path)."""
+    sys = random_system(3, 2, 1, seed=12)
+    u = np.random.default_rng(13).uniform(-1, 1, (200, 2))
+    y, _ = simulate(sys, u, noise=0.02, seed=14)
+    ctrl = DeePC(u, y, T_INI, N, 1.0, 0.1, **kw)
+    rng = np.random.default_rng(5)
+    for k in (20, 77, 150):  # recorded windows, and one pushed off the data
+        ui, yi = u[k - T_INI:k], y[k - T_INI:k] + (0.3 if k == 150 else 0.0)
+        uf = rng.uniform(-1, 1, (N, 2))
+        assert_allclose(ctrl.predict(ui, yi, uf), ctrl._predict_direct(ui, yi, uf), rtol=1e-7, atol=1e-9)
+
+
 def test_feedback_gating_old_names_warn():
     with pytest.warns(DeprecationWarning) as caught:
         old = FeedbackGating(2, 0.1, 0.9, K_P=0.02, K_I=0.01, output=1, input=1)

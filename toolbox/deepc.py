@@ -248,7 +248,7 @@ class DeePC(PredictiveController):
         Ti = self.T_ini
         self.H = np.vstack([Hu[: m * Ti], Hy[: p * Ti], Hu[m * Ti:], Hy[p * Ti:]])
         self._np_past = (m + p) * Ti
-        self._pred_basis, self._pred_qp = None, None  # what predict() needs, built on its first call
+        self._pred_basis, self._pred_qp, self._pred_map = None, None, None  # predict()'s, built on first use
         self._R = None
         self.factorization = "svd"
         """``"qr"`` (the fast path's build, :data:`LARGE`) or ``"svd"``."""
@@ -536,6 +536,55 @@ class DeePC(PredictiveController):
         if (opts.lambda_g > 0 and opts.g_norm == "l1") or (opts.lambda_y > 0 and opts.slack_norm == "l1"):
             g = self._predict_qp(np.concatenate([ui.reshape(-1), yi.reshape(-1), uf.reshape(-1)]))
             return (self.H[npast + self.m * self.horizon:] @ g).reshape(self.horizon, self.p)
+        Kb, Ky = self._prediction_map()
+        if opts.lambda_y > 0:
+            b = np.concatenate([ui.reshape(-1), uf.reshape(-1)])
+            return (Kb @ b + Ky @ yi.reshape(-1)).reshape(self.horizon, self.p)
+        b = np.concatenate([ui.reshape(-1), yi.reshape(-1), uf.reshape(-1)])
+        return (Kb @ b).reshape(self.horizon, self.p)
+
+    def _prediction_map(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(K_b, K_y)``: :meth:`predict`'s outputs are linear in its window and inputs when no
+        norm is l1, ``y = K_b b + K_y y_ini`` with ``b = [u_ini; u]`` (``[u_ini; y_ini; u]`` and
+        no ``K_y`` without a slack). Built once from :meth:`_predict_direct`'s steps with the
+        data in place of one window; each prediction is then two products."""
+        if self._pred_map is None:
+            opts = self.options
+            npast, mT, mN = self._np_past, self.m * self.T_ini, self.m * self.horizon
+            Vr, Ha, Pg = self._prediction_basis()
+            lam_g, lam_y = opts.lambda_g, opts.lambda_y
+            rows_u = np.r_[0:mT, npast:npast + mN]
+            A = Ha[rows_u] if lam_y > 0 else Ha[: npast + mN]
+            Ua, sa, Vat = np.linalg.svd(A, full_matrices=True)
+            ra = numerical_rank(sa, opts.rank_tol, A.shape)
+            Ap = Vat[:ra].T @ (Ua[:, :ra].T / sa[:ra, None])  # a0 = Ap b, the least-norm solution of A a = b
+            Nb = Vat[ra:].T
+            Yp = Ha[mT:npast]
+            blocks, rb, ry = [], [], []
+            if lam_g > 0:
+                blocks.append(np.sqrt(lam_g) * (Pg @ Nb))
+                rb.append(-np.sqrt(lam_g) * (Pg @ Ap))
+                ry.append(np.zeros((Pg.shape[0], npast - mT)))
+            if lam_y > 0:
+                blocks.append(np.sqrt(lam_y) * (Yp @ Nb))
+                rb.append(-np.sqrt(lam_y) * (Yp @ Ap))
+                ry.append(np.sqrt(lam_y) * np.eye(npast - mT))
+            F = Ha[npast + mN:]
+            Kb, Ky = F @ Ap, (np.zeros((F.shape[0], npast - mT)) if lam_y > 0 else None)
+            if blocks and Nb.shape[1]:
+                M = np.vstack(blocks)
+                Mp = np.linalg.pinv(M, rcond=np.finfo(float).eps * max(M.shape))  # least norm among ties
+                Kb = Kb + F @ Nb @ Mp @ np.vstack(rb)
+                if lam_y > 0:
+                    Ky = F @ Nb @ Mp @ np.vstack(ry)
+            self._pred_map = (Kb, Ky)
+        return self._pred_map
+
+    def _predict_direct(self, ui: np.ndarray, yi: np.ndarray, uf: np.ndarray) -> np.ndarray:
+        """:meth:`predict` without the l1 norms, solved for one window (two SVDs per call): the
+        reference the linear map of :meth:`_prediction_map` is checked against."""
+        opts = self.options
+        npast, mT = self._np_past, self.m * self.T_ini
         Vr, Ha, Pg = self._prediction_basis()
         rows_u = np.r_[0:mT, npast:npast + self.m * self.horizon]
         rows_y = np.arange(mT, npast)
