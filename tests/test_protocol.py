@@ -502,7 +502,8 @@ def test_the_monitor_hands_deepc_over_to_the_plan_and_the_run_says_when(tmp_path
                        (dict(monitor=("outer",), horizon=4), "monitor_ahead must be an integer from 1 to the horizon 4"),
                        (dict(monitor_threshold=0.0), "monitor_threshold must be a positive number"),
                        (dict(monitor_drift=-1.0), "monitor_drift must be a non-negative number"),
-                       (dict(monitor=("",)), "monitor must be region names")):
+                       (dict(monitor=("",)), "monitor must be region names"),
+                       (dict(monitor=("outer",), deepc_regimes=1.0), "monitor and deepc_regimes cannot be combined")):
         with pytest.raises(ValueError, match=match):
             LatticeSettings(plant="mfd", **bad)
 

@@ -303,8 +303,6 @@ def watched(settings, ctrl, held_out, names):
     unknown = [r for r in settings.monitor if r not in names]
     if unknown:
         raise ValueError(f"monitor: {', '.join(unknown)} not among the regions {list(names)}")
-    if not hasattr(ctrl, "predict"):
-        raise ValueError(f"monitor watches a DeePC that predicts; {type(ctrl).__name__} (deepc_regimes) does not")
     outputs = [list(names).index(r) for r in settings.monitor]
     scale = np.sqrt(np.mean(prediction_errors(ctrl, held_out, settings.monitor_ahead)[:, outputs] ** 2, axis=0))
     if not np.all(np.isfinite(scale) & (scale > 0)):

@@ -143,7 +143,8 @@ def _chosen_inputs(traj: Trajectory) -> int:
     exogenous ones after them carry their unit (``veh/h``)."""
     units = list(traj.input_units or [])
     if len(units) != traj.u.shape[1]:
-        raise ValueError("cannot tell the data runs' chosen inputs from their exogenous ones: they carry no input units")
+        raise ValueError("cannot tell the data runs' chosen inputs from their exogenous ones: they carry no "
+                         "input units")
     n = next((i for i, unit in enumerate(units) if unit != "-"), len(units))
     if n == 0:
         raise ValueError(f"the data runs' first input has unit {units[0]!r}: no chosen input (green ratio, unit '-')")

@@ -462,6 +462,8 @@ class LatticeSettings:
               f"deepc_regimes must be None or a positive share of the critical density, got {self.deepc_regimes!r}")
         check(not (self.deepc_regimes is not None and self.deepc_online),
               "deepc_regimes and deepc_online cannot be combined (the online rebuild keeps one predictor)")
+        check(not (self.deepc_regimes is not None and self.monitor),
+              "monitor and deepc_regimes cannot be combined (the watch needs one predictor's predict)")
         check(is_int(self.deepc_online) and self.deepc_online >= 0,
               f"deepc_online must be a non-negative integer (solves between rebuilds, 0: off), got {self.deepc_online!r}")
         check(is_int(self.data_runs) and self.data_runs >= 2,
