@@ -89,7 +89,8 @@ def plot_paired(table: Sequence[Mapping], path, metric: str = "time_in_system_mi
             ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(keys):]:
         ax.set_visible(False)
-    fig.suptitle("paired by seed: each point one seed (below zero: a better)", fontsize=10)
+    # two lines: one panel's width holds neither half of the title alone on one line
+    fig.suptitle("paired by seed, each point one seed\n(below zero: a better)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
     _atomic_save(fig, path)
