@@ -121,3 +121,14 @@ def test_the_cusum_is_the_running_sum_above_the_drift_floored_at_zero():
 
     assert_allclose(cusum([1.0, 2.0, -5.0, 3.0], 0.5), [0.5, 2.0, 0.0, 2.5])
     assert_allclose(cusum([[1.0, -1.0], [1.0, 3.0]], 0.0, start=[1.0, 0.0]), [[2.0, 0.0], [3.0, 3.0]])
+
+
+def test_windows_that_do_not_overlap_are_named_not_watched_in_silence(caplog):
+    A, B, C, D = SYS
+    watched = PredictionMonitor(_deepc(SYS), [0], [0.01], ahead=2, threshold=5.0, side="both")
+    with caplog.at_level(logging.WARNING, logger="toolbox.monitor"):
+        closed_loop(LTIPlant((A, 3.0 * B, C, D), u_min=-2, u_max=2), watched, 60, REF, u_ref=np.full(1, 0.1),
+                    apply=4, seed=2, progress=False)  # four inputs per solve: windows of T_ini = 4 only touch
+    assert "shares no sample with the one before (apply at least T_ini = 4?)" in caplog.text
+    assert caplog.text.count("shares no sample") == 1  # once per run
+    assert watched.switched_at is None  # it could compare nothing

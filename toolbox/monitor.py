@@ -13,8 +13,10 @@ controller (by default the input reference, e.g. the network's own plan) from th
 (called by :func:`toolbox.closed_loop` before each run) clears it.
 
 The monitor needs no help from the loop: it rebuilds the recorded samples from the overlap of
-the windows it is given (:func:`window_shift`), so it works with any number of inputs applied
-per solve.
+the windows it is given (:func:`window_shift`). So the windows must overlap: fewer inputs
+applied per solve than ``T_ini`` (``closed_loop(..., apply=j)`` with ``j < T_ini``). A window
+that shares no sample with the one before starts the record again, and the monitor warns: it
+cannot compare a prediction across the gap.
 """
 from __future__ import annotations
 
@@ -210,6 +212,7 @@ class PredictionMonitor:
         self._checked = 0  # window starts whose prediction was compared
         self._cusum = np.zeros((2, len(self.outputs)))  # rows: above, below
         self._until = None  # sample count up to which the fallback answers (inf: latched)
+        self._gap_warned = False
         self.statistic = 0.0
         self.switched_at = None
         self.switches = 0
@@ -239,7 +242,12 @@ class PredictionMonitor:
             self._u, self._y = u.copy(), y.copy()
         else:
             s = window_shift(*self._last, u, y)
-            if s == len(u):  # no overlap: a new run the loop did not reset us for
+            if s == len(u):  # no overlap: too many inputs applied per solve, or a run we were not reset for
+                if not self._gap_warned:
+                    log.warning("prediction monitor: a window shares no sample with the one before (apply at least "
+                                "T_ini = %d?); the watch starts its record again and compares nothing across the gap",
+                                self.T_ini)
+                    self._gap_warned = True
                 self._u, self._y, self._checked = u.copy(), y.copy(), 0
                 self._cusum[:] = 0.0
             elif s:
