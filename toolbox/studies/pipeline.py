@@ -71,7 +71,7 @@ from .casestudy import CaseStudy
 from .data import SHORT_ROAD_KM, collect_data, data_gains, data_steps, region_lane_km, short_road_share
 from .gates import apply_gate_check, require_gates
 from .inputs import _input_indices, hold_unsigned_inputs, input_bounds, input_reference
-from .predictions import deepc_options, prediction_errors
+from .predictions import deepc_options, held_out_rms
 from .processes import fork_jobs, fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
                      regime_figures, region_columns, save_json, unfinished_excess)
@@ -297,14 +297,19 @@ def build_controllers(settings, data, fits, plant, which, road=None):
     return ctrls, rho_ref, info
 
 
-def watched(settings, ctrl, held_out, names):
-    """``ctrl`` under a :class:`~toolbox.monitor.PredictionMonitor` of ``settings.monitor``'s regions,
-    their errors scaled by those on the held-out data run; returns ``(monitor, info)``."""
+def monitor_outputs(settings, names) -> list:
+    """Indices of ``settings.monitor``'s regions among ``names`` (ValueError naming an unknown one)."""
     unknown = [r for r in settings.monitor if r not in names]
     if unknown:
         raise ValueError(f"monitor: {', '.join(unknown)} not among the regions {list(names)}")
-    outputs = [list(names).index(r) for r in settings.monitor]
-    scale = np.sqrt(np.mean(prediction_errors(ctrl, held_out, settings.monitor_ahead)[:, outputs] ** 2, axis=0))
+    return [list(names).index(r) for r in settings.monitor]
+
+
+def watched(settings, ctrl, held_out, names):
+    """``ctrl`` under a :class:`~toolbox.monitor.PredictionMonitor` of ``settings.monitor``'s regions,
+    their errors scaled by those on the held-out data run; returns ``(monitor, info)``."""
+    outputs = monitor_outputs(settings, names)
+    scale = held_out_rms(ctrl, held_out, settings.monitor_ahead)[outputs]
     if not np.all(np.isfinite(scale) & (scale > 0)):
         raise ValueError(f"monitor: DeePC's errors on the held-out data run are {scale.tolist()} for "
                          f"{list(settings.monitor)}; the watch needs positive ones")
@@ -579,9 +584,7 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
             reference(probe)  # a gate reference outside the gates' bounds fails now
         _input_indices(settings, probe)  # a plan_floor input the controllers do not have fails now
         _input_indices(settings, probe, "plan_hold")
-        unknown = [r for r in settings.monitor if r not in region_names(probe)]
-        if unknown:  # a watched region the study does not have fails now, not after the data runs
-            raise ValueError(f"monitor: {', '.join(unknown)} not among the regions {region_names(probe)}")
+        monitor_outputs(settings, region_names(probe))  # a watched region the study lacks fails now
     finally:
         probe.close()
     L = settings.T_ini + settings.horizon

@@ -25,7 +25,7 @@ from ..deepc import DeePC
 from ..monitor import causal_prediction
 from .settings import LatticeSettings
 
-__all__ = ["deepc_options", "deepc_predictor", "prediction_errors", "run_prediction_errors"]
+__all__ = ["deepc_options", "deepc_predictor", "prediction_errors", "held_out_rms", "run_prediction_errors"]
 
 
 def deepc_options(settings: LatticeSettings) -> dict:
@@ -93,6 +93,12 @@ def prediction_errors(ctrl: DeePC, traj: Trajectory, ahead: int = 1) -> np.ndarr
                      for k in starts])
 
 
+def held_out_rms(ctrl: DeePC, traj: Trajectory, ahead: int = 1) -> np.ndarray:
+    """The RMS of :func:`prediction_errors` along ``traj`` (e.g. the held-out data run), per
+    output, ``(p,)``: the scale the errors of a closed-loop run are read in."""
+    return np.sqrt(np.mean(prediction_errors(ctrl, traj, ahead) ** 2, axis=0))
+
+
 def run_prediction_errors(folder, ahead: int = 1) -> dict:
     """DeePC's prediction errors on every closed-loop run of a run folder.
 
@@ -127,7 +133,7 @@ def run_prediction_errors(folder, ahead: int = 1) -> dict:
     settings = LatticeSettings(**{k: v for k, v in summary["settings"].items() if k in known})
     data = list(load_dataset(folder / "data.h5").trajectories)
     ctrl = deepc_predictor(settings, data, _chosen_inputs(data[0]))
-    scale = np.sqrt(np.mean(prediction_errors(ctrl, data[-1], ahead) ** 2, axis=0))
+    scale = held_out_rms(ctrl, data[-1], ahead)
     scale = np.where(scale > 0, scale, np.nan)
     runs = {}
     for traj in load_dataset(folder / "trajectories.h5").trajectories:
