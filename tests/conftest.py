@@ -21,6 +21,13 @@ def simulate(sys, u, x0=None, noise=0.0, seed=0):
     return y, x
 
 
+def data_of(tmp_path):
+    """The data runs a study run wrote into ``tmp_path / "run"`` (its ``data.h5``)."""
+    from identification.datasets import load_dataset
+
+    return list(load_dataset(tmp_path / "run" / "data.h5"))
+
+
 @pytest.fixture(scope="session")
 def lti_data():
     """Noise-free data of a 2-input, 2-output, order-4 system."""

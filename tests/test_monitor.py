@@ -1,4 +1,6 @@
-"""toolbox.monitor: a watch on DeePC's predictions in the loop, and its fallback to the plan."""
+"""toolbox.monitor: a watch on DeePC's predictions in the loop, and its fallback to the plan; the
+studies' ``--set monitor=...``."""
+import dataclasses
 import logging
 
 import numpy as np
@@ -9,8 +11,10 @@ from conftest import random_system
 from identification.datasets import Trajectory
 from models import LTIPlant
 from toolbox import DeePC, PredictionMonitor, closed_loop
+from toolbox.lattice import LatticeSettings, check_run
 from toolbox.monitor import window_shift
 from toolbox.studies.predictions import prediction_errors
+from toolbox.studies.report import format_table
 
 
 def _data(sys, T=300, seed=1):
@@ -132,3 +136,40 @@ def test_windows_that_do_not_overlap_are_named_not_watched_in_silence(caplog):
     assert "shares no sample with the one before (apply at least T_ini = 4?)" in caplog.text
     assert caplog.text.count("shares no sample") == 1  # once per run
     assert watched.switched_at is None  # it could compare nothing
+
+
+def test_the_monitor_hands_deepc_over_to_the_plan_and_the_run_says_when(tmp_path):
+    from identification.datasets import load_dataset
+    from toolbox.lattice import run_lattice
+    from toolbox.studies.data import data_key
+    from toolbox.studies.settings import parse_overrides
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=3600.0,
+                        **parse_overrides(["monitor=outer,inner", "monitor_ahead=2", "monitor_threshold=3"]))
+    assert s.monitor == ("outer", "inner") and data_key(s) == data_key(dataclasses.replace(s, monitor=()))
+    res = run_lattice(s, tmp_path / "run", scenarios=("congested",), controllers=("deepc", "none"))
+    deepc = res["scenarios"]["congested"]["deepc"]
+    assert res["info"]["monitor"]["regions"] == ["outer", "inner"] and min(res["info"]["monitor"]["scale"]) > 0
+    switched = deepc["monitor_switched_min"]
+    assert switched is not None and 0 < switched < 60
+    runs = {t.metadata["controller"]: t for t in load_dataset(tmp_path / "run" / "trajectories.h5").trajectories}
+    traj, plan = runs["deepc"], runs["no_control"].u[0, :2]
+    k = int(round(switched * 60 / traj.dt))  # the sample of the switch
+    assert_allclose(traj.u[k:, :2], np.tile(plan, (len(traj.u) - k, 1)))  # the plan from the switch on
+    off = run_lattice(dataclasses.replace(s, monitor_threshold=1e6), tmp_path / "off", scenarios=("congested",),
+                      controllers=("deepc", "none"))
+    assert off["scenarios"]["congested"]["deepc"]["monitor_switched_min"] is None
+    assert f"the prediction monitor handed it over to the plan at {switched:.1f} min" in format_table(res)
+    assert "deepc: travel time" in format_table(off) and "prediction monitor" not in format_table(off)
+    assert "monitor_switched_min" not in res["scenarios"]["congested"]["no_control"]
+    with pytest.raises(ValueError, match="monitor: ramp not among the regions"):
+        check_run(dataclasses.replace(s, monitor=("ramp",)), tmp_path / "o")  # before any simulation
+    assert LatticeSettings(plant="mfd", horizon=4).monitor_ahead == 5  # unchecked against the horizon while off
+    for bad, match in ((dict(monitor_ahead=0), "monitor_ahead must be an integer from 1 to the horizon"),
+                       (dict(monitor=("outer",), horizon=4), "monitor_ahead must be an integer from 1 to the horizon 4"),
+                       (dict(monitor_threshold=0.0), "monitor_threshold must be a positive number"),
+                       (dict(monitor_drift=-1.0), "monitor_drift must be a non-negative number"),
+                       (dict(monitor=("",)), "monitor must be region names"),
+                       (dict(monitor=("outer",), deepc_regimes=1.0), "monitor and deepc_regimes cannot be combined")):
+        with pytest.raises(ValueError, match=match):
+            LatticeSettings(plant="mfd", **bad)
