@@ -29,7 +29,7 @@ from .casestudy import CaseStudy
 from .processes import fork_jobs, fork_map
 from .settings import ADDED_FIELDS, LatticeSettings, case_study, key_fields
 
-__all__ = ["collect_data", "data_gains", "unsigned_inputs", "data_settings", "data_steps", "data_key", "region_lane_km",
+__all__ = ["collect_data", "ensemble_data", "data_gains", "unsigned_inputs", "data_settings", "data_steps", "data_key", "region_lane_km",
            "short_road_share", "CONTROLLER_FIELDS", "SHORT_ROAD_KM"]
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,7 @@ CONTROLLER_FIELDS = frozenset({
     "lambda_y", "deepc_online", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "mfd_plateau", "reference_share",
     "gate_reference", "plan_floor", "plan_hold", "plan_band", "hold_unsigned", "deepc_regimes",
-    "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold",
+    "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk", "deepc_pool",
     "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",
     "gate_check", "gate_check_seed"})
@@ -321,6 +321,14 @@ def collect_data(settings: LatticeSettings):
                                                    "settings": dataclasses.asdict(settings)}))
     log.info("data cached in %s", path)
     return trajs, road
+
+
+def ensemble_data(settings: LatticeSettings) -> list:
+    """The data sets of ``settings.deepc_ensemble``: one list of trajectories per seed, each the data
+    a run with ``data_seed`` at that seed collects (:func:`collect_data`, from the cache when it
+    holds them)."""
+    return [collect_data(dataclasses.replace(settings, data_seed=s, deepc_ensemble=(), deepc_pool=False))[0]
+            for s in settings.deepc_ensemble]
 
 
 def _from_dataset(ds: Dataset, settings: LatticeSettings):

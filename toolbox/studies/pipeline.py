@@ -60,6 +60,7 @@ from identification.sysid import arx, prediction_error
 from models.aggregates import AGGREGATES
 
 from ..deepc import DeePC
+from ..ensemble import EnsembleDeePC
 from ..gating import FeedbackGating
 from ..loop import ConstantController, closed_loop
 from ..monitor import PredictionMonitor
@@ -68,7 +69,8 @@ from ..nmpc import region_nmpc
 from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
-from .data import SHORT_ROAD_KM, collect_data, data_gains, data_steps, region_lane_km, short_road_share
+from .data import (SHORT_ROAD_KM, collect_data, data_gains, data_steps, ensemble_data, region_lane_km,
+                   short_road_share)
 from .gates import apply_gate_check, require_gates
 from .inputs import _input_indices, hold_unsigned_inputs, input_bounds, input_reference
 from .predictions import deepc_options, held_out_rms
@@ -211,12 +213,14 @@ def _tts_weights(settings, road, names, which) -> np.ndarray:
     return settings.tts_weight * lane / lane.sum()
 
 
-def build_controllers(settings, data, fits, plant, which, road=None):
+def build_controllers(settings, data, fits, plant, which, road=None, ensemble=None):
     """The controllers to compare, all with the same cost, constraints and horizon.
 
     ``road`` (the data runs' road data of :func:`collect_data`) is needed by the controllers
-    built on the MFD region model (``mpc_mfd``, ``nmpc``). Returns ``(controllers, reference,
-    info)``: the reference is ``settings.reference_share`` times each region's critical density.
+    built on the MFD region model (``mpc_mfd``, ``nmpc``), ``ensemble`` (the data sets of
+    :func:`~toolbox.studies.data.ensemble_data`) by DeePC with ``settings.deepc_ensemble``. Returns
+    ``(controllers, reference, info)``: the reference is ``settings.reference_share`` times each
+    region's critical density.
     """
     us, ys = [t.u for t in data[:-1]], [t.y for t in data[:-1]]
     names = region_names(plant)
@@ -247,6 +251,23 @@ def build_controllers(settings, data, fits, plant, which, road=None):
             info["pe"] = {regimes.describe(k): r.pe_report.summary() for k, r in enumerate(regimes.regimes)}
             info["deepc_regimes"] = {"edges": [float(edge)], "columns": regimes.columns,
                                      "inputs_exciting": [bool(r.pe_report.inputs_exciting) for r in regimes.regimes]}
+        elif settings.deepc_ensemble:
+            # one input sequence for the predictors of several data sets, their spread a cost
+            if ensemble is None or len(ensemble) != len(settings.deepc_ensemble):
+                raise ValueError(f"deepc_ensemble {list(settings.deepc_ensemble)} needs one data set per seed: "
+                                 "build_controllers(..., ensemble=ensemble_data(settings))")
+            sets = [(us, ys)] + [([t.u for t in d[:-1]], [t.y for t in d[:-1]]) for d in ensemble]
+            own = settings.data_seed if settings.data_seed is not None else settings.seed
+            info["deepc_ensemble"] = {"data_seeds": [own, *settings.deepc_ensemble], "pooled": settings.deepc_pool}
+            if settings.deepc_pool:  # the comparison: the same data in one mosaic Hankel matrix
+                ctrls["deepc"] = DeePC([u for s in sets for u in s[0]], [y for s in sets for y in s[1]],
+                                       settings.T_ini, settings.horizon, **kw)
+                info["pe"] = ctrls["deepc"].pe_report.summary()
+            else:
+                ctrls["deepc"] = EnsembleDeePC(sets, settings.T_ini, settings.horizon, risk=settings.deepc_risk, **kw)
+                info["pe"] = ctrls["deepc"].members[0].pe_report.summary()
+                info["deepc_ensemble"].update(risk=settings.deepc_risk,
+                                              pe=[mem.pe_report.summary() for mem in ctrls["deepc"].members])
         else:
             deepc = functools.partial(OnlineDeePC, every=settings.deepc_online) if settings.deepc_online else DeePC
             ctrls["deepc"] = deepc(us, ys, settings.T_ini, settings.horizon, **kw)
@@ -673,6 +694,7 @@ def _run_study(settings, out, scenarios, controllers):
     settings, gate_verdict = apply_gate_check(settings, out)  # "apply": the recommended stages and gates
     t1 = time.perf_counter()
     data, road = collect_data(settings)
+    ensemble = ensemble_data(settings) if settings.deepc_ensemble and "deepc" in controllers else None
     t_data = time.perf_counter() - t1
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
@@ -681,7 +703,7 @@ def _run_study(settings, out, scenarios, controllers):
     fits = fit_lattice_mfd(road, regions, settings.mfd_degree, settings.mfd_method, settings.mfd_plateau_share,
                            settings.mfd_plateau, settings.density_aggregate, quiet=quiet)
     save_mfd_plot([fits[r] for r in regions], out / "mfd.png")
-    ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road)
+    ctrls, rho_cr, info = build_controllers(settings, data, fits, probe, controllers, road=road, ensemble=ensemble)
     info["mfd_reference_used"] = {r: r not in quiet for r in regions}
     info["data_gains"] = data_gains(data, probe.n_inputs, regions)
     probe.close()

@@ -30,7 +30,8 @@ STUDY_FIELDS = ("sumocfg", "net_file", "inner", "demand_scales")
 ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regimes", "tracking_below", "traffic_model",
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
                 "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned", "plan_band",
-                "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold")
+                "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk",
+                "deepc_pool")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -234,6 +235,21 @@ class LatticeSettings:
     """Online data updates of DeePC (:class:`toolbox.online.OnlineDeePC`): every this many solves,
     DeePC is rebuilt on the data runs plus the samples of the run so far; 0 (default): the data
     runs only, as in the paper."""
+    deepc_ensemble: tuple[int, ...] = ()
+    """Data seeds of further data sets for DeePC: with any, DeePC is an
+    :class:`toolbox.ensemble.EnsembleDeePC` over the run's own data set (of ``data_seed``, or of
+    ``seed``) and the data set of each seed here (collected, cached and keyed as with ``data_seed``,
+    each with its last run held out). One input sequence is chosen for all their predictors, and the
+    spread of their predictions costs :attr:`deepc_risk`: DeePC moves where the data sets agree. The
+    MFD, the other controllers and the data gains use the run's own data set. Empty (default): one
+    data set. ``--set deepc_ensemble=100,101,102``."""
+    deepc_risk: float = 1.0
+    """Weight of the spread of :attr:`deepc_ensemble`'s predictions (``risk`` of
+    :class:`toolbox.ensemble.EnsembleDeePC`; 1 with two-sided tracking: the mean of the members' costs)."""
+    deepc_pool: bool = False
+    """With :attr:`deepc_ensemble`: pool the data sets (their training runs) into one DeePC's mosaic
+    Hankel matrix instead of one predictor each, the other way to use the same data (a ``g`` may
+    mix the sets' columns, and nothing weighs their disagreement)."""
     monitor: tuple[str, ...] = ()
     """Regions whose density a watch on DeePC's predictions follows (:class:`toolbox.monitor.PredictionMonitor`),
     e.g. ``outer``. Each is compared :attr:`monitor_ahead` samples on with what DeePC's data model predicted
@@ -462,6 +478,20 @@ class LatticeSettings:
               f"deepc_regimes must be None or a positive share of the critical density, got {self.deepc_regimes!r}")
         check(not (self.deepc_regimes is not None and self.deepc_online),
               "deepc_regimes and deepc_online cannot be combined (the online rebuild keeps one predictor)")
+        if isinstance(self.deepc_ensemble, (list, int)) and not isinstance(self.deepc_ensemble, bool):
+            self.deepc_ensemble = tuple(self.deepc_ensemble) if isinstance(self.deepc_ensemble, list) \
+                else (self.deepc_ensemble,)
+        own = self.data_seed if self.data_seed is not None else self.seed
+        check(isinstance(self.deepc_ensemble, tuple) and all(is_int(s) and s >= 0 for s in self.deepc_ensemble)
+              and len(set(self.deepc_ensemble)) == len(self.deepc_ensemble) and own not in self.deepc_ensemble,
+              f"deepc_ensemble must be distinct non-negative data seeds other than the run's own data seed {own!r}, "
+              f"got {self.deepc_ensemble!r}")
+        check(not (self.deepc_ensemble and (self.deepc_regimes is not None or self.deepc_online)),
+              "deepc_ensemble cannot be combined with deepc_regimes or deepc_online (each keeps one data set)")
+        check(isinstance(self.deepc_pool, bool) and (not self.deepc_pool or self.deepc_ensemble),
+              f"deepc_pool must be True or False, and True only with deepc_ensemble, got {self.deepc_pool!r}")
+        check(is_num(self.deepc_risk) and np.isfinite(self.deepc_risk) and self.deepc_risk >= 0,
+              f"deepc_risk must be a finite non-negative number, got {self.deepc_risk!r}")
         check(not (self.deepc_regimes is not None and self.monitor),
               "monitor and deepc_regimes cannot be combined (the watch needs one predictor's predict)")
         check(is_int(self.deepc_online) and self.deepc_online >= 0,
@@ -671,6 +701,11 @@ def parse_overrides(items):
             out[key] = None
         elif any(k.startswith("tuple[str") for k in kinds):
             out[key] = tuple(v.strip() for v in text.split(",") if v.strip())
+        elif any(k.startswith("tuple[int") for k in kinds):
+            try:
+                out[key] = tuple(int(v) for v in text.split(",") if v.strip())
+            except ValueError:
+                raise ValueError(f"{item!r}: {key} takes integers separated by commas") from None
         elif any(k.startswith("tuple") for k in kinds):
             try:
                 out[key] = tuple(float(v) for v in text.split(","))
