@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from conftest import random_system, simulate
+from conftest import data_of, random_system, simulate
 from models import LTIPlant
 from toolbox import DeePC, EnsembleDeePC, PredictionMonitor, closed_loop
 
@@ -171,6 +171,21 @@ def test_the_study_runs_deepc_on_several_data_sets(tmp_path):
                                          data_cache=str(tmp_path / "cache")))[0]
     other = collect_data(LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=3600.0))[0]
     assert not np.allclose(seven[0].y, other[0].y)
+    # the run folder holds every data set: its predictor is rebuilt from the folder alone
+    from toolbox.studies.pipeline import deepc_validation_error
+    from toolbox.studies.predictions import deepc_predictor, load_ensemble, run_prediction_errors
+
+    sets = load_ensemble(tmp_path / "run")
+    assert [len(d) for d in sets] == [4, 4] and np.allclose(sets[0][0].y, seven[0].y)
+    rebuilt = deepc_predictor(s, data_of(tmp_path), 2, sets)
+    assert isinstance(rebuilt, EnsembleDeePC) and len(rebuilt.members) == 3
+    assert_allclose(deepc_validation_error(rebuilt, data_of(tmp_path)[-1], s.horizon),
+                    res["info"]["deepc_validation_nrmse"], rtol=1e-9)
+    errs = run_prediction_errors(tmp_path / "run", ahead=2)
+    assert np.all(np.isfinite(errs["runs"][("congested", "deepc")]["rms"]))
+    (tmp_path / "run" / "data_ensemble.h5").unlink()
+    with pytest.raises(FileNotFoundError, match="has no data_ensemble.h5"):
+        run_prediction_errors(tmp_path / "run")
     # pooled: one DeePC on the three sets' training runs, its columns theirs together
     import re
 

@@ -60,7 +60,6 @@ from identification.sysid import arx, prediction_error
 from models.aggregates import AGGREGATES
 
 from ..deepc import DeePC
-from ..ensemble import EnsembleDeePC
 from ..gating import FeedbackGating
 from ..loop import ConstantController, closed_loop
 from ..monitor import PredictionMonitor
@@ -73,7 +72,7 @@ from .data import (SHORT_ROAD_KM, collect_data, data_gains, data_steps, ensemble
                    short_road_share)
 from .gates import apply_gate_check, require_gates
 from .inputs import _input_indices, hold_unsigned_inputs, input_bounds, input_reference
-from .predictions import deepc_options, held_out_rms
+from .predictions import ENSEMBLE_FILE, deepc_data_sets, deepc_options, held_out_rms, study_deepc
 from .processes import fork_jobs, fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
                      regime_figures, region_columns, save_json, unfinished_excess)
@@ -252,19 +251,17 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
             info["deepc_regimes"] = {"edges": [float(edge)], "columns": regimes.columns,
                                      "inputs_exciting": [bool(r.pe_report.inputs_exciting) for r in regimes.regimes]}
         elif settings.deepc_ensemble:
-            # one input sequence for the predictors of several data sets, their spread a cost
-            if ensemble is None or len(ensemble) != len(settings.deepc_ensemble):
+            # one input sequence for the predictors of several data sets (or the sets pooled)
+            if ensemble is None:
                 raise ValueError(f"deepc_ensemble {list(settings.deepc_ensemble)} needs one data set per seed: "
                                  "build_controllers(..., ensemble=ensemble_data(settings))")
-            sets = [(us, ys)] + [([t.u for t in d[:-1]], [t.y for t in d[:-1]]) for d in ensemble]
+            ctrls["deepc"] = study_deepc(settings, deepc_data_sets(data, ensemble), Q=Q, R=settings.R,
+                                         pe_check="warn", **common)
             own = settings.data_seed if settings.data_seed is not None else settings.seed
             info["deepc_ensemble"] = {"data_seeds": [own, *settings.deepc_ensemble], "pooled": settings.deepc_pool}
-            if settings.deepc_pool:  # the comparison: the same data in one mosaic Hankel matrix
-                ctrls["deepc"] = DeePC([u for s in sets for u in s[0]], [y for s in sets for y in s[1]],
-                                       settings.T_ini, settings.horizon, **kw)
+            if settings.deepc_pool:
                 info["pe"] = ctrls["deepc"].pe_report.summary()
             else:
-                ctrls["deepc"] = EnsembleDeePC(sets, settings.T_ini, settings.horizon, risk=settings.deepc_risk, **kw)
                 info["pe"] = ctrls["deepc"].members[0].pe_report.summary()
                 info["deepc_ensemble"].update(risk=settings.deepc_risk,
                                               pe=[mem.pe_report.summary() for mem in ctrls["deepc"].members])
@@ -697,6 +694,10 @@ def _run_study(settings, out, scenarios, controllers):
     ensemble = ensemble_data(settings) if settings.deepc_ensemble and "deepc" in controllers else None
     t_data = time.perf_counter() - t1
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
+    if ensemble is not None:  # the run folder holds every data set its DeePC learnt from
+        save_dataset(out / ENSEMBLE_FILE, Dataset([t for d in ensemble for t in d],
+                                                  metadata={"data_seeds": list(settings.deepc_ensemble),
+                                                            "runs": [len(d) for d in ensemble]}))
     probe = study.make_plant(settings, scenarios[0], settings.seed)
     regions = region_names(probe)
     quiet = unused_references(settings, regions, controllers)

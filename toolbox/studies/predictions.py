@@ -1,7 +1,7 @@
 """How well DeePC's data model predicted a run: its errors on recorded trajectories.
 
 :func:`prediction_errors` runs DeePC's predictor (:meth:`toolbox.deepc.DeePC.predict`, the
-regularised fit with the future inputs fixed) along a recorded trajectory and returns, for
+regularised fit with the future inputs fixed; the mean of the data sets' for an ensemble) along a recorded trajectory and returns, for
 every window, the measured output minus the predicted one some samples ahead. Given the inputs
 that were applied, this says whether the data model was right about what they did; it cannot
 say what other inputs would have done.
@@ -22,10 +22,16 @@ import numpy as np
 from identification.datasets import Trajectory, load_dataset
 
 from ..deepc import DeePC
+from ..ensemble import EnsembleDeePC
 from ..monitor import causal_prediction
 from .settings import LatticeSettings
 
-__all__ = ["deepc_options", "deepc_predictor", "prediction_errors", "held_out_rms", "run_prediction_errors"]
+__all__ = ["deepc_options", "deepc_data_sets", "study_deepc", "deepc_predictor", "prediction_errors", "held_out_rms",
+           "run_prediction_errors", "ENSEMBLE_FILE", "load_ensemble"]
+
+ENSEMBLE_FILE = "data_ensemble.h5"
+"""A run folder's file of the further data sets of :attr:`~LatticeSettings.deepc_ensemble` (their
+runs in order, ``runs`` per set in its metadata), beside ``data.h5``."""
 
 
 def deepc_options(settings: LatticeSettings) -> dict:
@@ -33,20 +39,47 @@ def deepc_options(settings: LatticeSettings) -> dict:
     return dict(lambda_g=settings.lambda_g, g_norm="projection", lambda_y=settings.lambda_y)
 
 
-def deepc_predictor(settings: LatticeSettings, data, n_inputs: int) -> DeePC:
+def deepc_data_sets(data, ensemble=None) -> list:
+    """DeePC's data sets of a run: ``[(u_data, y_data)]`` of the training runs (all but the last,
+    held out) of ``data``, then of each data set of ``ensemble``
+    (:func:`~toolbox.studies.data.ensemble_data`), in order."""
+    sets = [list(data)] + [list(d) for d in (ensemble or [])]
+    for k, runs in enumerate(sets):
+        if len(runs) < 2:
+            raise ValueError(f"a run's data sets hold at least two runs each (one is held out); set {k} has "
+                             f"{len(runs)}")
+    return [([t.u for t in runs[:-1]], [t.y for t in runs[:-1]]) for runs in sets]
+
+
+def study_deepc(settings: LatticeSettings, sets: list, **kw):
+    """The study's DeePC on ``sets`` (:func:`deepc_data_sets`): :class:`~toolbox.DeePC` on the first,
+    an :class:`~toolbox.EnsembleDeePC` on all of them with :attr:`~LatticeSettings.deepc_ensemble`,
+    or one DeePC on them pooled with :attr:`~LatticeSettings.deepc_pool`. ``kw``: the costs, bounds
+    and other options (:func:`deepc_options` added here)."""
+    kw = dict(kw, **deepc_options(settings))
+    if settings.deepc_ensemble and len(sets) != len(settings.deepc_ensemble) + 1:
+        raise ValueError(f"deepc_ensemble {list(settings.deepc_ensemble)} needs one data set per seed besides the "
+                         f"run's own, got {len(sets) - 1}")
+    if settings.deepc_ensemble and not settings.deepc_pool:
+        return EnsembleDeePC(sets, settings.T_ini, settings.horizon, risk=settings.deepc_risk, **kw)
+    if settings.deepc_ensemble:  # the same data in one mosaic Hankel matrix
+        return DeePC([u for s in sets for u in s[0]], [y for s in sets for y in s[1]], settings.T_ini,
+                     settings.horizon, **kw)
+    return DeePC(sets[0][0], sets[0][1], settings.T_ini, settings.horizon, **kw)
+
+
+def deepc_predictor(settings: LatticeSettings, data, n_inputs: int, ensemble=None):
     """A DeePC with the predictor of a run's: built on the training runs (all but the last) of
-    ``data`` with ``settings``' ``T_ini``, horizon, regulariser and slack; the inputs past the
-    first ``n_inputs`` are exogenous. Its costs are placeholders (they do not enter
-    :meth:`~toolbox.deepc.DeePC.predict`)."""
+    ``data`` (and of ``ensemble``'s data sets, for a run with
+    :attr:`~LatticeSettings.deepc_ensemble`) with ``settings``' ``T_ini``, horizon, regulariser and
+    slack (:func:`study_deepc`); the inputs past the first ``n_inputs`` are exogenous. Its costs
+    are placeholders (they do not enter :meth:`~toolbox.deepc.DeePC.predict`)."""
     data = list(data)
-    if len(data) < 2:
-        raise ValueError(f"a run's data hold at least two runs (one is held out), got {len(data)}")
+    sets = deepc_data_sets(data, ensemble)
     m, p = data[0].u.shape[1], data[0].y.shape[1]
     if not 0 < n_inputs <= m:
         raise ValueError(f"n_inputs must be between 1 and the data's {m} inputs, got {n_inputs}")
-    return DeePC([t.u for t in data[:-1]], [t.y for t in data[:-1]], settings.T_ini, settings.horizon,
-                 Q=np.ones(p), R=1.0, exogenous=list(range(n_inputs, m)), pe_check="off",
-                 **deepc_options(settings))
+    return study_deepc(settings, sets, Q=np.ones(p), R=1.0, exogenous=list(range(n_inputs, m)), pe_check="off")
 
 
 def prediction_errors(ctrl: DeePC, traj: Trajectory, ahead: int = 1) -> np.ndarray:
@@ -122,7 +155,8 @@ def run_prediction_errors(folder, ahead: int = 1) -> dict:
     Raises
     ------
     FileNotFoundError
-        When the folder lacks ``results.json``, ``data.h5`` or ``trajectories.h5``.
+        When the folder lacks ``results.json``, ``data.h5`` or ``trajectories.h5`` (or, for a run
+        with ``deepc_ensemble``, :data:`ENSEMBLE_FILE`).
     """
     folder = Path(folder)
     for name in ("results.json", "data.h5", "trajectories.h5"):
@@ -132,7 +166,8 @@ def run_prediction_errors(folder, ahead: int = 1) -> dict:
     known = set(LatticeSettings.__dataclass_fields__)
     settings = LatticeSettings(**{k: v for k, v in summary["settings"].items() if k in known})
     data = list(load_dataset(folder / "data.h5").trajectories)
-    ctrl = deepc_predictor(settings, data, _chosen_inputs(data[0]))
+    ensemble = load_ensemble(folder) if settings.deepc_ensemble else None
+    ctrl = deepc_predictor(settings, data, _chosen_inputs(data[0]), ensemble)
     scale = held_out_rms(ctrl, data[-1], ahead)
     scale = np.where(scale > 0, scale, np.nan)
     runs = {}
@@ -142,6 +177,21 @@ def run_prediction_errors(folder, ahead: int = 1) -> dict:
             "bias": e.mean(axis=0).tolist(), "rms": np.sqrt(np.mean(e ** 2, axis=0)).tolist(), "errors": e}
     return {"regions": list(summary["info"].get("regions", [])), "ahead": ahead, "validation_rms": scale.tolist(),
             "T_ini": settings.T_ini, "runs": runs}
+
+
+def load_ensemble(folder) -> list:
+    """The further data sets of a run folder with ``deepc_ensemble`` (:data:`ENSEMBLE_FILE`): one
+    list of trajectories per set, in the order of the run's ``deepc_ensemble``."""
+    path = Path(folder) / ENSEMBLE_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder} is a run with deepc_ensemble but has no {ENSEMBLE_FILE} (its other data "
+                                "sets)")
+    ds = load_dataset(path)
+    trajs, sizes = list(ds.trajectories), [int(n) for n in ds.metadata["runs"]]
+    if sum(sizes) != len(trajs):
+        raise ValueError(f"{path}: its metadata count {sum(sizes)} runs, the file holds {len(trajs)}")
+    edges = np.cumsum([0, *sizes])
+    return [trajs[a:b] for a, b in zip(edges[:-1], edges[1:])]
 
 
 def _chosen_inputs(traj: Trajectory) -> int:
