@@ -199,6 +199,20 @@ def test_the_study_runs_deepc_on_several_data_sets(tmp_path):
         res["scenarios"]["congested"]["deepc"]["time_in_system_min"]
 
 
+def test_mpc_can_learn_from_the_ensemble_s_data(tmp_path):
+    from toolbox.lattice import LatticeSettings, run_lattice
+
+    s = LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=1800.0, data_cache=str(tmp_path / "cache"),
+                        deepc_ensemble=(7,))
+    own = run_lattice(s, tmp_path / "own", scenarios=("congested",), controllers=("mpc",))
+    pooled = run_lattice(dataclasses.replace(s, mpc_pool=True), tmp_path / "pooled", scenarios=("congested",),
+                         controllers=("mpc",))
+    assert "mpc_data_sets" not in own["info"] and pooled["info"]["mpc_data_sets"] == 2
+    assert not (tmp_path / "own" / "data_ensemble.h5").exists()  # no controller of that run used the set
+    assert (tmp_path / "pooled" / "data_ensemble.h5").is_file()
+    assert not np.allclose(own["info"]["mpc_validation_nrmse"], pooled["info"]["mpc_validation_nrmse"])
+
+
 def test_bad_ensemble_settings_are_named():
     from toolbox.lattice import LatticeSettings
     from toolbox.studies.settings import parse_overrides
@@ -213,6 +227,8 @@ def test_bad_ensemble_settings_are_named():
         LatticeSettings(plant="mfd", deepc_ensemble=(4,), deepc_regimes=1.0)
     with pytest.raises(ValueError, match="True only with deepc_ensemble"):
         LatticeSettings(plant="mfd", deepc_pool=True)
+    with pytest.raises(ValueError, match="mpc_pool must be True or False, and True only with deepc_ensemble"):
+        LatticeSettings(plant="mfd", mpc_pool=True)
     with pytest.raises(ValueError, match="deepc_risk"):
         LatticeSettings(plant="mfd", deepc_ensemble=(4,), deepc_risk=-1.0)
     with pytest.raises(ValueError, match="integers separated by commas"):

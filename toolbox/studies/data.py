@@ -40,7 +40,7 @@ CONTROLLER_FIELDS = frozenset({
     "lambda_y", "deepc_online", "arx_order", "gating_kp", "gating_ki", "R_mpc_mfd", "mpc_mfd_density", "R_nmpc", "nmpc_horizon",
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "mfd_plateau", "reference_share",
     "gate_reference", "plan_floor", "plan_hold", "plan_band", "hold_unsigned", "deepc_regimes",
-    "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk", "deepc_pool",
+    "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk", "deepc_pool", "mpc_pool",
     "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",
     "gate_check", "gate_check_seed"})
@@ -327,7 +327,8 @@ def ensemble_data(settings: LatticeSettings) -> list:
     """The data sets of ``settings.deepc_ensemble``: one list of trajectories per seed, each the data
     a run with ``data_seed`` at that seed collects (:func:`collect_data`, from the cache when it
     holds them)."""
-    return [collect_data(dataclasses.replace(settings, data_seed=s, deepc_ensemble=(), deepc_pool=False))[0]
+    return [collect_data(dataclasses.replace(settings, data_seed=s, deepc_ensemble=(), deepc_pool=False,
+                                             mpc_pool=False))[0]
             for s in settings.deepc_ensemble]
 
 

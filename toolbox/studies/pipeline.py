@@ -272,7 +272,16 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
         if settings.monitor:
             ctrls["deepc"], info["monitor"] = watched(settings, ctrls["deepc"], data[-1], names)
     if "mpc" in which:
-        model = arx(us, ys, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
+        if settings.mpc_pool:  # the same data as the ensemble's DeePC
+            if ensemble is None:
+                raise ValueError("mpc_pool needs the ensemble's data sets: build_controllers(..., "
+                                 "ensemble=ensemble_data(settings))")
+            sets = deepc_data_sets(data, ensemble)
+            mu, my = [u for s in sets for u in s[0]], [y for s in sets for y in s[1]]
+            info["mpc_data_sets"] = len(sets)
+        else:
+            mu, my = us, ys
+        model = arx(mu, my, settings.arx_order, settings.arx_order, dt=plant.dt, ridge=1e-6)
         sys = model.to_state_space(minimal=True)
         ctrls["mpc"] = LinearMPC(sys, settings.horizon, Q=Q, R=settings.R_mpc,
                                  T_ini=max(settings.T_ini, sys.nstates // plant.n_outputs + 1), **common)
@@ -691,7 +700,8 @@ def _run_study(settings, out, scenarios, controllers):
     settings, gate_verdict = apply_gate_check(settings, out)  # "apply": the recommended stages and gates
     t1 = time.perf_counter()
     data, road = collect_data(settings)
-    ensemble = ensemble_data(settings) if settings.deepc_ensemble and "deepc" in controllers else None
+    users = {"deepc", "mpc"} if settings.mpc_pool else {"deepc"}
+    ensemble = ensemble_data(settings) if settings.deepc_ensemble and users & set(controllers) else None
     t_data = time.perf_counter() - t1
     save_dataset(out / "data.h5", Dataset(data, metadata={"settings": dataclasses.asdict(settings)}))
     if ensemble is not None:  # the run folder holds every data set its DeePC learnt from

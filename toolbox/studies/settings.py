@@ -31,7 +31,7 @@ ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regime
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
                 "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned", "plan_band",
                 "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk",
-                "deepc_pool")
+                "deepc_pool", "mpc_pool")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -250,6 +250,10 @@ class LatticeSettings:
     """With :attr:`deepc_ensemble`: pool the data sets (their training runs) into one DeePC's mosaic
     Hankel matrix instead of one predictor each, the other way to use the same data (a ``g`` may
     mix the sets' columns, and nothing weighs their disagreement)."""
+    mpc_pool: bool = False
+    """With :attr:`deepc_ensemble`: fit MPC's ARX model on the run's data set and the ensemble's
+    sets pooled, so that MPC learns from the same data as the ensemble's DeePC (default: the run's
+    own data set only)."""
     monitor: tuple[str, ...] = ()
     """Regions whose density a watch on DeePC's predictions follows (:class:`toolbox.monitor.PredictionMonitor`),
     e.g. ``outer``. Each is compared :attr:`monitor_ahead` samples on with what DeePC's data model predicted
@@ -490,6 +494,8 @@ class LatticeSettings:
               "deepc_ensemble cannot be combined with deepc_regimes or deepc_online (each keeps one data set)")
         check(isinstance(self.deepc_pool, bool) and (not self.deepc_pool or self.deepc_ensemble),
               f"deepc_pool must be True or False, and True only with deepc_ensemble, got {self.deepc_pool!r}")
+        check(isinstance(self.mpc_pool, bool) and (not self.mpc_pool or self.deepc_ensemble),
+              f"mpc_pool must be True or False, and True only with deepc_ensemble, got {self.mpc_pool!r}")
         check(is_num(self.deepc_risk) and np.isfinite(self.deepc_risk) and self.deepc_risk >= 0,
               f"deepc_risk must be a finite non-negative number, got {self.deepc_risk!r}")
         check(not (self.deepc_regimes is not None and self.monitor),
