@@ -96,6 +96,10 @@ def test_the_cost_is_the_mean_prediction_plus_the_spread(risk):
     Hm = q * Tm.T @ Tm + (risk / 2) * q * sum((T - Tm).T @ (T - Tm) for T in Ts) + rw * np.eye(N)
     u = np.linalg.solve(Hm, q * Tm.T @ np.full(N, r))
     assert_allclose(res.u[:, 0], u, atol=1e-5)
+    assert_allclose(ens.spreads[-1], np.std(res.members, axis=0).mean(axis=0))
+    assert len(ens.spreads) == 1 and ens.spreads[-1][0] > 0.01  # opposite gains: they disagree
+    ens.reset()
+    assert ens.spreads == []
     assert_allclose(res.members[0][:, 0], Ts[0] @ u, atol=1e-5)
     assert_allclose(res.members[1][:, 0], Ts[1] @ u, atol=1e-5)
     assert_allclose(ens.predict_members(np.zeros((T_INI, 1)), np.zeros((T_INI, 1)), res.u)[:, :, 0],
@@ -165,7 +169,11 @@ def test_the_study_runs_deepc_on_several_data_sets(tmp_path):
     info = res["info"]["deepc_ensemble"]
     assert info["data_seeds"] == [0, 7, 8] and info["risk"] == 2.0 and len(info["pe"]) == 3
     assert len(list((tmp_path / "cache").glob("data-*.h5"))) == 3  # each data set collected and cached once
-    assert res["scenarios"]["congested"]["deepc"]["solver_failures"] == 0
+    deepc = res["scenarios"]["congested"]["deepc"]
+    assert deepc["solver_failures"] == 0
+    assert len(deepc["ensemble_spread_mean"]) == 2 and min(deepc["ensemble_spread_mean"]) > 0  # per region
+    assert all(hi >= lo for hi, lo in zip(deepc["ensemble_spread_max"], deepc["ensemble_spread_mean"]))
+    assert "ensemble_spread_mean" not in res["scenarios"]["congested"]["no_control"]
     # a member is the data a run with that data seed learns from
     seven = collect_data(LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=3600.0, data_seed=7,
                                          data_cache=str(tmp_path / "cache")))[0]

@@ -91,6 +91,10 @@ class EnsembleDeePC(PredictiveController):
     ----------
     members : list of DeePC
         One predictor per data set, in order (their own QPs are never built).
+    spreads : list of numpy.ndarray
+        Per successful solve since the last :meth:`reset`, the members' standard deviation about
+        the mean prediction averaged over the horizon, ``(p,)``: how much the data sets disagreed
+        on the inputs chosen (zero with one data set).
     risk : float
     T_ini, horizon, dt, m, p, options
 
@@ -130,6 +134,7 @@ class EnsembleDeePC(PredictiveController):
         if first.options.solver is None and first.formulation == "full":
             self.solver = first.solver  # the plain DeePC's choice for the full formulation's QP
         self._lazy_outputs = all(mem.formulation == "reduced" for mem in members)
+        self.spreads = []
 
     @property
     def pe_reports(self) -> list:
@@ -197,8 +202,15 @@ class EnsembleDeePC(PredictiveController):
         K, Np = len(self.members), self.horizon * self.p
         start = self.nv + (Np if K > 1 else 0)  # one data set: its prediction is y itself
         members = sol.x[start: start + K * Np].reshape(K, self.horizon, self.p)
+        if sol.success:
+            self.spreads.append(np.std(members, axis=0).mean(axis=0))
         return EnsembleResult(u=u, y=y, cost=sol.cost, success=sol.success, status=sol.status,
                               solve_time=time.perf_counter() - t0, iterations=sol.iterations, members=members)
+
+    def reset(self) -> None:
+        """Forget the warm start and the recorded :attr:`spreads` (e.g. before a new closed-loop run)."""
+        super().reset()
+        self.spreads = []
 
     def predict_members(self, u_ini: ArrayLike, y_ini: ArrayLike, u: ArrayLike) -> np.ndarray:
         """Each data set's prediction for given future inputs, ``(K, horizon, p)``

@@ -446,6 +446,10 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         metrics["solver_failures"] = int(rec.failures)
         if isinstance(ctrl, PredictionMonitor):  # when the watch handed over to the plan, if it did
             metrics["monitor_switched_min"] = None if ctrl.switched_at is None else ctrl.switched_at * plant.dt / 60
+        spreads = getattr(ctrl, "spreads", None)  # an ensemble's disagreement on the inputs it chose
+        if spreads is not None:
+            metrics["ensemble_spread_mean"] = np.mean(spreads, axis=0).tolist() if spreads else None
+            metrics["ensemble_spread_max"] = np.max(spreads, axis=0).tolist() if spreads else None
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
             "depart_delay_min", 0.0)
