@@ -68,11 +68,11 @@ from ..nmpc import region_nmpc
 from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
-from .data import (SHORT_ROAD_KM, collect_data, data_gains, data_steps, ensemble_data, region_lane_km,
-                   short_road_share)
+from .data import (SHORT_ROAD_KM, collect_data, data_gains, data_settings, data_steps, ensemble_data,
+                   region_lane_km, short_road_share)
 from .gates import apply_gate_check, require_gates
 from .inputs import _input_indices, hold_unsigned_inputs, input_bounds, input_reference
-from .predictions import ENSEMBLE_FILE, deepc_data_sets, deepc_options, held_out_rms, study_deepc
+from .predictions import ENSEMBLE_FILE, deepc_data_sets, deepc_options, held_out_rms, pooled, study_deepc
 from .processes import fork_jobs, fork_map
 from .report import (TABLE_ORDER, check_out_folder, format_table, input_bound_share, json_value, plot_fig3,
                      regime_figures, region_columns, save_json, unfinished_excess)
@@ -257,8 +257,8 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
                                  "build_controllers(..., ensemble=ensemble_data(settings))")
             ctrls["deepc"] = study_deepc(settings, deepc_data_sets(data, ensemble), Q=Q, R=settings.R,
                                          pe_check="warn", **common)
-            own = settings.data_seed if settings.data_seed is not None else settings.seed
-            info["deepc_ensemble"] = {"data_seeds": [own, *settings.deepc_ensemble], "pooled": settings.deepc_pool}
+            info["deepc_ensemble"] = {"data_seeds": [data_settings(settings).seed, *settings.deepc_ensemble],
+                                      "pooled": settings.deepc_pool}
             if settings.deepc_pool:
                 info["pe"] = ctrls["deepc"].pe_report.summary()
             else:
@@ -277,7 +277,7 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
                 raise ValueError("mpc_pool needs the ensemble's data sets: build_controllers(..., "
                                  "ensemble=ensemble_data(settings))")
             sets = deepc_data_sets(data, ensemble)
-            mu, my = [u for s in sets for u in s[0]], [y for s in sets for y in s[1]]
+            mu, my = pooled(sets)
             info["mpc_data_sets"] = len(sets)
         else:
             mu, my = us, ys

@@ -26,7 +26,7 @@ from ..ensemble import EnsembleDeePC
 from ..monitor import causal_prediction
 from .settings import LatticeSettings
 
-__all__ = ["deepc_options", "deepc_data_sets", "study_deepc", "deepc_predictor", "prediction_errors", "held_out_rms",
+__all__ = ["deepc_options", "deepc_data_sets", "pooled", "study_deepc", "deepc_predictor", "prediction_errors", "held_out_rms",
            "run_prediction_errors", "ENSEMBLE_FILE", "load_ensemble"]
 
 ENSEMBLE_FILE = "data_ensemble.h5"
@@ -51,6 +51,11 @@ def deepc_data_sets(data, ensemble=None) -> list:
     return [([t.u for t in runs[:-1]], [t.y for t in runs[:-1]]) for runs in sets]
 
 
+def pooled(sets: list) -> tuple[list, list]:
+    """``sets`` (:func:`deepc_data_sets`) as one data set: every set's trajectories, in order."""
+    return [u for s in sets for u in s[0]], [y for s in sets for y in s[1]]
+
+
 def study_deepc(settings: LatticeSettings, sets: list, **kw):
     """The study's DeePC on ``sets`` (:func:`deepc_data_sets`): :class:`~toolbox.DeePC` on the first,
     an :class:`~toolbox.EnsembleDeePC` on all of them with :attr:`~LatticeSettings.deepc_ensemble`,
@@ -63,8 +68,7 @@ def study_deepc(settings: LatticeSettings, sets: list, **kw):
     if settings.deepc_ensemble and not settings.deepc_pool:
         return EnsembleDeePC(sets, settings.T_ini, settings.horizon, risk=settings.deepc_risk, **kw)
     if settings.deepc_ensemble:  # the same data in one mosaic Hankel matrix
-        return DeePC([u for s in sets for u in s[0]], [y for s in sets for y in s[1]], settings.T_ini,
-                     settings.horizon, **kw)
+        return DeePC(*pooled(sets), settings.T_ini, settings.horizon, **kw)
     return DeePC(sets[0][0], sets[0][1], settings.T_ini, settings.horizon, **kw)
 
 
