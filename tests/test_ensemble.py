@@ -174,6 +174,17 @@ def test_the_study_runs_deepc_on_several_data_sets(tmp_path):
     assert len(deepc["ensemble_spread_mean"]) == 2 and min(deepc["ensemble_spread_mean"]) > 0  # per region
     assert all(hi >= lo for hi, lo in zip(deepc["ensemble_spread_max"], deepc["ensemble_spread_mean"]))
     assert "ensemble_spread_mean" not in res["scenarios"]["congested"]["no_control"]
+    # per sample in trajectories.h5: NaN in the warm-up, the run's figures its mean and max
+    from identification.datasets import load_dataset
+
+    runs = {t.metadata["controller"]: t for t in load_dataset(tmp_path / "run" / "trajectories.h5").trajectories}
+    per_sample = runs["deepc"].extra["ensemble_spread"]
+    assert per_sample.shape == runs["deepc"].y.shape and np.all(np.isnan(per_sample[:s.T_ini]))
+    solved = np.all(np.isfinite(per_sample), axis=1)
+    assert solved[s.T_ini:].all()
+    assert_allclose(per_sample[solved].mean(axis=0), deepc["ensemble_spread_mean"], rtol=1e-12)
+    assert_allclose(per_sample[solved].max(axis=0), deepc["ensemble_spread_max"], rtol=1e-12)
+    assert "ensemble_spread" not in runs["no_control"].extra
     # a member is the data a run with that data seed learns from
     seven = collect_data(LatticeSettings(plant="mfd", data_runs=4, progress=False, duration=3600.0, data_seed=7,
                                          data_cache=str(tmp_path / "cache")))[0]

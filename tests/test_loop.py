@@ -93,6 +93,19 @@ def test_failed_solves_fall_back_to_previous_input(caplog):
     assert_allclose(res.u[2:, 0], 0.25)
 
 
+def test_on_solve_sees_every_solve_with_its_sample_and_result():
+    plant = LTIPlant(random_system(2, 1, 1, seed=2), u_nominal=0.1)
+    seen = []
+    res = closed_loop(plant, FailingController(), 12, [0.0], apply=2, progress=False,
+                      on_solve=lambda k, r: seen.append((k, r)))
+    assert [k for k, _ in seen] == [2, 4, 6, 8, 10]  # after the warm-up, every `apply` samples
+    assert len(seen) == len(res.solve_times) == len(res.statuses)
+    # the failing solves (the 2nd, 4th) hand over None, the others the controller's own result
+    assert [r is None for _, r in seen] == [False, True, False, True, False]
+    assert_allclose(seen[0][1].u, 0.25)
+    assert res.extra == {}
+
+
 def test_infeasible_deepc_in_loop_counts_failures():
     sys = random_system(2, 1, 1, seed=2)
     plant = LTIPlant(sys, u_min=-1, u_max=1, u_nominal=0.0)

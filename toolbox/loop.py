@@ -138,6 +138,9 @@ class ClosedLoopResult:
         Solves that failed and fell back to the previous input.
     metrics : dict
         ``plant.metrics()`` at the end of the run.
+    extra : dict
+        Further per-sample signals, each with first dimension ``T``, that the run's caller
+        recorded beside it (e.g. from ``on_solve``); empty unless the caller adds some.
     """
 
     t: np.ndarray
@@ -150,6 +153,7 @@ class ClosedLoopResult:
     statuses: list = field(default_factory=list)
     failures: int = 0
     metrics: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
 
     @property
     def u_full(self) -> np.ndarray:
@@ -212,7 +216,7 @@ def _run_bounds(bounds, lo, hi, mc: int):
 
 def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, apply: int | None = None,
                 seed: int | None = None, reset: bool = True, progress: bool = True,
-                on_step=None, until_done: bool = False, u_bounds=None) -> ClosedLoopResult:
+                on_step=None, until_done: bool = False, u_bounds=None, on_solve=None) -> ClosedLoopResult:
     """Run Algorithm 1: solve, apply the first ``apply`` inputs, shift the window, repeat.
 
     The first ``controller.T_ini`` samples are a warm-up with the plant's nominal
@@ -246,6 +250,10 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
         Show a tqdm progress bar.
     on_step : callable, optional
         Called as ``on_step(k, plant)`` after each sample (e.g. to record extra data).
+    on_solve : callable, optional
+        Called as ``on_solve(k, result)`` after each solve, with the sample ``k`` whose input
+        window it used and the controller's result (None when ``solve`` raised), whether or
+        not the loop accepted the answer (e.g. to record what the controller predicted).
     until_done : bool
         Stop as soon as ``plant.done()`` is True (after the warm-up): the controller stays
         in the loop until the network is empty, with ``steps`` as the cap.
@@ -334,8 +342,10 @@ def closed_loop(plant, controller: Controller, steps: int, y_ref, u_ref=None, ap
                     got, why = _answer(controller, res, mc, horizon, lo, hi)
                     status = str(getattr(res, "status", "")) if why is None else why
                 except Exception as exc:  # noqa: BLE001 - any controller fault falls back (documented)
-                    got, st = None, time.perf_counter() - t0
+                    got, st, res = None, time.perf_counter() - t0, None
                     status = f"error: {type(exc).__name__}: {exc}"
+                if on_solve is not None:
+                    on_solve(k, res)
                 solve_times.append(st)
                 statuses.append(status)
                 if got is not None:

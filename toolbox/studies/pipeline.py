@@ -426,13 +426,16 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
             ctrl = ctrl(plant)
         until_done = settings.duration is None
         steps = int(np.floor((settings.cap if until_done else settings.duration) / plant.dt + 1e-9))
+        # an ensemble's disagreement on the inputs it chose, per solve (a watch forwards `spreads`)
+        spread = {} if getattr(ctrl, "spreads", None) is not None else None
         t0 = time.perf_counter()
         try:
             # no control runs the plan whatever reference the controllers are given
             u_ref = "nominal" if name == "none" else input_reference(settings)
             rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref=u_ref, apply=1, seed=settings.seed,
                               progress=settings.progress, until_done=until_done, on_step=_stop_point,
-                              u_bounds=None if name == "none" else input_bounds(settings))
+                              u_bounds=None if name == "none" else input_bounds(settings),
+                              on_solve=None if spread is None else functools.partial(_record_spread, spread))
             metrics = plant.finish()  # on until empty or the plant's cap (the study sets it from settings.cap)
             road = plant.road_data()
         finally:
@@ -446,10 +449,15 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         metrics["solver_failures"] = int(rec.failures)
         if isinstance(ctrl, PredictionMonitor):  # when the watch handed over to the plan, if it did
             metrics["monitor_switched_min"] = None if ctrl.switched_at is None else ctrl.switched_at * plant.dt / 60
-        spreads = getattr(ctrl, "spreads", None)  # an ensemble's disagreement on the inputs it chose
-        if spreads is not None:
-            metrics["ensemble_spread_mean"] = np.mean(spreads, axis=0).tolist() if spreads else None
-            metrics["ensemble_spread_max"] = np.max(spreads, axis=0).tolist() if spreads else None
+        if spread is not None:
+            per_sample = np.full(np.shape(rec.y), np.nan)
+            for k, value in spread.items():
+                if k < len(per_sample):
+                    per_sample[k] = value
+            rec.extra["ensemble_spread"] = per_sample  # kept in trajectories.h5
+            seen = np.all(np.isfinite(per_sample), axis=1)
+            metrics["ensemble_spread_mean"] = per_sample[seen].mean(axis=0).tolist() if seen.any() else None
+            metrics["ensemble_spread_max"] = per_sample[seen].max(axis=0).tolist() if seen.any() else None
         metrics["wall_s"] = time.perf_counter() - t0
         metrics["travel_time_with_delay_min"] = metrics.get("travel_time_min", np.nan) + metrics.get(
             "depart_delay_min", 0.0)
@@ -461,6 +469,14 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
                  metrics.get("travel_time_min", np.nan), metrics.get("vehicles", -1), metrics.get("unfinished", -1))
         results[key] = (metrics, rec, road)
     return results
+
+
+def _record_spread(spread: dict, k: int, result) -> None:
+    """``closed_loop``'s ``on_solve`` for an ensemble: the members' standard deviation about the mean
+    prediction, averaged over the horizon, ``(p,)``, of the solve at sample ``k`` into ``spread``
+    (NaN where the solve failed or another controller answered, e.g. a watch's fallback)."""
+    value = getattr(result, "spread", None)
+    spread[k] = np.nan if value is None else np.mean(value, axis=0)
 
 
 def keep_run_files(folder: Path) -> None:
@@ -746,7 +762,7 @@ def _run_study(settings, out, scenarios, controllers):
             rd = {"density": np.asarray(rd["density"], float)[:T], "flow": np.asarray(rd["flow"], float)[:T]}
             trajs.append(Trajectory(u=rec.u_full, y=rec.y, dt=float(rec.t[1] - rec.t[0]) if len(rec.t) > 1 else 1.0,
                                     extra={"y_ref": rec.y_ref, "road_density": np.asarray(rd["density"], float),
-                                           "road_flow": np.asarray(rd["flow"], float)},
+                                           "road_flow": np.asarray(rd["flow"], float), **rec.extra},
                                     metadata={"scenario": scen, "controller": k, "failures": rec.failures}))
     save_dataset(out / "trajectories.h5", Dataset(trajs, metadata={"what": "closed-loop runs"}))
     plot_fig3(results, {s: rho_cr for s in results}, out / "fig3.png", settings.density_aggregate)

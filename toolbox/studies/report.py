@@ -108,7 +108,9 @@ def region_series(road, key, region="inner", aggregate="mean"):
 def plot_fig3(results, rho_cr, path, aggregate="mean"):
     """Density and flow of the inner region and the control inputs, per scenario (like Fig. 3).
 
-    ``aggregate`` is how the inner flow is made from its roads' (:func:`regime_figures`).
+    ``aggregate`` is how the inner flow is made from its roads' (:func:`regime_figures`). A run
+    whose record has ``extra["ensemble_spread"]`` (an ensemble DeePC, :func:`run_scenario`) gets
+    a band of that spread about its inner density: where and when its data sets disagreed.
     """
     import matplotlib
 
@@ -120,7 +122,12 @@ def plot_fig3(results, rho_cr, path, aggregate="mean"):
     for j, s in enumerate(scen):
         for key, (metrics, rec, road) in results[s].items():
             t = rec.t / 60
-            axes[0, j].plot(t, rec.y[:, 0], label=key)
+            line, = axes[0, j].plot(t, rec.y[:, 0], label=key)
+            spread = getattr(rec, "extra", {}).get("ensemble_spread")
+            if spread is not None and np.isfinite(spread[:, 0]).any():  # an ensemble: where its data sets disagreed
+                axes[0, j].fill_between(t, rec.y[:, 0] - spread[:, 0], rec.y[:, 0] + spread[:, 0],
+                                        color=line.get_color(), alpha=0.25, lw=0,
+                                        label=f"{key}: ± the data sets' spread")
             fl = region_series(road, "flow", "inner", aggregate)
             axes[1, j].plot(t, fl[:len(t)] if len(fl) >= len(t) else np.pad(fl, (0, len(t) - len(fl)),
                                                                              constant_values=np.nan), label=key)
