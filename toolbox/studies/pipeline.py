@@ -59,13 +59,11 @@ from identification.mfd_fit import fit_regions, save_mfd_plot
 from identification.sysid import arx, prediction_error
 from models.aggregates import AGGREGATES
 
-from ..deepc import DeePC
 from ..gating import FeedbackGating
 from ..loop import ConstantController, closed_loop
 from ..monitor import PredictionMonitor
 from ..mpc import LinearMPC
 from ..nmpc import region_nmpc
-from ..online import OnlineDeePC
 from ..regime import RegimeDeePC
 from .casestudy import CaseStudy
 from .data import (SHORT_ROAD_KM, collect_data, data_gains, data_settings, data_steps, ensemble_data,
@@ -240,12 +238,12 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
     Q = np.array([settings.Q if r == "inner" else settings.Q_outer for r in names])
     ctrls = {}
     if "deepc" in which:
-        kw = dict(Q=Q, R=settings.R, pe_check="warn", **deepc_options(settings), **common)
+        kw = dict(Q=Q, R=settings.R, pe_check="warn", **common)
         if settings.deepc_regimes is not None:
             # data chosen near the operating region: one predictor per side of the inner density's split
             edge = settings.deepc_regimes * rho_cr[names.index("inner")]
             ctrls["deepc"] = RegimeDeePC(us, ys, settings.T_ini, settings.horizon, output_index=names.index("inner"),
-                                         edges=[edge], **kw)
+                                         edges=[edge], **deepc_options(settings), **kw)
             regimes = ctrls["deepc"]
             info["pe"] = {regimes.describe(k): r.pe_report.summary() for k, r in enumerate(regimes.regimes)}
             info["deepc_regimes"] = {"edges": [float(edge)], "columns": regimes.columns,
@@ -255,8 +253,7 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
             if ensemble is None:
                 raise ValueError(f"deepc_ensemble {list(settings.deepc_ensemble)} needs one data set per seed: "
                                  "build_controllers(..., ensemble=ensemble_data(settings))")
-            ctrls["deepc"] = study_deepc(settings, deepc_data_sets(data, ensemble), Q=Q, R=settings.R,
-                                         pe_check="warn", **common)
+            ctrls["deepc"] = study_deepc(settings, deepc_data_sets(data, ensemble), **kw)
             info["deepc_ensemble"] = {"data_seeds": [data_settings(settings).seed, *settings.deepc_ensemble],
                                       "pooled": settings.deepc_pool}
             if settings.deepc_pool:
@@ -265,9 +262,8 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
                 info["pe"] = ctrls["deepc"].members[0].pe_report.summary()
                 info["deepc_ensemble"].update(risk=settings.deepc_risk,
                                               pe=[mem.pe_report.summary() for mem in ctrls["deepc"].members])
-        else:
-            deepc = functools.partial(OnlineDeePC, every=settings.deepc_online) if settings.deepc_online else DeePC
-            ctrls["deepc"] = deepc(us, ys, settings.T_ini, settings.horizon, **kw)
+        else:  # the run's own data set (grown in the loop with deepc_online)
+            ctrls["deepc"] = study_deepc(settings, deepc_data_sets(data), **kw)
             info["pe"] = ctrls["deepc"].pe_report.summary()
         if settings.monitor:
             ctrls["deepc"], info["monitor"] = watched(settings, ctrls["deepc"], data[-1], names)

@@ -24,6 +24,7 @@ from identification.datasets import Trajectory, load_dataset
 from ..deepc import DeePC
 from ..ensemble import EnsembleDeePC
 from ..monitor import causal_prediction
+from ..online import OnlineDeePC
 from .settings import LatticeSettings
 
 __all__ = ["deepc_options", "deepc_data_sets", "pooled", "study_deepc", "deepc_predictor", "prediction_errors", "held_out_rms",
@@ -57,8 +58,9 @@ def pooled(sets: list) -> tuple[list, list]:
 
 
 def study_deepc(settings: LatticeSettings, sets: list, **kw):
-    """The study's DeePC on ``sets`` (:func:`deepc_data_sets`): :class:`~toolbox.DeePC` on the first,
-    an :class:`~toolbox.EnsembleDeePC` on all of them with :attr:`~LatticeSettings.deepc_ensemble`,
+    """The study's DeePC on ``sets`` (:func:`deepc_data_sets`): :class:`~toolbox.DeePC` on the first
+    (an :class:`~toolbox.OnlineDeePC` with :attr:`~LatticeSettings.deepc_online`), an
+    :class:`~toolbox.EnsembleDeePC` on all of them with :attr:`~LatticeSettings.deepc_ensemble`,
     or one DeePC on them pooled with :attr:`~LatticeSettings.deepc_pool`. ``kw``: the costs, bounds
     and other options (:func:`deepc_options` added here)."""
     kw = dict(kw, **deepc_options(settings))
@@ -69,6 +71,8 @@ def study_deepc(settings: LatticeSettings, sets: list, **kw):
         return EnsembleDeePC(sets, settings.T_ini, settings.horizon, risk=settings.deepc_risk, **kw)
     if settings.deepc_ensemble:  # the same data in one mosaic Hankel matrix
         return DeePC(*pooled(sets), settings.T_ini, settings.horizon, **kw)
+    if settings.deepc_online:  # its data grow in the loop; it starts as the DeePC of the first set
+        return OnlineDeePC(sets[0][0], sets[0][1], settings.T_ini, settings.horizon, every=settings.deepc_online, **kw)
     return DeePC(sets[0][0], sets[0][1], settings.T_ini, settings.horizon, **kw)
 
 
