@@ -25,27 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from toolbox.monitor import cusum
 from toolbox.studies.predictions import run_prediction_errors
-
-
-def run_folders(paths) -> list:
-    """The run folders among ``paths``: each one that has a ``results.json``, else its ``runs/*``."""
-    out = []
-    for p in map(Path, paths):
-        if (p / "results.json").is_file():
-            out.append(p)
-        else:
-            found = sorted(d for d in (p / "runs").glob("*") if (d / "results.json").is_file())
-            if not found:
-                raise SystemExit(f"{p}: neither a run folder (results.json) nor a sweep folder (runs/*/results.json)")
-            out.extend(found)
-    return out
+from toolbox.studies.sweep import run_folders
 
 
 def main(argv=None) -> list:
@@ -58,8 +44,12 @@ def main(argv=None) -> list:
     watch = None
     if args.cusum:
         watch = (args.cusum[0], float(args.cusum[1]), float(args.cusum[2]))
+    try:
+        folders = run_folders(args.folders)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
     rows = []
-    for folder in tqdm(run_folders(args.folders), desc="runs", unit="run"):
+    for folder in tqdm(folders, desc="runs", unit="run"):
         settings = json.loads((folder / "results.json").read_text())["settings"]
         for ahead in args.ahead:
             res = run_prediction_errors(folder, ahead)

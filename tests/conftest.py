@@ -1,4 +1,7 @@
 """Shared fixtures: random stable LTI systems and noise-free / noisy data from them."""
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -60,3 +63,12 @@ def pytest_collection_modifyitems(config, items):
 def solver(request):
     """Every supported QP plugin that loads in this CasADi build."""
     return request.param
+
+
+def load_example(name):
+    """Import ``examples/<name>.py`` as a module (the folder is not a package)."""
+    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"examples_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

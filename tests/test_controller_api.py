@@ -11,8 +11,8 @@ from numpy.testing import assert_allclose
 from conftest import random_system, simulate
 from identification.sysid import arx
 from models import LTIPlant
-from toolbox import (ConstantController, ControlResult, Controller, DeePC, DeePCOptions, FeedbackGating, LinearMPC,
-                     NonlinearMPC, PredictiveOptions, PredictiveResult, closed_loop)
+from toolbox import (ConstantController, ControlResult, Controller, DeePC, DeePCOptions, ExcessFeedback, FeedbackGating,
+                     LinearMPC, NonlinearMPC, PredictiveOptions, PredictiveResult, closed_loop)
 
 T_INI, N = 4, 8
 SOLVE_PARAMS = ["u_ini", "y_ini", "y_ref", "u_ref", "d"]
@@ -35,7 +35,8 @@ def _nmpc():
 def _controllers(data):
     sys, u, y = data
     return {"deepc": DeePC(u, y, T_INI, N, 1.0, 0.1), "mpc": LinearMPC(sys, N, 1.0, 0.1), "nmpc": _nmpc(),
-            "gating": FeedbackGating(2, 0.0, 1.0, K_P=0.1, K_I=0.1), "constant": ConstantController([0.0, 0.0])}
+            "gating": FeedbackGating(2, 0.0, 1.0, K_P=0.1, K_I=0.1), "constant": ConstantController([0.0, 0.0]),
+            "rule": ExcessFeedback(2, 0.0, 1.0, [0.1, -0.1])}
 
 
 def test_every_controller_satisfies_the_protocol(data):
@@ -51,8 +52,8 @@ def test_every_controller_satisfies_the_protocol(data):
 def test_results_need_no_dummies(data):
     sys, u, y = data
     ctrls = _controllers(data)
-    for name in ("gating", "constant"):
-        res = ctrls[name].solve(u[-2:], y[-2:], [0.0])
+    for name in ("gating", "constant", "rule"):
+        res = ctrls[name].solve(u[-2:], y[-2:], [0.0], **({"u_ref": [0.5, 0.5]} if name == "rule" else {}))
         assert type(res) is ControlResult and res.success and res.y is None and res.cost is None
     res = ctrls["deepc"].solve(u[-T_INI:], y[-T_INI:], [0.0])
     assert isinstance(res, PredictiveResult) and isinstance(res, ControlResult) and res.y.shape == (N, 1)

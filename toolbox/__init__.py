@@ -10,9 +10,10 @@ from .nmpc import NonlinearMPC, region_nmpc
 from .online import OnlineDeePC
 from .predictive import PredictiveOptions, PredictiveResult
 from .regime import RegimeDeePC
+from .rule import ExcessFeedback
 from .solvers import SOLVERS, available_solvers
 
 __all__ = ["Controller", "ControlResult", "DeePC", "DeePCOptions", "LinearMPC", "PredictiveOptions",
            "PredictiveResult", "SOLVERS", "available_solvers", "closed_loop", "ClosedLoopResult",
            "ConstantController", "FeedbackGating", "NonlinearMPC", "region_nmpc", "OnlineDeePC",
-           "RegimeDeePC", "PredictionMonitor", "EnsembleDeePC", "EnsembleResult"]
+           "RegimeDeePC", "PredictionMonitor", "EnsembleDeePC", "EnsembleResult", "ExcessFeedback"]

@@ -1,7 +1,7 @@
 """The one controller interface: :class:`Controller` (a typed protocol) and :class:`ControlResult`.
 
 Every controller of the toolbox (:class:`~toolbox.DeePC`, :class:`~toolbox.LinearMPC`,
-:class:`~toolbox.NonlinearMPC`, :class:`~toolbox.FeedbackGating`,
+:class:`~toolbox.NonlinearMPC`, :class:`~toolbox.FeedbackGating`, :class:`~toolbox.ExcessFeedback`,
 :class:`~toolbox.ConstantController`) satisfies :class:`Controller`, and so may any
 user-written one: :func:`toolbox.closed_loop` needs nothing else. The check is
 structural (``isinstance(c, Controller)`` tests that the attributes and ``solve``
@@ -158,3 +158,13 @@ def keyword_options(init: F) -> F:
         return init(self, *args, **kwargs)
 
     return checked  # type: ignore[return-value]
+
+
+def held_plan(u: ArrayLike, horizon: int, d: ArrayLike | None = None) -> np.ndarray:
+    """The chosen inputs ``u`` ``(m_c,)`` held over ``horizon`` rows, with the exogenous forecast
+    ``d`` (``(horizon, n_exogenous)``, or None) appended as columns: the plan of a controller that
+    predicts nothing."""
+    plan = np.tile(np.asarray(u, dtype=float), (horizon, 1))
+    if d is not None and np.size(d):
+        plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(horizon, -1)])
+    return plan

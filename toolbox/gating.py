@@ -24,13 +24,56 @@ import warnings
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .controller import ControlResult, keyword_options
+from .controller import ControlResult, held_plan, keyword_options
 from .validation import as_array, as_bounds, check_bound_order, check_int, check_sampling_time, input_bounds
 
-__all__ = ["FeedbackGating"]
+__all__ = ["FeedbackGating", "OutputFeedback"]
 
 
-class FeedbackGating:
+class OutputFeedback:
+    """The common part of the model-free baselines: feedback on one output, inputs clipped.
+
+    Holds the chosen inputs' bounds (changed with :meth:`set_input_bounds`), the index of the
+    output read, the horizon of the plans (every row the same input) and ``dt``. Subclasses
+    call :meth:`_init_feedback` and build their plans with :meth:`_result`.
+    """
+
+    m = None
+    p = None
+
+    def _init_feedback(self, n_inputs: int, u_min: ArrayLike, u_max: ArrayLike, output_index: int, horizon: int,
+                       dt: float | None) -> None:
+        self.m_c = m = check_int(n_inputs, "n_inputs")
+        self.u_min = as_bounds(u_min, m, m, range(m), "u_min")
+        self.u_max = as_bounds(u_max, m, m, range(m), "u_max")
+        check_bound_order(self.u_min, self.u_max, "u")
+        self.output_index = check_int(output_index, "output_index", 0)
+        self.horizon = check_int(horizon, "horizon")
+        self.dt = check_sampling_time(dt)
+
+    def set_input_bounds(self, u_min: ArrayLike, u_max: ArrayLike) -> tuple:
+        """Change the clipping bounds (scalars or ``(n_inputs,)``) for the steps to come and return
+        the ones replaced, as :meth:`toolbox.predictive.PredictiveController.set_input_bounds`."""
+        lo, hi = input_bounds(u_min, u_max, self.m_c, self.m_c, range(self.m_c))
+        old = (self.u_min.copy(), self.u_max.copy())
+        self.u_min, self.u_max = lo, hi
+        return old
+
+    def _output_reference(self, y_ref: ArrayLike) -> float:
+        """The reference of the output read: the first row of ``y_ref`` (ValueError if missing or NaN)."""
+        ref = np.asarray(y_ref, dtype=float)
+        ref = ref.reshape(-1, ref.shape[-1])[0] if ref.ndim else np.array([float(ref)])
+        if ref.size <= self.output_index or not np.isfinite(ref[self.output_index]):
+            raise ValueError(f"y_ref must give a finite reference for output {self.output_index}, got {y_ref!r}")
+        return float(ref[self.output_index])
+
+    def _result(self, u: np.ndarray, d: ArrayLike | None, status: str) -> ControlResult:
+        """``u`` clipped to the bounds, held over the horizon, the forecast ``d`` appended."""
+        plan = held_plan(np.clip(u, self.u_min, self.u_max), self.horizon, d)
+        return ControlResult(u=plan, success=True, status=status, solve_time=0.0)
+
+
+class FeedbackGating(OutputFeedback):
     """PI feedback gating of one chosen input on one output.
 
     Parameters
@@ -75,8 +118,6 @@ class FeedbackGating:
     """
 
     T_ini = 2
-    m = None
-    p = None
 
     @keyword_options
     def __init__(self, n_inputs: int, u_min: ArrayLike, u_max: ArrayLike, K_P: float, K_I: float,
@@ -84,28 +125,14 @@ class FeedbackGating:
                  output: int | None = None, input: int | None = None):
         output_index = _renamed(output, "output", output_index, "output_index")
         input_index = _renamed(input, "input", input_index, "input_index")
-        self.m_c = m = check_int(n_inputs, "n_inputs")
-        self.u_min = as_bounds(u_min, m, m, range(m), "u_min")
-        self.u_max = as_bounds(u_max, m, m, range(m), "u_max")
-        check_bound_order(self.u_min, self.u_max, "u")
+        self._init_feedback(n_inputs, u_min, u_max, output_index, horizon, dt)
         for name, val, positive in (("K_P", K_P, False), ("K_I", K_I, True)):
             if isinstance(val, bool) or not np.isfinite(val) or val < 0 or (positive and val == 0):
                 raise ValueError(f"{name} must be a finite number {'> 0' if positive else '>= 0'}, got {val!r}")
         self.K_P, self.K_I = float(K_P), float(K_I)
         if not (0 <= int(input_index) < self.m_c):
             raise ValueError(f"input_index must index one of the {self.m_c} chosen inputs, got {input_index!r}")
-        self.output_index = check_int(output_index, "output_index", 0)
         self.input_index = int(input_index)
-        self.horizon = check_int(horizon, "horizon")
-        self.dt = check_sampling_time(dt)
-
-    def set_input_bounds(self, u_min: ArrayLike, u_max: ArrayLike) -> tuple:
-        """Change the clipping bounds (scalars or ``(n_inputs,)``) for the steps to come and return
-        the ones replaced, as :meth:`toolbox.predictive.PredictiveController.set_input_bounds`."""
-        lo, hi = input_bounds(u_min, u_max, self.m_c, self.m_c, range(self.m_c))
-        old = (self.u_min.copy(), self.u_max.copy())
-        self.u_min, self.u_max = lo, hi
-        return old
 
     def solve(self, u_ini: ArrayLike, y_ini: ArrayLike, y_ref: ArrayLike, u_ref: ArrayLike | None = None,
               d: ArrayLike | None = None) -> ControlResult:
@@ -138,10 +165,7 @@ class FeedbackGating:
             raise ValueError(f"y_ini must have shape (T >= 2, > {self.output_index}), got {np.shape(y_ini)}")
         ui = as_array(ui, ui.shape, "u_ini")
         yi = as_array(yi, yi.shape, "y_ini")
-        ref = np.asarray(y_ref, dtype=float)
-        ref = ref.reshape(-1, ref.shape[-1])[0] if ref.ndim else np.array([float(ref)])
-        if ref.size <= self.output_index or not np.isfinite(ref[self.output_index]):
-            raise ValueError(f"y_ref must give a finite reference for output {self.output_index}, got {y_ref!r}")
+        ref = self._output_reference(y_ref)
         u = ui[-1, : self.m_c].copy()
         if u_ref is not None:
             ur = np.asarray(u_ref, dtype=float)
@@ -149,12 +173,8 @@ class FeedbackGating:
             u = ur[: self.m_c].copy()
         rho, rho_prev = yi[-1, self.output_index], yi[-2, self.output_index]
         i = self.input_index
-        u[i] = ui[-1, i] - self.K_P * (rho - rho_prev) + self.K_I * (ref[self.output_index] - rho)
-        u = np.clip(u, self.u_min, self.u_max)
-        plan = np.tile(u, (self.horizon, 1))
-        if d is not None and np.size(d):
-            plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(self.horizon, -1)])
-        return ControlResult(u=plan, success=True, status="gating", solve_time=0.0)
+        u[i] = ui[-1, i] - self.K_P * (rho - rho_prev) + self.K_I * (ref - rho)
+        return self._result(u, d, "gating")
 
 
 def _renamed(old: int | None, old_name: str, new: int, new_name: str) -> int:

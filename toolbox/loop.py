@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from tqdm.auto import tqdm
 
-from .controller import ControlResult, Controller
+from .controller import ControlResult, Controller, held_plan
 from .validation import check_int, check_sampling_time
 
 __all__ = ["closed_loop", "ClosedLoopResult", "ConstantController"]
@@ -106,10 +106,7 @@ class ConstantController:
                 raise ValueError("ConstantController(None) applies u_ref: give u_ref (e.g. closed_loop(..., u_ref='nominal'))")
             u = np.asarray(u_ref, dtype=float)
             u = u.reshape(-1, u.shape[-1])[0] if u.ndim else u.reshape(1)
-        plan = np.tile(u, (self.horizon, 1))
-        if d is not None and np.size(d):
-            plan = np.hstack([plan, np.asarray(d, dtype=float).reshape(self.horizon, -1)])
-        return ControlResult(u=plan, success=True, status="constant", solve_time=0.0)
+        return ControlResult(u=held_plan(u, self.horizon, d), success=True, status="constant", solve_time=0.0)
 
 
 @dataclass

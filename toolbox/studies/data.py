@@ -41,7 +41,7 @@ CONTROLLER_FIELDS = frozenset({
     "oracle_horizon", "oracle_R", "y_soft", "mfd_method", "mfd_degree", "mfd_plateau_share", "mfd_plateau", "reference_share",
     "gate_reference", "plan_floor", "plan_hold", "plan_band", "hold_unsigned", "deepc_regimes",
     "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk", "deepc_pool", "mpc_pool",
-    "duration",
+    "rule_gains", "duration",
     "sensor_failure", "forecast_bias", "jobs", "progress", "data_cache",
     "gate_check", "gate_check_seed"})
 """Settings the data runs do not depend on (the controllers', the MFD fit's, the evaluation's, and the

@@ -65,6 +65,7 @@ from ..monitor import PredictionMonitor
 from ..mpc import LinearMPC
 from ..nmpc import region_nmpc
 from ..regime import RegimeDeePC
+from ..rule import ExcessFeedback
 from .casestudy import CaseStudy
 from .data import (SHORT_ROAD_KM, collect_data, data_gains, data_settings, data_steps, ensemble_data,
                    region_lane_km, short_road_share)
@@ -89,8 +90,8 @@ METRIC_KEYS = ("travel_time_min", "time_in_system_min", "waiting_time_min", "tim
                "hc_kg", "pmx_kg", "nox_kg", "vehicles", "unfinished")
 JAM_DENSITY = 1000.0 / 7.5  # veh/km per lane
 CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc", "gating": "gating", "mpc_mfd": "mpc_mfd",
-                   "nmpc": "nmpc", "oracle": "oracle"}
-CONTROLLERS = ("deepc", "mpc", "none", "gating", "mpc_mfd", "nmpc", "oracle")
+                   "nmpc": "nmpc", "oracle": "oracle", "rule": "rule"}
+CONTROLLERS = ("deepc", "mpc", "none", "gating", "mpc_mfd", "nmpc", "oracle", "rule")
 KEPT_SUMO_FILES = ("tripinfo.xml", "statistics.xml", "sumo.log")
 """The files of a SUMO evaluation run kept under ``sumo/<scenario>/<controller>/``."""
 
@@ -311,6 +312,11 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
         ctrls["gating"] = FeedbackGating(plant.n_inputs, plant.u_min, plant.u_max, K_P=settings.gating_kp,
                                          K_I=settings.gating_ki, output_index=names.index("inner"),
                                          input_index=list(plant.input_names).index("boundary"), horizon=settings.horizon)
+    if "rule" in which:
+        # a static rule: the plan shifted in proportion to the inner density's excess over the reference
+        ctrls["rule"] = ExcessFeedback(plant.n_inputs, plant.u_min, plant.u_max, _rule_gains(settings, plant),
+                                       output_index=names.index("inner"), horizon=settings.horizon)
+        info["rule_gains"] = dict(zip(plant.input_names[:plant.n_inputs], map(float, settings.rule_gains)))
     if "none" in which:
         # the network's own fixed-time plan: the loop reads it from the plant after the reset
         ctrls["none"] = ConstantController(None, horizon=settings.horizon, T_ini=settings.T_ini)
@@ -318,6 +324,18 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
     rho_ref = settings.reference_share * rho_cr
     info["rho_ref"] = rho_ref.tolist()
     return ctrls, rho_ref, info
+
+
+def _rule_gains(settings, plant) -> tuple:
+    """``settings.rule_gains``, checked against the plant's chosen inputs (ValueError naming them)."""
+    names = list(plant.input_names[:plant.n_inputs])
+    if settings.rule_gains is None:
+        raise ValueError(f"the rule needs rule_gains: one gain per chosen input ({', '.join(names)}), e.g. "
+                         f"--set rule_gains={','.join(['0.01'] * len(names))}")
+    if len(settings.rule_gains) != plant.n_inputs:
+        raise ValueError(f"rule_gains has {len(settings.rule_gains)} gains; the plant has {plant.n_inputs} chosen "
+                         f"inputs ({', '.join(names)})")
+    return settings.rule_gains
 
 
 def monitor_outputs(settings, names) -> list:
@@ -628,6 +646,8 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
         _input_indices(settings, probe)  # a plan_floor input the controllers do not have fails now
         _input_indices(settings, probe, "plan_hold")
         monitor_outputs(settings, region_names(probe))  # a watched region the study lacks fails now
+        if "rule" in controllers:
+            _rule_gains(settings, probe)  # no gains, or not one per chosen input, fails now
     finally:
         probe.close()
     L = settings.T_ini + settings.horizon
@@ -656,7 +676,9 @@ def run_study(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     ``controllers`` are taken from :data:`CONTROLLERS`: ``"deepc"``, ``"mpc"``, ``"none"`` (the
     fixed-time plan), ``"gating"`` (PI feedback gating of the boundary lights on the inner
     density, :class:`toolbox.gating.FeedbackGating`, the classical perimeter-control baseline),
-    ``"mpc_mfd"``, ``"nmpc"`` and ``"oracle"`` (a study with the plant's own equations).
+    ``"rule"`` (the plan shifted in proportion to the inner density's excess over its reference,
+    :class:`toolbox.rule.ExcessFeedback`, with ``settings.rule_gains``), ``"mpc_mfd"``, ``"nmpc"``
+    and ``"oracle"`` (a study with the plant's own equations).
 
     Everything is checked first (:func:`check_run`), then written into a temporary folder
     beside ``out`` that replaces ``out`` only when the run is complete, with a

@@ -31,7 +31,7 @@ ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regime
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
                 "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned", "plan_band",
                 "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk",
-                "deepc_pool", "mpc_pool")
+                "deepc_pool", "mpc_pool", "rule_gains")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -281,6 +281,11 @@ class LatticeSettings:
     gating_ki: float | None = None
     """Integral gain of the feedback-gating baseline (green ratio per veh/km and cycle); None:
     the value tuned for the plant."""
+    rule_gains: tuple[float, ...] | None = None
+    """Gains of the static rule (``"rule"``, :class:`toolbox.rule.ExcessFeedback`): one per chosen
+    input in the plant's order (green ratio per veh/km of the inner density above its reference;
+    any sign), added to the input reference. Needed by ``"rule"``; e.g. distilled from DeePC's runs
+    on tuning seeds with ``examples/distil_rule.py``. Not tuned per plant."""
     R_mpc_mfd: float | None = None
     """Input weight of the paper's linear MPC (``"mpc_mfd"``: the MFD region model linearised,
     :func:`identification.mfd_model.fit_region_model`); None: the value tuned for the plant."""
@@ -543,6 +548,9 @@ class LatticeSettings:
         check(is_num(self.sensor_failure) and 0 <= self.sensor_failure < 1,
               f"sensor_failure must be in [0, 1), got {self.sensor_failure!r}")
         check(self.tracking in ("two_sided", "upper"), f"tracking must be 'two_sided' or 'upper', got {self.tracking!r}")
+        check(self.rule_gains is None or (isinstance(self.rule_gains, tuple) and len(self.rule_gains) > 0
+                                          and all(is_num(g) and np.isfinite(g) for g in self.rule_gains)),
+              f"rule_gains must be None or a tuple of finite numbers (one per chosen input), got {self.rule_gains!r}")
         check(self.tracking_outer in (None, "two_sided", "upper"),
               f"tracking_outer must be None, 'two_sided' or 'upper', got {self.tracking_outer!r}")
         check(is_num(self.tracking_below) and 0 <= self.tracking_below <= 1,

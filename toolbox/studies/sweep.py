@@ -51,7 +51,7 @@ from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired
                           paired_differences, read_table, seeds_for_power, signed_rank_p, summarize, t_interval,
                           write_table)
 
-__all__ = ["SweepRun", "Sweep", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock",
+__all__ = ["SweepRun", "Sweep", "run_folders", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock",
            "dask_client", "finished_results", "paired_figure", "plot_paired", "read_table", "write_table",
            "grid_columns", "paired_differences", "comparisons", "t_interval", "signed_rank_p", "seeds_for_power",
            "summarize", "format_summary", "format_paired", "FIXED_COLUMNS", "RESERVED"]
@@ -581,6 +581,21 @@ def _sweep(out: Path, runs: list, table: str, client, workers, progress) -> Swee
     failed = len({r.key for r in runs if r.key in errors})
     done = read_table(path)
     return Sweep(done, path, runs, len(todo), reused, failed, paired_figure(done, out))
+
+
+def run_folders(paths) -> list[Path]:
+    """The study run folders among ``paths``: each one that has a ``results.json``, else the
+    ``runs/*`` of a sweep folder, in order (ValueError naming a path that is neither)."""
+    out = []
+    for p in map(Path, paths):
+        if (p / "results.json").is_file():
+            out.append(p)
+        else:
+            found = sorted(d for d in (p / "runs").glob("*") if (d / "results.json").is_file())
+            if not found:
+                raise ValueError(f"{p}: neither a run folder (results.json) nor a sweep folder (runs/*/results.json)")
+            out.extend(found)
+    return out
 
 
 def paired_figure(table: Sequence[Mapping], out) -> Path | None:
