@@ -22,7 +22,8 @@ import json
 
 import numpy as np
 
-from toolbox.studies.distil import distil_gains, rule_samples
+from toolbox.rule import fit_gains
+from toolbox.studies.distil import distil_samples
 from toolbox.studies.settings import parse_overrides
 from toolbox.studies.sweep import run_folders
 
@@ -40,12 +41,10 @@ def main(argv=None) -> np.ndarray:
         folders = [f for f in run_folders(args.folders) if _matches(f, parse_overrides(args.where))]
         if not folders:
             raise ValueError(f"no run folder has {' and '.join(args.where or [])}")
-        gains = distil_gains(folders, args.controller, args.scenario)
-        samples = [rule_samples(f, args.controller, args.scenario) for f in folders]
+        excess, moves = distil_samples(folders, args.controller, args.scenario)
+        gains = fit_gains(excess, moves)
     except (ValueError, FileNotFoundError) as exc:
         raise SystemExit(str(exc)) from None
-    excess = np.concatenate([e for e, _ in samples])
-    moves = np.vstack([m for _, m in samples])
     fitted = np.outer(excess, gains)
     explained = 1 - np.sum((moves - fitted) ** 2, axis=0) / np.maximum(np.sum(moves ** 2, axis=0), 1e-300)
     print(f"{len(folders)} run folders, {len(excess)} controlled samples of {args.controller!r}, "

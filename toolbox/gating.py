@@ -67,6 +67,12 @@ class OutputFeedback:
             raise ValueError(f"y_ref must give a finite reference for output {self.output_index}, got {y_ref!r}")
         return float(ref[self.output_index])
 
+    def _input_reference(self, u_ref: ArrayLike) -> np.ndarray:
+        """The first row of an input reference (a scalar: every chosen input), up to ``n_inputs``."""
+        ur = np.asarray(u_ref, dtype=float)
+        ur = ur.reshape(-1, ur.shape[-1])[0] if ur.ndim else np.full(self.m_c, float(ur))
+        return ur[: self.m_c].copy()
+
     def _result(self, u: np.ndarray, d: ArrayLike | None, status: str) -> ControlResult:
         """``u`` clipped to the bounds, held over the horizon, the forecast ``d`` appended."""
         plan = held_plan(np.clip(u, self.u_min, self.u_max), self.horizon, d)
@@ -168,9 +174,7 @@ class FeedbackGating(OutputFeedback):
         ref = self._output_reference(y_ref)
         u = ui[-1, : self.m_c].copy()
         if u_ref is not None:
-            ur = np.asarray(u_ref, dtype=float)
-            ur = ur.reshape(-1, ur.shape[-1])[0] if ur.ndim else np.full(self.m_c, float(ur))
-            u = ur[: self.m_c].copy()
+            u = self._input_reference(u_ref)
         rho, rho_prev = yi[-1, self.output_index], yi[-2, self.output_index]
         i = self.input_index
         u[i] = ui[-1, i] - self.K_P * (rho - rho_prev) + self.K_I * (ref - rho)

@@ -111,12 +111,11 @@ class ExcessFeedback(OutputFeedback):
         ref = self._output_reference(y_ref)
         if u_ref is None:
             raise ValueError("ExcessFeedback shifts an input reference: give u_ref (e.g. the fixed-time plan)")
-        ur = np.asarray(u_ref, dtype=float)
-        ur = ur.reshape(-1, ur.shape[-1])[0] if ur.ndim else np.full(self.m_c, float(ur))
-        if ur.size < self.m_c or not np.all(np.isfinite(ur[: self.m_c])):
+        ur = self._input_reference(u_ref)
+        if ur.size < self.m_c or not np.all(np.isfinite(ur)):
             raise ValueError(f"u_ref must give {self.m_c} finite chosen inputs, got {u_ref!r}")
         excess = max(0.0, float(yi[-1, self.output_index]) - ref)
-        return self._result(ur[: self.m_c] + self.gains * excess, d, "rule")
+        return self._result(ur + self.gains * excess, d, "rule")
 
 
 def fit_gains(excess: ArrayLike, du: ArrayLike) -> np.ndarray:

@@ -20,7 +20,7 @@ from identification.datasets import load_dataset
 from ..rule import fit_gains
 from .predictions import _chosen_inputs
 
-__all__ = ["distil_gains", "rule_samples"]
+__all__ = ["distil_gains", "distil_samples", "rule_samples"]
 
 
 def rule_samples(folder, controller: str = "deepc", scenario: str | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -77,6 +77,25 @@ def rule_samples(folder, controller: str = "deepc", scenario: str | None = None)
     return np.concatenate(excess), np.vstack(moves)
 
 
+def distil_samples(folders, controller: str = "deepc", scenario: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rule_samples` of several run folders, one after the other: ``(excess, moves)``.
+
+    Raises
+    ------
+    ValueError
+        No folder, folders with different numbers of chosen inputs, or what :func:`rule_samples`
+        raises.
+    """
+    folders = list(folders)
+    if not folders:
+        raise ValueError("no run folder given: distilling needs at least one")
+    pairs = [rule_samples(f, controller, scenario) for f in folders]
+    widths = {mv.shape[1] for _, mv in pairs}
+    if len(widths) != 1:
+        raise ValueError(f"the run folders have different numbers of chosen inputs: {sorted(widths)}")
+    return np.concatenate([e for e, _ in pairs]), np.vstack([mv for _, mv in pairs])
+
+
 def distil_gains(folders, controller: str = "deepc", scenario: str | None = None) -> np.ndarray:
     """The gains of :class:`toolbox.rule.ExcessFeedback` that best reproduce a controller's runs.
 
@@ -95,13 +114,6 @@ def distil_gains(folders, controller: str = "deepc", scenario: str | None = None
     Raises
     ------
     ValueError
-        No folder, or what :func:`rule_samples` and :func:`toolbox.rule.fit_gains` raise.
+        What :func:`distil_samples` and :func:`toolbox.rule.fit_gains` raise.
     """
-    folders = list(folders)
-    if not folders:
-        raise ValueError("distil_gains needs at least one run folder")
-    pairs = [rule_samples(f, controller, scenario) for f in folders]
-    widths = {mv.shape[1] for _, mv in pairs}
-    if len(widths) != 1:
-        raise ValueError(f"the run folders have different numbers of chosen inputs: {sorted(widths)}")
-    return fit_gains(np.concatenate([e for e, _ in pairs]), np.vstack([mv for _, mv in pairs]))
+    return fit_gains(*distil_samples(folders, controller, scenario))
