@@ -6,7 +6,10 @@ scenarios and every seed (each seed with its own data, MFD fit and controllers, 
 reported run). Each grid reaches no control at one end: the input weight's grid ends at a
 weight so large that the plan barely moves (DeePC's ``R``, MPC's ``R_mpc``: the same grid),
 and the gating's gains start next to zero (``K_P = 0``, ``K_I = 1e-5``: nearly the fixed plan). Second knobs:
-DeePC's regulariser weight ``lambda_g``, MPC's ARX order, the gating's ``K_P``.
+DeePC's regulariser weight ``lambda_g``, MPC's ARX order, the gating's ``K_P``. The static rule
+(``"rule"``, :class:`toolbox.rule.ExcessFeedback`) has no weight: its two knobs are its gains on
+the boundary and on the interior (``rule_gains[0]``, ``rule_gains[1]``), each grid starting at
+zero, where the rule is no control exactly.
 
 The score is the mean, over the scenarios and seeds, of the time in the system of every
 vehicle of the demand (``time_in_system_min``: insertion delay plus travel time, vehicles
@@ -14,7 +17,9 @@ still running or never inserted counted up to the end) relative to no control (l
 better): a controller gains nothing by holding vehicles out of the network, their wait
 counts. Each controller takes its best point; ``--write`` stores them
 for the plant in ``toolbox/tuned.json``, which the settings read
-(:func:`toolbox.studies.casestudy.tuned_values`): re-tune for each plant.
+(:func:`toolbox.studies.casestudy.tuned_values`): re-tune for each plant. The rule's gains are
+not stored (``rule_gains`` is no tuned field, a run always names them): the best point is printed
+as the ``--set rule_gains=...`` to pass.
 
 Every grid is a sweep (:mod:`toolbox.studies.sweep`) on Dask, in ``--out`` (default
 ``out/tune-<plant>``): ``none/`` (no control, once per seed and scenario) and one folder per
@@ -32,7 +37,9 @@ which every later run of that scenario reads over the ``"city"`` entry of ``tool
 from __future__ import annotations
 
 import argparse
+import itertools
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -56,11 +63,52 @@ GRID_GATING_KP = (0.0, 0.02, 0.05)  # K_P = 0, K_I = 1e-5: the fixed plan, nearl
 GRID_MFD_DENSITY = (0.8, 1.0, 1.2)  # mpc_mfd: where the MFD model is linearised, in rho_cr
 GRID_R_NMPC = (0.1, 1.0, 1e5)  # nmpc (total time spent, veh h): 1e5 keeps the fixed plan
 GRID_NMPC_HORIZON = (6, 10, 20)
+GRID_RULE_BOUNDARY = (0.0, 0.02, 0.04)  # the rule's gains, green ratio per veh/km above the reference
+GRID_RULE_INTERIOR = (0.0, 0.01, 0.02)  # both 0: no control exactly
 KNOBS = {"deepc": ("R", "lambda_g"), "mpc": ("R_mpc", "arx_order"), "gating": ("gating_ki", "gating_kp"),
-         "mpc_mfd": ("R_mpc_mfd", "mpc_mfd_density"), "nmpc": ("R_nmpc", "nmpc_horizon")}
+         "mpc_mfd": ("R_mpc_mfd", "mpc_mfd_density"), "nmpc": ("R_nmpc", "nmpc_horizon"),
+         "rule": ("rule_gains[0]", "rule_gains[1]")}
+"""Each controller's two knobs: a setting, or ``FIELD[i]``, the ``i``-th element of a tuple setting."""
 GRIDS = {"deepc": (GRID_R, GRID_LAMBDA_G), "mpc": (GRID_R, GRID_ARX), "gating": (GRID_GATING_KI, GRID_GATING_KP),
-         "mpc_mfd": (GRID_R, GRID_MFD_DENSITY), "nmpc": (GRID_R_NMPC, GRID_NMPC_HORIZON)}
+         "mpc_mfd": (GRID_R, GRID_MFD_DENSITY), "nmpc": (GRID_R_NMPC, GRID_NMPC_HORIZON),
+         "rule": (GRID_RULE_BOUNDARY, GRID_RULE_INTERIOR)}
 assert len({len(a) * len(b) for a, b in GRIDS.values()}) == 1, "every controller gets the same budget"
+
+
+def _element(knob: str):
+    """``(field, index)`` of a knob ``FIELD[i]``, None for a knob that is a setting itself."""
+    found = re.fullmatch(r"(\w+)\[(\d+)\]", knob)
+    return (found.group(1), int(found.group(2))) if found else None
+
+
+def sweep_grid(kind: str) -> dict:
+    """The sweep grid of a controller's knobs: setting name -> values (text).
+
+    Two knobs that are the elements of one tuple setting (the rule's ``rule_gains[0]`` and
+    ``rule_gains[1]``) give that setting's values, ``"a,b"``, over the product of their grids.
+    """
+    knobs, grids = KNOBS[kind], GRIDS[kind]
+    parts = [_element(k) for k in knobs]
+    if all(p is None for p in parts):
+        return {name: [str(v) for v in values] for name, values in zip(knobs, grids)}
+    fields = {p[0] for p in parts if p is not None}
+    if None in parts or len(fields) != 1 or sorted(p[1] for p in parts) != list(range(len(parts))):
+        raise ValueError(f"{kind}: knobs {knobs} must be settings, or the elements 0, 1, ... of one tuple setting")
+    order = [p[1] for p in parts]
+    values = []
+    for combo in itertools.product(*grids):
+        element = dict(zip(order, combo))
+        values.append(",".join(repr(float(element[i])) for i in range(len(order))))
+    return {fields.pop(): values}
+
+
+def knob_values(row: dict, kind: str) -> tuple:
+    """The values of a controller's two knobs at a sweep row (floats; grid columns are text)."""
+    out = []
+    for knob in KNOBS[kind]:
+        part = _element(knob)
+        out.append(float(row[knob]) if part is None else float(str(row[part[0]]).split(",")[part[1]]))
+    return tuple(out)
 
 
 def score_table(table, kind: str, ref: dict) -> list:
@@ -84,12 +132,11 @@ def score_table(table, kind: str, ref: dict) -> list:
         interval over those cells (congested SUMO runs are chaotic: the plan barely moved by
         a large input weight still lands 10% either side of no control on some seeds).
     """
-    first, second = KNOBS[kind]
     points = {}
     for row in table:
         if row["controller"] != CONTROLLER_KEYS[kind]:
             continue
-        points.setdefault((float(row[first]), float(row[second])), []).append(row)  # grid columns are text
+        points.setdefault(knob_values(row, kind), []).append(row)
     out = []
     for (a, b), rows in points.items():
         rel, cells = [], []
@@ -137,7 +184,7 @@ def main(argv=None):
         fixed = {**({"tracking": args.tracking} if args.tracking else {}), "data_cache": str(out.absolute() / "data"),
                  **overrides}
         for kind in kinds:
-            plan_sweep(args.plant, args.seeds, None, (kind,), dict(zip(KNOBS[kind], GRIDS[kind])), fixed)
+            plan_sweep(args.plant, args.seeds, None, (kind,), sweep_grid(kind), fixed)
     except ValueError as exc:
         ap.error(str(exc))
     with dask_client(args.scheduler, args.workers) as client:
@@ -150,8 +197,7 @@ def main(argv=None):
                   flush=True)
         rows, tuned = [], {}
         for kind in kinds:
-            grid = {name: [str(v) for v in values] for name, values in zip(KNOBS[kind], GRIDS[kind])}
-            sweep = run_sweep(out / kind, args.plant, args.seeds, None, (kind,), grid, fixed, client=client)
+            sweep = run_sweep(out / kind, args.plant, args.seeds, None, (kind,), sweep_grid(kind), fixed, client=client)
             scored = score_table(sweep.table, kind, ref)
             for a, b, score, half, cells in scored:
                 rows.append((kind, a, b, score, cells))
@@ -159,8 +205,14 @@ def main(argv=None):
                       + "  ".join(cells), flush=True)
             a, b, score, _, _ = min(scored, key=lambda r: r[2])
             print(f"best {kind}: {KNOBS[kind][0]}={a:g}, {KNOBS[kind][1]}={b:g}, score {score:.3f}", flush=True)
+            if any(_element(k) for k in KNOBS[kind]):  # a tuple setting: no tuned field, the runs name it
+                (field, values), = sweep_grid(kind).items()
+                best = next(v for v in values if knob_values({field: v}, kind) == (a, b))
+                print(f"  {kind} is not stored by --write; run it with --set {field}={best}", flush=True)
+                continue
             tuned.update({KNOBS[kind][0]: a, KNOBS[kind][1]: int(b) if KNOBS[kind][1] in INT_FIELDS else b})
-    if args.write:
+    stored = tuple(k for k in kinds if not any(_element(x) for x in KNOBS[k]))
+    if args.write and stored:
         # the command that reproduces the values: the data cache's folder is left out (it changes no result)
         sets = [item for item in args.set or () if item.partition("=")[0] != "data_cache"]
         command = (f"examples/tune_lattice.py --plant {args.plant} --seeds {' '.join(map(str, args.seeds))}"
@@ -168,7 +220,7 @@ def main(argv=None):
                    + (f" --only {' '.join(args.only)}" if args.only else "")
                    + (f" --set {' --set '.join(sets)}" if sets else ""))
         own = getattr(case_study(LatticeSettings(plant=args.plant, **fixed)), "tuned_file", None)
-        path = write_tuned_values(args.plant, tuned, kinds, command, path=own)  # a scenario's own file, else ours
+        path = write_tuned_values(args.plant, tuned, stored, command, path=own)  # a scenario's own file, else ours
         print(f"wrote the tuned {', '.join(sorted(tuned))} for plant {args.plant!r} to {path}")
     return rows
 

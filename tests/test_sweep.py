@@ -127,6 +127,31 @@ def test_tuning_keeps_a_given_data_cache_and_records_the_command_without_it(tmp_
     assert written["entry"] == "mfd" and written["values"] == {"gating_ki": 1e-5, "gating_kp": 0.0}
 
 
+def test_the_rule_is_tuned_over_its_two_gains_from_no_control(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tune_lattice", ROOT / "examples" / "tune_lattice.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    grid = tune.sweep_grid("rule")  # the product of the two gains' grids, as values of the one tuple setting
+    assert list(grid) == ["rule_gains"] and len(grid["rule_gains"]) == 9
+    assert tune.knob_values({"rule_gains": grid["rule_gains"][5]}, "rule") == (0.02, 0.02)
+    monkeypatch.setitem(tune.GRIDS, "rule", ((0.0, 0.05), (0.0,)))  # a 2-point grid: no control and a gain
+    written = {}
+    monkeypatch.setattr(tune, "write_tuned_values", lambda *a, **k: written.update(called=True))
+    argv = ["--plant", "mfd", "--seeds", "100", "--only", "rule", "--out", str(tmp_path), "--workers", "1",
+            "--set", "data_runs=3", "--write"]
+    rows = tune.main(argv)
+    assert [(r[0], r[1], r[2]) for r in rows] == [("rule", 0.0, 0.0), ("rule", 0.05, 0.0)]
+    assert rows[0][3] == 1.0  # zero gains: no control's time in system exactly
+    assert rows[1][3] != 1.0  # a gain moves it
+    out = capsys.readouterr().out
+    assert "--set rule_gains=" in out and not written  # printed, not stored: rule_gains is no tuned field
+    monkeypatch.setitem(tune.KNOBS, "rule", ("rule_gains[0]", "R"))
+    with pytest.raises(ValueError, match="elements 0, 1"):
+        tune.sweep_grid("rule")
+
+
 def test_rerun_recomputes_nothing(local):
     out, sweep, _ = local
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*/results.json")}
