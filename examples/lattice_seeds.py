@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from toolbox.studies.lattice import SCENARIOS
-from toolbox.studies.pipeline import CONTROLLER_KEYS
+from toolbox.studies.controllers import CONTROLLER_KEYS
 from toolbox.studies.report import save_json
 from toolbox.studies.settings import PLANTS, parse_overrides
 from toolbox.studies.sweep import (comparisons, dask_client, format_summary, grid_columns, paired_differences, run_sweep,

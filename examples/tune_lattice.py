@@ -46,7 +46,7 @@ import numpy as np
 from scipy import stats
 
 from toolbox.studies.casestudy import INT_FIELDS, write_tuned_values
-from toolbox.studies.pipeline import CONTROLLER_KEYS
+from toolbox.studies.controllers import CONTROLLER_KEYS
 from toolbox.studies.report import unfinished_excess
 from toolbox.studies.settings import PLANTS, LatticeSettings, case_study, parse_overrides
 from toolbox.studies.sweep import dask_client, plan_sweep, run_sweep

@@ -222,6 +222,7 @@ def test_mfd_plant_comparison_with_model_based_baselines_and_the_oracle(tmp_path
 
 def test_every_run_goes_in_a_process_of_its_own_no_control_first(monkeypatch):
     from toolbox.studies import pipeline
+    from toolbox.studies import runs as study_runs
 
     order = pipeline.run_order(("uncongested", "congested"), {"deepc": 1, "mpc": 2, "none": 3})
     assert [tuple(r) for r in order] == [("uncongested", "none"), ("congested", "none"), ("uncongested", "deepc"),
@@ -233,7 +234,7 @@ def test_every_run_goes_in_a_process_of_its_own_no_control_first(monkeypatch):
         seen.append((scenario, tuple(ctrls)))
         return {pipeline.CONTROLLER_KEYS[n]: (os.getpid(), scenario) for n in ctrls}
 
-    monkeypatch.setattr(pipeline, "run_scenario", fake)
+    monkeypatch.setattr(study_runs, "run_scenario", fake)
     ctrls = {"deepc": None, "mpc": None, "none": None}
     got = pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False), ("uncongested", "congested"),
                                  ctrls, np.zeros(2))
@@ -537,13 +538,14 @@ def test_a_scenario_worker_killed_on_its_own_is_an_error_not_a_hang(monkeypatch)
     import time
 
     from toolbox.studies import pipeline
+    from toolbox.studies import runs as study_runs
 
     def fake_run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         if scenario == "congested":
             os.kill(os.getpid(), signal.SIGKILL)  # the out-of-memory killer, say
         return {"no_control": scenario}
 
-    monkeypatch.setattr(pipeline, "run_scenario", fake_run_scenario)
+    monkeypatch.setattr(study_runs, "run_scenario", fake_run_scenario)
     old = signal.signal(signal.SIGALRM, lambda *a: pytest.fail("run_scenarios hung on a killed worker"))
     signal.alarm(60)
     t0 = time.monotonic()
@@ -559,7 +561,7 @@ def test_a_scenario_worker_killed_on_its_own_is_an_error_not_a_hang(monkeypatch)
     def slow(st, sc, c, r, out=None):
         time.sleep(1.5 if sc == "congested" else 0.0)
         return {"no_control": sc}
-    monkeypatch.setattr(pipeline, "run_scenario", slow)
+    monkeypatch.setattr(study_runs, "run_scenario", slow)
     cpu = time.process_time()
     got = pipeline.run_scenarios(LatticeSettings(plant="mfd", jobs=2, progress=False), ("uncongested", "congested"),
                                  {}, np.zeros(2))
@@ -576,6 +578,7 @@ def test_a_failing_or_stopped_scenario_ends_the_others_at_once(monkeypatch):
     import time
 
     from toolbox.studies import pipeline
+    from toolbox.studies import runs as study_runs
 
     def fake(kind):
         def run(settings, scenario, ctrls, rho_cr, out=None):
@@ -590,7 +593,7 @@ def test_a_failing_or_stopped_scenario_ends_the_others_at_once(monkeypatch):
 
     settings = LatticeSettings(plant="mfd", jobs=2, progress=False)
     for kind, expected in (("error", ValueError), ("stop", SystemExit)):
-        monkeypatch.setattr(pipeline, "run_scenario", fake(kind))
+        monkeypatch.setattr(study_runs, "run_scenario", fake(kind))
         t0 = time.monotonic()
         with pytest.raises(expected) as err:
             pipeline.run_scenarios(settings, ("uncongested", "congested"), {}, np.zeros(2))
@@ -602,7 +605,7 @@ def test_a_failing_or_stopped_scenario_ends_the_others_at_once(monkeypatch):
             assert "a bad scenario" in str(err.value) and "in the process of run 'uncongested'" in str(
                 err.value.__cause__)
     # a SIGTERM to the parent while it waits
-    monkeypatch.setattr(pipeline, "run_scenario", fake("sleep"))
+    monkeypatch.setattr(study_runs, "run_scenario", fake("sleep"))
     old = signal.signal(signal.SIGTERM, lambda *a: (_ for _ in ()).throw(SystemExit(143)))
     timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
     t0 = time.monotonic()

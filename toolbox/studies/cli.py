@@ -248,8 +248,8 @@ def main(argv=None) -> int:
 
 
 def _controllers(text: str) -> list:
-    """The controllers of a comma-separated list, checked against :data:`~toolbox.studies.pipeline.CONTROLLERS`."""
-    from .pipeline import CONTROLLERS
+    """The controllers of a comma-separated list, checked against :data:`~toolbox.studies.controllers.CONTROLLERS`."""
+    from .controllers import CONTROLLERS
 
     ctrls = [c.strip() for c in text.split(",") if c.strip()]
     bad = sorted(set(ctrls) - set(CONTROLLERS))
@@ -330,7 +330,7 @@ def _stopped() -> None:
     """Exit as the SIGTERM did when one was requested: its ``SystemExit``, raised inside a C
     extension's call (a CasADi function), can come out as another exception (SWIG's
     ``NotImplementedError``); the run then stopped because of the signal, not of that error."""
-    from .pipeline import STOP
+    from .stop import STOP
 
     if STOP["requested"]:
         raise SystemExit(128 + signal.SIGTERM) from None
@@ -339,7 +339,7 @@ def _stopped() -> None:
 def _exit_on_sigterm() -> None:
     """Turn SIGTERM into ``SystemExit`` (as SIGINT raises ``KeyboardInterrupt``), so that every
     ``finally`` runs: temporary folders are removed and nothing half-written is left."""
-    from .pipeline import STOP
+    from .stop import STOP
 
     def handler(signum, frame):
         STOP["requested"] = True  # seen by run_folder even if this SystemExit is swallowed

@@ -168,14 +168,14 @@ def _run_data(settings: LatticeSettings):
     jobs = fork_jobs(settings.jobs, settings.data_runs)
     n = settings.data_runs
     if jobs > 1:
-        from .pipeline import _stop_point  # the pipeline imports this module
+        from .stop import stop_point
 
         def one(i):
             with tqdm(total=steps, desc=f"data run {i + 1}/{n}", unit="sample", disable=not settings.progress,
                       leave=False, position=i % jobs) as bar:
                 return _data_run(settings, study, steps, i, bar)
 
-        runs = fork_map(one, range(n), jobs, check=_stop_point, label="data run",
+        runs = fork_map(one, range(n), jobs, check=stop_point, label="data run",
                         hint="run with --set jobs=1 to make the data runs in this process")
     else:
         with tqdm(total=n * steps, desc="data runs", unit="sample", disable=not settings.progress,

@@ -43,7 +43,8 @@ from typing import Any
 import numpy as np
 
 from .lattice import SCENARIOS
-from .pipeline import CONTROLLER_KEYS, CONTROLLERS, run_lattice
+from .controllers import CONTROLLER_KEYS, CONTROLLERS
+from .pipeline import run_lattice
 from .processes import usable_cores
 from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, key_fields, parse_overrides
 from .sweep_plot import FIGURE, plot_paired

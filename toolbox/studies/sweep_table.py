@@ -21,7 +21,8 @@ import numpy as np
 
 from identification.atomic import write_text_atomic
 
-from .pipeline import CONTROLLER_KEYS, CONTROLLERS, TABLE_ORDER
+from .controllers import CONTROLLER_KEYS
+from .report import TABLE_ORDER
 
 __all__ = ["read_table", "write_table", "grid_columns", "point_label", "paired_differences", "comparisons",
            "t_interval", "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired",
