@@ -18,7 +18,7 @@ import numpy as np
 from identification.datasets import load_dataset
 
 from ..rule import fit_gains
-from .predictions import _chosen_inputs
+from .predictions import chosen_inputs
 
 __all__ = ["distil_gains", "distil_samples", "rule_samples"]
 
@@ -62,7 +62,7 @@ def rule_samples(folder, controller: str = "deepc", scenario: str | None = None)
     inner = list(summary["info"]["regions"]).index("inner")
     ref = float(summary["info"]["rho_ref"][inner])
     T_ini = int(summary["settings"]["T_ini"])
-    m_c = _chosen_inputs(next(iter(load_dataset(folder / "data.h5").trajectories)))
+    m_c = chosen_inputs(next(iter(load_dataset(folder / "data.h5").trajectories)))
     excess, moves = [], []
     for traj in load_dataset(folder / "trajectories.h5").trajectories:
         if traj.metadata.get("controller") != controller or scenario not in (None, traj.metadata.get("scenario")):

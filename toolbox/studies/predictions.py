@@ -28,7 +28,7 @@ from ..online import OnlineDeePC
 from .settings import LatticeSettings
 
 __all__ = ["deepc_options", "deepc_data_sets", "pooled", "study_deepc", "deepc_predictor", "prediction_errors", "held_out_rms",
-           "run_prediction_errors", "ENSEMBLE_FILE", "load_ensemble"]
+           "chosen_inputs", "run_prediction_errors", "ENSEMBLE_FILE", "load_ensemble"]
 
 ENSEMBLE_FILE = "data_ensemble.h5"
 """A run folder's file of the further data sets of :attr:`~LatticeSettings.deepc_ensemble` (their
@@ -175,7 +175,7 @@ def run_prediction_errors(folder, ahead: int = 1) -> dict:
     settings = LatticeSettings(**{k: v for k, v in summary["settings"].items() if k in known})
     data = list(load_dataset(folder / "data.h5").trajectories)
     ensemble = load_ensemble(folder) if settings.deepc_ensemble else None
-    ctrl = deepc_predictor(settings, data, _chosen_inputs(data[0]), ensemble)
+    ctrl = deepc_predictor(settings, data, chosen_inputs(data[0]), ensemble)
     scale = held_out_rms(ctrl, data[-1], ahead)
     scale = np.where(scale > 0, scale, np.nan)
     runs = {}
@@ -202,9 +202,24 @@ def load_ensemble(folder) -> list:
     return [trajs[a:b] for a, b in zip(edges[:-1], edges[1:])]
 
 
-def _chosen_inputs(traj: Trajectory) -> int:
-    """The chosen inputs of a data run: its leading inputs of unit ``-`` (green ratios); the
-    exogenous ones after them carry their unit (``veh/h``)."""
+def chosen_inputs(traj: Trajectory) -> int:
+    """The number of chosen inputs of a data run: its leading inputs of unit ``-`` (green ratios);
+    the exogenous ones after them carry their unit (``veh/h``).
+
+    Parameters
+    ----------
+    traj : identification.datasets.Trajectory
+        A data run, with its ``input_units``.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    ValueError
+        When the run carries no input units, or its first input is not a green ratio.
+    """
     units = list(traj.input_units or [])
     if len(units) != traj.u.shape[1]:
         raise ValueError("cannot tell the data runs' chosen inputs from their exogenous ones: they carry no "
