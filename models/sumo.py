@@ -166,6 +166,11 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
         Bounds of the green ratios.
     seed : int
         Default seed of :meth:`reset` (trips and SUMO's ``--seed``).
+    sim_seed_offset : int
+        Added to the run's seed for SUMO's own ``--seed`` only (its random draws: each vehicle's
+        speed factor, departure details, ``--scale``'s choice of vehicles); the trips stay the
+        seed's. ``0``: SUMO's seed is the run's. A run with another offset is a *twin* of the
+        run: the same demand, another draw of the simulator's randomness.
     cap : float
         Time (s) at which :meth:`finish` stops at the latest.
     mode : {"libsumo", "traci"}
@@ -224,6 +229,7 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
     def __init__(self, network: Network, demand: TriangularDemand | None = None, dt: float | None = None,
                  cycle: float | None = None, lambda_min: float = 0.1, lambda_max: float = 0.9,
                  seed: int = 0, cap: float = 7200.0, mode: str = "libsumo", gui: bool = False,
+                 sim_seed_offset: int = 0,
                  aggregate: str | Callable = "mean", emission_class: str = "HBEFA3/PC_G_EU4",
                  out_dir=None, sample_interval: float = 5.0, sensor_failures=None,
                  sensor_seed: int = 0, lambda_stage: str = "inflow",
@@ -272,6 +278,9 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
         self.mode = mode
         self.gui = bool(gui)
         self.seed = seed
+        if isinstance(sim_seed_offset, bool) or not isinstance(sim_seed_offset, (int, np.integer)) or sim_seed_offset < 0:
+            raise ValueError(f"sim_seed_offset must be an integer >= 0, got {sim_seed_offset!r}")
+        self.sim_seed_offset = int(sim_seed_offset)
         self.cap = float(cap)
         self.emission_class = emission_class
         # absolute: SUMO resolves relative output paths against the additional file that names them
@@ -581,7 +590,8 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
             self._departs = self.demand.departs
             self._clear_inflow()
             cmd, self._edgedata_file = scenario_command(
-                self.scenario, self._run_dir, period=self.dt, seed=self._seed, step_length=self.step_length,
+                self.scenario, self._run_dir, period=self.dt, seed=self._seed + self.sim_seed_offset,
+                step_length=self.step_length,
                 time_to_teleport=self.time_to_teleport, scale=self.demand_scale, mode=self.mode,
                 gui=self.gui, extra_args=self.sumo_args)
         logger.debug("starting SUMO: %s", " ".join(cmd))

@@ -2,7 +2,7 @@
 
 :class:`SumoSession` is the part of :class:`models.sumo.SumoPlant` that owns the simulation (a
 mixin: the plant holds ``mode``, ``network``, ``dt``, ``step_length``, ``time_to_teleport``,
-``gui``, ``sumo_args``, the run's seed ``_seed``, folder ``_run_dir`` and count ``_run_count``, and
+``gui``, ``sumo_args``, the run's seed ``_seed`` and ``sim_seed_offset``, folder ``_run_dir`` and count ``_run_count``, and
 the time ``_t``). libsumo runs one simulation per process: the plant whose libsumo run is open is
 recorded here, a second plant's start is refused while it runs, and that run is closed at exit
 before its temporary folder is removed.
@@ -57,7 +57,7 @@ class SumoSession:
 
     def _command(self, run_dir: Path, routes: Path) -> list:
         cmd, self._edgedata_file = run_command(
-            run_dir, routes, net_file=self.network.net_file, period=self.dt, seed=self._seed,
+            run_dir, routes, net_file=self.network.net_file, period=self.dt, seed=self._seed + self.sim_seed_offset,
             step_length=self.step_length, time_to_teleport=self.time_to_teleport,
             mode=self.mode, gui=self.gui, extra_args=self.sumo_args)
         return cmd

@@ -197,6 +197,22 @@ def _plan_run(network, scenario):
         return plant.finish()
 
 
+def test_a_twin_is_plain_sumo_at_another_seed_on_the_same_routes(scenario, network, tmp_path):
+    """sim_seed_offset reaches SUMO's --seed only: the same routes, another draw of SUMO's randomness."""
+    with SumoPlant(network, scenario=scenario, seed=0, sim_seed_offset=7) as plant:
+        plant.reset(0)
+        while not plant.done():
+            plant.step(plant.u_nominal)
+        m = plant.finish()
+    ref = _plain_sumo(scenario, tmp_path / "plain7.xml", seed=7)
+    assert m["vehicles"] == ref["vehicles"] == 300
+    assert m["travel_time_min"] == pytest.approx(ref["travel_time_min"], rel=1e-9)
+    own = _plain_sumo(scenario, tmp_path / "plain0.xml", seed=0)
+    assert abs(m["travel_time_min"] - own["travel_time_min"]) > 1e-6  # another draw of the speed factors
+    with pytest.raises(ValueError, match="sim_seed_offset"):
+        SumoPlant(network, scenario=scenario, sim_seed_offset=-1)
+
+
 def test_a_window_that_ends_mid_sample_ends_the_run_where_plain_sumo_ends(folder, network, tmp_path):
     """500 s is not a whole number of the plant's 90 s samples: the last sample is cut at 500 s."""
     (folder / "short.sumocfg").write_text(CFG.format(adds="tls.add.xml, two.add.xml").replace('"900"', '"500"'))

@@ -289,7 +289,7 @@ class CaseStudy(abc.ABC):
     def sumo_kwargs(self, settings, seed: int, sensors: bool, out_dir=None) -> dict[str, Any]:
         """The :class:`models.sumo.SumoPlant` options every SUMO study shares."""
         dt = self.dt(settings)
-        return dict(seed=seed, cap=settings.cap, sensor_failures=self.failures(settings, sensors), sensor_seed=seed,
+        return dict(seed=seed, sim_seed_offset=settings.sim_seed_offset, cap=settings.cap, sensor_failures=self.failures(settings, sensors), sensor_seed=seed,
                     forecast_bias=settings.forecast_bias, dt=dt, exogenous_mode=settings.exogenous,
                     sumo_args=tuple(shlex.split(settings.sumo_options)),
                     sample_interval=5.0 if float(dt / 5.0).is_integer() else dt, out_dir=out_dir,

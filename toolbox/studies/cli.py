@@ -24,8 +24,10 @@ def _parser():
     lat.add_argument("--controllers", default="deepc,mpc,none",
                      help="comma-separated from deepc, mpc (ARX), mpc_mfd (the paper's MPC: the MFD model "
                           "linearised), nmpc (nonlinear MPC on the fitted MFD model), gating (PI feedback "
-                          "gating), oracle (MFD plant only: nonlinear MPC on the plant's own equations), "
-                          "none (the fixed plan); default: deepc,mpc,none, the paper's three")
+                          "gating), rule (static rule, needs --set rule_gains=...), oracle (MFD plant only: "
+                          "nonlinear MPC on the plant's own equations), none (the fixed plan), twin (the fixed "
+                          "plan, SUMO's own randomness from another seed: the noise floor); default: "
+                          "deepc,mpc,none, the paper's three")
     lat.add_argument("--seed", type=int, default=0)
     lat.add_argument("--peak-flow", type=float, default=None, help="peak demand per origin road (veh/h); default the calibrated 146.25 (uncongested) / 877.5 (congested)")
     lat.add_argument("--duration", type=float, default=None,

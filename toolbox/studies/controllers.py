@@ -25,12 +25,18 @@ from .mfd_fits import fit_lattice_mfd, region_names
 from .predictions import deepc_data_sets, deepc_options, held_out_rms, pooled, study_deepc
 
 __all__ = ["CONTROLLERS", "CONTROLLER_KEYS", "JAM_DENSITY", "MFD_MODEL_CONTROLLERS", "TRACKERS", "build_controllers",
-           "unused_references", "monitor_outputs", "watched", "rule_gains", "deepc_validation_error"]
+           "unused_references", "monitor_outputs", "PLAN_RUNS", "TWIN_SEED_OFFSET", "watched", "rule_gains", "deepc_validation_error"]
 
 JAM_DENSITY = 1000.0 / 7.5  # veh/km per lane
 CONTROLLER_KEYS = {"none": "no_control", "mpc": "mpc", "deepc": "deepc", "gating": "gating", "mpc_mfd": "mpc_mfd",
-                   "nmpc": "nmpc", "oracle": "oracle", "rule": "rule"}
-CONTROLLERS = ("deepc", "mpc", "none", "gating", "mpc_mfd", "nmpc", "oracle", "rule")
+                   "nmpc": "nmpc", "oracle": "oracle", "rule": "rule", "twin": "no_control_twin"}
+CONTROLLERS = ("deepc", "mpc", "none", "gating", "mpc_mfd", "nmpc", "oracle", "rule", "twin")
+PLAN_RUNS = ("none", "twin")
+"""The controllers that run the network's own plan: no control, and its twin."""
+TWIN_SEED_OFFSET = 100_000
+"""What the twin (``"twin"``) adds to ``settings.sim_seed_offset``: no control on the same trips
+with another draw of the simulator's own randomness. Its difference from no control is what the
+simulator's chaos alone gives, the floor under any controller's paired difference."""
 
 
 MFD_MODEL_CONTROLLERS = ("mpc_mfd", "nmpc")
@@ -174,9 +180,9 @@ def build_controllers(settings, data, fits, plant, which, road=None, ensemble=No
         ctrls["rule"] = ExcessFeedback(plant.n_inputs, plant.u_min, plant.u_max, rule_gains(settings, plant),
                                        output_index=names.index("inner"), horizon=settings.horizon)
         info["rule_gains"] = dict(zip(plant.input_names[:plant.n_inputs], map(float, settings.rule_gains)))
-    if "none" in which:
+    for name in (n for n in PLAN_RUNS if n in which):
         # the network's own fixed-time plan: the loop reads it from the plant after the reset
-        ctrls["none"] = ConstantController(None, horizon=settings.horizon, T_ini=settings.T_ini)
+        ctrls[name] = ConstantController(None, horizon=settings.horizon, T_ini=settings.T_ini)
     # the reference every tracker and the gating steer to: the critical density, or a share of it
     rho_ref = settings.reference_share * rho_cr
     info["rho_ref"] = rho_ref.tolist()

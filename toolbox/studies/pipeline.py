@@ -194,8 +194,10 @@ def run_study(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     fixed-time plan), ``"gating"`` (PI feedback gating of the boundary lights on the inner
     density, :class:`toolbox.gating.FeedbackGating`, the classical perimeter-control baseline),
     ``"rule"`` (the plan shifted in proportion to the inner density's excess over its reference,
-    :class:`toolbox.rule.ExcessFeedback`, with ``settings.rule_gains``), ``"mpc_mfd"``, ``"nmpc"``
-    and ``"oracle"`` (a study with the plant's own equations).
+    :class:`toolbox.rule.ExcessFeedback`, with ``settings.rule_gains``), ``"mpc_mfd"``, ``"nmpc"``,
+    ``"oracle"`` (a study with the plant's own equations) and ``"twin"`` (the plan again on the
+    same trips, the simulator's own randomness drawn from another seed: how far no control lands
+    from itself, the floor under every controller's difference; key ``no_control_twin``).
 
     Everything is checked first (:func:`check_run`), then written into a temporary folder
     beside ``out`` that replaces ``out`` only when the run is complete, with a

@@ -19,7 +19,7 @@ from .data import unsigned_inputs
 __all__ = ["format_table", "input_bound_share", "json_value", "plot_fig3", "regime_figures", "region_columns", "region_series", "save_json", "unfinished_excess",
            "TABLE_ORDER"]
 
-TABLE_ORDER = ("deepc", "mpc", "mpc_mfd", "nmpc", "gating", "rule", "oracle", "no_control")  # the table's column order
+TABLE_ORDER = ("deepc", "mpc", "mpc_mfd", "nmpc", "gating", "rule", "oracle", "no_control", "no_control_twin")  # the table's column order
 
 
 def region_columns(names, regions) -> dict:

@@ -6,6 +6,7 @@ first (:func:`run_order`); :func:`keep_run_files` keeps a SUMO run's own outputs
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import os
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..loop import closed_loop
 from ..monitor import PredictionMonitor
-from .controllers import CONTROLLER_KEYS
+from .controllers import CONTROLLER_KEYS, PLAN_RUNS, TWIN_SEED_OFFSET
 from .inputs import input_bounds, input_reference
 from .mfd_fits import region_names
 from .processes import fork_jobs, fork_map
@@ -42,7 +43,10 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
     plan with the gates at ``settings.gate_reference``) and the input bounds of
     :func:`~toolbox.studies.inputs.input_bounds` (the plant's box, or with ``settings.plan_floor`` a floor at the plan and
     with ``settings.plan_hold`` the plan itself);
-    no control (``"none"``) always runs the plan itself.
+    no control (``"none"``) always runs the plan itself, and so does its twin (``"twin"``), on a
+    plant whose simulator draws its own randomness from another seed
+    (:data:`~toolbox.studies.controllers.TWIN_SEED_OFFSET`): the same trips, another day of the
+    same demand's chaos.
 
     Parameters
     ----------
@@ -69,7 +73,10 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
     for name, ctrl in ctrls.items():
         key = CONTROLLER_KEYS[name]
         keep = None if out is None else Path(out) / "sumo" / scenario / key
-        plant = study.make_plant(settings, scenario, settings.seed, out_dir=keep)
+        # the twin: the plan on the same trips, the simulator's own randomness drawn from another seed
+        own = (dataclasses.replace(settings, sim_seed_offset=settings.sim_seed_offset + TWIN_SEED_OFFSET)
+               if name == "twin" else settings)
+        plant = study.make_plant(own, scenario, settings.seed, out_dir=keep)
         if not hasattr(ctrl, "solve"):  # a factory of a controller that needs its own plant (the oracle)
             ctrl = ctrl(plant)
         until_done = settings.duration is None
@@ -79,10 +86,10 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         t0 = time.perf_counter()
         try:
             # no control runs the plan whatever reference the controllers are given
-            u_ref = "nominal" if name == "none" else input_reference(settings)
+            u_ref = "nominal" if name in PLAN_RUNS else input_reference(settings)
             rec = closed_loop(plant, ctrl, steps, rho_cr, u_ref=u_ref, apply=1, seed=settings.seed,
                               progress=settings.progress, until_done=until_done, on_step=stop_point,
-                              u_bounds=None if name == "none" else input_bounds(settings),
+                              u_bounds=None if name in PLAN_RUNS else input_bounds(settings),
                               on_solve=None if spread is None else functools.partial(_record_spread, spread))
             metrics = plant.finish()  # on until empty or the plant's cap (the study sets it from settings.cap)
             road = plant.road_data()
@@ -91,7 +98,7 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
             if keep is not None:
                 keep_run_files(keep)
         metrics = dict(metrics)
-        st = rec.solve_times * 1e3 if name != "none" else np.zeros(0)
+        st = rec.solve_times * 1e3 if name not in PLAN_RUNS else np.zeros(0)
         metrics["solve_time_median_ms"] = float(np.median(st)) if st.size else 0.0
         metrics["solve_time_max_ms"] = float(np.max(st)) if st.size else 0.0
         metrics["solver_failures"] = int(rec.failures)
@@ -153,15 +160,15 @@ class _Run(tuple):
 
 
 def run_order(scenarios, controllers) -> list:
-    """The runs of :func:`run_scenarios` in the order they start: no control first, then each
-    controller in turn, every scenario of one controller before the next controller.
+    """The runs of :func:`run_scenarios` in the order they start: no control (and its twin) first,
+    then each controller in turn, every scenario of one controller before the next controller.
 
     No control is the one run nothing meters: in a congested scenario it runs longest (the main
     job's congested no-control run takes about twice a controller's), so it starts first and the
     shorter runs fill the other processes around it. An empty ``controllers`` gives one run per
     scenario with none (``run_scenario`` then runs nothing).
     """
-    names = sorted(controllers, key=lambda n: n != "none") or [None]
+    names = sorted(controllers, key=lambda n: n not in PLAN_RUNS) or [None]
     return [_Run((scen, name)) for name in names for scen in scenarios]
 
 

@@ -31,7 +31,7 @@ ADDED_FIELDS = ("reference_share", "gates_only", "gate_reference", "deepc_regime
                 "tts_weight", "exclude_gates", "gate_stages", "gate_check", "gate_check_seed", "mfd_plateau",
                 "density_aggregate", "plan_floor", "data_seed", "plan_hold", "hold_unsigned", "plan_band",
                 "monitor", "monitor_ahead", "monitor_drift", "monitor_threshold", "deepc_ensemble", "deepc_risk",
-                "deepc_pool", "mpc_pool", "rule_gains")
+                "deepc_pool", "mpc_pool", "rule_gains", "sim_seed_offset")
 """Settings added after data caches and sweeps were first keyed: left out of their keys at their
 defaults, so the caches and sweep folders made before them still resume."""
 
@@ -127,6 +127,12 @@ class LatticeSettings:
     uses the one data set of ``data_seed`` (as data collected once and used on many days), which
     costs one set of data runs instead of one per seed; the results are then those of that data set.
     The data are those a run at ``seed = data_seed`` collects (the same cache entry)."""
+    sim_seed_offset: int = 0
+    """Added to each run's seed for the simulator's own randomness only (SUMO's ``--seed``: each
+    vehicle's speed factor, departure details; a scenario's ``--scale`` sampling); the trips stay
+    the seed's. ``0``: SUMO's seed is the run's. The controller ``"twin"`` runs the plan with this
+    plus :data:`~toolbox.studies.controllers.TWIN_SEED_OFFSET`. The MFD plant has no randomness
+    of its own: there it changes nothing."""
     peak_flow: float | None = None
     """Peak demand per origin road (veh/h) for every scenario; None: the calibrated 146.25 / 877.5
     (0.8125 x the paper's 180 / 1080, ``docs/calibration.md``). The MFD plant scales its own
@@ -513,6 +519,8 @@ class LatticeSettings:
         check(self.horizon >= self.samples_per_cycle,
               f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
         check(is_int(self.seed) and self.seed >= 0, f"seed must be a non-negative integer, got {self.seed!r}")
+        check(is_int(self.sim_seed_offset) and self.sim_seed_offset >= 0,
+              f"sim_seed_offset must be a non-negative integer, got {self.sim_seed_offset!r}")
         check(self.data_seed is None or (is_int(self.data_seed) and self.data_seed >= 0),
               f"data_seed must be None or a non-negative integer, got {self.data_seed!r}")
         check(self.exogenous in ("inflow", "schedule"), f"exogenous must be 'inflow' or 'schedule', got {self.exogenous!r}")

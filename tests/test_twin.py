@@ -1,0 +1,50 @@
+"""The twin of no control (``"twin"``): the plan on the same trips, the simulator's randomness from another seed."""
+from __future__ import annotations
+
+import pytest
+
+from models.sumo import SumoPlant
+from toolbox.studies.controllers import CONTROLLER_KEYS, TWIN_SEED_OFFSET
+from toolbox.studies.pipeline import run_study
+from toolbox.studies.report import format_table
+from toolbox.studies.runs import run_order
+from toolbox.studies.settings import LatticeSettings
+
+
+def test_on_a_plant_without_randomness_of_its_own_the_twin_is_no_control(tmp_path):
+    settings = LatticeSettings(plant="mfd", progress=False, data_runs=3)
+    summary = run_study(settings, tmp_path / "run", scenarios=["congested"], controllers=["twin", "none"])
+    got = summary["scenarios"]["congested"]
+    assert list(got) == ["no_control", "no_control_twin"]  # the order of CONTROLLERS
+    twin, plan = got["no_control_twin"], got["no_control"]
+    for key in ("time_in_system_min", "travel_time_min", "vehicles", "unfinished"):
+        assert twin[key] == plan[key]  # the MFD plant's demand is the seed's; nothing else is drawn
+    assert twin["solve_time_max_ms"] == 0.0 and twin["solver_failures"] == 0
+    assert "no_control_twin" in format_table(summary)
+
+
+def test_the_twin_runs_first_with_no_control_and_its_seed_offset_is_checked():
+    assert [tuple(r) for r in run_order(["congested"], ["deepc", "twin", "none"])][:2] == [
+        ("congested", "twin"), ("congested", "none")]
+    assert CONTROLLER_KEYS["twin"] == "no_control_twin" and TWIN_SEED_OFFSET > 0
+    with pytest.raises(ValueError, match="sim_seed_offset must be a non-negative integer"):
+        LatticeSettings(sim_seed_offset=-1)
+    with pytest.raises(ValueError, match="sim_seed_offset must be a non-negative integer"):
+        LatticeSettings(sim_seed_offset=1.5)
+
+
+def test_generated_trips_stay_the_seeds_and_only_sumos_seed_moves(tmp_path):
+    plants = [SumoPlant.lattice("uncongested", seed=3, sim_seed_offset=k) for k in (0, 11)]
+    try:
+        trips, seeds = [], []
+        for plant in plants:
+            plant.reset()
+            trips.append(plant._trips)
+            cmd = plant._command(tmp_path, tmp_path / "trips.rou.xml")
+            seeds.append(int(cmd[cmd.index("--seed") + 1]))
+            plant.close()
+        assert trips[0] == trips[1] and len(trips[0]) > 0
+        assert seeds == [3, 14]
+    finally:
+        for plant in plants:
+            plant.close()
