@@ -13,6 +13,7 @@ import pytest
 pytest.importorskip("distributed")
 
 from toolbox.cli import main  # noqa: E402
+from toolbox.studies.sweep import format_jams, jam_days  # noqa: E402
 from toolbox.sweep import (FIXED_COLUMNS, format_paired, paired_differences, paired_figure, plot_paired,  # noqa: E402
                            read_table, run_sweep, seeds_for_power, signed_rank_p, t_interval, write_table)
 
@@ -198,6 +199,27 @@ def test_paired_differences_by_hand():
         paired_differences(rows, "deepc", "mpc")
 
 
+def test_jam_days_by_hand():
+    # unfinished per seed: no control jams 1 and 2, DeePC clears 1, keeps 2, jams 3; 51 jams, 50 does not
+    counts = {"no_control": [0, 400, 51, 50, 7], "deepc": [3, 10, 60, 51, 50]}
+    rows = [{"R": "20", "seed": s, "scenario": "congested", "controller": c, "status": "ok", "error": "", "run": "x",
+             "unfinished": counts[c][s]} for s in range(5) for c in counts]
+    rows.append({**rows[-1], "seed": 5, "status": "error", "unfinished": None})  # not paired
+    (j,) = jam_days(rows, "deepc", "none")
+    assert (j["a"], j["b"], j["R"], j["n"], j["seeds"]) == ("deepc", "no_control", "20", 5, [0, 1, 2, 3, 4])
+    assert (j["b_jams"], j["a_jams"]) == ([1, 2], [2, 3])
+    assert (j["cleared"], j["kept"], j["made"]) == ([1], [2], [3])
+    assert "no_control jams 2/5 seeds [1, 2]; deepc clears [1], keeps [2], makes [3]" in format_jams([j])
+    (k,) = jam_days(rows, "deepc", "none", unfinished=500)
+    assert "neither deepc nor no_control jams on 5 seeds" in format_jams([k])
+    with pytest.raises(ValueError, match="no controller 'mpc'"):
+        jam_days(rows, "mpc")
+    with pytest.raises(ValueError, match="unfinished must be >= 0"):
+        jam_days(rows, "deepc", unfinished=-1)
+    with pytest.raises(ValueError, match="no metric 'unfinished'"):
+        jam_days([{k: v for k, v in r.items() if k != "unfinished"} for r in rows], "deepc")
+
+
 def test_the_signed_rank_test_is_not_swayed_by_one_jammed_seed():
     # nine seeds a little better, one jammed: the mean says worse, the ranks say better
     diff = [-1.0 - 0.1 * i for i in range(9)] + [60.0]
@@ -275,6 +297,7 @@ def test_cli_reads_the_finished_runs_and_reports(local, capsys):
     assert main(["sweep", "--report", "--out", str(out)]) == 0
     report = capsys.readouterr().out
     assert "paired by seed" in report and "95% CI" in report and "no seed where both ran" in report
+    assert "days that jam, against no control:" in report and "neither deepc nor no_control jams" in report
     assert f"wrote {out / 'paired.png'}" in report
 
 

@@ -271,7 +271,7 @@ def _fail(exc: BaseException, verbose: bool, prog: str = "deepc-traffic sweep") 
 
 def _report(table) -> str:
     """The summary and the standard paired comparisons of a sweep table, as text."""
-    from .sweep import comparisons, format_paired, format_summary, paired_differences
+    from .sweep import comparisons, format_jams, format_paired, format_summary, jam_days, paired_differences
 
     lines = [format_summary(table)]
     pairs = comparisons({row["controller"] for row in table})
@@ -279,6 +279,10 @@ def _report(table) -> str:
         lines.append("\npaired by seed, a - b, time_in_system_min (min: every vehicle of the demand, insertion delay "
                      "included), t-based 95% CI:")
         lines += [format_paired(paired_differences(table, a, b)) for a, b in pairs]
+    plan = [(a, b) for a, b in pairs if b == "no_control"]
+    if plan and "unfinished" in table[0]:
+        lines.append("\ndays that jam, against no control:")
+        lines += [format_jams(jam_days(table, a, b)) for a, b in plan]
     return "\n".join(lines)
 
 

@@ -48,14 +48,14 @@ from .pipeline import run_lattice
 from .processes import usable_cores
 from .settings import ADDED_FIELDS, STUDY_FIELDS, LatticeSettings, case_study, key_fields, parse_overrides
 from .sweep_plot import FIGURE, plot_paired
-from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_paired, format_summary, grid_columns,
-                          paired_differences, read_table, seeds_for_power, signed_rank_p, summarize, t_interval,
+from .sweep_table import (FIXED_COLUMNS, point_label, comparisons, format_jams, format_paired, format_summary,
+                          grid_columns, jam_days, paired_differences, read_table, seeds_for_power, signed_rank_p, summarize, t_interval,
                           write_table)
 
 __all__ = ["SweepRun", "Sweep", "run_folders", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep", "folder_lock",
            "dask_client", "finished_results", "paired_figure", "plot_paired", "read_table", "write_table",
            "grid_columns", "paired_differences", "comparisons", "t_interval", "signed_rank_p", "seeds_for_power",
-           "summarize", "format_summary", "format_paired", "FIXED_COLUMNS", "RESERVED"]
+           "summarize", "format_summary", "format_paired", "jam_days", "format_jams", "FIXED_COLUMNS", "RESERVED"]
 
 log = logging.getLogger(__name__)
 

@@ -26,7 +26,7 @@ from .report import TABLE_ORDER
 
 __all__ = ["read_table", "write_table", "grid_columns", "point_label", "paired_differences", "comparisons",
            "t_interval", "signed_rank_p", "seeds_for_power", "summarize", "format_summary", "format_paired",
-           "FIXED_COLUMNS"]
+           "jam_days", "format_jams", "JAM_UNFINISHED", "FIXED_COLUMNS"]
 
 FIXED_COLUMNS = ("seed", "scenario", "controller", "status", "error", "run")
 """The columns of a sweep table between the grid columns (before) and the metrics (after)."""
@@ -329,6 +329,73 @@ def paired_differences(table: Sequence[Mapping] | str | os.PathLike, a: str, b: 
                     "median": float(np.median(diff)) if diff else math.nan, "p_signed_rank": signed_rank_p(diff),
                     "seeds_for_power": seeds_for_power(diff, level=level), "differences": diff})
     return out
+
+
+JAM_UNFINISHED = 50
+"""A run *jams* (:func:`jam_days`) when more than this many vehicles are unfinished at its end."""
+
+
+def jam_days(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str = "no_control",
+             unfinished: int = JAM_UNFINISHED) -> list[dict]:
+    """The days (seeds) that jam under one controller and not the other, per scenario and grid point.
+
+    On a congested network a few days that jam (vehicles left in the network at the run's end)
+    carry a mean over the seeds: which days a controller clears and which it jams itself says more
+    than the mean. A run jams when more than ``unfinished`` vehicles are unfinished.
+
+    Parameters
+    ----------
+    table : sequence of dict, or path
+        A sweep table or the path of ``sweep.csv``.
+    a, b : str
+        Controllers as in the table (``"none"`` is taken for ``"no_control"``).
+    unfinished : int
+        Vehicles unfinished above which a run jams.
+
+    Returns
+    -------
+    list of dict
+        Per grid point and scenario: the grid columns, ``scenario``, ``a``, ``b``, ``n`` (seeds
+        where both ran), ``seeds``, ``a_jams`` and ``b_jams`` (the seeds each jams), ``cleared``
+        (``b`` jams, ``a`` does not), ``made`` (``a`` jams, ``b`` does not) and ``kept`` (both jam).
+
+    Raises
+    ------
+    ValueError
+        If the table lacks either controller or the ``unfinished`` metric, or ``unfinished`` is
+        negative.
+    """
+    if not unfinished >= 0:
+        raise ValueError(f"unfinished must be >= 0, got {unfinished!r}")
+    if isinstance(table, (str, os.PathLike)):
+        table = read_table(table)
+    out = []
+    for p in paired_differences(table, a, b, metric="unfinished"):  # checks the controllers and the metric
+        rows = {(r["seed"], r["controller"]): r for r in table if r["scenario"] == p["scenario"]
+                and all(r[n] == p[n] for n in grid_columns(table))}
+        ja, jb = ([s for s in p["seeds"] if _value(rows[s, c], "unfinished") > unfinished] for c in (p["a"], p["b"]))
+        out.append({**{k: v for k, v in p.items() if k not in _PAIRED_KEYS}, "scenario": p["scenario"], "a": p["a"],
+                    "b": p["b"], "n": p["n"], "seeds": p["seeds"], "a_jams": ja, "b_jams": jb,
+                    "cleared": [s for s in jb if s not in ja], "made": [s for s in ja if s not in jb],
+                    "kept": [s for s in ja if s in jb]})
+    return out
+
+
+_JAM_KEYS = ("scenario", "a", "b", "n", "seeds", "a_jams", "b_jams", "cleared", "made", "kept")
+
+
+def format_jams(results: Sequence[Mapping], unfinished: int = JAM_UNFINISHED) -> str:
+    """Lines of :func:`jam_days` results, as text."""
+    lines = []
+    for j in results:
+        point = point_label({k: v for k, v in j.items() if k not in _JAM_KEYS})
+        where = f"{j['scenario']} {point}" if point else j["scenario"]
+        if not j["a_jams"] and not j["b_jams"]:
+            lines.append(f"  {where}: neither {j['a']} nor {j['b']} jams on {j['n']} seeds")
+            continue
+        lines.append(f"  {where}: {j['b']} jams {len(j['b_jams'])}/{j['n']} seeds {j['b_jams']}; {j['a']} clears "
+                     f"{j['cleared']}, keeps {j['kept']}, makes {j['made']} (more than {unfinished} unfinished)")
+    return "\n".join(lines)
 
 
 def comparisons(controllers: Sequence[str]) -> list[tuple[str, str]]:
