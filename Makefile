@@ -15,8 +15,11 @@ $(STAMP): setup.cfg pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(VENV)/bin/deepc-traffic lattice --out out/lattice
 
+# the tests in TEST_WORKERS processes (pytest-xdist), each test file in one process: its module
+# fixtures (a sweep, a city) are built once; TEST_WORKERS=0 runs them in this process alone
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(VENV)/bin/python $$b || exit 1; done

@@ -21,8 +21,14 @@ for the plant in ``toolbox/tuned.json``, which the settings read
 not stored (``rule_gains`` is no tuned field, a run always names them): the best point is printed
 as the ``--set rule_gains=...`` to pass.
 
+A congested SUMO run is chaotic: ``--twin`` also runs no control's twin on the tuning seeds
+(``"twin"``: the plan on the same trips, SUMO's own draws from another seed) and scores it like a
+grid point. The twin controls nothing, so its score's distance from 1 and its interval are what
+chance alone gives on these seeds: the best point is flagged when it does not beat no control
+by more than that floor (:func:`noise_floor`).
+
 Every grid is a sweep (:mod:`toolbox.studies.sweep`) on Dask, in ``--out`` (default
-``out/tune-<plant>``): ``none/`` (no control, once per seed and scenario) and one folder per
+``out/tune-<plant>``): ``none/`` (no control, once per seed and scenario; ``twin/`` its twin) and one folder per
 controller, each with its ``sweep.csv``; the runs of one seed share their excitation runs
 (``--out``/``data``, or the folder of ``--set data_cache=DIR``, :mod:`toolbox.studies.data`). A
 rerun of the same command recomputes nothing that finished.
@@ -149,10 +155,50 @@ def score_table(table, kind: str, ref: dict) -> list:
             held = unfinished_excess(row, base)  # vehicles held out beyond no control's
             rel.append(row[SCORE] / base[SCORE])
             cells.append(f"{row['travel_time_min']:.2f}/{row[SCORE]:.2f}" + (f" (+{held:.0f} unfinished)" if held else ""))
-        half = (float(stats.t.ppf(0.975, len(rel) - 1) * np.std(rel, ddof=1) / np.sqrt(len(rel)))
-                if len(rel) > 1 and np.all(np.isfinite(rel)) else float("nan"))
-        out.append((a, b, float(np.mean(rel)), half, cells))
+        out.append((a, b, float(np.mean(rel)), _half_width(rel), cells))
     return out
+
+
+def _half_width(rel) -> float:
+    """Half width of the t-based 95% interval of a mean score (NaN with one cell or a failed run)."""
+    return (float(stats.t.ppf(0.975, len(rel) - 1) * np.std(rel, ddof=1) / np.sqrt(len(rel)))
+            if len(rel) > 1 and np.all(np.isfinite(rel)) else float("nan"))
+
+
+def noise_floor(table, ref: dict) -> tuple[float, float]:
+    """The score of no control's twin and the floor it sets under every score.
+
+    The twin runs the plan on the same trips as no control, with the simulator's own randomness
+    drawn from another seed: it controls nothing, so how far its score lands from 1 (no control
+    itself) is chance alone.
+
+    Parameters
+    ----------
+    table : list of dict
+        Rows of the twin's sweep (controller ``"twin"``).
+    ref : dict
+        ``(seed, scenario) -> no control's metrics row``.
+
+    Returns
+    -------
+    tuple of float
+        ``(score, floor)``: the twin's score (as :func:`score_table`'s) and the floor, the larger
+        of its distance from 1 and its interval's half width. A grid point whose score is not
+        below ``1 - floor`` is not told apart from no control on these seeds.
+
+    Raises
+    ------
+    ValueError
+        If no run of the twin finished with a no-control run to compare.
+    """
+    rel = [row[SCORE] / ref[row["seed"], row["scenario"]][SCORE] for row in table
+           if row["controller"] == CONTROLLER_KEYS["twin"] and row["status"] == "ok"
+           and (row["seed"], row["scenario"]) in ref]
+    if not rel:
+        raise ValueError("no run of no control's twin finished beside a no-control run")
+    score = float(np.mean(rel))
+    half = _half_width(rel)
+    return score, max(abs(1.0 - score), 0.0 if np.isnan(half) else half)
 
 
 def main(argv=None):
@@ -168,6 +214,8 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="folder of the sweeps (default out/tune-<plant>); a rerun resumes")
     ap.add_argument("--scheduler", default=None, help="a running Dask scheduler (default: a local cluster)")
     ap.add_argument("--workers", type=int, default=None, help="workers of the local cluster (default: the cores)")
+    ap.add_argument("--twin", action="store_true",
+                    help="also run no control's twin (the plan, SUMO's own draws from another seed): the noise floor of the scores")
     ap.add_argument("--write", action="store_true",
                     help="store each tuned controller's best point for the plant in toolbox/tuned.json")
     args = ap.parse_args(argv)
@@ -195,6 +243,12 @@ def main(argv=None):
                   + "  ".join(f"{sc}: {ref[seed, sc]['travel_time_min']:.2f}/{ref[seed, sc][SCORE]:.2f}"
                               for sc in dict.fromkeys(r["scenario"] for r in ref_sweep.table) if (seed, sc) in ref),
                   flush=True)
+        floor = None
+        if args.twin:
+            twin = run_sweep(out / "twin", args.plant, args.seeds, None, ("twin",), None, fixed, client=client)
+            twin_score, floor = noise_floor(twin.table, ref)
+            print(f"no control's twin: score={twin_score:.3f}  noise floor +-{floor:.3f} (a score above "
+                  f"{1 - floor:.3f} is not told apart from no control on these seeds)", flush=True)
         rows, tuned = [], {}
         for kind in kinds:
             sweep = run_sweep(out / kind, args.plant, args.seeds, None, (kind,), sweep_grid(kind), fixed, client=client)
@@ -204,7 +258,10 @@ def main(argv=None):
                 print(f"{kind:7s} {KNOBS[kind][0]}={a:<6g} {KNOBS[kind][1]}={b:<5g} score={score:.3f}+-{half:.3f}  "
                       + "  ".join(cells), flush=True)
             a, b, score, _, _ = min(scored, key=lambda r: r[2])
-            print(f"best {kind}: {KNOBS[kind][0]}={a:g}, {KNOBS[kind][1]}={b:g}, score {score:.3f}", flush=True)
+            within = floor is not None and score > 1 - floor
+            print(f"best {kind}: {KNOBS[kind][0]}={a:g}, {KNOBS[kind][1]}={b:g}, score {score:.3f}"
+                  + (f" (within the twin's noise floor +-{floor:.3f}: not told apart from no control)" if within else ""),
+                  flush=True)
             if any(_element(k) for k in KNOBS[kind]):  # a tuple setting: no tuned field, the runs name it
                 (field, values), = sweep_grid(kind).items()
                 best = next(v for v in values if knob_values({field: v}, kind) == (a, b))

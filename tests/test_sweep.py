@@ -141,16 +141,39 @@ def test_the_rule_is_tuned_over_its_two_gains_from_no_control(tmp_path, monkeypa
     written = {}
     monkeypatch.setattr(tune, "write_tuned_values", lambda *a, **k: written.update(called=True))
     argv = ["--plant", "mfd", "--seeds", "100", "--only", "rule", "--out", str(tmp_path), "--workers", "1",
-            "--set", "data_runs=3", "--write"]
+            "--set", "data_runs=3", "--write", "--twin"]
     rows = tune.main(argv)
     assert [(r[0], r[1], r[2]) for r in rows] == [("rule", 0.0, 0.0), ("rule", 0.05, 0.0)]
     assert rows[0][3] == 1.0  # zero gains: no control's time in system exactly
     assert rows[1][3] != 1.0  # a gain moves it
     out = capsys.readouterr().out
     assert "--set rule_gains=" in out and not written  # printed, not stored: rule_gains is no tuned field
+    # the MFD plant draws nothing of its own: its twin is no control exactly, and the floor is zero
+    assert "no control's twin: score=1.000  noise floor +-0.000" in out
     monkeypatch.setitem(tune.KNOBS, "rule", ("rule_gains[0]", "R"))
     with pytest.raises(ValueError, match="elements 0, 1"):
         tune.sweep_grid("rule")
+
+
+def test_the_twin_sets_the_noise_floor_of_the_tuning_scores():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tune_lattice", ROOT / "examples" / "tune_lattice.py")
+    tune = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tune)
+    ref = {(s, "congested"): {"time_in_system_min": 20.0} for s in (100, 101, 102)}
+
+    def rows(values, status="ok"):
+        return [{"seed": s, "scenario": "congested", "controller": "no_control_twin", "status": status,
+                 "time_in_system_min": v} for s, v in zip((100, 101, 102), values)]
+
+    score, floor = tune.noise_floor(rows([18.0, 22.0, 20.0]), ref)  # relative 0.9, 1.1, 1.0
+    assert score == pytest.approx(1.0)
+    assert floor == pytest.approx(4.302652729911275 * 0.1 / math.sqrt(3))  # the interval's half width
+    score, floor = tune.noise_floor(rows([16.0, 16.0]), ref)  # no spread, but 20% off no control
+    assert (score, floor) == (pytest.approx(0.8), pytest.approx(0.2))
+    with pytest.raises(ValueError, match="no run of no control's twin finished"):
+        tune.noise_floor(rows([16.0], status="error"), ref)
 
 
 def test_rerun_recomputes_nothing(local):

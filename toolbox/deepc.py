@@ -532,7 +532,7 @@ class DeePC(PredictiveController):
         ui, yi = self._window(u_ini, y_ini)
         uf = as_array(u, (self.horizon, self.m), "u")
         opts = self.options
-        npast, mT = self._np_past, self.m * self.T_ini
+        npast = self._np_past
         if (opts.lambda_g > 0 and opts.g_norm == "l1") or (opts.lambda_y > 0 and opts.slack_norm == "l1"):
             g = self._predict_qp(np.concatenate([ui.reshape(-1), yi.reshape(-1), uf.reshape(-1)]))
             return (self.H[npast + self.m * self.horizon:] @ g).reshape(self.horizon, self.p)

@@ -563,7 +563,6 @@ class LowRankBoxWorkspace:
         return {"x": x, "cost": cost, "lam_x": -r, "lam_a": np.zeros(0 if lba is None else np.size(lba))}
 
     def _interior_point(self, f, lo, hi, tol):
-        n = self.n
         hl, hu = np.isfinite(lo), np.isfinite(hi)
         x = np.where(hl & hu, 0.5 * (lo + hi), np.where(hl, lo + 1.0, np.where(hu, hi - 1.0, 0.0)))
         zl, zu = np.where(hl, 1.0, 0.0), np.where(hu, 1.0, 0.0)
