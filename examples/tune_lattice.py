@@ -25,7 +25,7 @@ A congested SUMO run is chaotic: ``--twin`` also runs no control's twin on the t
 (``"twin"``: the plan on the same trips, SUMO's own draws from another seed) and scores it like a
 grid point. The twin controls nothing, so its score's distance from 1 and its interval are what
 chance alone gives on these seeds: the best point is flagged when it does not beat no control
-by more than that floor (:func:`noise_floor`).
+by more than that floor (:func:`noise_floor`, :func:`against_floor`).
 
 Every grid is a sweep (:mod:`toolbox.studies.sweep`) on Dask, in ``--out`` (default
 ``out/tune-<plant>``): ``none/`` (no control, once per seed and scenario; ``twin/`` its twin) and one folder per
@@ -181,10 +181,11 @@ def noise_floor(table, ref: dict) -> tuple[float, float]:
 
     Returns
     -------
-    tuple of float
-        ``(score, floor)``: the twin's score (as :func:`score_table`'s) and the floor, the larger
-        of its distance from 1 and its interval's half width. A grid point whose score is not
-        below ``1 - floor`` is not told apart from no control on these seeds.
+    tuple
+        ``(score, floor, cells)``: the twin's score (as :func:`score_table`'s), the floor (the
+        larger of its distance from 1 and its interval's half width) and the number of cells
+        (seed and scenario) it rests on. A grid point whose score lies within ``floor`` of 1 is
+        not told apart from no control on these seeds.
 
     Raises
     ------
@@ -198,7 +199,20 @@ def noise_floor(table, ref: dict) -> tuple[float, float]:
         raise ValueError("no run of no control's twin finished beside a no-control run")
     score = float(np.mean(rel))
     half = _half_width(rel)
-    return score, max(abs(1.0 - score), 0.0 if np.isnan(half) else half)
+    return score, max(abs(1.0 - score), 0.0 if np.isnan(half) else half), len(rel)
+
+
+def against_floor(score: float, floor: float | None) -> str:
+    """What a grid point's score says against the twin's noise floor (``""`` without a floor)."""
+    if floor is None:
+        return ""
+    if not np.isfinite(score):
+        return " (a run failed)"
+    if score >= 1 + floor:
+        return f" (worse than no control beyond the twin's noise floor +-{floor:.3f})"
+    if score > 1 - floor:
+        return f" (within the twin's noise floor +-{floor:.3f}: not told apart from no control)"
+    return f" (better than no control beyond the twin's noise floor +-{floor:.3f})"
 
 
 def main(argv=None):
@@ -246,9 +260,14 @@ def main(argv=None):
         floor = None
         if args.twin:
             twin = run_sweep(out / "twin", args.plant, args.seeds, None, ("twin",), None, fixed, client=client)
-            twin_score, floor = noise_floor(twin.table, ref)
-            print(f"no control's twin: score={twin_score:.3f}  noise floor +-{floor:.3f} (a score above "
-                  f"{1 - floor:.3f} is not told apart from no control on these seeds)", flush=True)
+            try:
+                twin_score, floor, used = noise_floor(twin.table, ref)
+            except ValueError as exc:
+                log.warning("%s: the scores are given without a noise floor", exc)
+            else:
+                print(f"no control's twin: score={twin_score:.3f}  noise floor +-{floor:.3f} over {used} of "
+                      f"{len(twin.table)} cells (a score within it of 1 is not told apart from no control on "
+                      f"these seeds)", flush=True)
         rows, tuned = [], {}
         for kind in kinds:
             sweep = run_sweep(out / kind, args.plant, args.seeds, None, (kind,), sweep_grid(kind), fixed, client=client)
@@ -258,10 +277,8 @@ def main(argv=None):
                 print(f"{kind:7s} {KNOBS[kind][0]}={a:<6g} {KNOBS[kind][1]}={b:<5g} score={score:.3f}+-{half:.3f}  "
                       + "  ".join(cells), flush=True)
             a, b, score, _, _ = min(scored, key=lambda r: r[2])
-            within = floor is not None and score > 1 - floor
             print(f"best {kind}: {KNOBS[kind][0]}={a:g}, {KNOBS[kind][1]}={b:g}, score {score:.3f}"
-                  + (f" (within the twin's noise floor +-{floor:.3f}: not told apart from no control)" if within else ""),
-                  flush=True)
+                  + against_floor(score, floor), flush=True)
             if any(_element(k) for k in KNOBS[kind]):  # a tuple setting: no tuned field, the runs name it
                 (field, values), = sweep_grid(kind).items()
                 best = next(v for v in values if knob_values({field: v}, kind) == (a, b))

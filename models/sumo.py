@@ -134,7 +134,10 @@ from models.sumo_run import make_temp_run_dir, remove_temp_run_dir, scenario_com
 from models.sumo_session import SumoSession
 from models.sumo_tls import network_cycle
 
-__all__ = ["SumoPlant", "AGGREGATES"]
+__all__ = ["SumoPlant", "AGGREGATES", "MAX_SIM_SEED_OFFSET"]
+
+MAX_SIM_SEED_OFFSET = 1_000_000_000
+"""The largest ``sim_seed_offset``: a run's seed plus it stays within SUMO's 32-bit ``--seed``."""
 
 logger = logging.getLogger(__name__)
 
@@ -278,8 +281,10 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
         self.mode = mode
         self.gui = bool(gui)
         self.seed = seed
-        if isinstance(sim_seed_offset, bool) or not isinstance(sim_seed_offset, (int, np.integer)) or sim_seed_offset < 0:
-            raise ValueError(f"sim_seed_offset must be an integer >= 0, got {sim_seed_offset!r}")
+        if (isinstance(sim_seed_offset, bool) or not isinstance(sim_seed_offset, (int, np.integer))
+                or not 0 <= sim_seed_offset <= MAX_SIM_SEED_OFFSET):
+            raise ValueError(f"sim_seed_offset must be an integer in [0, {MAX_SIM_SEED_OFFSET}] (SUMO's --seed is a "
+                             f"32-bit integer), got {sim_seed_offset!r}")
         self.sim_seed_offset = int(sim_seed_offset)
         self.cap = float(cap)
         self.emission_class = emission_class
@@ -534,7 +539,8 @@ class SumoPlant(SumoSession, ScenarioSteps, LightPrograms, ExogenousSignals, Run
         return list(self._switches)
 
     def __repr__(self) -> str:
-        return (f"SumoPlant({self.network.name!r}, seed={getattr(self, '_seed', self.seed)}, "
+        offset = f", sim_seed_offset={self.sim_seed_offset}" if self.sim_seed_offset else ""
+        return (f"SumoPlant({self.network.name!r}, seed={getattr(self, '_seed', self.seed)}{offset}, "
                 f"run {self._run_count}, id 0x{id(self):x})")
 
     # -- life cycle ------------------------------------------------------------

@@ -149,7 +149,7 @@ def test_the_rule_is_tuned_over_its_two_gains_from_no_control(tmp_path, monkeypa
     out = capsys.readouterr().out
     assert "--set rule_gains=" in out and not written  # printed, not stored: rule_gains is no tuned field
     # the MFD plant draws nothing of its own: its twin is no control exactly, and the floor is zero
-    assert "no control's twin: score=1.000  noise floor +-0.000" in out
+    assert "no control's twin: score=1.000  noise floor +-0.000 over 2 of 2 cells" in out
     monkeypatch.setitem(tune.KNOBS, "rule", ("rule_gains[0]", "R"))
     with pytest.raises(ValueError, match="elements 0, 1"):
         tune.sweep_grid("rule")
@@ -167,11 +167,14 @@ def test_the_twin_sets_the_noise_floor_of_the_tuning_scores():
         return [{"seed": s, "scenario": "congested", "controller": "no_control_twin", "status": status,
                  "time_in_system_min": v} for s, v in zip((100, 101, 102), values)]
 
-    score, floor = tune.noise_floor(rows([18.0, 22.0, 20.0]), ref)  # relative 0.9, 1.1, 1.0
-    assert score == pytest.approx(1.0)
+    score, floor, used = tune.noise_floor(rows([18.0, 22.0, 20.0]), ref)  # relative 0.9, 1.1, 1.0
+    assert score == pytest.approx(1.0) and used == 3
     assert floor == pytest.approx(4.302652729911275 * 0.1 / math.sqrt(3))  # the interval's half width
-    score, floor = tune.noise_floor(rows([16.0, 16.0]), ref)  # no spread, but 20% off no control
-    assert (score, floor) == (pytest.approx(0.8), pytest.approx(0.2))
+    score, floor, used = tune.noise_floor(rows([16.0, 16.0]) + rows([1.0], status="error"), ref)
+    assert (score, floor, used) == (pytest.approx(0.8), pytest.approx(0.2), 2)  # no spread, 20% off; the error left out
+    assert "not told apart" in tune.against_floor(0.9, 0.2) and "better than" in tune.against_floor(0.7, 0.2)
+    assert "worse than" in tune.against_floor(1.2, 0.2) and "failed" in tune.against_floor(math.inf, 0.2)
+    assert tune.against_floor(0.5, None) == ""
     with pytest.raises(ValueError, match="no run of no control's twin finished"):
         tune.noise_floor(rows([16.0], status="error"), ref)
 
@@ -234,7 +237,9 @@ def test_jam_days_by_hand():
     assert (j["cleared"], j["kept"], j["made"]) == ([1], [2], [3])
     assert "no_control jams 2/5 seeds [1, 2]; deepc clears [1], keeps [2], makes [3]" in format_jams([j])
     (k,) = jam_days(rows, "deepc", "none", unfinished=500)
-    assert "neither deepc nor no_control jams on 5 seeds" in format_jams([k])
+    assert k["unfinished"] == 500 and "neither deepc nor no_control jams on 5 seeds" in format_jams([k])
+    failed = [{**r, "status": "error"} if r["controller"] == "deepc" else r for r in rows]
+    assert "deepc - no_control: no seed where both ran" in format_jams(jam_days(failed, "deepc"))
     with pytest.raises(ValueError, match="no controller 'mpc'"):
         jam_days(rows, "mpc")
     with pytest.raises(ValueError, match="unfinished must be >= 0"):

@@ -20,6 +20,7 @@ def test_on_a_plant_without_randomness_of_its_own_the_twin_is_no_control(tmp_pat
     for key in ("time_in_system_min", "travel_time_min", "vehicles", "unfinished"):
         assert twin[key] == plan[key]  # the MFD plant's demand is the seed's; nothing else is drawn
     assert twin["solve_time_max_ms"] == 0.0 and twin["solver_failures"] == 0
+    assert twin["sim_seed"] == plan["sim_seed"] == 0  # nothing moved: the MFD plant has no seed of its own to move
     assert "no_control_twin" in format_table(summary)
 
 
@@ -31,6 +32,10 @@ def test_the_twin_runs_first_with_no_control_and_its_seed_offset_is_checked():
         LatticeSettings(sim_seed_offset=-1)
     with pytest.raises(ValueError, match="sim_seed_offset must be a non-negative integer"):
         LatticeSettings(sim_seed_offset=1.5)
+    with pytest.raises(ValueError, match="sim_seed_offset must be a non-negative integer"):
+        LatticeSettings(sim_seed_offset=2 ** 31)  # past SUMO's 32-bit --seed
+    with pytest.raises(ValueError, match="the MFD plant draws nothing of its own"):
+        LatticeSettings(plant="mfd", sim_seed_offset=5)
 
 
 def test_generated_trips_stay_the_seeds_and_only_sumos_seed_moves(tmp_path):
@@ -45,6 +50,9 @@ def test_generated_trips_stay_the_seeds_and_only_sumos_seed_moves(tmp_path):
             plant.close()
         assert trips[0] == trips[1] and len(trips[0]) > 0
         assert seeds == [3, 14]
+        assert "sim_seed_offset=11" in repr(plants[1]) and "sim_seed_offset" not in repr(plants[0])
+        with pytest.raises(ValueError, match="32-bit"):
+            SumoPlant.lattice("uncongested", sim_seed_offset=2 ** 31)
     finally:
         for plant in plants:
             plant.close()

@@ -179,6 +179,10 @@ class CaseStudy(abc.ABC):
         for no limit: data runs are shortened to it.
     oracle : bool
         Whether the plant's own equations are known (the ``oracle`` controller).
+    draws : bool
+        Whether the plant draws randomness of its own beyond the seed's demand (SUMO's
+        ``--seed``, moved by ``settings.sim_seed_offset``). Without it no control's twin is no
+        control exactly.
     builds_network : bool
         True when the study builds its network (seconds, or a SUMO probe run) before it knows
         its sampling time; the timing of the settings is then checked by
@@ -198,6 +202,7 @@ class CaseStudy(abc.ABC):
     exogenous: str = ""
     window: float | None = None
     oracle: bool = False
+    draws: bool = True
     builds_network: bool = False
 
     @property

@@ -36,7 +36,9 @@ PLAN_RUNS = ("none", "twin")
 TWIN_SEED_OFFSET = 100_000
 """What the twin (``"twin"``) adds to ``settings.sim_seed_offset``: no control on the same trips
 with another draw of the simulator's own randomness. Its difference from no control is what the
-simulator's chaos alone gives, the floor under any controller's paired difference."""
+simulator's chaos alone gives, the floor under any controller's paired difference. (A scenario
+run at a demand scale that is not a whole number lets SUMO's ``--seed`` choose which of its
+vehicles run: there the twin's vehicles differ too. Each run records its ``sim_seed``.)"""
 
 
 MFD_MODEL_CONTROLLERS = ("mpc_mfd", "nmpc")

@@ -85,6 +85,7 @@ class MFDLattice(_Lattice):
     tuned = "mfd"
     cycle = MFD_DT
     oracle = True
+    draws = False
 
     def check(self, settings) -> None:
         """The MFD plant samples once per 90 s cycle and runs no SUMO.

@@ -144,7 +144,7 @@ def check_run(settings: LatticeSettings, out, scenarios=None, controllers=("deep
     region = sorted({"mpc_mfd", "nmpc", "oracle"} & set(controllers))
     if settings.gates_only and region:
         raise ValueError(f"{', '.join(region)} control both light groups of the region model; with "
-                         "gates_only=True only deepc, mpc, gating and none run")
+                         "gates_only=True only deepc, mpc, gating, rule, none and twin run")
     if "oracle" in controllers and not study.oracle:
         raise ValueError(f"the oracle uses the plant's own equations, which {study.name} does not give: it needs "
                          f"plant='mfd', not {settings.plant!r}")

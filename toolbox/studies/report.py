@@ -131,7 +131,7 @@ def plot_fig3(results, rho_cr, path, aggregate="mean"):
             fl = region_series(road, "flow", "inner", aggregate)
             axes[1, j].plot(t, fl[:len(t)] if len(fl) >= len(t) else np.pad(fl, (0, len(t) - len(fl)),
                                                                              constant_values=np.nan), label=key)
-            if key != "no_control":
+            if key not in ("no_control", "no_control_twin"):  # the plan's ratios: nothing to draw
                 for i in range(rec.u.shape[1]):
                     axes[2, j].step(t, rec.u[:, i], where="post", label=f"{key}: {('boundary', 'interior')[i]}")
         axes[0, j].axhline(rho_cr[s][0], color="k", ls="--", lw=1, label="reference")

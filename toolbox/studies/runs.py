@@ -75,7 +75,7 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         keep = None if out is None else Path(out) / "sumo" / scenario / key
         # the twin: the plan on the same trips, the simulator's own randomness drawn from another seed
         own = (dataclasses.replace(settings, sim_seed_offset=settings.sim_seed_offset + TWIN_SEED_OFFSET)
-               if name == "twin" else settings)
+               if name == "twin" and study.draws else settings)
         plant = study.make_plant(own, scenario, settings.seed, out_dir=keep)
         if not hasattr(ctrl, "solve"):  # a factory of a controller that needs its own plant (the oracle)
             ctrl = ctrl(plant)
@@ -102,6 +102,7 @@ def run_scenario(settings, scenario, ctrls, rho_cr, out=None):
         metrics["solve_time_median_ms"] = float(np.median(st)) if st.size else 0.0
         metrics["solve_time_max_ms"] = float(np.max(st)) if st.size else 0.0
         metrics["solver_failures"] = int(rec.failures)
+        metrics["sim_seed"] = int(settings.seed + own.sim_seed_offset)  # the simulator's own seed (SUMO's --seed)
         if isinstance(ctrl, PredictionMonitor):  # when the watch handed over to the plan, if it did
             metrics["monitor_switched_min"] = None if ctrl.switched_at is None else ctrl.switched_at * plant.dt / 60
         if spread is not None:

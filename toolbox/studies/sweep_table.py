@@ -355,8 +355,8 @@ def jam_days(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str = "no_
     Returns
     -------
     list of dict
-        Per grid point and scenario: the grid columns, ``scenario``, ``a``, ``b``, ``n`` (seeds
-        where both ran), ``seeds``, ``a_jams`` and ``b_jams`` (the seeds each jams), ``cleared``
+        Per grid point and scenario: the grid columns, ``scenario``, ``a``, ``b``, ``unfinished``
+        (the threshold), ``n`` (seeds where both ran), ``seeds``, ``a_jams`` and ``b_jams`` (the seeds each jams), ``cleared``
         (``b`` jams, ``a`` does not), ``made`` (``a`` jams, ``b`` does not) and ``kept`` (both jam).
 
     Raises
@@ -375,31 +375,35 @@ def jam_days(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str = "no_
                 and all(r[n] == p[n] for n in grid_columns(table))}
         ja, jb = ([s for s in p["seeds"] if _value(rows[s, c], "unfinished") > unfinished] for c in (p["a"], p["b"]))
         out.append({**{k: v for k, v in p.items() if k not in _PAIRED_KEYS}, "scenario": p["scenario"], "a": p["a"],
-                    "b": p["b"], "n": p["n"], "seeds": p["seeds"], "a_jams": ja, "b_jams": jb,
+                    "b": p["b"], "unfinished": unfinished, "n": p["n"], "seeds": p["seeds"], "a_jams": ja, "b_jams": jb,
                     "cleared": [s for s in jb if s not in ja], "made": [s for s in ja if s not in jb],
                     "kept": [s for s in ja if s in jb]})
     return out
 
 
-_JAM_KEYS = ("scenario", "a", "b", "n", "seeds", "a_jams", "b_jams", "cleared", "made", "kept")
+_JAM_KEYS = ("scenario", "a", "b", "unfinished", "n", "seeds", "a_jams", "b_jams", "cleared", "made", "kept")
 
 
-def format_jams(results: Sequence[Mapping], unfinished: int = JAM_UNFINISHED) -> str:
+def format_jams(results: Sequence[Mapping]) -> str:
     """Lines of :func:`jam_days` results, as text."""
     lines = []
     for j in results:
         point = point_label({k: v for k, v in j.items() if k not in _JAM_KEYS})
         where = f"{j['scenario']} {point}" if point else j["scenario"]
+        if not j["n"]:
+            lines.append(f"  {where}: {j['a']} - {j['b']}: no seed where both ran")
+            continue
         if not j["a_jams"] and not j["b_jams"]:
             lines.append(f"  {where}: neither {j['a']} nor {j['b']} jams on {j['n']} seeds")
             continue
         lines.append(f"  {where}: {j['b']} jams {len(j['b_jams'])}/{j['n']} seeds {j['b_jams']}; {j['a']} clears "
-                     f"{j['cleared']}, keeps {j['kept']}, makes {j['made']} (more than {unfinished} unfinished)")
+                     f"{j['cleared']}, keeps {j['kept']}, makes {j['made']} (more than {j['unfinished']} unfinished)")
     return "\n".join(lines)
 
 
 def comparisons(controllers: Sequence[str]) -> list[tuple[str, str]]:
-    """The standard pairs: every controller against no control, DeePC against every other controller.
+    """The standard pairs: every controller against no control, DeePC against every other controller
+    (but no control's twin, whose floor is read against no control).
 
     Parameters
     ----------
@@ -414,7 +418,7 @@ def comparisons(controllers: Sequence[str]) -> list[tuple[str, str]]:
     keys = [k for k in TABLE_ORDER if k in {_key(c) for c in controllers}]
     pairs = [(k, "no_control") for k in keys if k != "no_control"] if "no_control" in keys else []
     if "deepc" in keys:
-        pairs += [("deepc", k) for k in keys if k not in ("deepc", "no_control")]
+        pairs += [("deepc", k) for k in keys if k not in ("deepc", "no_control", "no_control_twin")]
     return pairs
 
 
