@@ -257,6 +257,9 @@ class SumoScenario:
             if times["step-length"] is not None else None
         used = {n for names in list(FILE_OPTIONS.values()) + list(TIME_OPTIONS.values()) for n in names}
         rest = {k: v for k, v in opts.items() if k not in used}
+        if str(rest.get("random", "false")).strip().lower() in ("true", "1", "yes", "on", "x"):
+            logger.warning("%s sets random=true (a new seed from the clock each run); the plant runs it with "
+                           "--random false and its own --seed, so that runs repeat and pair by seed", path)
         return cls(files["net-file"][0], tuple(files["route-files"]), tuple(files["additional-files"]),
                    begin=begin, end=end, step_length=step, options=rest, config_file=path.resolve(),
                    traffic_model=traffic_model)

@@ -254,7 +254,8 @@ def scenario_command(scenario, run_dir: Path, *, period: float, seed: int, step_
     ``--end``. The plant adds, without clashing: one ``-a`` with the scenario's
     additional files (absolute, in order) and the plant's ``edgeData`` file after
     them; the traffic model (:attr:`~models.scenario.SumoScenario.mesoscopic`: the meso
-    options with junction control, else ``--mesosim false``); ``--seed``; ``--step-length``; ``--scale`` (the
+    options with junction control, else ``--mesosim false``); ``--seed`` with ``--random false`` (a
+    configuration's ``random`` is overridden: runs repeat by seed); ``--step-length``; ``--scale`` (the
     configuration's scale times ``scale``, only when ``scale != 1``);
     ``--time-to-teleport`` only when the configuration does not set it; the plant's
     outputs (tripinfo with unfinished and undeparted vehicles, statistics, log), which
@@ -310,7 +311,8 @@ def scenario_command(scenario, run_dir: Path, *, period: float, seed: int, step_
         if scenario.end is not None:
             cmd += ["--end", f"{scenario.end:g}"]
     model = MESO_ARGS if scenario.mesoscopic else ("--mesosim", "false")
-    cmd += ["-a", adds, *model, "--step-length", f"{step_length:g}", "--seed", str(int(seed))]
+    # the run's seed governs: a configuration's random=true (a seed from the clock) is switched off
+    cmd += ["-a", adds, *model, "--step-length", f"{step_length:g}", "--seed", str(int(seed)), "--random", "false"]
     if scale != 1.0:
         cmd += ["--scale", f"{scenario.scale * scale:.12g}"]
     if scenario.option("time-to-teleport") is None:

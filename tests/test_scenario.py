@@ -213,6 +213,22 @@ def test_a_twin_is_plain_sumo_at_another_seed_on_the_same_routes(scenario, netwo
         SumoPlant(network, scenario=scenario, sim_seed_offset=-1)
 
 
+def test_a_configuration_asking_for_a_random_seed_still_runs_at_the_runs_seed(folder, network, tmp_path, caplog):
+    """random=true in a .sumocfg draws SUMO's seed from the clock: the plant overrides it, and says so."""
+    text = CFG.format(adds="tls.add.xml, two.add.xml").replace(
+        "</configuration>", '    <random_number>\n        <random value="true"/>\n    </random_number>\n</configuration>')
+    (folder / "random.sumocfg").write_text(text)
+    with caplog.at_level("WARNING", logger="models.scenario"):
+        sc = SumoScenario.from_sumocfg(folder / "random.sumocfg")
+    assert "sets random=true" in caplog.text
+    cmd, _ = scenario_command(sc, tmp_path, period=90.0, seed=5, step_length=1.0, time_to_teleport=300.0)
+    assert cmd[cmd.index("--random") + 1] == "false" and cmd[cmd.index("--seed") + 1] == "5"
+    runs = [_plan_run(network, sc)["travel_time_min"] for _ in range(2)]
+    assert runs[0] == runs[1]  # the run repeats: it is plain SUMO at seed 0 on the same files without random
+    plain = SumoScenario.from_sumocfg(folder / "city.sumocfg")
+    assert runs[0] == pytest.approx(_plain_sumo(plain, tmp_path / "plain.xml")["travel_time_min"], rel=1e-9)
+
+
 def test_a_window_that_ends_mid_sample_ends_the_run_where_plain_sumo_ends(folder, network, tmp_path):
     """500 s is not a whole number of the plant's 90 s samples: the last sample is cut at 500 s."""
     (folder / "short.sumocfg").write_text(CFG.format(adds="tls.add.xml, two.add.xml").replace('"900"', '"500"'))

@@ -36,6 +36,9 @@ def test_the_twin_runs_first_with_no_control_and_its_seed_offset_is_checked():
         LatticeSettings(sim_seed_offset=2 ** 31)  # past SUMO's 32-bit --seed
     with pytest.raises(ValueError, match="the MFD plant draws nothing of its own"):
         LatticeSettings(plant="mfd", sim_seed_offset=5)
+    for opts in ("--random", "--seed 3", "--random=true --meso-jam-threshold 0.6"):
+        with pytest.raises(ValueError, match="SUMO's seed is the run's"):
+            LatticeSettings(sumo_options=opts)
 
 
 def test_generated_trips_stay_the_seeds_and_only_sumos_seed_moves(tmp_path):

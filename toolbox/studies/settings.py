@@ -580,6 +580,9 @@ class LatticeSettings:
         else:
             why = "expected a string of options"
         check(opts is not None, f"sumo_options {self.sumo_options!r}: {why}")
+        check(not any(o.split("=")[0] in ("--random", "--seed") for o in opts or ()),
+              f"sumo_options {self.sumo_options!r}: SUMO's seed is the run's (plus sim_seed_offset); --random or "
+              "--seed would make the runs unrepeatable or all alike, and the twin meaningless")
         try:
             study.check(self)
         except ValueError as exc:
