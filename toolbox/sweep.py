@@ -4,7 +4,8 @@ from __future__ import annotations
 from .studies.sweep import (FIXED_COLUMNS, RESERVED, Sweep, SweepRun, comparisons, dask_client, finished_results,
                             folder_lock, format_jams, format_paired, format_summary, grid_columns, grid_points,
                             jam_days, paired_differences, paired_figure, parse_grid, plan_sweep, plot_paired,
-                            read_table, run_folders, run_key, run_sweep, seeds_for_power, signed_rank_p, summarize, t_interval, write_table)
+                            read_table, run_folders, run_key, run_sweep, seeds_for_power, signed_rank_p, summarize,
+                            t_interval, write_table)
 
 __all__ = ["SweepRun", "Sweep", "run_folders", "parse_grid", "grid_points", "plan_sweep", "run_key", "run_sweep",
            "folder_lock", "dask_client", "finished_results", "paired_figure", "plot_paired", "read_table",
