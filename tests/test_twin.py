@@ -59,3 +59,15 @@ def test_generated_trips_stay_the_seeds_and_only_sumos_seed_moves(tmp_path):
     finally:
         for plant in plants:
             plant.close()
+
+
+def test_the_sweep_report_reads_the_twin_as_chance():
+    from toolbox.studies.cli import _report
+
+    rows = [{"seed": s, "scenario": "congested", "controller": c, "status": "ok", "error": "", "run": "x",
+             "travel_time_min": v, "time_in_system_min": v, "unfinished": 0}
+            for s in range(3) for c, v in (("no_control", 20.0 + s), ("no_control_twin", 21.0 - s), ("deepc", 19.0))]
+    text = _report(rows)
+    assert "no_control_twin - no_control: time_in_system_min" in text and "is chance alone" in text
+    assert "deepc - no_control_twin" not in text  # the twin is read against no control only
+    assert "chance alone" not in _report([r for r in rows if r["controller"] != "no_control_twin"])

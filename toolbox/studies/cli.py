@@ -279,6 +279,9 @@ def _report(table) -> str:
         lines.append("\npaired by seed, a - b, time_in_system_min (min: every vehicle of the demand, insertion delay "
                      "included), t-based 95% CI:")
         lines += [format_paired(paired_differences(table, a, b)) for a, b in pairs]
+        if ("no_control_twin", "no_control") in pairs:
+            lines.append("  (no_control_twin - no_control is chance alone: the plan again at another seed of SUMO's own "
+                         "draws; a controller's difference of its size is not told apart from it)")
     plan = [(a, b) for a, b in pairs if b == "no_control"]
     if plan and "unfinished" in table[0]:
         lines.append("\ndays that jam, against no control:")
