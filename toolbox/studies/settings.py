@@ -17,6 +17,7 @@ import numpy as np
 
 from models.aggregates import AGGREGATES
 from models.scenario import TRAFFIC_MODELS, SumoScenario
+from models.sumo import MAX_SIM_SEED_OFFSET
 
 from .casestudy import CaseStudy
 
@@ -519,8 +520,9 @@ class LatticeSettings:
         check(self.horizon >= self.samples_per_cycle,
               f"horizon ({self.horizon}) must cover at least one cycle ({self.samples_per_cycle} samples)")
         check(is_int(self.seed) and self.seed >= 0, f"seed must be a non-negative integer, got {self.seed!r}")
-        check(is_int(self.sim_seed_offset) and 0 <= self.sim_seed_offset <= 1_000_000_000,
-              f"sim_seed_offset must be a non-negative integer (at most 1e9), got {self.sim_seed_offset!r}")
+        check(is_int(self.sim_seed_offset) and 0 <= self.sim_seed_offset <= MAX_SIM_SEED_OFFSET,
+              f"sim_seed_offset must be a non-negative integer (at most {MAX_SIM_SEED_OFFSET}), got "
+              f"{self.sim_seed_offset!r}")
         check(self.sim_seed_offset == 0 or self.plant != "mfd",
               "sim_seed_offset moves SUMO's own seed; the MFD plant draws nothing of its own")
         check(self.data_seed is None or (is_int(self.data_seed) and self.data_seed >= 0),

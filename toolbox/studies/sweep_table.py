@@ -369,16 +369,22 @@ def jam_days(table: Sequence[Mapping] | str | os.PathLike, a: str, b: str = "no_
         raise ValueError(f"unfinished must be >= 0, got {unfinished!r}")
     if isinstance(table, (str, os.PathLike)):
         table = read_table(table)
-    out = []
+    out, names = [], grid_columns(table)
     for p in paired_differences(table, a, b, metric="unfinished"):  # checks the controllers and the metric
         rows = {(r["seed"], r["controller"]): r for r in table if r["scenario"] == p["scenario"]
-                and all(r[n] == p[n] for n in grid_columns(table))}
+                and all(r[n] == p[n] for n in names)}
         ja, jb = ([s for s in p["seeds"] if _value(rows[s, c], "unfinished") > unfinished] for c in (p["a"], p["b"]))
         out.append({**{k: v for k, v in p.items() if k not in _PAIRED_KEYS}, "scenario": p["scenario"], "a": p["a"],
                     "b": p["b"], "unfinished": unfinished, "n": p["n"], "seeds": p["seeds"], "a_jams": ja, "b_jams": jb,
                     "cleared": [s for s in jb if s not in ja], "made": [s for s in ja if s not in jb],
                     "kept": [s for s in ja if s in jb]})
     return out
+
+
+def _where(result: Mapping, keys: Sequence[str]) -> str:
+    """``scenario`` and the grid point of a comparison's result (its keys not in ``keys``), as text."""
+    point = point_label({k: v for k, v in result.items() if k not in keys})
+    return f"{result['scenario']} {point}" if point else result["scenario"]
 
 
 _JAM_KEYS = ("scenario", "a", "b", "unfinished", "n", "seeds", "a_jams", "b_jams", "cleared", "made", "kept")
@@ -388,8 +394,7 @@ def format_jams(results: Sequence[Mapping]) -> str:
     """Lines of :func:`jam_days` results, as text."""
     lines = []
     for j in results:
-        point = point_label({k: v for k, v in j.items() if k not in _JAM_KEYS})
-        where = f"{j['scenario']} {point}" if point else j["scenario"]
+        where = _where(j, _JAM_KEYS)
         if not j["n"]:
             lines.append(f"  {where}: {j['a']} - {j['b']}: no seed where both ran")
             continue
@@ -480,8 +485,7 @@ def format_paired(results: Sequence[Mapping], level: float = 0.95) -> str:
     """Lines of :func:`paired_differences` results, as text."""
     lines = []
     for p in results:
-        point = point_label({k: v for k, v in p.items() if k not in _PAIRED_KEYS})
-        where = f"{p['scenario']} {point}" if point else p["scenario"]
+        where = _where(p, _PAIRED_KEYS)
         if not p["n"]:
             lines.append(f"  {where}: {p['a']} - {p['b']}: no seed where both ran")
             continue
